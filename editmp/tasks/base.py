@@ -1,0 +1,153 @@
+"""The task interface shared by ``rectangle``, ``avoid`` and ``chair`` (``../shared/TASKS.md``).
+
+A task knows its scene distributions, its environment variables ve(scene), its movement
+variables vm(tau, scene) (numpy and differentiable torch), the editing error that editing
+drives below eta, its raw success check, and an expert demonstrator.
+
+Shapes: a movement ``tau`` is (8, 6) joint angles [rad]; batched (B, 8, 6).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from safety import CollisionChecker, EditMPError, InvalidInputError, Scene, load_ur5
+
+__all__ = [
+    "T_WAYPOINTS",
+    "ETA",
+    "VARIANCES",
+    "Task",
+    "SuccessReport",
+    "DemoFailed",
+    "dense_path",
+    "dense_path_torch",
+    "check_tau",
+]
+
+T_WAYPOINTS = 8
+ETA = 0.005  # editing tolerance [m] (the paper's eta)
+VARIANCES = ("high", "low")
+DEMO_MARGIN = 0.002  # a demonstration keeps at least this clearance [m], certified between samples
+
+
+class DemoFailed(EditMPError):
+    """The demonstrator found no valid movement for a scene (the scene is then re-drawn)."""
+
+
+def check_tau(tau, name: str = "tau") -> np.ndarray:
+    """Validate a movement (8, 6) or a batch (N, 8, 6): finite joint angles."""
+    tau = np.asarray(tau, dtype=float)
+    if tau.shape[-2:] != (T_WAYPOINTS, 6):
+        raise InvalidInputError(name, f"joint waypoints of shape (..., {T_WAYPOINTS}, 6)", f"shape {tau.shape}")
+    if not np.all(np.isfinite(tau)):
+        raise InvalidInputError(name, "finite joint angles", "NaN or inf")
+    return tau
+
+
+def dense_path(tau: np.ndarray, per_segment: int = 16) -> np.ndarray:
+    """Joint-space linear interpolation of (..., m, 6) waypoints: (..., (m-1)*per_segment + 1, 6)."""
+    tau = np.asarray(tau, float)
+    s = np.linspace(0, 1, per_segment, endpoint=False)[:, None]
+    a, b = tau[..., :-1, None, :], tau[..., 1:, None, :]
+    seg = a + s * (b - a)
+    out = seg.reshape(tau.shape[:-2] + (-1, 6))
+    return np.concatenate([out, tau[..., -1:, :]], axis=-2)
+
+
+def dense_path_torch(tau, per_segment: int = 16):
+    """Torch version of :func:`dense_path` (differentiable)."""
+    import torch
+
+    s = torch.linspace(0, 1, per_segment + 1, dtype=tau.dtype, device=tau.device)[:-1, None]
+    a, b = tau[..., :-1, None, :], tau[..., 1:, None, :]
+    seg = a + s * (b - a)
+    out = seg.reshape(tau.shape[:-2] + (-1, 6))
+    return torch.cat([out, tau[..., -1:, :]], dim=-2)
+
+
+@dataclass(frozen=True)
+class SuccessReport:
+    """Raw success of a movement in a scene.
+
+    ok: every check holds; checks: name -> bool; figures: name -> measured value (SI units);
+    reason: the first failed check, in words ('' when ok).
+    """
+
+    ok: bool
+    checks: dict = field(default_factory=dict)
+    figures: dict = field(default_factory=dict)
+    reason: str = ""
+
+    @classmethod
+    def from_checks(cls, checks: dict, figures: dict, reasons: dict) -> "SuccessReport":
+        failed = [k for k, v in checks.items() if not v]
+        return cls(not failed, checks, figures, reasons.get(failed[0], failed[0]) if failed else "")
+
+
+class Task(ABC):
+    """One task of TASKS.md. Subclasses are stateless singletons (see :func:`editmp.tasks.get_task`)."""
+
+    name: str
+    tool: str
+    ve_names: tuple[str, ...]
+    vm_names: tuple[str, ...]
+    err_names: tuple[str, ...]
+
+    # ------------------------------------------------------------------ scenes
+    @abstractmethod
+    def sample_scene(self, variance: str = "high", rng: np.random.Generator | int | None = None) -> Scene:
+        """A scene drawn from the task's high- or low-variance distribution."""
+
+    @abstractmethod
+    def ve(self, scene: Scene) -> np.ndarray:
+        """Environment variables (n_ve,) [m] of a scene."""
+
+    # ------------------------------------------------------------------ movement variables
+    @abstractmethod
+    def vm(self, tau: np.ndarray, scene: Scene) -> np.ndarray:
+        """Movement variables (..., n_vm) [m] of tau (..., 8, 6) in the scene."""
+
+    @abstractmethod
+    def vm_torch(self, tau, scene: Scene):
+        """Differentiable movement variables (B, n_vm) of tau (B, 8, 6), a torch tensor."""
+
+    @abstractmethod
+    def edit_error(self, tau: np.ndarray, scene: Scene) -> np.ndarray:
+        """Per-variable editing error (..., n_err) [m]; editing is complete when all |e| <= eta."""
+
+    @abstractmethod
+    def edit_error_torch(self, tau, scene: Scene):
+        """Differentiable editing error (B, n_err) of tau (B, 8, 6)."""
+
+    # ------------------------------------------------------------------ success, demonstrations
+    @abstractmethod
+    def success(self, tau: np.ndarray, scene: Scene, checker: CollisionChecker | None = None) -> SuccessReport:
+        """The task's raw success check of one movement (8, 6) in a scene."""
+
+    @abstractmethod
+    def demonstrate(self, scene: Scene, rng: np.random.Generator) -> np.ndarray:
+        """An expert movement (8, 6) for the scene; raises :class:`DemoFailed` if none is found."""
+
+    # ------------------------------------------------------------------ helpers
+    def _rng(self, rng) -> np.random.Generator:
+        return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+
+    def _check_variance(self, variance: str) -> None:
+        if variance not in VARIANCES:
+            raise InvalidInputError("variance", f"one of {list(VARIANCES)}", variance)
+
+    def _check_scene(self, scene: Scene) -> None:
+        if not isinstance(scene, Scene):
+            raise InvalidInputError("scene", "a Scene", type(scene).__name__)
+        if scene.task != self.name:
+            raise InvalidInputError("scene.task", repr(self.name), scene.task)
+
+    def limits_ok(self, tau: np.ndarray) -> bool:
+        return bool(np.all(load_ur5().limits.within(tau)))
+
+    def __repr__(self) -> str:
+        return f"<Task {self.name}>"

@@ -1,0 +1,38 @@
+"""safety: the UR5 world and the checks that can be trusted.
+
+The robot model (pinocchio, from ``example-robot-data``), limits, tools, scenes, forward and
+inverse kinematics in three views, and collision / distance queries with python-fcl, including a
+path check that is certified between samples. Imports no other package of the project.
+
+    >>> from safety import load_ur5, fk, CollisionChecker, Scene
+"""
+
+from .collision import TABLE, Clearance, CollisionChecker, PathCheck, robot_geometry
+from .errors import CollisionError, DemoFileError, EditMPError, InvalidInputError, SceneError, UnreachableError
+from .kinematics import (
+    fk,
+    fk_batch,
+    fk_casadi,
+    fk_torch,
+    ik,
+    joint_poses,
+    joint_poses_casadi,
+    joint_poses_torch,
+    matrix_to_rotvec,
+    pose,
+    rotvec_to_matrix,
+    ur5_branch,
+)
+from .robot import JOINT_NAMES, Limits, Robot, load_ur5
+from .scene import TASK_NAMES, Box, Scene
+from .tools import TOOL_DOWN_ROTVEC, TOOLS, Tool, get_tool
+
+__all__ = [
+    "TABLE", "Clearance", "CollisionChecker", "PathCheck", "robot_geometry",
+    "CollisionError", "DemoFileError", "EditMPError", "InvalidInputError", "SceneError", "UnreachableError",
+    "fk", "fk_batch", "fk_casadi", "fk_torch", "ik", "joint_poses", "joint_poses_casadi", "joint_poses_torch",
+    "matrix_to_rotvec", "pose", "rotvec_to_matrix", "ur5_branch",
+    "JOINT_NAMES", "Limits", "Robot", "load_ur5",
+    "TASK_NAMES", "Box", "Scene",
+    "TOOL_DOWN_ROTVEC", "TOOLS", "Tool", "get_tool",
+]

@@ -1,0 +1,569 @@
+"""Collision and distance for the UR5, its tool and a scene's boxes (python-fcl).
+
+The robot's bodies are the convex hulls of the URDF's collision meshes (the ``ee_link`` box
+included) plus the tool's primitives. Obstacles are boxes; the table is a box whose top is the
+plane z = 0 of ``base``, an obstacle for every body except ``base_link``. Self-collision pairs:
+every pair of bodies on different joints, minus the SRDF's ``disable_collisions``; the tool is
+checked against every link except the flange links it is fixed to (``wrist_3_link``, ``ee_link``)
+and ``wrist_2_link``, which holds the flange.
+
+Two levels of query:
+
+- **bounds**: each body is also covered by spheres (built from a capsule that contains the body's
+  hull, so the union of spheres contains the body). Sphere distances give lower bounds on every
+  pair's distance, vectorised over many configurations (:meth:`CollisionChecker.lower_bounds`).
+- **exact**: python-fcl signed distance (GJK/EPA) per pair (:meth:`CollisionChecker.distance`).
+
+:meth:`CollisionChecker.min_clearance` combines both (branch and bound: exact distances only for
+the pairs whose bound could be the minimum). :meth:`CollisionChecker.check_path` certifies a
+joint-space polyline between its samples: no point of body b moves more than
+``delta_b = sum_j |dq_j| R_jb`` along a segment, where ``R_jb`` bounds the distance of b's points
+from joint j's origin for every configuration; a pair with end clearances d_a, d_b is clear over
+the whole segment by at least ``(d_a + d_b - delta) / 2``. Segments that cannot be certified are
+bisected.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InvalidInputError
+from .kinematics import joint_poses
+from .robot import Robot, load_ur5
+from .scene import Box, Scene
+from .tools import Tool, get_tool
+
+__all__ = [
+    "Body",
+    "RobotGeometry",
+    "robot_geometry",
+    "CollisionChecker",
+    "Clearance",
+    "PathCheck",
+    "TABLE",
+    "read_stl",
+    "fit_capsule",
+    "capsule_spheres",
+]
+
+#: The table as a box obstacle: top face at z = 0 of ``base``.
+TABLE = Box("table", [0.0, 0.0, -0.5], [4.0, 4.0, 1.0])
+
+_FLANGE_LINKS = ("wrist_3_link", "ee_link", "wrist_2_link")
+
+
+def read_stl(path) -> np.ndarray:
+    """Unique vertices (n, 3) of a binary or ASCII STL file [file units]."""
+    raw = open(path, "rb").read()
+    if raw[:5] == b"solid" and b"facet" in raw[:512]:
+        pts = [list(map(float, ln.split()[1:4])) for ln in raw.decode(errors="replace").splitlines()
+               if ln.strip().startswith("vertex")]
+        return np.unique(np.array(pts), axis=0)
+    n = int(np.frombuffer(raw[80:84], np.uint32)[0])
+    dt = np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
+    tri = np.frombuffer(raw[84:84 + 50 * n], dt)
+    return np.unique(tri["v"].reshape(-1, 3).astype(float), axis=0)
+
+
+def fit_capsule(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """A capsule (segment a-b, radius r) that contains every point (hence their convex hull).
+
+    The axis is the points' principal axis; r is the largest distance from it; the segment is
+    then shortened at each end as far as the points allow.
+    """
+    c = points.mean(0)
+    _, _, vt = np.linalg.svd(points - c)
+    axis = vt[0]
+    t = (points - c) @ axis
+    perp = np.linalg.norm((points - c) - np.outer(t, axis), axis=1)
+    r = float(perp.max()) + 1e-9
+    # shrink each end: the end moves inward by s while all points stay within r of the end point
+    lo, hi = float(t.min()), float(t.max())
+
+    def ok(end: float, sign: int) -> bool:
+        beyond = sign * (t - end) > 0
+        return bool(np.all((t[beyond] - end) ** 2 + perp[beyond] ** 2 <= r * r))
+
+    def shrink(end0: float, sign: int) -> float:
+        a, b = 0.0, min(r, (hi - lo) / 2)
+        for _ in range(40):
+            m = (a + b) / 2
+            a, b = (m, b) if ok(end0 - sign * m, sign) else (a, m)
+        return end0 - sign * a
+
+    hi2, lo2 = shrink(hi, +1), shrink(lo, -1)
+    return c + lo2 * axis, c + hi2 * axis, r
+
+
+def capsule_spheres(a: np.ndarray, b: np.ndarray, r: float, spacing: float = 0.5) -> np.ndarray:
+    """Spheres (k, 4: centre, radius) whose union contains the capsule (a, b, r).
+
+    Centres are spaced by at most ``spacing * r`` along the segment, radius
+    sqrt(r^2 + (step/2)^2): a point of the capsule is within r of its foot on the segment, and
+    the foot within step/2 of a centre, at a right angle.
+    """
+    length = float(np.linalg.norm(b - a))
+    k = max(1, int(np.ceil(length / (spacing * r))) + 1) if length > 1e-9 else 1
+    if k == 1:
+        return np.array([[*((a + b) / 2), r + length / 2]])
+    s = np.linspace(0, 1, k)[:, None]
+    spacing = length / (k - 1)
+    R = np.sqrt(r * r + (spacing / 2) ** 2)
+    return np.concatenate([a + s * (b - a), np.full((k, 1), R)], axis=1)
+
+
+@dataclass(frozen=True)
+class Body:
+    """A rigid collision body of the robot.
+
+    joint: 0 for a body fixed to the world (``base_link``), i in 1..6 for a body moved by joint i.
+    placement: 4x4 pose of the body's frame in joint i's frame (in ``base`` for joint 0).
+    points: hull vertices (n, 3) in the body frame; spheres: (k, 4) cover in the body frame.
+    """
+
+    name: str
+    joint: int
+    placement: np.ndarray = field(repr=False)
+    geometry: object = field(repr=False)
+    points: np.ndarray = field(repr=False)
+    spheres: np.ndarray = field(repr=False)
+    is_tool: bool = False
+
+
+@dataclass(frozen=True)
+class RobotGeometry:
+    """The bodies of the arm and one tool, their self-collision pairs and motion bounds.
+
+    motion_radii[b, j]: an upper bound [m] on the distance of any point of body b from joint j's
+    origin, over all configurations (0 where joint j does not move b).
+    """
+
+    tool: Tool
+    bodies: tuple[Body, ...]
+    self_pairs: np.ndarray  # (P, 2) body indices
+    motion_radii: np.ndarray  # (nb, 6)
+
+    def index(self, name: str) -> int:
+        for i, b in enumerate(self.bodies):
+            if b.name == name:
+                return i
+        raise InvalidInputError("body", f"one of {[b.name for b in self.bodies]}", name)
+
+
+def _fcl_convex(points: np.ndarray):
+    import fcl
+    from scipy.spatial import ConvexHull
+
+    hull = ConvexHull(points)
+    verts = points[hull.vertices]
+    remap = {v: i for i, v in enumerate(hull.vertices)}
+    faces = np.array([[3, remap[a], remap[b], remap[c]] for a, b, c in hull.simplices]).ravel()
+    return fcl.Convex(verts, len(hull.simplices), faces), verts
+
+
+@functools.lru_cache(maxsize=8)
+def robot_geometry(tool_name: str = "none") -> RobotGeometry:
+    """Collision bodies of the UR5 with the tool ``tool_name`` (cached per tool)."""
+    import fcl
+
+    robot = load_ur5()
+    tool = get_tool(tool_name)
+    bodies: list[Body] = []
+    for g in robot.collision_model.geometryObjects:
+        name = g.name.rsplit("_", 1)[0]
+        P = g.placement.homogeneous
+        if g.meshPath and g.meshPath.lower().endswith(".stl"):
+            pts = read_stl(g.meshPath) * np.asarray(g.meshScale)
+            geom, pts = _fcl_convex(pts)
+        elif type(g.geometry).__name__ == "Box":
+            h = np.asarray(g.geometry.halfSide, float)
+            pts = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+            geom = fcl.Box(*(2 * h))
+        else:  # pragma: no cover
+            raise RuntimeError(f"unsupported collision geometry {g.name}")
+        a, b, r = fit_capsule(pts)
+        bodies.append(Body(name, int(g.parentJoint), P, geom, pts, capsule_spheres(a, b, r)))
+    flange = robot.chain.flange
+    for sh in tool.shapes:
+        P = flange @ sh.placement
+        if sh.kind == "box":
+            geom = fcl.Box(*sh.dims)
+        else:
+            geom = fcl.Cylinder(sh.dims[0], sh.dims[1])
+        local = np.linalg.inv(sh.placement)
+        pts = sh.surface_points() @ local[:3, :3].T + local[:3, 3]
+        a, b, r = fit_capsule(pts)
+        bodies.append(Body(sh.name, 6, P, geom, pts, capsule_spheres(a, b, r), is_tool=True))
+
+    names = [b.name for b in bodies]
+    pairs = []
+    for i in range(len(bodies)):
+        for j in range(i + 1, len(bodies)):
+            bi, bj = bodies[i], bodies[j]
+            if bi.joint == bj.joint:
+                continue
+            if bi.is_tool or bj.is_tool:
+                other = bj if bi.is_tool else bi
+                if other.name in _FLANGE_LINKS:
+                    continue
+            else:
+                li = "wrist_3_link" if bi.name == "ee_link" else bi.name
+                lj = "wrist_3_link" if bj.name == "ee_link" else bj.name
+                if frozenset((li, lj)) in robot.disabled_pairs:
+                    continue
+            pairs.append((i, j))
+    # motion radii from the chain: distance between joint origins is fixed by the placements
+    ch = robot.chain
+    link_len = np.linalg.norm(ch.placements[:, :3, 3], axis=1)  # |origin_i - origin_{i-1}|
+    radii = np.zeros((len(bodies), 6))
+    for bi, b in enumerate(bodies):
+        if b.joint == 0:
+            continue
+        pts_j = b.points @ b.placement[:3, :3].T + b.placement[:3, 3]
+        rho = float(np.linalg.norm(pts_j, axis=1).max())
+        for j in range(1, b.joint + 1):  # joint j (1-based) moves body b
+            radii[bi, j - 1] = link_len[j:b.joint].sum() + rho
+    for b in bodies:
+        for arr in (b.placement, b.points, b.spheres):
+            arr.setflags(write=False)
+    del names
+    return RobotGeometry(tool, tuple(bodies), np.array(pairs, dtype=int).reshape(-1, 2), radii)
+
+
+@dataclass(frozen=True)
+class Clearance:
+    """Minimum signed distance [m] of one configuration and the pair of bodies where it occurs."""
+
+    distance: float
+    pair: tuple[str, str]
+
+
+@dataclass(frozen=True)
+class PathCheck:
+    """Result of a certified path check.
+
+    ok: every point of the path (between samples too) keeps clearance >= margin.
+    clearance_bound: a certified lower bound [m] on the clearance over the whole path (meaningful
+        when ok); min_sample_clearance: the smallest exact clearance seen at a checked configuration.
+    where: (segment index, pair names) of the binding pair; reason: why not ok ('' when ok).
+    n_configs: configurations evaluated (waypoints and bisection points); n_exact: fcl calls.
+    """
+
+    ok: bool
+    clearance_bound: float
+    min_sample_clearance: float
+    where: tuple
+    reason: str
+    n_configs: int
+    n_exact: int
+
+
+class _LazyBodyPoses:
+    """Body poses computed on first access (most queries need two or three bodies only)."""
+
+    def __init__(self, frames, joint_of, placements):
+        self._F, self._j, self._P = frames, joint_of, placements
+
+    def __getitem__(self, bi):
+        return self._F[self._j[bi]] @ self._P[bi]
+
+
+class CollisionChecker:
+    """Distances between the robot (with its tool) and a scene's boxes plus the table.
+
+    Build once per scene (``CollisionChecker(scene)`` or ``CollisionChecker.from_boxes``) and
+    query many configurations. Not thread-safe (the fcl objects hold poses).
+    """
+
+    def __init__(self, scene: Scene | None = None, *, tool: str | None = None, boxes=None,
+                 table: bool = True, self_collision: bool = True):
+        import fcl
+
+        if scene is not None:
+            tool = scene.tool if tool is None else tool
+            boxes = list(scene.obstacles) if boxes is None else list(boxes)
+        tool = tool or "none"
+        boxes = list(boxes or [])
+        if table:
+            boxes = boxes + [TABLE]
+        self.robot: Robot = load_ur5()
+        self.geometry = g = robot_geometry(tool)
+        self.boxes = tuple(boxes)
+        nb = len(g.bodies)
+        self._body_objs = [fcl.CollisionObject(b.geometry, fcl.Transform()) for b in g.bodies]
+        self._box_objs = [fcl.CollisionObject(fcl.Box(*bx.size), fcl.Transform(bx.rotation, bx.center))
+                          for bx in self.boxes]
+        env = [(bi, k) for k, bx in enumerate(self.boxes) for bi, b in enumerate(g.bodies)
+               if not (bx is TABLE and b.joint == 0)]
+        self.n_env = len(env)
+        selfp = [tuple(p) for p in g.self_pairs] if self_collision else []
+        # pairs: (kind 0 env / 1 self, a, b)
+        self.pairs = np.array([(0, a, b) for a, b in env] + [(1, a, b) for a, b in selfp], dtype=int).reshape(-1, 3)
+        self.pair_names = tuple(
+            (g.bodies[a].name, self.boxes[b].name) if k == 0 else (g.bodies[a].name, g.bodies[b].name)
+            for k, a, b in self.pairs)
+        # motion bound per pair and unit joint step: (P, 6)
+        R = g.motion_radii
+        self._pair_radii = np.where(self.pairs[:, :1] == 0, R[self.pairs[:, 1]],
+                                    R[self.pairs[:, 1]] + R[np.minimum(self.pairs[:, 2], nb - 1)])
+        # sphere tables
+        sph, owner = [], []
+        for bi, b in enumerate(g.bodies):
+            sph.append(b.spheres)
+            owner += [bi] * len(b.spheres)
+        self._sph = np.concatenate(sph)
+        self._owner = np.array(owner)
+        self._joint_of = np.array([b.joint for b in g.bodies])
+        self._placements = np.array([b.placement for b in g.bodies])
+        self._box_R = np.array([bx.rotation for bx in self.boxes]).reshape(-1, 3, 3)
+        self._box_c = np.array([bx.center for bx in self.boxes]).reshape(-1, 3)
+        self._box_h = np.array([bx.size / 2 for bx in self.boxes]).reshape(-1, 3)
+        # env pair lower bound: min over spheres of the body; group spheres by body
+        self._env_b = self.pairs[: self.n_env, 1]
+        self._env_k = self.pairs[: self.n_env, 2]
+        si, sj, sp = [], [], []
+        for p, (kind, a, b) in enumerate(self.pairs[self.n_env:]):
+            ia = np.nonzero(self._owner == a)[0]
+            ib = np.nonzero(self._owner == b)[0]
+            A, B = np.meshgrid(ia, ib, indexing="ij")
+            si.append(A.ravel()); sj.append(B.ravel()); sp.append(np.full(A.size, p))
+        self._ss_i = np.concatenate(si) if si else np.zeros(0, int)
+        self._ss_j = np.concatenate(sj) if sj else np.zeros(0, int)
+        sp = np.concatenate(sp) if sp else np.zeros(0, int)
+        self._ss_start = np.searchsorted(sp, np.arange(len(self.pairs) - self.n_env)) if len(sp) else np.zeros(0, int)
+        self._req = fcl.DistanceRequest(enable_signed_distance=True)
+        self._ss_r = self._sph[self._ss_i, 3] + self._sph[self._ss_j, 3]
+        self._sph_r = self._sph[:, 3].copy()
+        self._sph_joint = self._joint_of[self._owner]
+        self._sph_local = np.einsum("sij,sj->si", self._placements[self._owner, :3, :3], self._sph[:, :3]) \
+            + self._placements[self._owner, :3, 3]
+        self._sph_starts = np.searchsorted(self._owner, np.arange(nb))
+        # box frame: local = R^T (c - t)  ->  C @ R - t @ R
+        self._box_cR = np.einsum("bj,bjk->bk", self._box_c, self._box_R)
+        self._data = self.robot.model.createData()
+        self._box_Rflat = np.ascontiguousarray(self._box_R.transpose(1, 0, 2).reshape(3, -1))
+
+    @classmethod
+    def from_boxes(cls, boxes, tool: str = "none", **kw) -> "CollisionChecker":
+        return cls(None, tool=tool, boxes=boxes, **kw)
+
+    # ------------------------------------------------------------------ poses
+    def frames(self, q) -> np.ndarray:
+        """Poses (..., 7, 4, 4) in ``base`` of the world (index 0) and the six joints (1..6)."""
+        q = np.asarray(q, float)
+        if q.shape == (6,):
+            import pinocchio as pin
+
+            pin.forwardKinematics(self.robot.model, self._data, q)
+            oMi = self._data.oMi
+            F = np.array([oMi[j].homogeneous for j in range(7)])
+            return self.robot.chain.world_to_base @ F
+        J = joint_poses(q, self.robot)  # (..., 6, 4, 4)
+        W = np.broadcast_to(self.robot.chain.world_to_base, q.shape[:-1] + (1, 4, 4))
+        return np.concatenate([W, J], axis=-3)
+
+    def body_poses(self, q) -> np.ndarray:
+        """Poses (..., nb, 4, 4) of the bodies in ``base`` for configurations q (..., 6)."""
+        return self.frames(q)[..., self._joint_of, :, :] @ self._placements
+
+    def sphere_centers(self, q, frames=None) -> np.ndarray:
+        """Centres (..., S, 3) of all bodies' covering spheres in ``base``."""
+        F = self.frames(q) if frames is None else frames
+        T = F[..., self._sph_joint, :, :]
+        return np.einsum("...sij,sj->...si", T[..., :3, :3], self._sph_local) + T[..., :3, 3]
+
+    # ------------------------------------------------------------------ bounds
+    def lower_bounds(self, q, frames=None) -> np.ndarray:
+        """Lower bounds (..., P) on every pair's signed distance [m], from the sphere covers."""
+        C = self.sphere_centers(q, frames)
+        # spheres vs boxes: signed point-box distance in each box's frame
+        nbox = len(self.boxes)
+        loc = np.abs((C @ self._box_Rflat).reshape(C.shape[:-1] + (nbox, 3)) - self._box_cR) - self._box_h
+        sb = np.sqrt(np.square(np.maximum(loc, 0)).sum(-1)) + np.minimum(loc.max(-1), 0) - self._sph_r[:, None]
+        body_box = np.minimum.reduceat(sb, self._sph_starts, axis=-2)
+        env = body_box[..., self._env_b, self._env_k]
+        if len(self._ss_i):
+            diff = C[..., self._ss_i, :] - C[..., self._ss_j, :]
+            dd = np.sqrt(np.square(diff).sum(-1)) - self._ss_r
+            selfd = np.minimum.reduceat(dd, self._ss_start, axis=-1)
+            return np.concatenate([env, selfd], axis=-1)
+        return env
+
+    # ------------------------------------------------------------------ exact
+    def _set_poses(self, T_bodies: np.ndarray, which) -> None:
+        import fcl
+
+        for bi in which:
+            T = T_bodies[bi]
+            self._body_objs[bi].setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
+
+    def _pair_distance(self, p: int) -> float:
+        import fcl
+
+        kind, a, b = self.pairs[p]
+        o2 = self._box_objs[b] if kind == 0 else self._body_objs[b]
+        return float(fcl.distance(self._body_objs[a], o2, self._req, fcl.DistanceResult()))
+
+    def distance(self, q, pair: int | tuple[str, str]) -> float:
+        """Exact signed distance [m] of one pair (index or names) at configuration q (6,)."""
+        p = self.pair_names.index(tuple(pair)) if not isinstance(pair, (int, np.integer)) else int(pair)
+        T = self.body_poses(q)
+        kind, a, b = self.pairs[p]
+        self._set_poses(T, [a] if kind == 0 else [a, b])
+        return self._pair_distance(p)
+
+    def distances(self, q) -> np.ndarray:
+        """Exact signed distances (P,) of every pair at configuration q (6,) [m]."""
+        T = self.body_poses(q)
+        self._set_poses(T, range(len(self.geometry.bodies)))
+        return np.array([self._pair_distance(p) for p in range(len(self.pairs))])
+
+    def _exact_pairs(self, T: np.ndarray, pairs, posed: set) -> np.ndarray:
+        need = set()
+        for p in pairs:
+            kind, a, b = self.pairs[p]
+            need.add(a)
+            if kind == 1:
+                need.add(b)
+        self._set_poses(T, need - posed)
+        posed |= need
+        return np.array([self._pair_distance(p) for p in pairs])
+
+    def min_clearance(self, q, cap: float = np.inf) -> Clearance:
+        """Smallest signed distance over all pairs at q (6,) [m], with the pair where it occurs.
+
+        Branch and bound: pairs are evaluated exactly (fcl) in the order of their sphere bounds
+        until the next bound exceeds the best distance found (or ``cap``, above which the value
+        is reported as the bound itself).
+        """
+        q = np.asarray(q, float)
+        if q.shape != (6,):
+            raise InvalidInputError("q", "a configuration of shape (6,)", f"shape {q.shape}")
+        F = self.frames(q)
+        lb = self.lower_bounds(q, F)
+        order = np.argsort(lb)
+        T = _LazyBodyPoses(F, self._joint_of, self._placements)
+        posed: set = set()
+        best, best_p = np.inf, int(order[0])
+        for p in order:
+            if lb[p] >= min(best, cap):
+                break
+            d = self._exact_pairs(T, [p], posed)[0]
+            if d < best:
+                best, best_p = d, int(p)
+        if best == np.inf or best > cap:
+            best, best_p = float(min(lb[order[0]], cap)) if best == np.inf else cap, best_p
+        return Clearance(float(best), self.pair_names[best_p])
+
+    def min_clearance_batch(self, Q, cap: float = np.inf) -> np.ndarray:
+        """Minimum clearance (n,) [m] of each configuration of Q (n, 6)."""
+        Q = np.asarray(Q, float).reshape(-1, 6)
+        return np.array([self.min_clearance(q, cap).distance for q in Q])
+
+    def in_collision(self, q) -> bool:
+        return self.min_clearance(q, cap=0.0).distance <= 0.0
+
+    # ------------------------------------------------------------------ certified path
+    def check_path(self, Q, margin: float = 0.0, max_depth: int = 14) -> PathCheck:
+        """Certify the joint-space polyline through Q (m, 6) against collision.
+
+        Returns a :class:`PathCheck`; ``ok`` only if every point of every segment is proven to keep
+        clearance >= ``margin`` [m] (sphere bounds and exact distances at the ends of each
+        (sub)segment, with the motion bound in between, bisecting up to ``max_depth`` times).
+        """
+        Q = np.asarray(Q, float)
+        if Q.ndim != 2 or Q.shape[1] != 6 or len(Q) < 1:
+            raise InvalidInputError("Q", "waypoints of shape (m, 6), m >= 1", f"shape {Q.shape}")
+        stats = {"configs": len(Q), "exact": 0}
+        LB = self.lower_bounds(Q)  # (m, P)
+        Ts = self.body_poses(Q)
+        min_sample = np.inf
+        worst = (np.inf, (0, ("", "")))
+
+        def refine(i, T, lb, pairs, posed):
+            """Replace the bounds of `pairs` at one configuration by exact distances."""
+            todo = [p for p in pairs if not exact_known[i].get(p)]
+            if todo:
+                d = self._exact_pairs(T, todo, posed)
+                stats["exact"] += len(todo)
+                lb[todo] = d
+                for p in todo:
+                    exact_known[i][p] = True
+
+        exact_known = [dict() for _ in range(len(Q))]
+        posed_list = [set() for _ in range(len(Q))]
+        # every sample itself must keep the margin
+        for i in range(len(Q)):
+            bad = np.nonzero(LB[i] < margin)[0]
+            if len(bad):
+                refine(i, Ts[i], LB[i], list(bad), posed_list[i])
+            j = int(np.argmin(LB[i]))
+            min_sample = min(min_sample, float(LB[i][j])) if len(bad) else min_sample
+            if LB[i][j] < margin:
+                return PathCheck(False, float(LB[i][j]), float(LB[i][j]), (i, self.pair_names[j]),
+                                 f"waypoint {i}: clearance {LB[i][j] * 1e3:.1f} mm < margin {margin * 1e3:.1f} mm "
+                                 f"({self.pair_names[j][0]} - {self.pair_names[j][1]})",
+                                 stats["configs"], stats["exact"])
+        for s in range(len(Q) - 1):
+            stack = [(Q[s], Q[s + 1], LB[s].copy(), LB[s + 1].copy(), Ts[s], Ts[s + 1], np.arange(len(self.pairs)), 0,
+                      [exact_known[s], posed_list[s]], [exact_known[s + 1], posed_list[s + 1]])]
+            while stack:
+                qa, qb, la, lb_, Ta, Tb, pairs, depth, ka, kb = stack.pop()
+                delta = self._pair_radii[pairs] @ np.abs(qb - qa)
+                bound = (la[pairs] + lb_[pairs] - delta) / 2
+                fail = bound < margin
+                ok_b = bound[~fail]
+                if len(ok_b):
+                    k = int(np.argmin(ok_b))
+                    if ok_b[k] < worst[0]:
+                        worst = (float(ok_b[k]), (s, self.pair_names[pairs[~fail][k]]))
+                if not fail.any():
+                    continue
+                fp = pairs[fail]
+                # tighten with exact distances at both ends
+                for (lbv, T, kn) in ((la, Ta, ka), (lb_, Tb, kb)):
+                    todo = [p for p in fp if not kn[0].get(p)]
+                    if todo:
+                        lbv[todo] = self._exact_pairs(T, todo, kn[1])
+                        stats["exact"] += len(todo)
+                        for p in todo:
+                            kn[0][p] = True
+                bound = (la[fp] + lb_[fp] - delta[fail]) / 2
+                still = bound < margin
+                for p, bd in zip(fp[~still], bound[~still]):
+                    if bd < worst[0]:
+                        worst = (float(bd), (s, self.pair_names[p]))
+                if not still.any():
+                    continue
+                fp = fp[still]
+                if depth >= max_depth:
+                    p = int(fp[0])
+                    return PathCheck(False, float(bound[still][0]), min_sample, (s, self.pair_names[p]),
+                                     f"segment {s}: clearance not certified after {max_depth} bisections "
+                                     f"({self.pair_names[p][0]} - {self.pair_names[p][1]})",
+                                     stats["configs"], stats["exact"])
+                qm = (qa + qb) / 2
+                Tm = self.body_poses(qm)
+                lm = self.lower_bounds(qm)
+                stats["configs"] += 1
+                km = [dict(), set()]
+                bad = [p for p in fp if lm[p] < margin]
+                if bad:
+                    lm[bad] = self._exact_pairs(Tm, bad, km[1])
+                    stats["exact"] += len(bad)
+                    for p in bad:
+                        km[0][p] = True
+                    j = int(np.argmin(lm[bad]))
+                    min_sample = min(min_sample, float(lm[bad][j]))
+                    if lm[bad][j] < margin:
+                        p = bad[j]
+                        return PathCheck(False, float(lm[p]), float(lm[p]), (s, self.pair_names[p]),
+                                         f"segment {s}: clearance {lm[p] * 1e3:.1f} mm < margin {margin * 1e3:.1f} mm "
+                                         f"between samples ({self.pair_names[p][0]} - {self.pair_names[p][1]})",
+                                         stats["configs"], stats["exact"])
+                stack.append((qa, qm, la, lm, Ta, Tm, fp, depth + 1, ka, km))
+                stack.append((qm, qb, lm.copy(), lb_, Tm, Tb, fp, depth + 1, km, kb))
+        return PathCheck(True, worst[0], min_sample, worst[1], "", stats["configs"], stats["exact"])

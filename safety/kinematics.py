@@ -1,0 +1,262 @@
+"""Forward and inverse kinematics of the UR5, in three views generated from one pinocchio model.
+
+- numeric: :func:`fk` (pinocchio) and :func:`joint_poses` (batched numpy, the same chain);
+- batched differentiable: :func:`fk_torch`, :func:`joint_poses_torch` (float32 or float64);
+- symbolic: :func:`fk_casadi`, :func:`joint_poses_casadi` (CasADi SX or MX).
+
+All poses are 4x4 homogeneous transforms in the task frame ``base`` [m]. ``tcp`` is an optional
+4x4 pose of the tool centre point in ``tool0``; without it the pose of ``tool0`` is returned.
+The three views are held equal by ``tests/test_kinematics.py`` (1e-9 m on random configurations).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import InvalidInputError, UnreachableError
+from .robot import Robot, load_ur5
+
+__all__ = [
+    "fk",
+    "joint_poses",
+    "fk_batch",
+    "fk_torch",
+    "joint_poses_torch",
+    "fk_casadi",
+    "joint_poses_casadi",
+    "ik",
+    "rotvec_to_matrix",
+    "matrix_to_rotvec",
+    "pose",
+]
+
+
+def rotvec_to_matrix(rv) -> np.ndarray:
+    """Rotation matrix (3, 3) of a rotation vector (3,) [rad]."""
+    rv = np.asarray(rv, float)
+    th = np.linalg.norm(rv)
+    if th < 1e-12:
+        return np.eye(3)
+    k = rv / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+
+
+def matrix_to_rotvec(R) -> np.ndarray:
+    """Rotation vector (3,) of a rotation matrix (3, 3)."""
+    import pinocchio as pin
+
+    return np.asarray(pin.log3(np.asarray(R, float)))
+
+
+def pose(R=None, p=None) -> np.ndarray:
+    """A 4x4 transform from a rotation (3x3) and a translation (3,)."""
+    T = np.eye(4)
+    if R is not None:
+        T[:3, :3] = R
+    if p is not None:
+        T[:3, 3] = p
+    return T
+
+
+def _check_q(q, name="q") -> np.ndarray:
+    q = np.asarray(q, dtype=float)
+    if q.shape[-1:] != (6,):
+        raise InvalidInputError(name, "joint angles of shape (..., 6)", f"shape {q.shape}")
+    return q
+
+
+# ----------------------------------------------------------------------------- numeric views
+
+def fk(q, tcp=None, robot: Robot | None = None) -> np.ndarray:
+    """Pose (4, 4) of tool0 (or of ``tcp``) in ``base`` for one configuration q (6,), by pinocchio."""
+    import pinocchio as pin
+
+    robot = robot or load_ur5()
+    q = _check_q(q)
+    data = robot.model.createData() if not hasattr(robot, "_data") else robot._data
+    pin.framesForwardKinematics(robot.model, data, q)
+    T = robot.chain.world_to_base @ data.oMf[robot.tool0_frame_id].homogeneous
+    return T if tcp is None else T @ tcp
+
+
+def _rot_np(axes: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Rotations (..., 6, 3, 3) about the unit axes (6, 3) by angles q (..., 6) (Rodrigues)."""
+    K = np.zeros((6, 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -axes[:, 2], axes[:, 1], -axes[:, 0]
+    K = K - np.swapaxes(K, -1, -2)
+    s, c = np.sin(q)[..., None, None], np.cos(q)[..., None, None]
+    return np.eye(3) + s * K + (1 - c) * (K @ K)
+
+
+def joint_poses(q, robot: Robot | None = None) -> np.ndarray:
+    """Poses (..., 6, 4, 4) of the six joint frames in ``base``, batched over q (..., 6)."""
+    robot = robot or load_ur5()
+    ch = robot.chain
+    q = _check_q(q)
+    R = _rot_np(ch.axes, q)
+    out = np.empty(q.shape[:-1] + (6, 4, 4))
+    T = np.broadcast_to(ch.world_to_base, q.shape[:-1] + (4, 4))
+    for i in range(6):
+        M = np.zeros(q.shape[:-1] + (4, 4))
+        M[..., :3, :3] = ch.placements[i, :3, :3] @ R[..., i, :, :]
+        M[..., :3, 3] = ch.placements[i, :3, 3]
+        M[..., 3, 3] = 1.0
+        T = T @ M
+        out[..., i, :, :] = T
+    return out
+
+
+def fk_batch(q, tcp=None, robot: Robot | None = None) -> np.ndarray:
+    """Poses (..., 4, 4) of tool0 (or ``tcp``) in ``base``, batched numpy over q (..., 6)."""
+    robot = robot or load_ur5()
+    T = joint_poses(q, robot)[..., 5, :, :] @ robot.chain.flange
+    return T if tcp is None else T @ tcp
+
+
+# ----------------------------------------------------------------------------- torch view
+
+def joint_poses_torch(q, robot: Robot | None = None):
+    """Poses (..., 6, 4, 4) of the joint frames in ``base``; q a torch tensor (..., 6).
+
+    Differentiable; computed in q's dtype (float32 or float64) and device.
+    """
+    import torch
+
+    robot = robot or load_ur5()
+    ch = robot.chain
+    if q.shape[-1] != 6:
+        raise InvalidInputError("q", "a tensor of shape (..., 6)", f"shape {tuple(q.shape)}")
+    kw = dict(dtype=q.dtype, device=q.device)
+    axes = torch.tensor(np.array(ch.axes), **kw)
+    K = torch.zeros(6, 3, 3, **kw)
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -axes[:, 2], axes[:, 1], -axes[:, 0]
+    K = K - K.transpose(-1, -2)
+    s, c = torch.sin(q)[..., None, None], torch.cos(q)[..., None, None]
+    R = torch.eye(3, **kw) + s * K + (1 - c) * (K @ K)  # (..., 6, 3, 3)
+    P = torch.tensor(np.array(ch.placements), **kw)
+    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], **kw).expand(q.shape[:-1] + (1, 4))
+    T = torch.tensor(np.array(ch.world_to_base), **kw).expand(q.shape[:-1] + (4, 4))
+    out = []
+    for i in range(6):
+        rot = P[i, :3, :3] @ R[..., i, :, :]
+        trans = P[i, :3, 3].expand(q.shape[:-1] + (3,))[..., None]
+        M = torch.cat([torch.cat([rot, trans], dim=-1), bottom], dim=-2)
+        T = T @ M
+        out.append(T)
+    return torch.stack(out, dim=-3)
+
+
+def fk_torch(q, tcp=None, robot: Robot | None = None):
+    """Pose (..., 4, 4) of tool0 (or ``tcp``, a 4x4 array) in ``base``; q a torch tensor (..., 6)."""
+    import torch
+
+    robot = robot or load_ur5()
+    T = joint_poses_torch(q, robot)[..., 5, :, :] @ torch.tensor(np.array(robot.chain.flange), dtype=q.dtype, device=q.device)
+    if tcp is not None:
+        T = T @ torch.tensor(np.array(tcp, dtype=float), dtype=q.dtype, device=q.device)
+    return T
+
+
+# ----------------------------------------------------------------------------- CasADi view
+
+def joint_poses_casadi(q, robot: Robot | None = None) -> list:
+    """The six joint poses in ``base`` as CasADi 4x4 expressions of q (SX or MX, 6 entries)."""
+    import casadi as ca
+
+    robot = robot or load_ur5()
+    ch = robot.chain
+    T = ca.DM(ch.world_to_base)
+    out = []
+    for i in range(6):
+        a = ch.axes[i]
+        K = ca.DM([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+        R = ca.DM.eye(3) + ca.sin(q[i]) * K + (1 - ca.cos(q[i])) * (K @ K)
+        M = ca.vertcat(ca.horzcat(ca.DM(ch.placements[i, :3, :3]) @ R, ca.DM(ch.placements[i, :3, 3])),
+                       ca.DM([[0, 0, 0, 1]]))
+        T = T @ M
+        out.append(T)
+    return out
+
+
+def fk_casadi(q, tcp=None, robot: Robot | None = None):
+    """Pose of tool0 (or ``tcp``) in ``base`` as a CasADi 4x4 expression of q."""
+    import casadi as ca
+
+    robot = robot or load_ur5()
+    T = joint_poses_casadi(q, robot)[5] @ ca.DM(robot.chain.flange)
+    return T if tcp is None else T @ ca.DM(tcp)
+
+
+# ----------------------------------------------------------------------------- inverse kinematics
+
+def ik(target, seed, tcp=None, robot: Robot | None = None, tol: float = 1e-6, rot_tol: float = 1e-5,
+       max_iter: int = 200, damping: float = 1e-6, check_limits: bool = True) -> np.ndarray:
+    """Joint configuration whose tool0 (or ``tcp``) reaches the pose ``target`` (4, 4) in ``base``.
+
+    Damped least squares (Levenberg-Marquardt) on the SE(3) log error, from ``seed`` (6,). The
+    solution stays on the IK branch of the seed (shoulder, elbow and wrist signs) as long as
+    the target is on it; check with :func:`ur5_branch`.
+
+    Args:
+        tol: Position tolerance [m]. rot_tol: orientation tolerance [rad].
+
+    Raises:
+        UnreachableError: if the error does not fall below the tolerances, or the solution
+            leaves the joint limits (with ``check_limits``). The error carries the residual [m].
+    """
+    import pinocchio as pin
+
+    robot = robot or load_ur5()
+    target = np.asarray(target, float)
+    if target.shape != (4, 4) or not np.all(np.isfinite(target)):
+        raise InvalidInputError("target", "a finite 4x4 pose", f"shape {target.shape}")
+    q = _check_q(seed, "seed").copy()
+    T_goal_tool0 = target if tcp is None else target @ np.linalg.inv(tcp)
+    # goal of tool0 expressed in the pinocchio world
+    oMgoal = pin.SE3(np.linalg.inv(robot.chain.world_to_base) @ T_goal_tool0)
+    model = robot.model
+    data = model.createData()
+    fid = robot.tool0_frame_id
+    err = np.inf
+    for _ in range(max_iter):
+        pin.framesForwardKinematics(model, data, q)
+        dM = data.oMf[fid].actInv(oMgoal)
+        e = pin.log6(dM).vector
+        err = np.linalg.norm(dM.translation)
+        if err < tol and np.linalg.norm(e[3:]) < rot_tol:
+            break
+        J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL)
+        J = pin.Jlog6(dM.inverse()) @ J
+        dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), e)
+        step = np.linalg.norm(dq)
+        if step > 0.5:
+            dq *= 0.5 / step
+        q = q + dq
+    else:
+        raise UnreachableError(f"IK did not converge: position error {err * 1e3:.2f} mm", target, float(err))
+    if check_limits and not robot.limits.within(q, tol=1e-9):
+        # try wrapping revolute joints by 2 pi into the limits
+        q = np.where(q > robot.limits.upper, q - 2 * np.pi, q)
+        q = np.where(q < robot.limits.lower, q + 2 * np.pi, q)
+        if not robot.limits.within(q, tol=1e-9):
+            raise UnreachableError("IK solution outside the joint limits", target, float(err))
+    return q
+
+
+def ur5_branch(q, robot: Robot | None = None) -> tuple[int, int, int]:
+    """Signs (shoulder, elbow, wrist) that name the UR5's IK branch of configuration q (6,).
+
+    shoulder: on which side of the pan axis the wrist centre lies, along the arm's reach direction
+    (perpendicular to the pan and lift axes); elbow: sign of sin(elbow); wrist: sign of sin(wrist_2).
+    Two configurations on the same branch can move into each other without a wrist flip.
+    """
+    robot = robot or load_ur5()
+    q = _check_q(q)
+    ch = robot.chain
+    J = joint_poses(q, robot)
+    p_wc = np.linalg.inv(J[0]) @ J[3][:, 3]  # wrist_1 origin in the pan joint's frame
+    lift = ch.placements[1, :3, :3] @ ch.axes[1]
+    reach = np.cross(lift, ch.axes[0])
+    sg = lambda v: 1 if v >= 0 else -1  # noqa: E731
+    return sg(p_wc[:3] @ reach), sg(np.sin(q[2])), sg(np.sin(q[4]))
