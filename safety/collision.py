@@ -344,6 +344,7 @@ class CollisionChecker:
         # box frame: local = R^T (c - t)  ->  C @ R - t @ R
         self._box_cR = np.einsum("bj,bjk->bk", self._box_c, self._box_R)
         self._data = self.robot.model.createData()
+        self._path_cache: dict = {}
         self._box_Rflat = np.ascontiguousarray(self._box_R.transpose(1, 0, 2).reshape(3, -1))
 
     @classmethod
@@ -436,8 +437,8 @@ class CollisionChecker:
         """Smallest signed distance over all pairs at q (6,) [m], with the pair where it occurs.
 
         Branch and bound: pairs are evaluated exactly (fcl) in the order of their sphere bounds
-        until the next bound exceeds the best distance found (or ``cap``, above which the value
-        is reported as the bound itself).
+        until the next bound exceeds the best distance found. With a finite ``cap`` the search
+        stops at the cap: a clearance above it is reported as ``cap`` (cheaper yes/no queries).
         """
         q = np.asarray(q, float)
         if q.shape != (6,):
@@ -454,8 +455,8 @@ class CollisionChecker:
             d = self._exact_pairs(T, [p], posed)[0]
             if d < best:
                 best, best_p = d, int(p)
-        if best == np.inf or best > cap:
-            best, best_p = float(min(lb[order[0]], cap)) if best == np.inf else cap, best_p
+        if best > cap:  # nothing below the cap: report the cap (the clearance is at least that)
+            best = cap
         return Clearance(float(best), self.pair_names[best_p])
 
     def min_clearance_batch(self, Q, cap: float = np.inf) -> np.ndarray:
@@ -464,19 +465,35 @@ class CollisionChecker:
         return np.array([self.min_clearance(q, cap).distance for q in Q])
 
     def in_collision(self, q) -> bool:
-        return self.min_clearance(q, cap=0.0).distance <= 0.0
+        """True if some pair touches or penetrates at q (6,) (signed distance <= 0)."""
+        return self.min_clearance(q, cap=1e-12).distance <= 0.0
 
     # ------------------------------------------------------------------ certified path
-    def check_path(self, Q, margin: float = 0.0, max_depth: int = 14) -> PathCheck:
+    def check_path(self, Q, margin: float = 0.0, max_depth: int = 14, tighten: float = 0.5) -> PathCheck:
         """Certify the joint-space polyline through Q (m, 6) against collision.
 
         Returns a :class:`PathCheck`; ``ok`` only if every point of every segment is proven to keep
         clearance >= ``margin`` [m] (sphere bounds and exact distances at the ends of each
         (sub)segment, with the motion bound in between, bisecting up to ``max_depth`` times).
+        A (sub)segment is accepted for a pair once its certified bound reaches
+        ``margin + tighten * (min end clearance - margin)``, so that ``clearance_bound`` says
+        something about the path and not only that it clears the margin.
         """
         Q = np.asarray(Q, float)
         if Q.ndim != 2 or Q.shape[1] != 6 or len(Q) < 1:
             raise InvalidInputError("Q", "waypoints of shape (m, 6), m >= 1", f"shape {Q.shape}")
+        if not np.all(np.isfinite(Q)):
+            raise InvalidInputError("Q", "finite joint angles", "NaN or inf")
+        key = (Q.tobytes(), float(margin), int(max_depth), float(tighten))
+        if key in self._path_cache:
+            return self._path_cache[key]
+        result = self._check_path(Q, margin, max_depth, tighten)
+        if len(self._path_cache) >= 16:
+            self._path_cache.pop(next(iter(self._path_cache)))
+        self._path_cache[key] = result
+        return result
+
+    def _check_path(self, Q, margin, max_depth, tighten) -> PathCheck:
         stats = {"configs": len(Q), "exact": 0}
         LB = self.lower_bounds(Q)  # (m, P)
         Ts = self.body_poses(Q)
@@ -513,16 +530,21 @@ class CollisionChecker:
             while stack:
                 qa, qb, la, lb_, Ta, Tb, pairs, depth, ka, kb = stack.pop()
                 delta = self._pair_radii[pairs] @ np.abs(qb - qa)
-                bound = (la[pairs] + lb_[pairs] - delta) / 2
-                fail = bound < margin
-                ok_b = bound[~fail]
-                if len(ok_b):
-                    k = int(np.argmin(ok_b))
-                    if ok_b[k] < worst[0]:
-                        worst = (float(ok_b[k]), (s, self.pair_names[pairs[~fail][k]]))
-                if not fail.any():
+
+                def judge(idx):
+                    bd = (la[idx] + lb_[idx] - delta_of[idx]) / 2
+                    need = margin + tighten * np.clip(np.minimum(la[idx], lb_[idx]) - margin, 0, None)
+                    return bd, bd >= need
+
+                delta_of = np.zeros(len(self.pairs))
+                delta_of[pairs] = delta
+                bound, good = judge(pairs)
+                for p, bd in zip(pairs[good], bound[good]):
+                    if bd < worst[0]:
+                        worst = (float(bd), (s, self.pair_names[p]))
+                if good.all():
                     continue
-                fp = pairs[fail]
+                fp = pairs[~good]
                 # tighten with exact distances at both ends
                 for (lbv, T, kn) in ((la, Ta, ka), (lb_, Tb, kb)):
                     todo = [p for p in fp if not kn[0].get(p)]
@@ -531,20 +553,22 @@ class CollisionChecker:
                         stats["exact"] += len(todo)
                         for p in todo:
                             kn[0][p] = True
-                bound = (la[fp] + lb_[fp] - delta[fail]) / 2
-                still = bound < margin
-                for p, bd in zip(fp[~still], bound[~still]):
+                bound, good = judge(fp)
+                if depth >= max_depth:
+                    good = bound >= margin  # certified at the margin, if not to the tighter level
+                    if not good.all():
+                        k = int(np.argmin(bound))
+                        p = int(fp[k])
+                        return PathCheck(False, float(bound[k]), min_sample, (s, self.pair_names[p]),
+                                         f"segment {s}: clearance not certified after {max_depth} bisections "
+                                         f"({self.pair_names[p][0]} - {self.pair_names[p][1]})",
+                                         stats["configs"], stats["exact"])
+                for p, bd in zip(fp[good], bound[good]):
                     if bd < worst[0]:
                         worst = (float(bd), (s, self.pair_names[p]))
-                if not still.any():
+                if good.all():
                     continue
-                fp = fp[still]
-                if depth >= max_depth:
-                    p = int(fp[0])
-                    return PathCheck(False, float(bound[still][0]), min_sample, (s, self.pair_names[p]),
-                                     f"segment {s}: clearance not certified after {max_depth} bisections "
-                                     f"({self.pair_names[p][0]} - {self.pair_names[p][1]})",
-                                     stats["configs"], stats["exact"])
+                fp = fp[~good]
                 qm = (qa + qb) / 2
                 Tm = self.body_poses(qm)
                 lm = self.lower_bounds(qm)

@@ -190,7 +190,7 @@ def fk_casadi(q, tcp=None, robot: Robot | None = None):
 
 # ----------------------------------------------------------------------------- inverse kinematics
 
-def ik(target, seed, tcp=None, robot: Robot | None = None, tol: float = 1e-6, rot_tol: float = 1e-5,
+def ik(target, seed, tcp=None, robot: Robot | None = None, tol: float = 1e-7, rot_tol: float = 1e-7,
        max_iter: int = 200, damping: float = 1e-6, check_limits: bool = True) -> np.ndarray:
     """Joint configuration whose tool0 (or ``tcp``) reaches the pose ``target`` (4, 4) in ``base``.
 

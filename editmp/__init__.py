@@ -1,0 +1,44 @@
+"""EditMP: editable movement primitives for the UR5, learned from high-variance demonstrations.
+
+Built so far: the world (robot, scenes, collision, in :mod:`safety`), the three tasks with
+their scene samplers, movement variables and expert demonstrators, and demonstration files::
+
+    import editmp
+    scene = editmp.sample_scene("avoid", variance="high", seed=0)
+    task = editmp.get_task("avoid")
+    tau = task.demonstrate(scene, np.random.default_rng(0))       # (8, 6) joint waypoints
+    demos, stats = editmp.generate_demos("avoid", 32, "high", seed=0)
+    demos.save("demos.npz"); demos = editmp.load_demos("demos.npz")
+
+Not built yet (later issues): the GAN (``load_model``, training), editing (``edit``), and the
+certified post-processing and ``plan``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from safety import (
+    Box,
+    CollisionChecker,
+    DemoFileError,
+    EditMPError,
+    InvalidInputError,
+    Scene,
+    SceneError,
+    UnreachableError,
+)
+
+from .demos import Demos, generate_demos, load_demos, save_demos
+from .tasks import ETA, TASKS, Task, get_task
+
+__all__ = [
+    "Box", "CollisionChecker", "DemoFileError", "EditMPError", "InvalidInputError", "Scene", "SceneError",
+    "UnreachableError", "Demos", "generate_demos", "load_demos", "save_demos", "ETA", "TASKS", "Task",
+    "get_task", "sample_scene",
+]
+
+
+def sample_scene(task: str, variance: str = "high", seed: int | np.random.Generator | None = 0) -> Scene:
+    """A scene of ``task`` drawn from its ``variance`` ("high" or "low") distribution."""
+    return get_task(task).sample_scene(variance, seed)

@@ -1,0 +1,90 @@
+"""Pictures of demonstrations and movements (matplotlib; imported only by the command line)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from safety import Scene, fk_batch, get_tool
+
+from .tasks import dense_path
+
+__all__ = ["plot_demos"]
+
+
+def _tcp_paths(joints: np.ndarray, tools: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Dense TCP paths (N, K, 3) and waypoint TCPs (N, 8, 3)."""
+    dense = dense_path(joints, 12)
+    P, W = [], []
+    for i, tool in enumerate(tools):
+        tcp = get_tool(tool).tcp
+        P.append(fk_batch(dense[i], tcp)[:, :3, 3])
+        W.append(fk_batch(joints[i], tcp)[:, :3, 3])
+    return np.array(P), np.array(W)
+
+
+def _draw_boxes(ax, scene: Scene, color="tab:red"):
+    from matplotlib.patches import Polygon
+
+    for ob in scene.obstacles:
+        h = ob.size / 2
+        corners = np.array([[-h[0], -h[1], 0], [h[0], -h[1], 0], [h[0], h[1], 0], [-h[0], h[1], 0]])
+        xy = (corners @ ob.rotation.T + ob.center)[:, :2]
+        c = "gold" if ob.name == "B" else ("tab:brown" if ob.name == "plate" else color)
+        ax.add_patch(Polygon(xy, closed=True, facecolor=c, edgecolor="k", alpha=0.35 if ob.name == "plate" else 0.6,
+                             lw=0.8))
+
+
+def plot_demos(joints: np.ndarray, scenes, out: str | Path, title: str = "", n_panels: int = 6,
+               tool: str = "none") -> Path:
+    """Draw the TCP paths of demonstrations, top view, with their obstacles (paper Fig. 1, Fig. 6).
+
+    Left: all paths (up to 300). Right: ``n_panels`` single demonstrations, each in its own scene.
+    ``scenes`` may be None (joints-only files): then the TCP is that of ``tool``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    joints = np.asarray(joints)
+    n = len(joints)
+    tools = [s.tool for s in scenes] if scenes else [tool] * n
+    sel = np.linspace(0, n - 1, min(n, 300)).astype(int)
+    P, W = _tcp_paths(joints[sel], [tools[i] for i in sel])
+    n_panels = min(n_panels, n)
+    fig = plt.figure(figsize=(13, 5.5))
+    gs = fig.add_gridspec(2, 4, width_ratios=[2, 1, 1, 1])
+    ax = fig.add_subplot(gs[:, 0])
+    for k in range(len(sel)):
+        ax.plot(P[k, :, 0], P[k, :, 1], lw=0.6, alpha=0.35)
+    ax.scatter(W[:, :, 0].ravel(), W[:, :, 1].ravel(), s=2, c="k", alpha=0.3)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m] (base frame)")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{title}: {len(sel)} of {n} TCP paths" if title else f"{len(sel)} of {n} TCP paths")
+    ax.grid(alpha=0.3)
+    picks = np.linspace(0, len(sel) - 1, n_panels).astype(int) if n_panels else []
+    for j, k in enumerate(picks):
+        a = fig.add_subplot(gs[j // 3, 1 + j % 3])
+        i = sel[k]
+        if scenes:
+            _draw_boxes(a, scenes[i])
+            a.plot(*scenes[i].target[:2], "g*", ms=9)
+        a.plot(P[k, :, 0], P[k, :, 1], "b-", lw=1)
+        a.plot(W[k, :, 0], W[k, :, 1], "ko", ms=3)
+        a.set_aspect("equal")
+        a.set_title(f"#{i}", fontsize=8)
+        a.tick_params(labelsize=6)
+        a.grid(alpha=0.3)
+        if scenes and scenes[i].task == "chair":
+            a.set_title(f"#{i}: apex z = {W[k, 4, 2]:.2f} m", fontsize=8)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(out)
+    return out

@@ -1,0 +1,180 @@
+"""Task ``rectangle``: drawing an axis-aligned rectangle with a pen (TASKS.md section 1).
+
+The pen tip is ``tool0``; it stays in the plane z = 0.109 m with the fixed orientation of the
+published data (rotation vector (1.132, -1.331, -1.341) in ``base``). The 8 waypoints are the
+corners and edge midpoints p0..p7 of a rectangle of width w (along x) and height h (along y)
+whose first corner is (x0, y0).
+
+- ve(scene) = (w, h, x0, y0); vm(tau) = (x(p2) - x(p0), y(p4) - y(p2), x(p0), y(p0));
+  edit_error = vm - ve.
+- Scene: ``start`` is the configuration at p0 (the pen set down on the first corner), ``target``
+  the opposite corner p4, ``params`` = {w, h, x0, y0}. No obstacles besides the table.
+- Success: mean distance of the 8 tip waypoints to the ideal ones <= 5 mm, each waypoint within
+  2 mm of the plane and 2 degrees of the orientation, joint limits held, and (an addition to
+  TASKS.md, since this library hands movements to a real arm) the joint path certified free of
+  self-collision and of the table.
+
+Changes from TASKS.md: none. The demonstrator adds a person's imprecision of at most 1 mm per
+waypoint in the plane (Gaussian, sigma 0.3 mm, clipped), so demonstrations of the same rectangle
+differ; all checks above still hold on every kept demonstration.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from safety import CollisionChecker, InvalidInputError, Scene, UnreachableError, fk_batch, fk_torch, get_tool, ik
+from safety.kinematics import pose, rotvec_to_matrix
+
+from .base import DEMO_MARGIN, ETA, DemoFailed, SuccessReport, Task, check_tau
+
+__all__ = ["RectangleTask", "PEN_ROTVEC", "PLANE_Z", "WORKSPACE", "rectangle_points"]
+
+PEN_ROTVEC = (1.132, -1.331, -1.341)
+PLANE_Z = 0.109
+WORKSPACE = {"x": (-0.580, -0.280), "y": (-0.125, 0.125)}
+HIGH = {"w": (0.02, 0.29), "h": (0.02, 0.22)}
+NOMINAL = {"w": 0.15, "h": 0.10, "x0": -0.50, "y0": -0.05}
+# Branch seed: the median configuration of the published rectangle demonstrations
+# (../shared/data/upstream/ractangles_8.npy), branch (shoulder, elbow, wrist) = (+1, +1, +1).
+SEED = np.array([-0.439, -1.455, 2.357, -0.893, 1.303, -0.010])
+
+
+def rectangle_points(w: float, h: float, x0: float, y0: float) -> np.ndarray:
+    """The 8 ideal waypoints (8, 3) [m] of the rectangle, in the drawing plane."""
+    xy = np.array([
+        (x0, y0), (x0 + w / 2, y0), (x0 + w, y0), (x0 + w, y0 + h / 2),
+        (x0 + w, y0 + h), (x0 + w / 2, y0 + h), (x0, y0 + h), (x0, y0 + h / 2),
+    ])
+    return np.concatenate([xy, np.full((8, 1), PLANE_Z)], axis=1)
+
+
+@functools.lru_cache(maxsize=1)
+def _pen_rotation() -> np.ndarray:
+    R = rotvec_to_matrix(PEN_ROTVEC)
+    R.setflags(write=False)
+    return R
+
+
+class RectangleTask(Task):
+    name = "rectangle"
+    tool = "pen"
+    ve_names = ("w", "h", "x0", "y0")
+    vm_names = ("w", "h", "x0", "y0")
+    err_names = ("w", "h", "x0", "y0")
+
+    # ------------------------------------------------------------------ scenes
+    def make_scene(self, w: float, h: float, x0: float, y0: float) -> Scene:
+        """The scene of one rectangle; raises InvalidInputError if it leaves the workspace."""
+        for name, v in (("w", w), ("h", h), ("x0", x0), ("y0", y0)):
+            if not np.isfinite(v):
+                raise InvalidInputError(f"params.{name}", "a finite number", v)
+        if w <= 0 or h <= 0:
+            raise InvalidInputError("params.w/h", "positive width and height", (w, h))
+        (xl, xh), (yl, yh) = WORKSPACE["x"], WORKSPACE["y"]
+        if x0 < xl - 1e-12 or x0 + w > xh + 1e-12 or y0 < yl - 1e-12 or y0 + h > yh + 1e-12:
+            raise InvalidInputError("params", f"a rectangle inside x {WORKSPACE['x']}, y {WORKSPACE['y']}",
+                                    {"w": w, "h": h, "x0": x0, "y0": y0})
+        pts = rectangle_points(w, h, x0, y0)
+        start = self._ik(pts[0], SEED)
+        return Scene("rectangle", start, pts[4], (), self.tool, {"w": w, "h": h, "x0": x0, "y0": y0})
+
+    def sample_scene(self, variance: str = "high", rng=None) -> Scene:
+        self._check_variance(variance)
+        rng = self._rng(rng)
+        if variance == "high":
+            w = rng.uniform(*HIGH["w"])
+            h = rng.uniform(*HIGH["h"])
+            x0 = rng.uniform(WORKSPACE["x"][0], WORKSPACE["x"][1] - w)
+            y0 = rng.uniform(WORKSPACE["y"][0], WORKSPACE["y"][1] - h)
+        else:
+            w = NOMINAL["w"] * rng.uniform(0.9, 1.1)
+            h = NOMINAL["h"] * rng.uniform(0.9, 1.1)
+            r, a = 0.010 * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
+            x0, y0 = NOMINAL["x0"] + r * np.cos(a), NOMINAL["y0"] + r * np.sin(a)
+        return self.make_scene(w, h, x0, y0)
+
+    def ve(self, scene: Scene) -> np.ndarray:
+        self._check_scene(scene)
+        p = scene.params
+        return np.array([p["w"], p["h"], p["x0"], p["y0"]])
+
+    # ------------------------------------------------------------------ movement variables
+    def vm(self, tau, scene: Scene | None = None) -> np.ndarray:
+        P = fk_batch(check_tau(tau))[..., :3, 3]
+        return np.stack([P[..., 2, 0] - P[..., 0, 0], P[..., 4, 1] - P[..., 2, 1], P[..., 0, 0], P[..., 0, 1]], -1)
+
+    def vm_torch(self, tau, scene: Scene | None = None):
+        import torch
+
+        P = fk_torch(tau)[..., :3, 3]
+        return torch.stack([P[..., 2, 0] - P[..., 0, 0], P[..., 4, 1] - P[..., 2, 1], P[..., 0, 0], P[..., 0, 1]], -1)
+
+    def edit_error(self, tau, scene: Scene) -> np.ndarray:
+        return self.vm(tau, scene) - self.ve(scene)
+
+    def edit_error_torch(self, tau, scene: Scene):
+        import torch
+
+        return self.vm_torch(tau, scene) - torch.as_tensor(self.ve(scene), dtype=tau.dtype, device=tau.device)
+
+    # ------------------------------------------------------------------ success
+    def success(self, tau, scene: Scene, checker: CollisionChecker | None = None) -> SuccessReport:
+        self._check_scene(scene)
+        tau = check_tau(tau)
+        if tau.shape != (8, 6):
+            raise InvalidInputError("tau", "one movement of shape (8, 6)", f"shape {tau.shape}")
+        T = fk_batch(tau)
+        P = T[:, :3, 3]
+        ideal = rectangle_points(*self.ve(scene))
+        mean_err = float(np.linalg.norm(P - ideal, axis=1).mean())
+        plane = float(np.abs(P[:, 2] - PLANE_Z).max())
+        Rt = _pen_rotation()
+        cosang = np.clip((np.einsum("nij,ij->n", T[:, :3, :3], Rt) - 1) / 2, -1, 1)
+        tilt = float(np.degrees(np.arccos(cosang)).max())
+        checker = checker or CollisionChecker(scene)
+        path = checker.check_path(tau, margin=0.0)
+        checks = {
+            "mean_error": mean_err <= ETA,
+            "plane": plane <= 0.002,
+            "orientation": tilt <= 2.0,
+            "limits": self.limits_ok(tau),
+            "collision_free": path.ok,
+        }
+        figures = {"mean_error": mean_err, "plane_dev": plane, "orientation_dev_deg": tilt,
+                   "clearance_bound": path.clearance_bound}
+        reasons = {
+            "mean_error": f"mean waypoint error {mean_err * 1e3:.2f} mm > 5 mm",
+            "plane": f"a waypoint is {plane * 1e3:.2f} mm off the drawing plane (> 2 mm)",
+            "orientation": f"pen orientation off by {tilt:.2f} deg (> 2 deg)",
+            "limits": "joint limits exceeded",
+            "collision_free": f"path not collision-free: {path.reason}",
+        }
+        return SuccessReport.from_checks(checks, figures, reasons)
+
+    # ------------------------------------------------------------------ demonstrations
+    def _ik(self, p: np.ndarray, seed: np.ndarray) -> np.ndarray:
+        try:
+            return ik(pose(_pen_rotation(), p), seed, tcp=get_tool(self.tool).tcp)
+        except UnreachableError as e:
+            raise UnreachableError(f"rectangle point {np.round(p, 4).tolist()} unreachable: {e}", p, e.residual) from None
+
+    def demonstrate(self, scene: Scene, rng: np.random.Generator, checker: CollisionChecker | None = None) -> np.ndarray:
+        self._check_scene(scene)
+        pts = rectangle_points(*self.ve(scene))
+        jitter = np.clip(rng.normal(0, 0.0003, (8, 2)), -0.001, 0.001)
+        jitter[0] = 0.0  # waypoint 0 is the scene's start configuration
+        pts[:, :2] += jitter
+        tau = np.empty((8, 6))
+        tau[0] = scene.start
+        try:
+            for i in range(1, 8):
+                tau[i] = self._ik(pts[i], tau[i - 1])
+        except UnreachableError as e:
+            raise DemoFailed(str(e)) from None
+        checker = checker or CollisionChecker(scene)
+        if not checker.check_path(tau, margin=DEMO_MARGIN).ok:
+            raise DemoFailed("rectangle demonstration not clear of the table / itself")
+        return tau

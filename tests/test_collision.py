@@ -1,0 +1,128 @@
+import numpy as np
+import pytest
+
+from safety import Box, CollisionChecker, InvalidInputError, fk, get_tool, ik, load_ur5, pose, robot_geometry
+from safety.kinematics import rotvec_to_matrix
+
+SEED = np.array([-0.439, -1.455, 2.357, -0.893, 1.303, -0.010])
+DOWN = rotvec_to_matrix((np.pi, 0, 0))
+
+
+def tool_down_q(p):
+    return ik(pose(DOWN, p), SEED, tcp=get_tool("gripper_cube").tcp)
+
+
+@pytest.fixture(scope="module")
+def q_up():
+    return tool_down_q([-0.40, 0.10, 0.30])
+
+
+@pytest.mark.parametrize("gap", [0.001, 0.0, -0.001, 0.0002])
+def test_hand_made_cube_cases(q_up, gap):
+    """A box beside the held cube: just clear, touching, just inside."""
+    c = fk(q_up, get_tool("gripper_cube").tcp)[:3, 3]
+    box = Box("probe", c + [0, 0.02 + 0.025 + gap, -0.005], [0.05, 0.05, 0.03])
+    cc = CollisionChecker.from_boxes([box], tool="gripper_cube", table=False)
+    cl = cc.min_clearance(q_up)
+    assert cl.pair == ("cube", "probe")
+    assert cl.distance == pytest.approx(gap, abs=1e-6)
+    assert cc.in_collision(q_up) == (gap <= 0)
+    assert cc.distance(q_up, ("cube", "probe")) == pytest.approx(gap, abs=1e-6)
+
+
+def test_table_is_an_obstacle(q_up):
+    cc = CollisionChecker.from_boxes([], tool="gripper_cube")
+    low = tool_down_q([-0.40, 0.10, 0.019])  # cube bottom 1 mm below the table top
+    assert cc.min_clearance(low).pair[1] == "table"
+    assert cc.min_clearance(low).distance == pytest.approx(-0.001, abs=1e-5)
+    assert cc.distance(q_up, ("cube", "table")) == pytest.approx(0.28, abs=1e-5)
+    # the shoulder link's mesh hangs 24 mm above the table whatever the pan angle
+    assert cc.distance(q_up, ("shoulder_link", "table")) == pytest.approx(cc.distance(low, ("shoulder_link", "table")))
+
+
+def test_path_check_catches_collision_between_samples():
+    qa, qb = tool_down_q([-0.40, -0.15, 0.30]), tool_down_q([-0.40, 0.15, 0.30])
+    tcp = get_tool("gripper_cube").tcp
+    mid = fk((qa + qb) / 2, tcp)[:3, 3]
+    wall = Box("wall", mid, [0.10, 0.01, 0.05])
+    cc = CollisionChecker.from_boxes([wall], tool="gripper_cube")
+    assert cc.distance(qa, ("cube", "wall")) > 0.05 and cc.distance(qb, ("gripper", "wall")) > 0.05
+    assert not cc.in_collision(qa) and not cc.in_collision(qb)
+    assert cc.in_collision((qa + qb) / 2)
+    res = cc.check_path(np.array([qa, qb]))
+    assert not res.ok
+    assert "segment 0" in res.reason
+    # without the wall the same path is certified
+    free = CollisionChecker.from_boxes([], tool="gripper_cube").check_path(np.array([qa, qb]))
+    assert free.ok and free.clearance_bound > 0
+
+
+def test_certified_paths_pass_dense_recheck(rng):
+    """Seeded random segments among random boxes: whatever check_path certifies is clear densely."""
+    certified = 0
+    margin = 0.01
+    for trial in range(25):
+        boxes = [Box(f"b{i}", [rng.uniform(-0.6, -0.2), rng.uniform(-0.3, 0.3), rng.uniform(0.02, 0.3)],
+                     rng.uniform(0.03, 0.12, 3)) for i in range(3)]
+        cc = CollisionChecker.from_boxes(boxes, tool="gripper_cube")
+        qa = tool_down_q([rng.uniform(-0.55, -0.3), rng.uniform(-0.3, 0.3), rng.uniform(0.15, 0.4)])
+        qb = qa + rng.uniform(-0.5, 0.5, 6)
+        res = cc.check_path(np.array([qa, qb]), margin=margin)
+        if not res.ok:
+            continue
+        certified += 1
+        s = np.linspace(0, 1, 400)[:, None]
+        dense = cc.min_clearance_batch(qa + s * (qb - qa))
+        assert dense.min() >= margin - 1e-9
+        assert dense.min() >= res.clearance_bound - 1e-9
+    assert certified >= 5
+
+
+def test_sphere_bounds_never_exceed_exact(rng):
+    boxes = [Box(f"b{i}", [-0.4 + 0.05 * i, 0.1 * i - 0.2, 0.04], [0.05, 0.05, 0.08]) for i in range(5)]
+    cc = CollisionChecker.from_boxes(boxes, tool="screwdriver")
+    lim = load_ur5().limits
+    Q = rng.uniform(lim.lower, lim.upper, (60, 6))
+    LB = cc.lower_bounds(Q)
+    for q, lb in zip(Q, LB):
+        ex = cc.distances(q)
+        pos = ex > 0
+        assert np.all(lb[pos] <= ex[pos] + 1e-9)
+        assert np.all(lb[~pos] <= 1e-9)  # a collision is never hidden by the bound
+        m = cc.min_clearance(q).distance
+        assert m == pytest.approx(ex.min(), abs=1e-9) or ex.min() < 0
+
+
+@pytest.mark.parametrize("tool", ["none", "pen", "gripper_cube", "screwdriver"])
+def test_sphere_covers_contain_bodies(tool, rng):
+    g = robot_geometry(tool)
+    for b in g.bodies:
+        # random points of the convex hull: convex combinations of its vertices
+        w = rng.dirichlet(np.ones(len(b.points)) * 0.2, 500)
+        pts = np.concatenate([w @ b.points, b.points])
+        d = np.linalg.norm(pts[:, None, :] - b.spheres[None, :, :3], axis=2) - b.spheres[None, :, 3]
+        assert d.min(axis=1).max() <= 1e-9, b.name
+
+
+def test_self_collision_pairs_follow_srdf():
+    g = robot_geometry("screwdriver")
+    names = {frozenset((g.bodies[a].name, g.bodies[b].name)) for a, b in g.self_pairs}
+    assert frozenset(("upper_arm_link", "forearm_link")) not in names  # disabled in the SRDF
+    assert frozenset(("base_link", "forearm_link")) in names
+    assert frozenset(("screwdriver", "forearm_link")) in names
+    assert frozenset(("screwdriver", "wrist_3_link")) not in names  # the flange holds it
+
+
+def test_folded_arm_self_collides():
+    cc = CollisionChecker.from_boxes([], tool="none", table=False)
+    q = np.array([0.0, -1.57, 3.0, 0.0, 0.0, 0.0])  # elbow folded onto the upper arm
+    cl = cc.min_clearance(q)
+    assert cl.distance < 0
+
+
+def test_bad_path_input():
+    cc = CollisionChecker.from_boxes([], tool="none")
+    with pytest.raises(InvalidInputError, match="shape"):
+        cc.check_path(np.zeros((3, 5)))
+    with pytest.raises(InvalidInputError, match="finite"):
+        cc.check_path(np.full((2, 6), np.nan))
