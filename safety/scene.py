@@ -60,7 +60,7 @@ def _vector(field_name: str, value: Any, n: int, positive: bool = False) -> np.n
     return arr
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Box:
     """A box obstacle: centre [m], full size [m] and orientation (roll, pitch, yaw) [rad] in ``base``."""
 
@@ -85,11 +85,16 @@ class Box:
         T[:3, 3] = self.center
         return T
 
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Box) and self.to_dict() == other.to_dict()
+
+    __hash__ = None
+
     def to_dict(self) -> dict:
         return {"name": self.name, "center": self.center.tolist(), "size": self.size.tolist(), "rpy": self.rpy.tolist()}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Scene:
     """A task scene. Arrays are read-only.
 
@@ -182,6 +187,11 @@ class Scene:
         except json.JSONDecodeError as e:
             raise SceneError("scene", "valid JSON", f"{e.msg} at line {e.lineno} column {e.colno}") from None
         return cls.from_dict(d)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Scene) and self.to_dict() == other.to_dict()
+
+    __hash__ = None
 
     def to_dict(self) -> dict:
         d = {

@@ -1,0 +1,89 @@
+"""Benchmark of the world: clearance queries, certified path checks, demonstration rate.
+
+    python benchmarks/bench_world.py [--demos 64] [--out benchmarks/results/world.json]
+
+Prints the figures and writes them (atomically) to a JSON results file. Timings are medians
+over many calls measured in this one run; this machine is shared, so compare ratios, not runs.
+Configurations are those of real demonstrations in their own scenes (chair: a plate and four
+legs, five boxes plus the table).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from editmp.demos import generate_demos  # noqa: E402
+from safety import CollisionChecker  # noqa: E402
+from safety.scene import atomic_write_text  # noqa: E402
+
+
+def _median_us(fn, args_list, repeat: int = 5) -> float:
+    times = []
+    for a in args_list:
+        best = np.inf
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            fn(a)
+            best = min(best, time.perf_counter() - t0)
+        times.append(best)
+    return float(np.median(times) * 1e6)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--demos", type=int, default=64, help="demonstrations per task and variance for the rate")
+    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "world.json"))
+    args = ap.parse_args(argv)
+
+    results = {"machine": platform.processor() or platform.machine(), "python": platform.python_version()}
+    # --- clearance and path checks on chair demonstrations (5 boxes + table)
+    demos, _ = generate_demos("chair", 40, "high", seed=11)
+    cases = []
+    for tau, scene in zip(demos.joints, demos.scenes):
+        cases.append((CollisionChecker(scene), tau))
+    cfgs = [(cc, q) for cc, tau in cases for q in tau[::2]]
+    results["n_boxes"] = len(demos.scenes[0].obstacles)
+    results["min_clearance_us_median"] = _median_us(lambda a: a[0].min_clearance(a[1]), cfgs)
+    results["lower_bounds_us_median"] = _median_us(lambda a: a[0].lower_bounds(a[1]), cfgs)
+    results["exact_all_pairs_us_median"] = _median_us(lambda a: a[0].distances(a[1]), cfgs[:40], repeat=2)
+    results["n_pairs"] = len(cases[0][0].pairs)
+
+    def fresh_check(a):
+        a[0]._path_cache.clear()
+        return a[0].check_path(a[1], margin=0.0)
+
+    results["check_path_8_waypoints_ms_median"] = _median_us(fresh_check, cases, repeat=2) / 1e3
+    batch = np.concatenate([tau for _, tau in cases])
+    t0 = time.perf_counter()
+    cases[0][0].lower_bounds(batch)
+    results["lower_bounds_batch_us_per_config"] = (time.perf_counter() - t0) / len(batch) * 1e6
+    # --- demonstrations per second
+    rates = {}
+    for task in ("rectangle", "avoid", "chair"):
+        for variance in ("high", "low"):
+            d, st = generate_demos(task, args.demos, variance, seed=100)
+            rates[f"{task}/{variance}"] = {
+                "demos_per_s": round(st.demos_per_second, 2),
+                "scenes_drawn": st.attempts,
+                "rejected": st.rejected,
+            }
+    results["demos"] = rates
+    results["demos_per_task"] = args.demos
+    text = json.dumps(results, indent=1)
+    atomic_write_text(args.out, text + "\n")
+    print(text)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

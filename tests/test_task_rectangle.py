@@ -1,0 +1,87 @@
+import numpy as np
+import pytest
+import torch
+
+from editmp.tasks.base import ETA
+from editmp.tasks.rectangle import PLANE_Z, WORKSPACE, RectangleTask, rectangle_points
+from safety import CollisionChecker, InvalidInputError, Scene, fk_batch
+
+task = RectangleTask()
+
+
+@pytest.mark.parametrize("variance", ["high", "low"])
+def test_scenes_in_range_and_demos_pass(variance, rng):
+    taus = []
+    for _ in range(6):
+        s = task.sample_scene(variance, rng)
+        w, h, x0, y0 = task.ve(s)
+        assert WORKSPACE["x"][0] <= x0 and x0 + w <= WORKSPACE["x"][1] + 1e-12
+        assert WORKSPACE["y"][0] <= y0 and y0 + h <= WORKSPACE["y"][1] + 1e-12
+        if variance == "low":
+            assert abs(w / 0.15 - 1) <= 0.1 + 1e-9 and abs(h / 0.10 - 1) <= 0.1 + 1e-9
+            assert np.hypot(x0 + 0.50, y0 + 0.05) <= 0.010 + 1e-9
+        cc = CollisionChecker(s)
+        tau = task.demonstrate(s, rng)
+        assert np.array_equal(tau[0], s.start)
+        rep = task.success(tau, s, cc)
+        assert rep.ok, rep.reason
+        assert cc.check_path(tau, margin=0.002).ok
+        assert np.all(np.abs(task.edit_error(tau, s)) <= ETA)
+        taus.append(tau)
+    assert len({t.tobytes() for t in taus}) == len(taus)
+
+
+def test_seeded_sampler_is_deterministic():
+    a = task.sample_scene("high", 7)
+    b = task.sample_scene("high", 7)
+    assert a == b
+
+
+def test_vm_numpy_torch_agree(rng):
+    s = task.sample_scene("high", rng)
+    tau = np.stack([task.demonstrate(s, rng) for _ in range(3)])
+    tau = tau + rng.normal(0, 0.01, tau.shape)
+    t = torch.tensor(tau, requires_grad=True)
+    vm_t = task.vm_torch(t, s)
+    assert np.abs(vm_t.detach().numpy() - task.vm(tau, s)).max() < 1e-9
+    e = task.edit_error_torch(t, s)
+    assert np.abs(e.detach().numpy() - task.edit_error(tau, s)).max() < 1e-9
+    e.abs().sum().backward()
+    assert torch.isfinite(t.grad).all() and t.grad.abs().sum() > 0
+
+
+def test_ideal_points_are_the_layout():
+    p = rectangle_points(0.2, 0.1, -0.5, -0.05)
+    assert np.allclose(p[2, :2], [-0.3, -0.05]) and np.allclose(p[4, :2], [-0.3, 0.05])
+    assert np.allclose(p[7, :2], [-0.5, 0.0]) and np.allclose(p[:, 2], PLANE_Z)
+
+
+def test_wrong_rectangle_fails_success(rng):
+    s = task.sample_scene("high", rng)
+    tau = task.demonstrate(s, rng)
+    other = task.make_scene(*(task.ve(s) * [0.5, 0.5, 1, 1]))
+    rep = task.success(tau, Scene.from_dict(dict(s.to_dict(), params=other.params)))
+    assert not rep.ok and "mean waypoint error" in rep.reason
+
+
+def test_tilted_pen_fails_success(rng):
+    s = task.sample_scene("low", rng)
+    tau = task.demonstrate(s, rng).copy()
+    tau[:, 5] += 0.1  # turn the pen 5.7 degrees about its axis
+    rep = task.success(tau, s)
+    assert not rep.checks["orientation"]
+
+
+def test_bad_input(rng):
+    s = task.sample_scene("high", rng)
+    with pytest.raises(InvalidInputError, match="shape"):
+        task.vm(np.zeros((7, 6)), s)
+    with pytest.raises(InvalidInputError, match="finite"):
+        task.edit_error(np.full((8, 6), np.nan), s)
+    with pytest.raises(InvalidInputError, match="variance"):
+        task.sample_scene("medium", rng)
+    with pytest.raises(InvalidInputError, match="workspace|inside"):
+        task.make_scene(0.29, 0.1, -0.40, 0.0)
+    avoid_like = Scene.from_dict(dict(s.to_dict(), task="avoid"))
+    with pytest.raises(InvalidInputError, match="scene.task"):
+        task.ve(avoid_like)
