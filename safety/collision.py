@@ -383,12 +383,13 @@ class CollisionChecker:
         # spheres vs boxes: signed point-box distance in each box's frame
         nbox = len(self.boxes)
         loc = np.abs((C @ self._box_Rflat).reshape(C.shape[:-1] + (nbox, 3)) - self._box_cR) - self._box_h
-        sb = np.sqrt(np.square(np.maximum(loc, 0)).sum(-1)) + np.minimum(loc.max(-1), 0) - self._sph_r[:, None]
+        pos = np.maximum(loc, 0)
+        sb = np.sqrt(np.einsum("...k,...k->...", pos, pos)) + np.minimum(loc.max(-1), 0) - self._sph_r[:, None]
         body_box = np.minimum.reduceat(sb, self._sph_starts, axis=-2)
         env = body_box[..., self._env_b, self._env_k]
         if len(self._ss_i):
             diff = C[..., self._ss_i, :] - C[..., self._ss_j, :]
-            dd = np.sqrt(np.square(diff).sum(-1)) - self._ss_r
+            dd = np.sqrt(np.einsum("...k,...k->...", diff, diff)) - self._ss_r
             selfd = np.minimum.reduceat(dd, self._ss_start, axis=-1)
             return np.concatenate([env, selfd], axis=-1)
         return env
