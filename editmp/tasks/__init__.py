@@ -9,26 +9,20 @@ from .base import ETA, T_WAYPOINTS, VARIANCES, DemoFailed, SuccessReport, Task, 
 __all__ = ["get_task", "TASKS", "Task", "SuccessReport", "DemoFailed", "ETA", "T_WAYPOINTS", "VARIANCES",
            "dense_path", "dense_path_torch"]
 
+_MODULES = {"rectangle": ("rectangle", "RectangleTask"), "avoid": ("avoid", "AvoidTask"), "chair": ("chair", "ChairTask")}
 _TASKS: dict[str, Task] = {}
 
 
-def _registry() -> dict[str, Task]:
-    if not _TASKS:
-        from .avoid import AvoidTask
-        from .chair import ChairTask
-        from .rectangle import RectangleTask
-
-        for t in (RectangleTask(), AvoidTask(), ChairTask()):
-            _TASKS[t.name] = t
-    return _TASKS
-
-
 def get_task(name: str) -> Task:
-    """The task called ``name`` ("rectangle", "avoid" or "chair")."""
-    reg = _registry()
-    if name not in reg:
-        raise InvalidInputError("task", f"one of {sorted(reg)}", name)
-    return reg[name]
+    """The task called ``name`` ("rectangle", "avoid" or "chair"); its module is imported on first use."""
+    if name not in _MODULES:
+        raise InvalidInputError("task", f"one of {sorted(_MODULES)}", name)
+    if name not in _TASKS:
+        import importlib
+
+        mod, cls = _MODULES[name]
+        _TASKS[name] = getattr(importlib.import_module(f"{__name__}.{mod}"), cls)()
+    return _TASKS[name]
 
 
-TASKS = ("rectangle", "avoid", "chair")
+TASKS = tuple(_MODULES)

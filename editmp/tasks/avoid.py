@@ -1,0 +1,600 @@
+"""Task ``avoid``: carrying a cube around an obstacle, through the gap behind it (TASKS.md section 2).
+
+The gripper holds a 40 mm cube whose centre is the TCP; the tool points down with a fixed yaw
+(rotation vector (pi, 0, 0) in ``base``: tool0's x along base x), the TCP moves in the plane
+z = 0.025 m (tool0 at 0.125 m). Seen from above, gripper and cube cover the *footprint*, a
+rectangle of half-extents (0.03 along x, 0.02 along y) around the TCP.
+
+Scene (all in ``base``, metres):
+
+- start: the IK configuration of S = (-0.300, -0.080) in the plane, tool down, on the branch of
+  :data:`SEED` (elbow up, wrist not flipped); target: G = (x_G, y_G, 0.025).
+- obstacle ``A``: 0.08 m tall on the table, y-extent W centred at y = -0.010, x from -0.260 to
+  -0.300 - L (so it always spans at least -0.26..-0.30, also at L = 0);
+- obstacle ``B``: 0.08 m tall, near face at x = -0.300 - L - gap, thickness ``B_T`` along x,
+  y-extent ``B_W`` >= W centred at ``B_yc`` such that it covers A's y-extent;
+- params: W, L, gap, x_G, y_G, B_T, B_W, B_yc.
+
+Movement variables, on the joint path interpolated densely (:func:`~editmp.tasks.base.dense_path`,
+:data:`DENSE_PER_SEGMENT` samples per segment): the *band* samples are those whose footprint
+overlaps A's y-band [-0.01 - W/2, -0.01 + W/2]; every S->G path crosses the band (S's and G's
+footprints lie on opposite sides of it, which :meth:`AvoidTask.make_scene` enforces). Should a
+path jump over the band between two samples, the samples nearest to it count instead.
+
+- ve = (W, L, gap, x_G, y_G);
+- vm = (x7, y7, L_clear, L_reach): the TCP of waypoint 7; L_clear = min over band samples of
+  -0.300 - (x + 0.03) (how far beyond x = -0.3 the footprint's near edge stays), L_reach = max over
+  band samples of -0.300 - (x - 0.03) (how far the far edge reaches);
+- edit_error = (x7 - x_G, y7 - y_G, max(0, L + 0.010 - L_clear), max(0, L_reach - (L + gap - 0.010))):
+  editing is complete when every entry is <= eta = 5 mm, so a completed edit keeps the footprint
+  at least 5 mm from A's far face and from B's near face inside the band.
+
+Success (raw, :meth:`AvoidTask.success`): end within 10 mm of G; the certified joint path
+(``CollisionChecker.check_path(tau, margin=0)``) free of A, B, the table and self-collision; the
+TCP within 5 mm of its plane and inside x in [-0.600, -0.250], y in [-0.250, 0.250] at every dense
+sample; joint limits held.
+
+Demonstrator (:meth:`AvoidTask.demonstrate`): a person's detour in the plane. The leg out from S
+and the leg back to G are quadratic Bezier curves that keep the footprint below / above the band;
+two waypoints E and X (and sometimes a third, M, between them) cross the band inside the corridor
+between A and B. What varies: the crossing depth inside the corridor (entry and exit apart), the
+y of the legs and the rounding of both corners (the Bezier control points), how many of the six
+inner waypoints each leg gets, and their spacing along the curve (the speed). Every waypoint is an
+IK solution seeded from the previous one, on the start's branch. After a first lift to joints the
+crossing waypoints are shifted along x so that the *joint-interpolated* crossing stays in the
+corridor (joint interpolation moves the TCP on arcs about the base: a crossing in y bulges outward
+by 4-9 mm). Each candidate must pass the cheap checks (edit error, plane, workspace) and then the
+certified path check with margin :data:`~editmp.tasks.base.DEMO_MARGIN`; after
+:data:`HAND_ATTEMPTS` failed shapes OMPL (RRTConnect in the TCP plane, footprint against the
+inflated boxes, seeded from the generator) finds a path, which is resampled to 8 waypoints
+(keeping its corners), lifted and verified the same way.
+
+Changes from TASKS.md
+---------------------
+- gap range [0.08, 0.12] instead of [0.06, 0.12]: the footprint is 0.06 m long in x, so a gap of
+  0.06 m leaves no clearance at all, and with the 10 mm clearance target of edit_error on both sides
+  (complete at >= 5 mm) a gap of 0.08 m is the smallest with an error-free crossing.
+  Nominal (0.05, 0.08, 0.09) unchanged.
+- B's size is not fixed by TASKS.md: nominal thickness 0.04 m and y-extent 0.10 m centred at
+  y = -0.010; high variance: thickness in [0.03, 0.08], y-extent W + [0, 0.10], centre shifted so
+  that B still covers A's y-extent.
+- The plane check stays dense at 5 mm. Measured: a 0.25 m radial move between two waypoints lifts
+  the TCP by 14 mm under joint interpolation (a 0.10 m one by 3 mm; tangential moves stay in the
+  plane), so the demonstrator keeps segments that move radially below :data:`SEG_MAX` (0.11 m).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from safety import (
+    TOOL_DOWN_ROTVEC,
+    Box,
+    CollisionChecker,
+    InvalidInputError,
+    PathCheck,
+    Scene,
+    SceneError,
+    UnreachableError,
+    fk,
+    fk_batch,
+    fk_torch,
+    get_tool,
+    ik,
+    pose,
+    rotvec_to_matrix,
+    ur5_branch,
+)
+
+from .base import DEMO_MARGIN, ETA, DemoFailed, SuccessReport, Task, check_tau, dense_path, dense_path_torch
+
+__all__ = ["AvoidTask", "AvoidLayout", "DemoResult", "PLANE_Z", "START_XY", "FOOTPRINT", "WORKSPACE",
+           "HIGH", "NOMINAL", "SEED"]
+
+PLANE_Z = 0.025  # TCP plane [m]
+START_XY = (-0.300, -0.080)  # S [m]
+FOOTPRINT = (0.030, 0.020)  # half-extents of gripper + cube seen from above, along base x and y [m]
+A_Y = -0.010  # y of A's centre line [m]
+A_NEAR_X = -0.260  # x of A's near face [m]
+EDGE_X = -0.300  # x beyond which L, L_clear, L_reach are measured [m]
+OBSTACLE_H = 0.08  # height of A and B [m]
+CLEAR = 0.010  # clearance that edit_error asks of the footprint to A and B in the band [m]
+END_TOL = 0.010  # success: end within this distance of G [m]
+PLANE_TOL = 0.005  # success: TCP within this distance of its plane [m]
+WORKSPACE = {"x": (-0.600, -0.250), "y": (-0.250, 0.250)}
+HIGH = {"W": (0.02, 0.08), "L": (0.00, 0.18), "gap": (0.08, 0.12), "x_G": (-0.320, -0.280),
+        "y_G": (0.060, 0.100), "B_T": (0.03, 0.08), "B_extra": (0.00, 0.10)}
+NOMINAL = {"W": 0.05, "L": 0.08, "gap": 0.09, "B_T": 0.04, "B_W": 0.10, "B_yc": A_Y}
+#: IK seed of the start (and branch of every scene): elbow up, wrist not flipped, branch (1, 1, -1).
+SEED = np.array([-0.099, -1.694, 2.579, -2.456, -1.571, 1.472])
+DENSE_PER_SEGMENT = 16  # samples per segment of the dense joint path used by vm and success
+SEG_MAX = 0.11  # the demonstrator's longest planned segment [m] (joint interpolation lifts the TCP)
+HAND_ATTEMPTS = 8  # hand-built shapes tried before OMPL
+OMPL_ATTEMPTS = 3
+_P_FIELDS = ("W", "L", "gap", "x_G", "y_G", "B_T", "B_W", "B_yc")
+
+
+@functools.lru_cache(maxsize=1)
+def _down() -> np.ndarray:
+    R = rotvec_to_matrix(TOOL_DOWN_ROTVEC)
+    R.setflags(write=False)
+    return R
+
+
+@functools.lru_cache(maxsize=1)
+def _tcp() -> np.ndarray:
+    T = np.array(get_tool("gripper_cube").tcp, float)
+    T.setflags(write=False)
+    return T
+
+
+def _ik_xy(x: float, y: float, seed: np.ndarray) -> np.ndarray:
+    """Joint configuration (6,) with the TCP at (x, y, PLANE_Z), tool down, from ``seed``."""
+    return ik(pose(_down(), (x, y, PLANE_Z)), seed, tcp=_tcp())
+
+
+@functools.lru_cache(maxsize=1)
+def _start_q() -> np.ndarray:
+    q = _ik_xy(*START_XY, SEED)
+    q.setflags(write=False)
+    return q
+
+
+@dataclass(frozen=True)
+class AvoidLayout:
+    """The geometry of one ``avoid`` scene, from its params [m].
+
+    Derived: ``xa`` = A's far face x, ``xb`` = B's near face x; ``band`` = the TCP y-interval in
+    which the footprint overlaps A's y-band; ``corridor`` = the TCP x-interval inside the band that
+    keeps the footprint :data:`CLEAR` from A and from B (empty, lo > hi, when gap < 0.08).
+    """
+
+    W: float
+    L: float
+    gap: float
+    x_G: float
+    y_G: float
+    B_T: float
+    B_W: float
+    B_yc: float
+
+    @classmethod
+    def from_scene(cls, scene: Scene) -> "AvoidLayout":
+        vals = {}
+        for k in _P_FIELDS:
+            if k not in scene.params:
+                raise SceneError(f"params.{k}", "a number (required by the avoid task)", "nothing")
+            vals[k] = float(scene.params[k])
+        return cls(**vals)
+
+    @property
+    def xa(self) -> float:
+        return EDGE_X - self.L
+
+    @property
+    def xb(self) -> float:
+        return EDGE_X - self.L - self.gap
+
+    @property
+    def band(self) -> tuple[float, float]:
+        return A_Y - self.W / 2 - FOOTPRINT[1], A_Y + self.W / 2 + FOOTPRINT[1]
+
+    @property
+    def corridor(self) -> tuple[float, float]:
+        return self.xb + FOOTPRINT[0] + CLEAR, self.xa - FOOTPRINT[0] - CLEAR
+
+    def boxes(self) -> tuple[Box, Box]:
+        """Obstacles A and B."""
+        a = Box("A", [(A_NEAR_X + self.xa) / 2, A_Y, OBSTACLE_H / 2], [A_NEAR_X - self.xa, self.W, OBSTACLE_H])
+        b = Box("B", [self.xb - self.B_T / 2, self.B_yc, OBSTACLE_H / 2], [self.B_T, self.B_W, OBSTACLE_H])
+        return a, b
+
+    def footprint_clearance(self, xy: np.ndarray) -> np.ndarray:
+        """Planar distance (...,) [m] of the footprint at TCP positions xy (..., 2) to A and B (< 0: overlap)."""
+        xy = np.asarray(xy, float)
+        out = np.full(xy.shape[:-1], np.inf)
+        for bx in self.boxes():
+            lo = bx.center[:2] - bx.size[:2] / 2 - FOOTPRINT
+            hi = bx.center[:2] + bx.size[:2] / 2 + FOOTPRINT
+            d = np.maximum(lo - xy, xy - hi)
+            outside = np.sqrt(np.square(np.maximum(d, 0)).sum(-1))
+            out = np.minimum(out, np.where(d.max(-1) > 0, outside, d.max(-1)))
+        return out
+
+
+@dataclass(frozen=True)
+class DemoResult:
+    """A demonstration and how it was found.
+
+    tau: (8, 6) joints [rad]; method: "hand" or "ompl"; attempts: shapes tried in all;
+    path: the certified check (margin DEMO_MARGIN) it passed; report: its success report.
+    """
+
+    tau: np.ndarray
+    method: str
+    attempts: int
+    path: PathCheck
+    report: SuccessReport
+
+
+def _bezier_points(p0, k, p1, fracs: np.ndarray, n: int = 256) -> tuple[np.ndarray, float]:
+    """Points (len(fracs), 2) at arc-length fractions of the quadratic Bezier p0-k-p1, and its length."""
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    c = (1 - t) ** 2 * p0 + 2 * (1 - t) * t * k + t**2 * p1
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(c, axis=0), axis=1))])
+    total = float(s[-1])
+    q = np.asarray(fracs) * total
+    return np.stack([np.interp(q, s, c[:, 0]), np.interp(q, s, c[:, 1])], axis=1), total
+
+
+class AvoidTask(Task):
+    """Planar obstacle avoidance with the gripper and cube (see the module docstring)."""
+
+    name = "avoid"
+    tool = "gripper_cube"
+    ve_names = ("W", "L", "gap", "x_G", "y_G")
+    vm_names = ("x7", "y7", "L_clear", "L_reach")
+    err_names = ("x_end", "y_end", "clear_A", "clear_B")
+
+    # ------------------------------------------------------------------ scenes
+    def make_scene(self, W: float, L: float, gap: float, x_G: float, y_G: float, B_T: float = NOMINAL["B_T"],
+                   B_W: float | None = None, B_yc: float = A_Y) -> Scene:
+        """The scene of one layout [m]; ``B_W`` defaults to max(W, 0.10).
+
+        Raises:
+            InvalidInputError: non-finite or non-positive sizes, gap <= 0.06 (the footprint's
+                length), B not covering A's y-extent, a goal outside the workspace, or start / goal
+                footprints not clear of A and B or not on opposite sides of A's band.
+        """
+        B_W = max(W, NOMINAL["B_W"]) if B_W is None else B_W
+        vals = {"W": W, "L": L, "gap": gap, "x_G": x_G, "y_G": y_G, "B_T": B_T, "B_W": B_W, "B_yc": B_yc}
+        for k, v in vals.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+                raise InvalidInputError(f"params.{k}", "a finite number", v)
+        vals = {k: float(v) for k, v in vals.items()}
+        if vals["W"] <= 0 or vals["B_T"] <= 0 or vals["L"] < 0:
+            raise InvalidInputError("params", "W > 0, B_T > 0, L >= 0", vals)
+        if vals["gap"] <= 2 * FOOTPRINT[0]:
+            raise InvalidInputError("params.gap", f"a gap > {2 * FOOTPRINT[0]} m (the footprint's length)", gap)
+        lay = AvoidLayout(**vals)
+        if lay.B_yc - lay.B_W / 2 > A_Y - lay.W / 2 + 1e-12 or lay.B_yc + lay.B_W / 2 < A_Y + lay.W / 2 - 1e-12:
+            raise InvalidInputError("params.B_W/B_yc", "B's y-extent covering A's", vals)
+        (xl, xh), (yl, yh) = WORKSPACE["x"], WORKSPACE["y"]
+        if not (xl <= x_G <= xh and yl <= y_G <= yh):
+            raise InvalidInputError("params.x_G/y_G", f"a goal inside x {WORKSPACE['x']}, y {WORKSPACE['y']}",
+                                    (x_G, y_G))
+        band = lay.band
+        if not (START_XY[1] < band[0] and lay.y_G > band[1]):
+            raise InvalidInputError("params.W/y_G", "start and goal footprints on opposite sides of A's band",
+                                    {"W": W, "y_G": y_G})
+        ends = lay.footprint_clearance(np.array([START_XY, (x_G, y_G)]))
+        if np.any(ends <= 0):
+            raise InvalidInputError("params", "start and goal footprints clear of A and B", vals)
+        return Scene("avoid", _start_q(), (x_G, y_G, PLANE_Z), lay.boxes(), self.tool, vals)
+
+    def sample_scene(self, variance: str = "high", rng=None) -> Scene:
+        """A scene of the high- or low-variance distribution (see the module docstring)."""
+        self._check_variance(variance)
+        rng = self._rng(rng)
+        x_G, y_G = rng.uniform(*HIGH["x_G"]), rng.uniform(*HIGH["y_G"])
+        if variance == "low":
+            return self.make_scene(NOMINAL["W"], NOMINAL["L"], NOMINAL["gap"], x_G, y_G,
+                                   NOMINAL["B_T"], NOMINAL["B_W"], NOMINAL["B_yc"])
+        W, L, gap = rng.uniform(*HIGH["W"]), rng.uniform(*HIGH["L"]), rng.uniform(*HIGH["gap"])
+        B_T = rng.uniform(*HIGH["B_T"])
+        B_W = W + rng.uniform(*HIGH["B_extra"])
+        B_yc = A_Y + rng.uniform(-0.5, 0.5) * (B_W - W)
+        return self.make_scene(W, L, gap, x_G, y_G, B_T, B_W, B_yc)
+
+    def layout(self, scene: Scene) -> AvoidLayout:
+        """The scene's :class:`AvoidLayout` (raises InvalidInputError for a scene of another task)."""
+        self._check_scene(scene)
+        return AvoidLayout.from_scene(scene)
+
+    def ve(self, scene: Scene) -> np.ndarray:
+        """(W, L, gap, x_G, y_G) [m]."""
+        g = self.layout(scene)
+        return np.array([g.W, g.L, g.gap, g.x_G, g.y_G])
+
+    # ------------------------------------------------------------------ movement variables
+    def _tcp_dense(self, tau: np.ndarray) -> np.ndarray:
+        """TCP positions (..., 7 * DENSE_PER_SEGMENT + 1, 3) [m] along the dense joint path."""
+        return fk_batch(dense_path(tau, DENSE_PER_SEGMENT), _tcp())[..., :3, 3]
+
+    @staticmethod
+    def _band_mask(y, yl: float, yh: float, xp):
+        """Samples (..., n) whose footprint overlaps the band, or the nearest ones if none does."""
+        dist = xp.clip(xp.maximum(yl - y, y - yh), 0, None) if xp is np else (
+            xp.maximum(yl - y, y - yh).clamp(min=0))
+        if xp is np:
+            return dist <= dist.min(-1, keepdims=True)
+        return dist <= dist.amin(-1, keepdim=True)
+
+    def vm(self, tau, scene: Scene) -> np.ndarray:
+        """(x7, y7, L_clear, L_reach) [m], shape (..., 4), of tau (..., 8, 6)."""
+        g = self.layout(scene)
+        P = self._tcp_dense(check_tau(tau))
+        x, y = P[..., 0], P[..., 1]
+        m = self._band_mask(y, *g.band, np)
+        l_clear = np.where(m, EDGE_X - (x + FOOTPRINT[0]), np.inf).min(-1)
+        l_reach = np.where(m, EDGE_X - (x - FOOTPRINT[0]), -np.inf).max(-1)
+        return np.stack([P[..., -1, 0], P[..., -1, 1], l_clear, l_reach], -1)
+
+    def _check_tensor(self, tau):
+        import torch
+
+        if not isinstance(tau, torch.Tensor):
+            raise InvalidInputError("tau", "a torch tensor of shape (..., 8, 6)", type(tau).__name__)
+        if tuple(tau.shape[-2:]) != (8, 6):
+            raise InvalidInputError("tau", "a tensor of shape (..., 8, 6)", f"shape {tuple(tau.shape)}")
+        return tau
+
+    def vm_torch(self, tau, scene: Scene):
+        """Differentiable vm (..., 4) of a tensor tau (..., 8, 6) (hard band mask, min / max over it)."""
+        import torch
+
+        g = self.layout(scene)
+        tau = self._check_tensor(tau)
+        P = fk_torch(dense_path_torch(tau, DENSE_PER_SEGMENT), _tcp())[..., :3, 3]
+        x, y = P[..., 0], P[..., 1]
+        with torch.no_grad():
+            m = self._band_mask(y.detach(), *g.band, torch)
+        inf = torch.tensor(float("inf"), dtype=tau.dtype, device=tau.device)
+        l_clear = torch.where(m, EDGE_X - (x + FOOTPRINT[0]), inf).amin(-1)
+        l_reach = torch.where(m, EDGE_X - (x - FOOTPRINT[0]), -inf).amax(-1)
+        return torch.stack([P[..., -1, 0], P[..., -1, 1], l_clear, l_reach], -1)
+
+    def edit_error(self, tau, scene: Scene) -> np.ndarray:
+        """(x7 - x_G, y7 - y_G, max(0, L + 0.01 - L_clear), max(0, L_reach - (L + gap - 0.01))) [m], (..., 4)."""
+        g = self.layout(scene)
+        v = self.vm(tau, scene)
+        return np.stack([v[..., 0] - g.x_G, v[..., 1] - g.y_G, np.maximum(0.0, g.L + CLEAR - v[..., 2]),
+                         np.maximum(0.0, v[..., 3] - (g.L + g.gap - CLEAR))], -1)
+
+    def edit_error_torch(self, tau, scene: Scene):
+        """Differentiable :meth:`edit_error` (..., 4) of a tensor tau (..., 8, 6)."""
+        import torch
+
+        g = self.layout(scene)
+        v = self.vm_torch(tau, scene)
+        return torch.stack([v[..., 0] - g.x_G, v[..., 1] - g.y_G, (g.L + CLEAR - v[..., 2]).clamp(min=0),
+                            (v[..., 3] - (g.L + g.gap - CLEAR)).clamp(min=0)], -1)
+
+    # ------------------------------------------------------------------ success
+    def success(self, tau, scene: Scene, checker: CollisionChecker | None = None) -> SuccessReport:
+        """Raw success of one movement (8, 6) (see the module docstring); figures in metres."""
+        self.layout(scene)
+        tau = check_tau(tau)
+        if tau.shape != (8, 6):
+            raise InvalidInputError("tau", "one movement of shape (8, 6)", f"shape {tau.shape}")
+        checker = checker or CollisionChecker(scene)
+        return self._report(tau, scene, checker.check_path(tau, margin=0.0))
+
+    def _report(self, tau: np.ndarray, scene: Scene, path: PathCheck, P: np.ndarray | None = None) -> SuccessReport:
+        P = self._tcp_dense(tau) if P is None else P
+        end = float(np.linalg.norm(P[-1] - scene.target))
+        dev = np.abs(P[:, 2] - PLANE_Z)
+        plane, plane_wp = float(dev.max()), float(dev[::DENSE_PER_SEGMENT].max())
+        (xl, xh), (yl, yh) = WORKSPACE["x"], WORKSPACE["y"]
+        out = float(max(xl - P[:, 0].min(), P[:, 0].max() - xh, yl - P[:, 1].min(), P[:, 1].max() - yh, 0.0))
+        checks = {
+            "end": end <= END_TOL,
+            "collision_free": bool(path.ok),
+            "plane": plane <= PLANE_TOL,
+            "workspace": out == 0.0,
+            "limits": self.limits_ok(tau),
+        }
+        figures = {"end_error": end, "clearance_bound": float(path.clearance_bound), "plane_dev": plane,
+                   "plane_dev_waypoints": plane_wp, "workspace_excess": out}
+        reasons = {
+            "end": f"end error {end * 1e3:.2f} mm > {END_TOL * 1e3:.0f} mm",
+            "collision_free": f"path not collision-free: {path.reason}",
+            "plane": f"TCP {plane * 1e3:.2f} mm off its plane (> {PLANE_TOL * 1e3:.0f} mm)",
+            "workspace": f"TCP {out * 1e3:.2f} mm outside the workspace",
+            "limits": "joint limits exceeded",
+        }
+        return SuccessReport.from_checks(checks, figures, reasons)
+
+    # ------------------------------------------------------------------ demonstrations
+    def demonstrate(self, scene: Scene, rng: np.random.Generator, checker: CollisionChecker | None = None) -> np.ndarray:
+        """An expert movement (8, 6) [rad]; raises :class:`DemoFailed` when neither hand nor OMPL finds one."""
+        return self.demonstrate_info(scene, rng, checker).tau
+
+    def demonstrate_info(self, scene: Scene, rng: np.random.Generator,
+                         checker: CollisionChecker | None = None) -> DemoResult:
+        """Like :meth:`demonstrate`, with the method used, the attempts and the checks passed."""
+        g = self.layout(scene)
+        rng = self._rng(rng)
+        checker = checker or CollisionChecker(scene)
+        q0 = np.array(scene.start, float)
+        s_xy = fk(q0, _tcp())[:2, 3]
+        branch = ur5_branch(q0)
+        why = []
+        for k in range(HAND_ATTEMPTS):
+            xy, cross = self._hand_waypoints(g, s_xy, rng)
+            res = self._lift_and_verify(xy, cross, q0, branch, scene, g, checker)
+            if isinstance(res, DemoResult):
+                return DemoResult(res.tau, "hand", k + 1, res.path, res.report)
+            why.append(res)
+        for k in range(OMPL_ATTEMPTS):
+            try:
+                xy = self.ompl_waypoints(g, s_xy, rng)
+            except DemoFailed as e:
+                why.append(str(e))
+                continue
+            res = self._lift_and_verify(xy, None, q0, branch, scene, g, checker)
+            if isinstance(res, DemoResult):
+                return DemoResult(res.tau, "ompl", HAND_ATTEMPTS + k + 1, res.path, res.report)
+            why.append(res)
+        raise DemoFailed(f"no valid avoid demonstration after {len(why)} attempts; last: {why[-1]}")
+
+    def _hand_waypoints(self, g: AvoidLayout, s_xy: np.ndarray, rng: np.random.Generator):
+        """A person's detour: waypoints (8, 2) in the plane [m] and the indices of the crossing points."""
+        c_lo, c_hi = g.corridor
+        mid, half = (c_lo + c_hi) / 2, max(0.0, (c_hi - c_lo) / 2)
+        yl, yh = g.band
+        G = np.array([g.x_G, g.y_G])
+        x_e, x_x = mid + half * rng.uniform(-1, 1, 2)
+        E = np.array([x_e, yl - rng.uniform(0.010, 0.030)])
+        X = np.array([x_x, yh + rng.uniform(0.010, 0.030)])
+        # corner rounding and leg heights: the Bezier control points stay below / above the band
+        a1, a2 = rng.uniform(0.0, 0.5, 2)
+        K1 = np.array([E[0] + a1 * (s_xy[0] - E[0]),
+                       rng.uniform(min(s_xy[1], E[1]) - 0.025, max(s_xy[1], E[1]))])
+        K2 = np.array([X[0] + a2 * (G[0] - X[0]),
+                       rng.uniform(min(X[1], G[1]), max(X[1], G[1]) + 0.025)])
+        _, len1 = _bezier_points(s_xy, K1, E, np.zeros(1))
+        _, len2 = _bezier_points(X, K2, G, np.zeros(1))
+        need1 = max(1, math.ceil(len1 / SEG_MAX) - 1)
+        need2 = max(1, math.ceil(len2 / SEG_MAX) - 1)
+        free = 4 - need1 - need2
+        if free < 0:  # legs longer than SEG_MAX allows: share the points by length
+            n1 = int(np.clip(round(4 * len1 / (len1 + len2)), 1, 3))
+            n2, n_mid = 4 - n1, 0
+        else:
+            n_mid = int(free >= 1 and rng.uniform() < 0.35)
+            extra = free - n_mid
+            e1 = int(rng.integers(0, extra + 1))
+            n1, n2 = need1 + e1, need2 + extra - e1
+        # spacing along each leg (the speed): Dirichlet fractions, redrawn if a chord gets too long
+        for _ in range(20):
+            f1 = np.cumsum(rng.dirichlet(np.full(n1 + 1, 4.0)))[:-1]
+            f2 = np.cumsum(rng.dirichlet(np.full(n2 + 1, 4.0)))[:-1]
+            leg1, _ = _bezier_points(s_xy, K1, E, f1)
+            leg2, _ = _bezier_points(X, K2, G, f2)
+            mids = [np.array([mid + half * rng.uniform(-1, 1), (E[1] + X[1]) / 2 + rng.uniform(-0.01, 0.01)])] \
+                if n_mid else []
+            xy = np.vstack([s_xy, leg1, E, *mids, X, leg2, G])
+            if np.linalg.norm(np.diff(xy, axis=0), axis=1).max() <= 1.15 * SEG_MAX:
+                break
+        i_e = 1 + n1
+        cross = list(range(i_e, i_e + 2 + n_mid))
+        return xy, cross
+
+    def _lift(self, xy: np.ndarray, q0: np.ndarray, branch) -> np.ndarray:
+        """IK of waypoints 1..7 (xy (8, 2)) chained from q0; raises UnreachableError off the branch."""
+        tau = np.empty((8, 6))
+        tau[0] = q0
+        for i in range(1, 8):
+            tau[i] = _ik_xy(xy[i, 0], xy[i, 1], tau[i - 1])
+            if ur5_branch(tau[i]) != branch:
+                raise UnreachableError(f"waypoint {i} left the start's IK branch", xy[i])
+        return tau
+
+    def _lift_and_verify(self, xy, cross, q0, branch, scene, g: AvoidLayout, checker) -> DemoResult | str:
+        """Lift xy to joints (correcting the crossing for joint interpolation) and verify; a reason if not."""
+        yl, yh = g.band
+        c_lo, c_hi = g.corridor
+        slack = ETA - 0.001  # aim 1 mm inside the editing tolerance
+        xy = np.array(xy, float)
+        try:
+            tau = self._lift(xy, q0, branch)
+            for _ in range(2 if cross else 0):
+                P = self._tcp_dense(tau)
+                m = self._band_mask(P[:, 1], yl, yh, np)
+                r0, r1 = P[m, 0].min(), P[m, 0].max()
+                lo, hi = c_lo - slack, c_hi + slack
+                if r0 >= lo and r1 <= hi:
+                    break
+                if r1 - r0 > hi - lo:
+                    shift = (lo + hi) / 2 - (r0 + r1) / 2
+                else:
+                    shift = (lo - r0) if r0 < lo else (hi - r1)
+                xy[cross, 0] += shift
+                tau = self._lift(xy, q0, branch)
+        except UnreachableError as e:
+            return f"IK: {e}"
+        P = self._tcp_dense(tau)
+        err = self.edit_error(tau, scene)
+        if np.any(np.abs(err) > ETA):
+            return f"edit error {np.round(err * 1e3, 2).tolist()} mm > eta"
+        pre = self._report(tau, scene, PathCheck(True, np.inf, np.inf, (), "", 0, 0), P)
+        if not pre.ok:
+            return pre.reason
+        path = checker.check_path(tau, margin=DEMO_MARGIN)
+        if not path.ok:
+            return f"certified check: {path.reason}"
+        report = self._report(tau, scene, path, P)  # clear by DEMO_MARGIN implies clear at margin 0
+        if not report.ok:
+            return report.reason
+        tau.setflags(write=False)
+        return DemoResult(tau, "", 0, path, report)
+
+    def ompl_waypoints(self, g: AvoidLayout, s_xy: np.ndarray, rng: np.random.Generator,
+                       time_limit: float = 0.5) -> np.ndarray:
+        """8 waypoints (8, 2) [m] from OMPL RRTConnect in the TCP plane, seeded from ``rng``.
+
+        Valid states keep the footprint 8 mm from A and 4 mm from B (in the band that leaves a
+        corridor of at least 8 mm at gap = 0.08) and 10 mm from both elsewhere; the path is
+        shortcut, then resampled to 8 waypoints that keep its corners (extra points split the
+        longest pieces). Raises :class:`DemoFailed` when no path is found within ``time_limit`` [s].
+        """
+        from ompl import base as ob
+        from ompl import geometric as og
+        from ompl import util as ou
+
+        A, B = g.boxes()
+        rects = []
+        for bx, infl in ((A, 0.008), (B, 0.004)):
+            lo = bx.center[:2] - bx.size[:2] / 2 - FOOTPRINT - infl
+            hi = bx.center[:2] + bx.size[:2] / 2 + FOOTPRINT + infl
+            rects.append((float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])))
+
+        def valid(st) -> bool:
+            x, y = st[0], st[1]
+            for x0, y0, x1, y1 in rects:
+                if x0 < x < x1 and y0 < y < y1:
+                    return False
+            return True
+
+        level = ou.getLogLevel()
+        ou.setLogLevel(ou.LOG_NONE)  # setSeed logs an error after the first planner; seeding still holds
+        try:
+            ou.RNG.setSeed(int(rng.integers(1, 2**31 - 1)))
+            space = ob.RealVectorStateSpace(2)
+            bounds = ob.RealVectorBounds(2)
+            for i, key in enumerate(("x", "y")):
+                bounds.setLow(i, WORKSPACE[key][0] + 0.005)
+                bounds.setHigh(i, WORKSPACE[key][1] - 0.005)
+            space.setBounds(bounds)
+            ss = og.SimpleSetup(space)
+            ss.setStateValidityChecker(valid)
+            ss.getSpaceInformation().setStateValidityCheckingResolution(0.002)
+            start, goal = space.allocState(), space.allocState()
+            start[0], start[1] = float(s_xy[0]), float(s_xy[1])
+            goal[0], goal[1] = g.x_G, g.y_G
+            ss.setStartAndGoalStates(start, goal)
+            ss.setPlanner(og.RRTConnect(ss.getSpaceInformation()))
+            status = ss.solve(time_limit)
+            if not ss.haveExactSolutionPath():
+                raise DemoFailed(f"OMPL found no path ({status.asString() if hasattr(status, 'asString') else status})")
+            path = ss.getSolutionPath()
+            simp = og.PathSimplifier(ss.getSpaceInformation())
+            simp.ropeShortcutPath(path)
+            simp.reduceVertices(path)
+            pts = np.array([[path.getState(i)[0], path.getState(i)[1]] for i in range(path.getStateCount())])
+        finally:
+            ou.setLogLevel(level)
+        return _resample_keep_corners(pts, 8)
+
+
+def _resample_keep_corners(pts: np.ndarray, n: int) -> np.ndarray:
+    """n points (n, 2) on the polyline pts (m, 2): its vertices kept (if m <= n), extra points splitting
+    the longest pieces; by arc length if the polyline has more than n vertices."""
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    if len(pts) > n:
+        s = np.concatenate([[0.0], np.cumsum(seg)])
+        q = np.linspace(0, s[-1], n)
+        return np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], axis=1)
+    splits = np.ones(len(seg), int)  # pieces per segment
+    for _ in range(n - len(pts)):
+        splits[np.argmax(seg / splits)] += 1
+    out = [pts[0]]
+    for i, k in enumerate(splits):
+        for j in range(1, k + 1):
+            out.append(pts[i] + (pts[i + 1] - pts[i]) * j / k)
+    return np.array(out)

@@ -1,0 +1,47 @@
+"""The command line as a user runs it (examples are tests)."""
+
+import subprocess
+import sys
+
+import numpy as np
+
+from editmp import load_demos
+from editmp.cli import main
+
+
+def test_demos_and_show(tmp_path, capsys):
+    out = tmp_path / "rect.npz"
+    assert main(["demos", "--task", "rectangle", "--variance", "low", "-n", "4", "--seed", "3", "-o", str(out), "-q"]) == 0
+    assert "wrote 4 rectangle demonstrations" in capsys.readouterr().out
+    demos = load_demos(out)
+    assert demos.joints.shape == (4, 8, 6) and len(demos.scenes) == 4
+    assert demos.scenes[0].task == "rectangle"
+    png = tmp_path / "rect.png"
+    assert main(["show", str(out), "-o", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+
+
+def test_same_seed_same_file(tmp_path):
+    a, b = tmp_path / "a.npz", tmp_path / "b.npz"
+    for p in (a, b):
+        main(["demos", "--task", "rectangle", "-n", "3", "--seed", "5", "-o", str(p), "-q"])
+    assert np.array_equal(load_demos(a).joints, load_demos(b).joints)
+
+
+def test_show_published_npy(tmp_path, upstream):
+    png = tmp_path / "pub.png"
+    assert main(["show", str(upstream / "ractangles_8.npy"), "-o", str(png), "--tool", "pen"]) == 0
+    assert png.is_file()
+
+
+def test_bad_file_is_a_clear_error(tmp_path, capsys):
+    bad = tmp_path / "bad.npy"
+    np.save(bad, np.zeros((3, 7, 6)))
+    assert main(["show", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "expected an array of shape (N, 8, 6)" in err
+
+
+def test_python_dash_m(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "editmp", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "demos" in r.stdout and "show" in r.stdout
