@@ -470,7 +470,8 @@ class CollisionChecker:
         return self.min_clearance(q, cap=1e-12).distance <= 0.0
 
     # ------------------------------------------------------------------ certified path
-    def check_path(self, Q, margin: float = 0.0, max_depth: int = 14, tighten: float = 0.5) -> PathCheck:
+    def check_path(self, Q, margin: float = 0.0, max_depth: int = 14, tighten: float = 0.5,
+                   step: float = 0.02) -> PathCheck:
         """Certify the joint-space polyline through Q (m, 6) against collision.
 
         Returns a :class:`PathCheck`; ``ok`` only if every point of every segment is proven to keep
@@ -478,23 +479,37 @@ class CollisionChecker:
         (sub)segment, with the motion bound in between, bisecting up to ``max_depth`` times).
         A (sub)segment is accepted for a pair once its certified bound reaches
         ``margin + tighten * (min end clearance - margin)``, so that ``clearance_bound`` says
-        something about the path and not only that it clears the margin.
+        something about the path and not only that it clears the margin. Segments are first cut
+        into pieces (on the same polyline) whose motion bound is at most ``step`` [m].
+        ``where`` and ``reason`` name the caller's waypoints and segments.
         """
         Q = np.asarray(Q, float)
         if Q.ndim != 2 or Q.shape[1] != 6 or len(Q) < 1:
             raise InvalidInputError("Q", "waypoints of shape (m, 6), m >= 1", f"shape {Q.shape}")
         if not np.all(np.isfinite(Q)):
             raise InvalidInputError("Q", "finite joint angles", "NaN or inf")
-        key = (Q.tobytes(), float(margin), int(max_depth), float(tighten))
+        key = (Q.tobytes(), float(margin), int(max_depth), float(tighten), float(step))
         if key in self._path_cache:
             return self._path_cache[key]
-        result = self._check_path(Q, margin, max_depth, tighten)
+        # Pre-subdivide each segment (points on the same polyline) so that the motion bound of a
+        # piece is at most `step`: batched sphere bounds on many points are cheaper than bisection.
+        per = np.abs(np.diff(Q, axis=0)) @ self._pair_radii.T  # (m-1, P): delta per segment
+        n_sub = np.clip(np.ceil(per.max(axis=1, initial=0.0) / step), 1, 64).astype(int) if len(Q) > 1 else []
+        pieces, seg_of, is_wp = [Q[:1]], [], [0]
+        for k, n in enumerate(n_sub):
+            s_ = np.arange(1, n + 1)[:, None] / n
+            pieces.append(Q[k] + s_ * (Q[k + 1] - Q[k]))
+            seg_of += [k] * n
+            is_wp += [-1] * (n - 1) + [k + 1]
+        R = np.concatenate(pieces)
+        result = self._check_path(R, margin, max_depth, tighten, np.array(seg_of, int), np.array(is_wp, int))
         if len(self._path_cache) >= 16:
             self._path_cache.pop(next(iter(self._path_cache)))
         self._path_cache[key] = result
         return result
 
-    def _check_path(self, Q, margin, max_depth, tighten) -> PathCheck:
+    def _check_path(self, Q, margin, max_depth, tighten, seg_of, is_wp) -> PathCheck:
+        """Certify the polyline Q; seg_of maps its segments, is_wp its points, to the caller's path."""
         stats = {"configs": len(Q), "exact": 0}
         LB = self.lower_bounds(Q)  # (m, P)
         Ts = self.body_poses(Q)
@@ -521,8 +536,10 @@ class CollisionChecker:
             j = int(np.argmin(LB[i]))
             min_sample = min(min_sample, float(LB[i][j])) if len(bad) else min_sample
             if LB[i][j] < margin:
-                return PathCheck(False, float(LB[i][j]), float(LB[i][j]), (i, self.pair_names[j]),
-                                 f"waypoint {i}: clearance {LB[i][j] * 1e3:.1f} mm < margin {margin * 1e3:.1f} mm "
+                where = f"waypoint {is_wp[i]}" if is_wp[i] >= 0 else f"segment {seg_of[i - 1]} (between waypoints)"
+                return PathCheck(False, float(LB[i][j]), float(LB[i][j]),
+                                 (int(is_wp[i]) if is_wp[i] >= 0 else int(seg_of[i - 1]), self.pair_names[j]),
+                                 f"{where}: clearance {LB[i][j] * 1e3:.1f} mm < margin {margin * 1e3:.1f} mm "
                                  f"({self.pair_names[j][0]} - {self.pair_names[j][1]})",
                                  stats["configs"], stats["exact"])
         for s in range(len(Q) - 1):
@@ -542,7 +559,7 @@ class CollisionChecker:
                 bound, good = judge(pairs)
                 for p, bd in zip(pairs[good], bound[good]):
                     if bd < worst[0]:
-                        worst = (float(bd), (s, self.pair_names[p]))
+                        worst = (float(bd), (int(seg_of[s]), self.pair_names[p]))
                 if good.all():
                     continue
                 fp = pairs[~good]
@@ -560,13 +577,13 @@ class CollisionChecker:
                     if not good.all():
                         k = int(np.argmin(bound))
                         p = int(fp[k])
-                        return PathCheck(False, float(bound[k]), min_sample, (s, self.pair_names[p]),
-                                         f"segment {s}: clearance not certified after {max_depth} bisections "
+                        return PathCheck(False, float(bound[k]), min_sample, (int(seg_of[s]), self.pair_names[p]),
+                                         f"segment {seg_of[s]}: clearance not certified after {max_depth} bisections "
                                          f"({self.pair_names[p][0]} - {self.pair_names[p][1]})",
                                          stats["configs"], stats["exact"])
                 for p, bd in zip(fp[good], bound[good]):
                     if bd < worst[0]:
-                        worst = (float(bd), (s, self.pair_names[p]))
+                        worst = (float(bd), (int(seg_of[s]), self.pair_names[p]))
                 if good.all():
                     continue
                 fp = fp[~good]
@@ -585,8 +602,8 @@ class CollisionChecker:
                     min_sample = min(min_sample, float(lm[bad][j]))
                     if lm[bad][j] < margin:
                         p = bad[j]
-                        return PathCheck(False, float(lm[p]), float(lm[p]), (s, self.pair_names[p]),
-                                         f"segment {s}: clearance {lm[p] * 1e3:.1f} mm < margin {margin * 1e3:.1f} mm "
+                        return PathCheck(False, float(lm[p]), float(lm[p]), (int(seg_of[s]), self.pair_names[p]),
+                                         f"segment {seg_of[s]}: clearance {lm[p] * 1e3:.1f} mm < margin {margin * 1e3:.1f} mm "
                                          f"between samples ({self.pair_names[p][0]} - {self.pair_names[p][1]})",
                                          stats["configs"], stats["exact"])
                 stack.append((qa, qm, la, lm, Ta, Tm, fp, depth + 1, ka, km))

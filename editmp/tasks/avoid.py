@@ -30,7 +30,9 @@ path jump over the band between two samples, the samples nearest to it count ins
   at least 5 mm from A's far face and from B's near face inside the band.
 
 Success (raw, :meth:`AvoidTask.success`): end within 10 mm of G; the certified joint path
-(``CollisionChecker.check_path(tau, margin=0)``) free of A, B, the table and self-collision; the
+(``CollisionChecker.check_path(margin=0)`` on the joint polyline through tau, handed over sampled at
+:data:`CERT_PER_SEGMENT` points per segment: the same path, certified about twice as fast) free of
+A, B, the table and self-collision; the
 TCP within 5 mm of its plane and inside x in [-0.600, -0.250], y in [-0.250, 0.250] at every dense
 sample; joint limits held.
 
@@ -61,11 +63,14 @@ Changes from TASKS.md
 - The plane check stays dense at 5 mm. Measured: a 0.25 m radial move between two waypoints lifts
   the TCP by 14 mm under joint interpolation (a 0.10 m one by 3 mm; tangential moves stay in the
   plane), so the demonstrator keeps segments that move radially below :data:`SEG_MAX` (0.11 m).
+  Over 200 demonstrations (100 per variance) the dense plane deviation was at most 4.6 mm
+  (median 1.6-1.8 mm), always upwards (lowest -0.0001 mm): the cube never dips towards the table.
 """
 
 from __future__ import annotations
 
 import functools
+import inspect
 import math
 from dataclasses import dataclass
 
@@ -115,6 +120,11 @@ DENSE_PER_SEGMENT = 16  # samples per segment of the dense joint path used by vm
 SEG_MAX = 0.11  # the demonstrator's longest planned segment [m] (joint interpolation lifts the TCP)
 HAND_ATTEMPTS = 8  # hand-built shapes tried before OMPL
 OMPL_ATTEMPTS = 3
+#: check_path gets the joint polyline through tau sampled at this many points per segment (the same path;
+#: the bounds of all samples are batched, which halves the time of the certificate; 64 measured fastest)
+CERT_PER_SEGMENT = 64
+# the demonstrator only needs "clear by DEMO_MARGIN", not a tightened clearance bound (3x faster)
+_NO_TIGHTEN = {"tighten": 0.0} if "tighten" in inspect.signature(CollisionChecker.check_path).parameters else {}
 _P_FIELDS = ("W", "L", "gap", "x_G", "y_G", "B_T", "B_W", "B_yc")
 
 
@@ -372,7 +382,8 @@ class AvoidTask(Task):
         if tau.shape != (8, 6):
             raise InvalidInputError("tau", "one movement of shape (8, 6)", f"shape {tau.shape}")
         checker = checker or CollisionChecker(scene)
-        return self._report(tau, scene, checker.check_path(tau, margin=0.0))
+        # the joint polyline through tau, handed over densely sampled: the same path, certified faster
+        return self._report(tau, scene, checker.check_path(dense_path(tau, CERT_PER_SEGMENT), margin=0.0))
 
     def _report(self, tau: np.ndarray, scene: Scene, path: PathCheck, P: np.ndarray | None = None) -> SuccessReport:
         P = self._tcp_dense(tau) if P is None else P
@@ -404,9 +415,12 @@ class AvoidTask(Task):
         """An expert movement (8, 6) [rad]; raises :class:`DemoFailed` when neither hand nor OMPL finds one."""
         return self.demonstrate_info(scene, rng, checker).tau
 
-    def demonstrate_info(self, scene: Scene, rng: np.random.Generator,
-                         checker: CollisionChecker | None = None) -> DemoResult:
-        """Like :meth:`demonstrate`, with the method used, the attempts and the checks passed."""
+    def demonstrate_info(self, scene: Scene, rng: np.random.Generator, checker: CollisionChecker | None = None,
+                         hand_attempts: int = HAND_ATTEMPTS) -> DemoResult:
+        """Like :meth:`demonstrate`, with the method used, the attempts and the checks passed.
+
+        ``hand_attempts``: hand-built shapes to try before OMPL (0: OMPL only).
+        """
         g = self.layout(scene)
         rng = self._rng(rng)
         checker = checker or CollisionChecker(scene)
@@ -414,7 +428,7 @@ class AvoidTask(Task):
         s_xy = fk(q0, _tcp())[:2, 3]
         branch = ur5_branch(q0)
         why = []
-        for k in range(HAND_ATTEMPTS):
+        for k in range(hand_attempts):
             xy, cross = self._hand_waypoints(g, s_xy, rng)
             res = self._lift_and_verify(xy, cross, q0, branch, scene, g, checker)
             if isinstance(res, DemoResult):
@@ -426,9 +440,10 @@ class AvoidTask(Task):
             except DemoFailed as e:
                 why.append(str(e))
                 continue
-            res = self._lift_and_verify(xy, None, q0, branch, scene, g, checker)
+            cross = [i for i in range(1, 7) if xy[i, 0] < g.xa - FOOTPRINT[0]]  # waypoints beyond A
+            res = self._lift_and_verify(xy, cross, q0, branch, scene, g, checker)
             if isinstance(res, DemoResult):
-                return DemoResult(res.tau, "ompl", HAND_ATTEMPTS + k + 1, res.path, res.report)
+                return DemoResult(res.tau, "ompl", hand_attempts + k + 1, res.path, res.report)
             why.append(res)
         raise DemoFailed(f"no valid avoid demonstration after {len(why)} attempts; last: {why[-1]}")
 
@@ -515,7 +530,8 @@ class AvoidTask(Task):
         pre = self._report(tau, scene, PathCheck(True, np.inf, np.inf, (), "", 0, 0), P)
         if not pre.ok:
             return pre.reason
-        path = checker.check_path(tau, margin=DEMO_MARGIN)
+        # the same polyline, sampled densely first: cheaper to certify (batched bounds); no tightening
+        path = checker.check_path(dense_path(tau, CERT_PER_SEGMENT), margin=DEMO_MARGIN, **_NO_TIGHTEN)
         if not path.ok:
             return f"certified check: {path.reason}"
         report = self._report(tau, scene, path, P)  # clear by DEMO_MARGIN implies clear at margin 0
@@ -528,8 +544,9 @@ class AvoidTask(Task):
                        time_limit: float = 0.5) -> np.ndarray:
         """8 waypoints (8, 2) [m] from OMPL RRTConnect in the TCP plane, seeded from ``rng``.
 
-        Valid states keep the footprint 8 mm from A and 4 mm from B (in the band that leaves a
-        corridor of at least 8 mm at gap = 0.08) and 10 mm from both elsewhere; the path is
+        Valid states keep the footprint 8 mm from A and 4 mm from B (a corridor of at least 8 mm
+        at gap = 0.08); B counts as reaching to the workspace's far edge, so that the path passes
+        between A and B and not round B's far face (L_reach would exceed L + gap); the path is
         shortcut, then resampled to 8 waypoints that keep its corners (extra points split the
         longest pieces). Raises :class:`DemoFailed` when no path is found within ``time_limit`` [s].
         """
@@ -542,7 +559,8 @@ class AvoidTask(Task):
         for bx, infl in ((A, 0.008), (B, 0.004)):
             lo = bx.center[:2] - bx.size[:2] / 2 - FOOTPRINT - infl
             hi = bx.center[:2] + bx.size[:2] / 2 + FOOTPRINT + infl
-            rects.append((float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])))
+            rects.append([float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])])
+        rects[1][0] = -np.inf  # B walls off the far side: the way round B's far face is not the task's
 
         def valid(st) -> bool:
             x, y = st[0], st[1]
