@@ -180,7 +180,7 @@ def generate_demos(task: str, n: int, variance: str = "high", seed: int = 0, pro
         scene = t.sample_scene(variance, rng)
         checker = CollisionChecker(scene)
         try:
-            tau = t.demonstrate(scene, rng)
+            tau = t.demonstrate(scene, rng, checker=checker)
         except DemoFailed as e:
             key = "demonstrator: " + str(e).split(":")[0][:60]
             rejected[key] = rejected.get(key, 0) + 1

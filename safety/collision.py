@@ -247,7 +247,8 @@ class PathCheck:
 
     ok: every point of the path (between samples too) keeps clearance >= margin.
     clearance_bound: a certified lower bound [m] on the clearance over the whole path (meaningful
-        when ok); min_sample_clearance: the smallest exact clearance seen at a checked configuration.
+        when ok); min_sample_clearance: the smallest exact (fcl) clearance computed at a checked
+        configuration (inf if every pair was proven by its sphere bound alone).
     where: (segment index, pair names) of the binding pair; reason: why not ok ('' when ok).
     n_configs: configurations evaluated (waypoints and bisection points); n_exact: fcl calls.
     """
@@ -491,6 +492,9 @@ class CollisionChecker:
         key = (Q.tobytes(), float(margin), int(max_depth), float(tighten), float(step))
         if key in self._path_cache:
             return self._path_cache[key]
+        for k2, r2 in self._path_cache.items():  # certified at a larger margin: certified at this one
+            if r2.ok and k2[0] == key[0] and k2[2:] == key[2:] and k2[1] >= margin:
+                return r2
         # Pre-subdivide each segment (points on the same polyline) so that the motion bound of a
         # piece is at most `step`: batched sphere bounds on many points are cheaper than bisection.
         per = np.abs(np.diff(Q, axis=0)) @ self._pair_radii.T  # (m-1, P): delta per segment
@@ -509,103 +513,124 @@ class CollisionChecker:
         return result
 
     def _check_path(self, Q, margin, max_depth, tighten, seg_of, is_wp) -> PathCheck:
-        """Certify the polyline Q; seg_of maps its segments, is_wp its points, to the caller's path."""
-        stats = {"configs": len(Q), "exact": 0}
-        LB = self.lower_bounds(Q)  # (m, P)
-        Ts = self.body_poses(Q)
+        """Certify the polyline Q; seg_of maps its segments, is_wp its points, to the caller's path.
+
+        Bisection is level-synchronous: all (sub)segments that need a midpoint at one level get it
+        in one batched bound computation.
+        """
+        P = len(self.pairs)
+        nexact = 0
+        cfg = [np.asarray(Q, float)]  # configurations, grown level by level
+        LB = [self.lower_bounds(Q)]  # bounds, replaced by exact distances where computed
+        EX = [np.zeros((len(Q), P), bool)]  # which entries are exact
+        BP = [self.body_poses(Q)]
         min_sample = np.inf
-        worst = (np.inf, (0, ("", "")))
 
-        def refine(i, T, lb, pairs, posed):
-            """Replace the bounds of `pairs` at one configuration by exact distances."""
-            todo = [p for p in pairs if not exact_known[i].get(p)]
-            if todo:
-                d = self._exact_pairs(T, todo, posed)
-                stats["exact"] += len(todo)
-                lb[todo] = d
-                for p in todo:
-                    exact_known[i][p] = True
+        def label_point(i):
+            if i < len(Q):
+                return (f"waypoint {is_wp[i]}", int(is_wp[i])) if is_wp[i] >= 0 else \
+                    (f"segment {seg_of[i - 1]} (between waypoints)", int(seg_of[i - 1]))
+            return None
 
-        exact_known = [dict() for _ in range(len(Q))]
-        posed_list = [set() for _ in range(len(Q))]
-        # every sample itself must keep the margin
-        for i in range(len(Q)):
-            bad = np.nonzero(LB[i] < margin)[0]
-            if len(bad):
-                refine(i, Ts[i], LB[i], list(bad), posed_list[i])
-            j = int(np.argmin(LB[i]))
-            min_sample = min(min_sample, float(LB[i][j])) if len(bad) else min_sample
-            if LB[i][j] < margin:
-                where = f"waypoint {is_wp[i]}" if is_wp[i] >= 0 else f"segment {seg_of[i - 1]} (between waypoints)"
-                return PathCheck(False, float(LB[i][j]), float(LB[i][j]),
-                                 (int(is_wp[i]) if is_wp[i] >= 0 else int(seg_of[i - 1]), self.pair_names[j]),
-                                 f"{where}: clearance {LB[i][j] * 1e3:.1f} mm < margin {margin * 1e3:.1f} mm "
-                                 f"({self.pair_names[j][0]} - {self.pair_names[j][1]})",
-                                 stats["configs"], stats["exact"])
-        for s in range(len(Q) - 1):
-            stack = [(Q[s], Q[s + 1], LB[s].copy(), LB[s + 1].copy(), Ts[s], Ts[s + 1], np.arange(len(self.pairs)), 0,
-                      [exact_known[s], posed_list[s]], [exact_known[s + 1], posed_list[s + 1]])]
-            while stack:
-                qa, qb, la, lb_, Ta, Tb, pairs, depth, ka, kb = stack.pop()
-                delta = self._pair_radii[pairs] @ np.abs(qb - qa)
+        def make_exact(Qa, La, Ea, Ta, rows, cols):
+            """Exact distances for entries (rows[k], cols[k]) not yet exact, in place."""
+            nonlocal nexact
+            todo = ~Ea[rows, cols]
+            rows, cols = rows[todo], cols[todo]
+            for r in np.unique(rows):
+                ps = cols[rows == r]
+                d = self._exact_pairs(Ta[r], ps, set())
+                La[r, ps] = d
+                Ea[r, ps] = True
+                nexact += len(ps)
 
-                def judge(idx):
-                    bd = (la[idx] + lb_[idx] - delta_of[idx]) / 2
-                    need = margin + tighten * np.clip(np.minimum(la[idx], lb_[idx]) - margin, 0, None)
-                    return bd, bd >= need
+        # 1. every sample keeps the margin
+        Q0, L0, E0, T0 = cfg[0], LB[0], EX[0], BP[0]
+        r, c = np.nonzero(L0 < margin)
+        if len(r):
+            make_exact(Q0, L0, E0, T0, r, c)
+            min_sample = float(L0[r, c].min())
+            if min_sample < margin:
+                k = int(np.argmin(np.where(L0 < margin, L0, np.inf)))
+                i, j = divmod(k, P)
+                text, idx = label_point(i)
+                return PathCheck(False, float(L0[i, j]), float(L0[i, j]), (idx, self.pair_names[j]),
+                                 f"{text}: clearance {L0[i, j] * 1e3:.1f} mm < margin {margin * 1e3:.1f} mm "
+                                 f"({self.pair_names[j][0]} - {self.pair_names[j][1]})", len(Q), nexact)
+        # 2. segments: intervals (ia, ib) into the level arrays, with their active pairs
+        Qall, Lall, Eall, Tall = Q0, L0, E0, T0
+        ia = np.arange(len(Q) - 1)
+        ib = ia + 1
+        seg = ia.copy()
+        active = np.ones((len(ia), P), bool)
+        worst, worst_where = np.inf, (0, ("", ""))
+        depth = 0
+        while len(ia):
+            dq = np.abs(Qall[ib] - Qall[ia])
+            delta = dq @ self._pair_radii.T  # (K, P)
 
-                delta_of = np.zeros(len(self.pairs))
-                delta_of[pairs] = delta
-                bound, good = judge(pairs)
-                for p, bd in zip(pairs[good], bound[good]):
-                    if bd < worst[0]:
-                        worst = (float(bd), (int(seg_of[s]), self.pair_names[p]))
-                if good.all():
-                    continue
-                fp = pairs[~good]
-                # tighten with exact distances at both ends
-                for (lbv, T, kn) in ((la, Ta, ka), (lb_, Tb, kb)):
-                    todo = [p for p in fp if not kn[0].get(p)]
-                    if todo:
-                        lbv[todo] = self._exact_pairs(T, todo, kn[1])
-                        stats["exact"] += len(todo)
-                        for p in todo:
-                            kn[0][p] = True
-                bound, good = judge(fp)
+            def judge():
+                la, lb = Lall[ia], Lall[ib]
+                bound = (la + lb - delta) / 2
+                need = margin + tighten * np.clip(np.minimum(la, lb) - margin, 0, None)
+                return bound, bound >= need
+
+            bound, good = judge()
+            fail = active & ~good
+            if fail.any():  # tighten with exact distances at both ends
+                k, p = np.nonzero(fail)
+                make_exact(Qall, Lall, Eall, Tall, ia[k], p)
+                make_exact(Qall, Lall, Eall, Tall, ib[k], p)
+                bound, good = judge()
                 if depth >= max_depth:
                     good = bound >= margin  # certified at the margin, if not to the tighter level
-                    if not good.all():
-                        k = int(np.argmin(bound))
-                        p = int(fp[k])
-                        return PathCheck(False, float(bound[k]), min_sample, (int(seg_of[s]), self.pair_names[p]),
-                                         f"segment {seg_of[s]}: clearance not certified after {max_depth} bisections "
-                                         f"({self.pair_names[p][0]} - {self.pair_names[p][1]})",
-                                         stats["configs"], stats["exact"])
-                for p, bd in zip(fp[good], bound[good]):
-                    if bd < worst[0]:
-                        worst = (float(bd), (int(seg_of[s]), self.pair_names[p]))
-                if good.all():
-                    continue
-                fp = fp[~good]
-                qm = (qa + qb) / 2
-                Tm = self.body_poses(qm)
-                lm = self.lower_bounds(qm)
-                stats["configs"] += 1
-                km = [dict(), set()]
-                bad = [p for p in fp if lm[p] < margin]
-                if bad:
-                    lm[bad] = self._exact_pairs(Tm, bad, km[1])
-                    stats["exact"] += len(bad)
-                    for p in bad:
-                        km[0][p] = True
-                    j = int(np.argmin(lm[bad]))
-                    min_sample = min(min_sample, float(lm[bad][j]))
-                    if lm[bad][j] < margin:
-                        p = bad[j]
-                        return PathCheck(False, float(lm[p]), float(lm[p]), (int(seg_of[s]), self.pair_names[p]),
-                                         f"segment {seg_of[s]}: clearance {lm[p] * 1e3:.1f} mm < margin {margin * 1e3:.1f} mm "
-                                         f"between samples ({self.pair_names[p][0]} - {self.pair_names[p][1]})",
-                                         stats["configs"], stats["exact"])
-                stack.append((qa, qm, la, lm, Ta, Tm, fp, depth + 1, ka, km))
-                stack.append((qm, qb, lm.copy(), lb_, Tm, Tb, fp, depth + 1, km, kb))
-        return PathCheck(True, worst[0], min_sample, worst[1], "", stats["configs"], stats["exact"])
+                    bad = active & ~good
+                    if bad.any():
+                        k = int(np.argmin(np.where(bad, bound, np.inf)) // P)
+                        p = int(np.argmin(np.where(bad[k], bound[k], np.inf)))
+                        return PathCheck(False, float(bound[k, p]), min_sample, (int(seg_of[seg[k]]), self.pair_names[p]),
+                                         f"segment {seg_of[seg[k]]}: clearance not certified after {max_depth} "
+                                         f"bisections ({self.pair_names[p][0]} - {self.pair_names[p][1]})",
+                                         len(Qall), nexact)
+            ok_now = active & good
+            if ok_now.any():
+                m = np.where(ok_now, bound, np.inf)
+                k = int(np.argmin(m) // P)
+                p = int(np.argmin(m[k]))
+                if m[k, p] < worst:
+                    worst, worst_where = float(m[k, p]), (int(seg_of[seg[k]]), self.pair_names[p])
+            fail = active & ~good
+            rows = np.nonzero(fail.any(axis=1))[0]
+            if not len(rows):
+                break
+            # 3. midpoints of the intervals that still fail, all at once
+            qm = (Qall[ia[rows]] + Qall[ib[rows]]) / 2
+            Lm = self.lower_bounds(qm)
+            Em = np.zeros_like(Lm, bool)
+            Tm = self.body_poses(qm)
+            r, c = np.nonzero(fail[rows] & (Lm < margin))
+            if len(r):
+                make_exact(qm, Lm, Em, Tm, r, c)
+                vals = Lm[r, c]
+                min_sample = min(min_sample, float(vals.min()))
+                if vals.min() < margin:
+                    t = int(np.argmin(vals))
+                    p = int(c[t])
+                    sg = int(seg_of[seg[rows[r[t]]]])
+                    return PathCheck(False, float(vals[t]), float(vals[t]), (sg, self.pair_names[p]),
+                                     f"segment {sg}: clearance {vals[t] * 1e3:.1f} mm < margin {margin * 1e3:.1f} mm "
+                                     f"between samples ({self.pair_names[p][0]} - {self.pair_names[p][1]})",
+                                     len(Qall) + len(qm), nexact)
+            base = len(Qall)
+            Qall = np.concatenate([Qall, qm])
+            Lall = np.concatenate([Lall, Lm])
+            Eall = np.concatenate([Eall, Em])
+            Tall = np.concatenate([Tall, Tm])
+            mid = base + np.arange(len(rows))
+            ia, ib = np.concatenate([ia[rows], mid]), np.concatenate([mid, ib[rows]])
+            seg = np.concatenate([seg[rows], seg[rows]])
+            active = np.concatenate([fail[rows], fail[rows]])
+            depth += 1
+        if Eall.any():
+            min_sample = min(min_sample, float(Lall[Eall].min()))
+        return PathCheck(True, worst, min_sample, worst_where, "", len(Qall), nexact)

@@ -383,7 +383,7 @@ class AvoidTask(Task):
             raise InvalidInputError("tau", "one movement of shape (8, 6)", f"shape {tau.shape}")
         checker = checker or CollisionChecker(scene)
         # the joint polyline through tau, handed over densely sampled: the same path, certified faster
-        return self._report(tau, scene, checker.check_path(dense_path(tau, CERT_PER_SEGMENT), margin=0.0))
+        return self._report(tau, scene, checker.check_path(tau, margin=0.0))
 
     def _report(self, tau: np.ndarray, scene: Scene, path: PathCheck, P: np.ndarray | None = None) -> SuccessReport:
         P = self._tcp_dense(tau) if P is None else P
@@ -531,7 +531,7 @@ class AvoidTask(Task):
         if not pre.ok:
             return pre.reason
         # the same polyline, sampled densely first: cheaper to certify (batched bounds); no tightening
-        path = checker.check_path(dense_path(tau, CERT_PER_SEGMENT), margin=DEMO_MARGIN, **_NO_TIGHTEN)
+        path = checker.check_path(tau, margin=DEMO_MARGIN)
         if not path.ok:
             return f"certified check: {path.reason}"
         report = self._report(tau, scene, path, P)  # clear by DEMO_MARGIN implies clear at margin 0

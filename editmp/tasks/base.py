@@ -129,8 +129,12 @@ class Task(ABC):
         """The task's raw success check of one movement (8, 6) in a scene."""
 
     @abstractmethod
-    def demonstrate(self, scene: Scene, rng: np.random.Generator) -> np.ndarray:
-        """An expert movement (8, 6) for the scene; raises :class:`DemoFailed` if none is found."""
+    def demonstrate(self, scene: Scene, rng: np.random.Generator,
+                    checker: CollisionChecker | None = None) -> np.ndarray:
+        """An expert movement (8, 6) for the scene; raises :class:`DemoFailed` if none is found.
+
+        ``checker`` (the scene's CollisionChecker) is reused when given.
+        """
 
     # ------------------------------------------------------------------ helpers
     def _rng(self, rng) -> np.random.Generator:

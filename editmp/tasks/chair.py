@@ -54,9 +54,42 @@ space from home to the goal configuration (seeded from the generator), the path 
 resampled to 8 waypoints and verified with the certified check again; such a demonstration need
 not match the apex variables and is marked ``params["planner"] = 1``.
 
+Measured (this module, 2 CPU cores): 17.6 scenes + demonstrations per second over 1000 high-variance
+scenes (21.4 demos/s for :meth:`ChairTask.demonstrate` alone), 18.8/s (20.1) over 500 low-variance
+ones; the first hand-built shape passed in 98.3 % (high) and 99.8 % (low) of the scenes, a hand-built
+one within :data:`HAND_ATTEMPTS` in 999 / 1000 and 500 / 500, OMPL was needed once (1 / 1000 high,
+0 / 500 low), no scene failed. The straight joint path from home to the goal hits a link other than
+the tool (:meth:`ChairTask.straight_path_blocked`) in 56 % and 63 % of two sets of 300 high-variance
+scenes (seeds 7 and 2024) and in 50-53 % of low-variance ones (by leg k: about 99 % for k = 1, 58 %
+for k = 0 and 2, 6 % for k = 3).
+
 Changes from TASKS.md
 ---------------------
-See the section at the end of this docstring (filled from measurements).
+- **High-variance scenes are conditioned on a feasible goal.** TASKS.md's ranges are kept, but the
+  claim that "a collision-free goal configuration exists in every sampled scene" does not hold for
+  this UR5 model and tool: over 2000 uniform draws the tool-down goal configuration on the home's
+  branch hits a leg in 56 % (forearm over the near leg2: 43 %, wrist_1 on the near leg1: 13 %); the
+  other seven IK branches do no better (0-46 % free against 47 % on this one, 200 draws), and
+  turning the yaw changes no clearance (the yaw only turns wrist_3, the tool and the ee_link box
+  about the tool axis; spread of the goal's clearance over 25 yaws: 0.00 mm in 60 scenes). Legs of
+  at most 0.175 m would make every goal free but leave almost no scene whose straight path is
+  blocked (0 of 150 at h = 0.15 m, 2.7 % at 0.20 m). So the ranges stay and
+  :meth:`ChairTask.sample_scene` draws k uniformly, then redraws the chair until home, goal and the
+  lowest apex are reachable and clear by :data:`GOAL_MARGIN`. Acceptance by leg (2000 draws):
+  k = 0: 86 %, 1: 43 %, 2: 33 %, 3: 11 % (43 % overall); the accepted chairs shift a little
+  (k = 1 tends to cy < 0, k = 2 to cy > 0, k = 3 to W_s > 0.36 m), all ranges stay covered. The
+  home was clear in all 2000 draws; the apex at 0.04 m was out of reach or not clear in 0.85 %.
+- **Low-variance chair** W_s = L_s = 0.44 m, centre (-0.45, 0.00), h = 0.30 m instead of 0.38 m at
+  (-0.50, 0.00): at the latter the goals of legs 2 and 3 collide (forearm - leg2 at -4.0 mm and
+  -31.3 mm); at the chosen one all four goals keep >= 8.0 mm.
+- **Clearance** is drawn per scene in [0.04, c_max] with c_max = min(0.12, the highest clearance at
+  which the apex above the crossed leg is reachable and clear, to 1 cm): above the far legs the
+  UR5 does not reach 0.12 m in 5 % of the scenes (c_max down to 0.05 m). Recorded as
+  ``params["clearance_max"]``.
+- **Yaw**: since it moves no clearance, the goal keeps the home's wrist_3 angle
+  (:meth:`ChairTask.goal_configuration`) and the demonstrations drift from it by up to
+  :data:`DRIFT_MAX`, always within the joint limits and on the same branch (the branch signs do not
+  depend on wrist_3).
 """
 
 from __future__ import annotations
@@ -440,6 +473,9 @@ class ChairTask(Task):
 
         Certified check (``check_path``, margin 0) of the robot without its tool (tool ``"none"``;
         the ``ee_link`` box on the flange stays) against the scene's boxes and the table.
+
+        Raises:
+            UnreachableError: the goal has no IK solution on the start's branch.
         """
         q = self.goal_configuration(scene)
         checker = CollisionChecker(scene, tool="none")
