@@ -30,8 +30,7 @@ path jump over the band between two samples, the samples nearest to it count ins
   at least 5 mm from A's far face and from B's near face inside the band.
 
 Success (raw, :meth:`AvoidTask.success`): end within 10 mm of G; the certified joint path
-(``CollisionChecker.check_path(margin=0)`` on the joint polyline through tau, handed over sampled at
-:data:`CERT_PER_SEGMENT` points per segment: the same path, certified about twice as fast) free of
+(``CollisionChecker.check_path(margin=0)`` on the joint polyline through tau) free of
 A, B, the table and self-collision; the
 TCP within 5 mm of its plane and inside x in [-0.600, -0.250], y in [-0.250, 0.250] at every dense
 sample; joint limits held.
@@ -70,7 +69,6 @@ Changes from TASKS.md
 from __future__ import annotations
 
 import functools
-import inspect
 import math
 from dataclasses import dataclass
 
@@ -120,11 +118,6 @@ DENSE_PER_SEGMENT = 16  # samples per segment of the dense joint path used by vm
 SEG_MAX = 0.11  # the demonstrator's longest planned segment [m] (joint interpolation lifts the TCP)
 HAND_ATTEMPTS = 8  # hand-built shapes tried before OMPL
 OMPL_ATTEMPTS = 3
-#: check_path gets the joint polyline through tau sampled at this many points per segment (the same path;
-#: the bounds of all samples are batched, which halves the time of the certificate; 64 measured fastest)
-CERT_PER_SEGMENT = 64
-# the demonstrator only needs "clear by DEMO_MARGIN", not a tightened clearance bound (3x faster)
-_NO_TIGHTEN = {"tighten": 0.0} if "tighten" in inspect.signature(CollisionChecker.check_path).parameters else {}
 _P_FIELDS = ("W", "L", "gap", "x_G", "y_G", "B_T", "B_W", "B_yc")
 
 
