@@ -11,6 +11,7 @@ check, and that it equals no earlier demonstration.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import tempfile
@@ -60,6 +61,7 @@ class GenerationStats:
     attempts: int
     rejected: dict
     seconds: float
+    planner_made: int = 0
 
     @property
     def demos_per_second(self) -> float:
@@ -172,6 +174,7 @@ def generate_demos(task: str, n: int, variance: str = "high", seed: int = 0, pro
         bar = tqdm(total=n, desc=f"{task} demos ({variance})", unit="demo")
     t0 = time.perf_counter()
     seen = set()
+    planner_made = 0
     while len(joints) < n:
         attempts += 1
         if attempts > max_attempts_per_demo * n:
@@ -180,17 +183,20 @@ def generate_demos(task: str, n: int, variance: str = "high", seed: int = 0, pro
         scene = t.sample_scene(variance, rng)
         checker = CollisionChecker(scene)
         try:
-            tau = t.demonstrate(scene, rng, checker=checker)
+            found = t.demonstrate_info(scene, rng, checker=checker)
         except DemoFailed as e:
             key = "demonstrator: " + str(e).split(":")[0][:60]
             rejected[key] = rejected.get(key, 0) + 1
             continue
-        scene = getattr(t, "scene_of_demo", lambda s, q: s)(scene, tau)
+        tau = found.tau
+        # the scene kept beside the demonstration records whether the planner made it
+        scene = dataclasses.replace(scene, params={**scene.params, "planner": int(found.method == "ompl")})
         reason = _verify(t, tau, scene, checker, seen)
         if reason:
             rejected[reason] = rejected.get(reason, 0) + 1
             continue
         seen.add(tau.round(9).tobytes())
+        planner_made += found.method == "ompl"
         joints.append(tau)
         scenes.append(scene)
         if bar is not None:
@@ -200,7 +206,7 @@ def generate_demos(task: str, n: int, variance: str = "high", seed: int = 0, pro
     seconds = time.perf_counter() - t0
     meta = {"task": task, "variance": variance, "seed": seed, "n": n, "demo_margin": DEMO_MARGIN}
     demos = Demos(validate_joints(np.array(joints)), tuple(scenes), meta)
-    return demos, GenerationStats(n, attempts, rejected, seconds)
+    return demos, GenerationStats(n, attempts, rejected, seconds, planner_made)
 
 
 def _verify(task, tau: np.ndarray, scene: Scene, checker: CollisionChecker, seen: set) -> str:

@@ -56,3 +56,15 @@ def test_corrupt_and_missing(tmp_path):
     np.savez(tmp_path / "nojoints.npz", q=np.zeros((1, 8, 6)))
     with pytest.raises(DemoFileError, match="joints"):
         load_demos(tmp_path / "nojoints.npz")
+
+
+def test_generated_files_record_the_planner(tmp_path):
+    from editmp import generate_demos
+
+    demos, stats = generate_demos("avoid", 3, "low", seed=2)
+    assert all(s.params["planner"] in (0, 1) for s in demos.scenes)
+    assert sum(s.params["planner"] for s in demos.scenes) == stats.planner_made
+    p = demos.save(tmp_path / "a.npz")
+    back = load_demos(p)
+    assert np.array_equal(back.joints, demos.joints) and back.scenes == demos.scenes
+    assert back.meta["task"] == "avoid" and back.meta["seed"] == 2

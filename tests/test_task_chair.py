@@ -139,7 +139,7 @@ def test_demonstrations_verified(task, scenes, demos):
             assert rep.ok, rep.reason
             assert rep.figures["end_error"] <= 0.010 and rep.figures["tilt"] <= math.radians(5)
             assert all(ur5_branch(q) == BRANCH for q in tau)
-            assert s.params["planner"] == int(d.method == "ompl")
+            assert s.params["planner"] == 0  # the drawn scene is left as it was
             if d.method == "hand":
                 assert np.all(np.abs(task.edit_error(tau, s)) <= ETA)
                 P = fk(tau[6], TCP)[:3, 3]
@@ -159,7 +159,7 @@ def test_ompl_fallback(task, scenes, monkeypatch):
     s = task.sample_scene("high", np.random.default_rng(5))
     monkeypatch.setattr(chair_mod, "HAND_ATTEMPTS", 0)
     d = task.demonstrate_info(s, np.random.default_rng(6))
-    assert d.method == "ompl" and s.params["planner"] == 1
+    assert d.method == "ompl" and s.params["planner"] == 0
     assert np.array_equal(d.tau[0], s.start)
     assert CollisionChecker(s).check_path(d.tau, margin=DEMO_MARGIN).ok
     assert task.success(d.tau, s).ok

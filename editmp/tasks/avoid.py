@@ -93,9 +93,9 @@ from safety import (
     ur5_branch,
 )
 
-from .base import DEMO_MARGIN, ETA, DemoFailed, SuccessReport, Task, check_tau, dense_path, dense_path_torch
+from .base import DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, check_tau, dense_path, dense_path_torch
 
-__all__ = ["AvoidTask", "AvoidLayout", "DemoResult", "PLANE_Z", "START_XY", "FOOTPRINT", "WORKSPACE",
+__all__ = ["AvoidTask", "AvoidLayout", "PLANE_Z", "START_XY", "FOOTPRINT", "WORKSPACE",
            "HIGH", "NOMINAL", "SEED"]
 
 PLANE_Z = 0.025  # TCP plane [m]
@@ -207,21 +207,6 @@ class AvoidLayout:
             outside = np.sqrt(np.square(np.maximum(d, 0)).sum(-1))
             out = np.minimum(out, np.where(d.max(-1) > 0, outside, d.max(-1)))
         return out
-
-
-@dataclass(frozen=True)
-class DemoResult:
-    """A demonstration and how it was found.
-
-    tau: (8, 6) joints [rad]; method: "hand" or "ompl"; attempts: shapes tried in all;
-    path: the certified check (margin DEMO_MARGIN) it passed; report: its success report.
-    """
-
-    tau: np.ndarray
-    method: str
-    attempts: int
-    path: PathCheck
-    report: SuccessReport
 
 
 def _bezier_points(p0, k, p1, fracs: np.ndarray, n: int = 256) -> tuple[np.ndarray, float]:
@@ -404,10 +389,6 @@ class AvoidTask(Task):
         return SuccessReport.from_checks(checks, figures, reasons)
 
     # ------------------------------------------------------------------ demonstrations
-    def demonstrate(self, scene: Scene, rng: np.random.Generator, checker: CollisionChecker | None = None) -> np.ndarray:
-        """An expert movement (8, 6) [rad]; raises :class:`DemoFailed` when neither hand nor OMPL finds one."""
-        return self.demonstrate_info(scene, rng, checker).tau
-
     def demonstrate_info(self, scene: Scene, rng: np.random.Generator, checker: CollisionChecker | None = None,
                          hand_attempts: int = HAND_ATTEMPTS) -> DemoResult:
         """Like :meth:`demonstrate`, with the method used, the attempts and the checks passed.

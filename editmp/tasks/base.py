@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from safety import CollisionChecker, EditMPError, InvalidInputError, Scene, load_ur5
+from safety import CollisionChecker, EditMPError, InvalidInputError, PathCheck, Scene, load_ur5
 
 __all__ = [
     "T_WAYPOINTS",
@@ -22,6 +22,7 @@ __all__ = [
     "VARIANCES",
     "Task",
     "SuccessReport",
+    "DemoResult",
     "DemoFailed",
     "dense_path",
     "dense_path_torch",
@@ -88,6 +89,22 @@ class SuccessReport:
         return cls(not failed, checks, figures, reasons.get(failed[0], failed[0]) if failed else "")
 
 
+@dataclass(frozen=True)
+class DemoResult:
+    """A demonstration and how it was found.
+
+    tau: (8, 6) joints [rad]; method: "hand" (the demonstrator's own shape) or "ompl" (the planner's
+    fallback); attempts: shapes tried in all; path: the certified check (margin DEMO_MARGIN) it
+    passed; report: its success report.
+    """
+
+    tau: np.ndarray
+    method: str
+    attempts: int
+    path: PathCheck
+    report: SuccessReport
+
+
 class Task(ABC):
     """One task of TASKS.md. Subclasses are stateless singletons (see :func:`editmp.tasks.get_task`)."""
 
@@ -128,13 +145,18 @@ class Task(ABC):
     def success(self, tau: np.ndarray, scene: Scene, checker: CollisionChecker | None = None) -> SuccessReport:
         """The task's raw success check of one movement (8, 6) in a scene."""
 
-    @abstractmethod
     def demonstrate(self, scene: Scene, rng: np.random.Generator,
                     checker: CollisionChecker | None = None) -> np.ndarray:
         """An expert movement (8, 6) for the scene; raises :class:`DemoFailed` if none is found.
 
         ``checker`` (the scene's CollisionChecker) is reused when given.
         """
+        return self.demonstrate_info(scene, rng, checker).tau
+
+    @abstractmethod
+    def demonstrate_info(self, scene: Scene, rng: np.random.Generator,
+                         checker: CollisionChecker | None = None) -> DemoResult:
+        """Like :meth:`demonstrate`, with how the movement was found and the checks it passed."""
 
     # ------------------------------------------------------------------ helpers
     def _rng(self, rng) -> np.random.Generator:

@@ -24,8 +24,8 @@ Scene (all in ``base``, metres):
   to cross: the leg whose centre is nearest to the straight xy segment from the home TCP to the
   target, possibly leg k itself; :func:`crossing_leg`), ``clearance`` (how high the tip passes
   above the crossed leg's top), ``clearance_max`` (the highest clearance the arm reaches above that
-  leg in this scene, measured when the scene was drawn) and ``planner`` (0; set to 1 by
-  :meth:`ChairTask.demonstrate` when the demonstration came from OMPL).
+  leg in this scene, measured when the scene was drawn) and ``planner`` (0 in a drawn scene;
+  :func:`editmp.generate_demos` stores 1 in the scene kept beside a demonstration that OMPL made).
 
 Variables:
 
@@ -52,7 +52,8 @@ certified path check with margin :data:`~editmp.tasks.base.DEMO_MARGIN`, :meth:`
 and |edit_error| <= eta. After :data:`HAND_ATTEMPTS` failed shapes, OMPL RRTConnect plans in joint
 space from home to the goal configuration (seeded from the generator), the path is shortcut,
 resampled to 8 waypoints and verified with the certified check again; such a demonstration need
-not match the apex variables and is marked ``params["planner"] = 1``.
+not match the apex variables (``DemoResult.method == "ompl"``; demonstration files record it as
+``params["planner"] = 1``).
 
 Measured (this module, 2 CPU cores): 17.6 scenes + demonstrations per second over 1000 high-variance
 scenes (21.4 demos/s for :meth:`ChairTask.demonstrate` alone), 18.8/s (20.1) over 500 low-variance
@@ -118,12 +119,11 @@ from safety import (
     ur5_branch,
 )
 
-from .base import DEMO_MARGIN, ETA, DemoFailed, SuccessReport, Task, check_tau
+from .base import DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, check_tau
 
 __all__ = [
     "ChairTask",
     "ChairLayout",
-    "ChairDemo",
     "leg_centers",
     "screw_point",
     "chair_obstacles",
@@ -318,21 +318,6 @@ class ChairLayout:
 
     def boxes(self) -> tuple[Box, ...]:
         return chair_obstacles(self.W_s, self.L_s, self.cx, self.cy, self.h)
-
-
-@dataclass(frozen=True)
-class ChairDemo:
-    """A demonstration and how it was found.
-
-    tau: (8, 6) joints [rad]; method: "hand" or "ompl"; attempts: shapes tried in all (hand and
-    OMPL); path: the certified check (margin DEMO_MARGIN) it passed; report: its success report.
-    """
-
-    tau: np.ndarray
-    method: str
-    attempts: int
-    path: PathCheck
-    report: SuccessReport
 
 
 def _resample_keep_corners(pts: np.ndarray, n: int) -> np.ndarray:
@@ -549,17 +534,8 @@ class ChairTask(Task):
         return SuccessReport.from_checks(checks, figures, reasons)
 
     # ------------------------------------------------------------------ demonstrations
-    def demonstrate(self, scene: Scene, rng: np.random.Generator,
-                    checker: CollisionChecker | None = None) -> np.ndarray:
-        """An expert movement (8, 6) [rad]; sets ``scene.params["planner"]`` to 1 if OMPL made it, else 0.
-
-        Raises:
-            DemoFailed: neither the hand-built shapes nor OMPL gave a verified movement.
-        """
-        return self.demonstrate_info(scene, rng, checker).tau
-
     def demonstrate_info(self, scene: Scene, rng: np.random.Generator,
-                         checker: CollisionChecker | None = None) -> ChairDemo:
+                         checker: CollisionChecker | None = None) -> DemoResult:
         """Like :meth:`demonstrate`, with the method used, the attempts and the checks passed."""
         lay = self.layout(scene)
         rng = self._rng(rng)
@@ -570,9 +546,8 @@ class ChairTask(Task):
         for n in range(HAND_ATTEMPTS):
             P, drift = self._hand_waypoints(lay, fk(q0, _tcp())[:3, 3], scene.target, rng)
             res = self._lift_and_verify(P, drift, q0, branch, scene, lay, checker)
-            if isinstance(res, ChairDemo):
-                scene.params["planner"] = 0
-                return ChairDemo(res.tau, "hand", n + 1, res.path, res.report)
+            if isinstance(res, DemoResult):
+                return DemoResult(res.tau, "hand", n + 1, res.path, res.report)
             why.append(res)
         for n in range(OMPL_ATTEMPTS):
             try:
@@ -581,9 +556,8 @@ class ChairTask(Task):
                 why.append(f"OMPL: {e}")
                 continue
             res = self._verify(tau, scene, checker, need_ve=False)
-            if isinstance(res, ChairDemo):
-                scene.params["planner"] = 1
-                return ChairDemo(res.tau, "ompl", HAND_ATTEMPTS + n + 1, res.path, res.report)
+            if isinstance(res, DemoResult):
+                return DemoResult(res.tau, "ompl", HAND_ATTEMPTS + n + 1, res.path, res.report)
             why.append(res)
         raise DemoFailed(f"no valid chair demonstration after {len(why)} attempts; last: {why[-1]}")
 
@@ -644,7 +618,7 @@ class ChairTask(Task):
             tau[i] = q
         return tau
 
-    def _lift_and_verify(self, P, drift, q0, branch, scene, lay, checker) -> ChairDemo | str:
+    def _lift_and_verify(self, P, drift, q0, branch, scene, lay, checker) -> DemoResult | str:
         if not self._tool_clear_of_legs(P, lay):
             return "tool path over a leg's top"
         try:
@@ -653,8 +627,8 @@ class ChairTask(Task):
             return f"IK: {e}"
         return self._verify(tau, scene, checker, need_ve=True)
 
-    def _verify(self, tau: np.ndarray, scene: Scene, checker: CollisionChecker, need_ve: bool) -> ChairDemo | str:
-        """A ChairDemo if tau passes edit_error <= eta (if ``need_ve``), the certified check and success."""
+    def _verify(self, tau: np.ndarray, scene: Scene, checker: CollisionChecker, need_ve: bool) -> DemoResult | str:
+        """A DemoResult if tau passes edit_error <= eta (if ``need_ve``), the certified check and success."""
         if need_ve:
             err = self.edit_error(tau, scene)
             if np.any(np.abs(err) > ETA):
@@ -669,7 +643,7 @@ class ChairTask(Task):
         if not report.ok:  # pragma: no cover - implied by the checks above
             return report.reason
         tau.setflags(write=False)
-        return ChairDemo(tau, "", 0, path, report)
+        return DemoResult(tau, "", 0, path, report)
 
     def ompl_path(self, scene: Scene, rng: np.random.Generator, checker: CollisionChecker | None = None,
                   time_limit: float = 1.0) -> np.ndarray:

@@ -28,7 +28,7 @@ import numpy as np
 from safety import CollisionChecker, InvalidInputError, Scene, UnreachableError, fk_batch, fk_torch, get_tool, ik
 from safety.kinematics import pose, rotvec_to_matrix
 
-from .base import DEMO_MARGIN, ETA, DemoFailed, SuccessReport, Task, check_tau
+from .base import DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, check_tau
 
 __all__ = ["RectangleTask", "PEN_ROTVEC", "PLANE_Z", "WORKSPACE", "rectangle_points"]
 
@@ -161,7 +161,9 @@ class RectangleTask(Task):
         except UnreachableError as e:
             raise UnreachableError(f"rectangle point {np.round(p, 4).tolist()} unreachable: {e}", p, e.residual) from None
 
-    def demonstrate(self, scene: Scene, rng: np.random.Generator, checker: CollisionChecker | None = None) -> np.ndarray:
+    def demonstrate_info(self, scene: Scene, rng: np.random.Generator,
+                         checker: CollisionChecker | None = None) -> DemoResult:
+        """The rectangle drawn corner by corner, each waypoint an IK solution seeded from the last."""
         self._check_scene(scene)
         pts = rectangle_points(*self.ve(scene))
         jitter = np.clip(rng.normal(0, 0.0003, (8, 2)), -0.001, 0.001)
@@ -175,6 +177,10 @@ class RectangleTask(Task):
         except UnreachableError as e:
             raise DemoFailed(str(e)) from None
         checker = checker or CollisionChecker(scene)
-        if not checker.check_path(tau, margin=DEMO_MARGIN).ok:
-            raise DemoFailed("rectangle demonstration not clear of the table / itself")
-        return tau
+        path = checker.check_path(tau, margin=DEMO_MARGIN)
+        if not path.ok:
+            raise DemoFailed(f"rectangle demonstration not clear: {path.reason}")
+        report = self.success(tau, scene, checker)
+        if not report.ok:
+            raise DemoFailed(f"rectangle demonstration fails its check: {report.reason}")
+        return DemoResult(tau, "hand", 1, path, report)
