@@ -520,6 +520,7 @@ class CollisionChecker:
         """
         P = len(self.pairs)
         nexact = 0
+        report = 0.01  # [m]
         cfg = [np.asarray(Q, float)]  # configurations, grown level by level
         LB = [self.lower_bounds(Q)]  # bounds, replaced by exact distances where computed
         EX = [np.zeros((len(Q), P), bool)]  # which entries are exact
@@ -573,7 +574,10 @@ class CollisionChecker:
                 la, lb = Lall[ia], Lall[ib]
                 bound = (la + lb - delta) / 2
                 need = margin + tighten * np.clip(np.minimum(la, lb) - margin, 0, None)
-                return bound, bound >= need
+                # a bound within `report` of the margin is accepted on exact end values only, so that
+                # the reported clearance is not the sphere covers' slack
+                exact_ends = Eall[ia] & Eall[ib]
+                return bound, (bound >= need) & ((bound >= margin + report) | exact_ends)
 
             bound, good = judge()
             fail = active & ~good
