@@ -26,16 +26,20 @@ from safety import CollisionChecker  # noqa: E402
 from safety.scene import atomic_write_text  # noqa: E402
 
 
-def _median_us(fn, args_list, repeat: int = 5) -> float:
-    times = []
-    for a in args_list:
-        best = np.inf
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            fn(a)
-            best = min(best, time.perf_counter() - t0)
-        times.append(best)
-    return float(np.median(times) * 1e6)
+def _median_us(fn, args_list, repeat: int = 5, rounds: int = 3) -> float:
+    """Median over the cases of the best of ``repeat`` calls; the median of ``rounds`` such rounds."""
+    medians = []
+    for _ in range(rounds):
+        times = []
+        for a in args_list:
+            best = np.inf
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                fn(a)
+                best = min(best, time.perf_counter() - t0)
+            times.append(best)
+        medians.append(np.median(times))
+    return float(np.median(medians) * 1e6)
 
 
 def main(argv=None) -> int:

@@ -11,9 +11,14 @@ def test_published_rectangles_load_and_vm_recovered(upstream):
     assert demos.joints.shape == (1024, 8, 6) and demos.scenes is None
     task = RectangleTask()
     vm = task.vm(demos.joints)
-    P = fk_batch(demos.joints)[..., :3, 3]
+    # direct FK, independent of the pinocchio model: the UR5's DH parameters
+    from test_kinematics import _ur5_dh
+
+    sub = demos.joints[::8]
+    P = np.array([[_ur5_dh(q)[:3, 3] for q in tau] for tau in sub])
     direct = np.stack([P[:, 2, 0] - P[:, 0, 0], P[:, 4, 1] - P[:, 2, 1], P[:, 0, 0], P[:, 0, 1]], 1)
-    assert np.abs(vm - direct).max() < 1e-3
+    assert np.abs(vm[::8] - direct).max() < 1e-3
+    P = fk_batch(demos.joints)[..., :3, 3]
     # the published layout: corners and midpoints of axis-aligned rectangles in the workspace
     assert vm[:, 0].max() < 0.30 and vm[:, 1].max() < 0.23
     assert P[..., 0].min() > -0.581 and P[..., 0].max() < -0.279
