@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from safety import CollisionChecker, DemoFileError, InvalidInputError, Scene, load_ur5
+from safety.scene import atomic_replace
 
 from .tasks import T_WAYPOINTS, get_task
 from .tasks.base import DEMO_MARGIN, DemoFailed
@@ -138,7 +139,7 @@ def save_demos(demos: Demos, path) -> Path:
     os.close(fd)
     try:
         np.savez_compressed(tmp, **arrays)
-        os.replace(tmp, path)
+        atomic_replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)

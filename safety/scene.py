@@ -26,7 +26,7 @@ import numpy as np
 from .errors import SceneError
 from .tools import TOOLS
 
-__all__ = ["Box", "Scene", "TASK_NAMES", "rpy_to_matrix", "atomic_write_text"]
+__all__ = ["Box", "Scene", "TASK_NAMES", "rpy_to_matrix", "atomic_write_text", "atomic_replace"]
 
 TASK_NAMES = ("rectangle", "avoid", "chair")
 _KNOWN_KEYS = {"task", "start", "target", "obstacles", "tool", "params"}
@@ -219,6 +219,18 @@ class Scene:
         raise SceneError("obstacle", f"one of {[o.name for o in self.obstacles]}", name)
 
 
+def _umask_mode() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def atomic_replace(tmp: str | os.PathLike, path: str | os.PathLike) -> None:
+    """Move a finished temporary file onto ``path`` with the permissions of a normally created file."""
+    os.chmod(tmp, _umask_mode())
+    os.replace(tmp, path)
+
+
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file and a rename: never a half-written file."""
     path = Path(path)
@@ -227,7 +239,7 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
-        os.replace(tmp, path)
+        atomic_replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)

@@ -79,7 +79,7 @@ def test_atomic_write_keeps_old_file(tmp_path, monkeypatch):
     def boom(*a, **k):
         raise OSError("disk full")
 
-    monkeypatch.setattr("safety.scene.os.replace", boom)
+    monkeypatch.setattr("safety.scene.os.replace", boom)  # the rename fails
     with pytest.raises(OSError):
         s.to_json(p)
     assert p.read_text() == before
