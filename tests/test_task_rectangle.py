@@ -4,7 +4,7 @@ import torch
 
 from editmp.tasks.base import ETA
 from editmp.tasks.rectangle import PLANE_Z, WORKSPACE, RectangleTask, rectangle_points
-from safety import CollisionChecker, InvalidInputError, Scene, fk_batch
+from safety import CollisionChecker, InvalidInputError, Scene
 
 task = RectangleTask()
 
