@@ -59,6 +59,17 @@ def pose(R=None, p=None) -> np.ndarray:
     return T
 
 
+_DATA: dict = {}
+
+
+def _pin_data(robot: Robot):
+    """A pinocchio Data for the robot's model, reused between calls (not thread-safe)."""
+    key = id(robot.model)
+    if key not in _DATA:
+        _DATA[key] = robot.model.createData()
+    return _DATA[key]
+
+
 def _check_q(q, name="q") -> np.ndarray:
     q = np.asarray(q, dtype=float)
     if q.shape[-1:] != (6,):
@@ -74,7 +85,7 @@ def fk(q, tcp=None, robot: Robot | None = None) -> np.ndarray:
 
     robot = robot or load_ur5()
     q = _check_q(q)
-    data = robot.model.createData() if not hasattr(robot, "_data") else robot._data
+    data = _pin_data(robot)
     pin.framesForwardKinematics(robot.model, data, q)
     T = robot.chain.world_to_base @ data.oMf[robot.tool0_frame_id].homogeneous
     return T if tcp is None else T @ tcp
