@@ -1,7 +1,7 @@
 """The ``editmp`` command line (also ``python -m editmp``).
 
-Commands built so far: ``demos`` (make demonstrations) and ``show`` (draw them). ``train``,
-``coverage``, ``edit`` and ``plan`` (DESIGN.md) come with the learning, editing and
+Commands built so far: ``demos`` (make demonstrations), ``show`` (draw them), ``train`` (the
+GAN) and ``coverage`` (Table III). ``edit`` and ``plan`` (DESIGN.md) come with the editing and
 post-processing issues and are not available yet.
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from safety import EditMPError
+from safety import EditMPError, InvalidInputError
 
 __all__ = ["main"]
 
@@ -38,6 +38,43 @@ def _cmd_show(args) -> int:
     return 0
 
 
+def _demos_and_task(path, task):
+    from .demos import load_demos
+
+    demos = load_demos(path)
+    task = task or demos.task
+    if task is None:
+        raise InvalidInputError("--task", "a task name for a joints-only file", "nothing")
+    return demos, task
+
+
+def _cmd_train(args) -> int:
+    from .gan import GANConfig
+    from .train import train
+
+    demos, task = _demos_and_task(args.demos, args.task)
+    cfg = GANConfig(**({} if args.batch is None else {"batch": args.batch}))
+    r = train(demos.joints, task, out=args.out, config=cfg, steps=args.steps, minutes=args.minutes, seed=args.seed,
+              threads=args.threads, checkpoint=args.checkpoint, checkpoint_every=args.checkpoint_every,
+              resume=args.resume, log=args.log or str(args.out) + ".csv", progress=not args.quiet,
+              info={"demos_file": str(args.demos)})
+    if int(__import__("os").environ.get("RANK", "0")) == 0:
+        print(f"trained {task} for {r.steps} steps ({r.steps - r.resumed_from} in this run, {r.seconds:.1f} s, "
+              f"{r.steps_per_second:.1f} steps/s); wrote {args.out}")
+    return 0
+
+
+def _cmd_coverage(args) -> int:
+    from .coverage import coverage
+    from .model import load_model
+
+    model = load_model(args.model)
+    demos, _ = _demos_and_task(args.demos, model.task)
+    res = coverage(model, demos.joints, restarts=args.restarts, steps=args.steps, seed=args.seed)
+    print(res.summary())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="editmp", description="EditMP: editable movement primitives for the UR5")
     sub = p.add_subparsers(dest="command", required=True)
@@ -54,11 +91,35 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--out", help="output picture (default: beside the file, .png)")
     s.add_argument("--tool", default="none", help="tool whose TCP to draw for joints-only .npy files")
     s.set_defaults(func=_cmd_show)
+    t = sub.add_parser("train", help="train the EditMP GAN on demonstrations (.npz or (N, 8, 6) .npy)")
+    t.add_argument("demos")
+    t.add_argument("-o", "--out", required=True, help="model file to write (.pt)")
+    t.add_argument("--task", choices=["rectangle", "avoid", "chair"], help="required for joints-only .npy files")
+    t.add_argument("--minutes", type=float, help="wall-time budget of this run")
+    t.add_argument("--steps", type=int, help="total steps (counting resumed ones)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    t.add_argument("--batch", type=int, help="batch size per process")
+    t.add_argument("--checkpoint", help="checkpoint file (default: <out>.ckpt)")
+    t.add_argument("--checkpoint-every", type=int, default=500, help="steps between checkpoints")
+    t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
+    t.add_argument("--log", help="loss log CSV (default: <out>.csv)")
+    t.add_argument("-q", "--quiet", action="store_true")
+    t.set_defaults(func=_cmd_train)
+    c = sub.add_parser("coverage", help="share of demonstrations the generator regenerates (GAN inversion)")
+    c.add_argument("model", help="model file or task name of a shipped model")
+    c.add_argument("demos")
+    c.add_argument("--restarts", type=int, default=4)
+    c.add_argument("--steps", type=int, default=300)
+    c.add_argument("--seed", type=int, default=0)
+    c.set_defaults(func=_cmd_coverage)
     return p
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "train" and args.steps is None and args.minutes is None:
+        args.minutes = 15.0
     try:
         return args.func(args)
     except EditMPError as e:

@@ -1,0 +1,134 @@
+"""Coverage (the paper's Table III): how much of the demonstrations the generator can regenerate.
+
+For every demonstration tau_H, GAN inversion finds z* = argmin_z d(G(z), tau_H), where d is the
+mean over the 8 waypoints of the TCP distance [m] (the TCP of the task's tool, through the torch
+forward kinematics). The search is batched over all demonstrations and several restarts at once
+(Adam on z). Coverage at a threshold is the share of demonstrations with d(G(z*), tau_H) below it
+(10 mm and 5 mm in the paper).
+
+:func:`sample_quality` is the other side: the share of freshly sampled G(z) that pass the task's
+raw success check against the demonstration scene that suits them best (smallest editing error).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from safety import InvalidInputError, fk_torch, get_tool
+
+from .gan import LATENT
+from .model import EditMPModel
+from .tasks import get_task
+
+__all__ = ["invert", "invert_tcp", "coverage", "Inversion", "CoverageResult", "sample_quality", "tcp_of_task"]
+
+
+def tcp_of_task(task: str) -> np.ndarray:
+    return np.array(get_tool(get_task(task).tool).tcp, float)
+
+
+@dataclass(frozen=True)
+class Inversion:
+    """z: (N, 8) best latent codes; distance: (N,) mean per-waypoint TCP distance [m]; seconds."""
+
+    z: np.ndarray
+    distance: np.ndarray
+    seconds: float
+
+
+@dataclass(frozen=True)
+class CoverageResult:
+    """Coverage of a demonstration set: shares below each threshold [m], the distances, timing."""
+
+    thresholds: tuple
+    shares: tuple
+    distance: np.ndarray
+    seconds: float
+
+    def share(self, threshold: float) -> float:
+        return float(np.mean(self.distance < threshold))
+
+    def summary(self) -> str:
+        d = self.distance * 1e3
+        parts = [f"coverage at {t * 1e3:g} mm: {s * 100:.2f} %" for t, s in zip(self.thresholds, self.shares)]
+        q = np.percentile(d, [50, 90, 99, 100])
+        return ("; ".join(parts) + f" (N = {len(d)}); distance mm: median {q[0]:.2f}, p90 {q[1]:.2f}, "
+                f"p99 {q[2]:.2f}, max {q[3]:.2f}; inversion {self.seconds:.1f} s")
+
+
+def invert(model: EditMPModel, joints, restarts: int = 4, steps: int = 300, lr: float = 0.05, seed: int = 0,
+           tcp=None) -> Inversion:
+    """GAN inversion of demonstrations ``joints`` (N, 8, 6) [rad], batched over all of them.
+
+    Restart 0 starts at z = 0, the others at z ~ N(0, I); Adam with learning rate ``lr`` for
+    ``steps`` iterations on the mean per-waypoint TCP distance; the best restart is kept.
+    """
+    joints = np.asarray(joints, np.float64)
+    if joints.ndim != 3 or joints.shape[1:] != (8, 6):
+        raise InvalidInputError("joints", "an array of shape (N, 8, 6)", f"shape {joints.shape}")
+    tcp = tcp_of_task(model.task) if tcp is None else np.asarray(tcp, float)
+    target = fk_torch(torch.tensor(joints, dtype=torch.float32), tcp)[..., :3, 3]  # (N, 8, 3)
+    return invert_tcp(model, target.numpy(), restarts, steps, lr, seed, tcp)
+
+
+def invert_tcp(model: EditMPModel, target, restarts: int = 4, steps: int = 300, lr: float = 0.05, seed: int = 0,
+               tcp=None) -> Inversion:
+    """GAN inversion towards TCP waypoints ``target`` (N, 8, 3) [m] (see :func:`invert`)."""
+    target = np.asarray(target, np.float64)
+    if target.ndim != 3 or target.shape[1:] != (8, 3) or not np.all(np.isfinite(target)):
+        raise InvalidInputError("target", "finite TCP waypoints of shape (N, 8, 3)", f"shape {target.shape}")
+    if restarts < 1 or steps < 0:
+        raise InvalidInputError("restarts/steps", "restarts >= 1 and steps >= 0", (restarts, steps))
+    t0 = time.perf_counter()
+    tcp = tcp_of_task(model.task) if tcp is None else np.asarray(tcp, float)
+    N = len(target)
+    target = torch.tensor(target, dtype=torch.float32).repeat(restarts, 1, 1)
+    g = torch.Generator().manual_seed(seed)
+    z0 = torch.randn(restarts * N, LATENT, generator=g)
+    z0[:N] = 0.0
+    z = z0.clone().requires_grad_(True)
+    opt = torch.optim.Adam([z], lr)
+
+    def dist(zz):
+        P = fk_torch(model.decode(zz), tcp)[..., :3, 3]
+        return (P - target).norm(dim=-1).mean(-1)
+
+    for _ in range(steps):
+        loss = dist(z)
+        opt.zero_grad(set_to_none=True)
+        loss.sum().backward()
+        opt.step()
+    with torch.no_grad():
+        d = dist(z).reshape(restarts, N)
+        best = d.argmin(0)
+        zb = z.detach().reshape(restarts, N, LATENT)[best, torch.arange(N)]
+        db = d[best, torch.arange(N)]
+    return Inversion(zb.numpy(), db.double().numpy(), time.perf_counter() - t0)
+
+
+def coverage(model: EditMPModel, joints, thresholds=(0.010, 0.005), **invert_kw) -> CoverageResult:
+    """Share of the demonstrations (N, 8, 6) that inversion regenerates below each threshold [m]."""
+    inv = invert(model, joints, **invert_kw)
+    shares = tuple(float(np.mean(inv.distance < t)) for t in thresholds)
+    return CoverageResult(tuple(thresholds), shares, inv.distance, inv.seconds)
+
+
+def sample_quality(model: EditMPModel, scenes, n: int = 200, seed: int = 0) -> float:
+    """Share of n samples G(z) that pass the raw success check in their best-suited scene.
+
+    For each sample the scene (among ``scenes``) with the smallest editing error norm is chosen;
+    the sample then counts if ``task.success`` holds there. An honest, if optimistic, measure of
+    how many generated movements are usable as they come.
+    """
+    task = get_task(model.task)
+    samples = model.sample(n, seed=seed)
+    ok = 0
+    for tau in samples:
+        errs = [np.linalg.norm(task.edit_error(tau, s)) for s in scenes]
+        s = scenes[int(np.argmin(errs))]
+        ok += task.success(tau, s).ok
+    return ok / n

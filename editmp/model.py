@@ -1,0 +1,165 @@
+"""A trained EditMP model: the generator with its config, normalisation and task, in one file.
+
+File format (``torch.save`` of a plain dict, read with ``weights_only=True``)::
+
+    {"format": "editmp-model", "version": 1, "task": "avoid", "config": {...GANConfig...},
+     "norm_mean": (8, 6) tensor, "norm_std": (8, 6) tensor, "generator": state_dict,
+     "info": {"steps": ..., "seed": ..., "seconds": ..., "demos": ...},
+     # checkpoints also hold: "discriminator", "teacher", "optimizers", "rng", "step"
+    }
+
+Writing is atomic (temporary file, then rename): a failed or interrupted write never replaces a
+good file. Reading checks the format, the version and every field; a wrong, truncated or corrupt
+file raises :class:`ModelFileError` that says what is wrong.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from safety import InvalidInputError
+from safety.scene import TASK_NAMES, atomic_replace
+
+from .gan import LATENT, GANConfig, Generator, Normalizer
+
+__all__ = ["EditMPModel", "ModelFileError", "load_model", "save_file", "read_file", "FORMAT", "VERSION",
+           "shipped_model_path"]
+
+FORMAT = "editmp-model"
+VERSION = 1
+
+
+class ModelFileError(InvalidInputError):
+    """A model or checkpoint file is missing, truncated, corrupt or of another format/version."""
+
+
+@dataclass
+class EditMPModel:
+    """A generator ready to use: ``sample(n)`` and ``decode(z)`` give joint trajectories [rad].
+
+    The generator is kept in eval mode (BatchNorm uses its running statistics), so a trajectory
+    depends on its own z only.
+    """
+
+    task: str
+    config: GANConfig
+    generator: Generator
+    normalizer: Normalizer
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.generator.eval()
+        for p in self.generator.parameters():
+            p.requires_grad_(False)
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """Joint trajectories (B, 8, 6) [rad] of latent codes z (B, 8); differentiable in z."""
+        return self.normalizer.decode(self.generator(z))
+
+    def sample(self, n: int, seed: int | None = None) -> np.ndarray:
+        """n trajectories (n, 8, 6) [rad] from z ~ N(0, I) (seeded)."""
+        g = torch.Generator().manual_seed(seed) if seed is not None else None
+        z = torch.randn(n, LATENT, generator=g)
+        with torch.no_grad():
+            return self.decode(z).double().numpy()
+
+    def save(self, path) -> Path:
+        return save_file(model_payload(self), path)
+
+
+def model_payload(m: EditMPModel) -> dict:
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "task": m.task,
+        "config": m.config.to_dict(),
+        "norm_mean": torch.tensor(m.normalizer.mean),
+        "norm_std": torch.tensor(m.normalizer.std),
+        "generator": m.generator.state_dict(),
+        "info": dict(m.info),
+    }
+
+
+def save_file(payload: dict, path) -> Path:
+    """``torch.save`` to ``path`` atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(payload, tmp)
+        atomic_replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def read_file(path) -> dict:
+    """Read and check a model or checkpoint file; raises ModelFileError."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError("model", "an existing model file", str(path))
+    try:
+        d = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # truncated zip, pickle errors, foreign content
+        raise ModelFileError(str(path), "a readable EditMP model file (torch.save)", f"{type(e).__name__}: {e}") from None
+    if not isinstance(d, dict) or d.get("format") != FORMAT:
+        raise ModelFileError(str(path), f"format {FORMAT!r}", d.get("format") if isinstance(d, dict) else type(d).__name__)
+    if d.get("version") != VERSION:
+        raise ModelFileError(f"{path}: version", f"version {VERSION}", d.get("version"))
+    for key in ("task", "config", "norm_mean", "norm_std", "generator"):
+        if key not in d:
+            raise ModelFileError(f"{path}: {key}", "a value (required field)", "nothing")
+    if d["task"] not in TASK_NAMES:
+        raise ModelFileError(f"{path}: task", f"one of {list(TASK_NAMES)}", d["task"])
+    for key in ("norm_mean", "norm_std"):
+        t = d[key]
+        if not isinstance(t, torch.Tensor) or tuple(t.shape) != (8, 6) or not torch.isfinite(t).all():
+            raise ModelFileError(f"{path}: {key}", "a finite (8, 6) tensor", getattr(t, "shape", type(t).__name__))
+    return d
+
+
+def model_from_payload(d: dict, source: str = "model") -> EditMPModel:
+    try:
+        cfg = GANConfig.from_dict(d["config"])
+    except InvalidInputError as e:
+        raise ModelFileError(f"{source}: config", e.expected, e.got) from None
+    G = Generator(cfg)
+    try:
+        G.load_state_dict(d["generator"])
+    except (RuntimeError, KeyError) as e:
+        raise ModelFileError(f"{source}: generator", "weights matching the config", str(e)[:200]) from None
+    norm = Normalizer(d["norm_mean"].double().numpy(), d["norm_std"].double().numpy())
+    return EditMPModel(d["task"], cfg, G, norm, dict(d.get("info", {})))
+
+
+def shipped_model_path(task: str) -> Path:
+    """Path of the generator shipped for ``task`` inside the package."""
+    return Path(str(resources.files("editmp") / "data" / f"{task}.pt"))
+
+
+def load_model(name_or_path) -> EditMPModel:
+    """A trained model: a task name ("rectangle", "avoid", "chair") for the shipped generator, or a path.
+
+    Raises:
+        ModelFileError: missing, corrupt or incompatible file; InvalidInputError: unknown name.
+    """
+    if isinstance(name_or_path, str) and name_or_path in TASK_NAMES:
+        path = shipped_model_path(name_or_path)
+        if not path.is_file():
+            raise ModelFileError("model", f"a shipped model for {name_or_path!r} (editmp/data/{name_or_path}.pt)",
+                                 "no such file in this installation")
+    else:
+        path = Path(name_or_path)
+        if not path.exists() and not str(name_or_path).endswith(".pt"):
+            raise InvalidInputError("model", f"a task name {list(TASK_NAMES)} or a model file path", name_or_path)
+    return model_from_payload(read_file(path), str(path))

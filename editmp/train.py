@@ -1,0 +1,298 @@
+"""Training the EditMP GAN: adversarial + Teacher + KL losses, checkpoints, resume, DDP.
+
+    from editmp.train import train
+    result = train(demos.joints, "avoid", out="avoid.pt", minutes=10, seed=0)
+
+Each step: (1) the discriminator on a demonstration batch against a generated one (BCE);
+(2) the Teacher Net on ``alpha * tau_H + (1 - alpha) * (tau_G - mean tau_G)`` towards tau_H (MSE);
+(3) the generator on ``w_adv * BCE(D(G(z)), 1) + w_teacher * ||T(G(z)) - G(z)||^2 +
+w_kl * KL(D(tau_H) || D(G(z)))``. The saved generator is an exponential moving average of the
+trained one (``ema``; 0 saves the raw weights).
+
+Checkpoints (the model file format of :mod:`editmp.model` plus the discriminator, the Teacher,
+the optimisers, the EMA, the random generators' states and the step) are written atomically
+every ``checkpoint_every`` steps and at the end; ``resume=True`` continues from the last one and
+gives the same weights as an unbroken run of the same length.
+
+Under ``torchrun --nproc_per_node N`` (environment ``WORLD_SIZE`` > 1) the three networks are
+wrapped in DistributedDataParallel (gloo backend on CPU): each process draws its own batches,
+gradients are averaged and so are the BatchNorm statistics after each step, so every process
+holds the same weights; only rank 0 writes files. The
+time budget is decided on rank 0 and shared, so all processes stop at the same step.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from safety import InvalidInputError
+from safety.scene import TASK_NAMES
+
+from .gan import LATENT, Discriminator, GANConfig, Generator, Normalizer, Teacher, kl_loss
+from .model import EditMPModel, ModelFileError, model_payload, read_file, save_file
+
+__all__ = ["train", "TrainResult", "LOG_FIELDS"]
+
+LOG_FIELDS = ("step", "seconds", "d_loss", "t_loss", "g_adv", "g_teacher", "g_kl")
+
+
+@dataclass
+class TrainResult:
+    """What a training run did: the model, its steps, wall time [s], and the last losses."""
+
+    model: EditMPModel
+    steps: int
+    seconds: float
+    losses: dict = field(default_factory=dict)
+    steps_per_second: float = float("nan")
+    resumed_from: int = 0
+
+
+def _dist():
+    ws = int(os.environ.get("WORLD_SIZE", "1"))
+    if ws <= 1:
+        return None, 0, 1
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("gloo")
+    return dist, dist.get_rank(), dist.get_world_size()
+
+
+def _noisy(x: torch.Tensor, std: float, gen: torch.Generator) -> torch.Tensor:
+    return x + std * torch.randn(x.shape, generator=gen) if std > 0 else x
+
+
+def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
+    with torch.no_grad():
+        for pe, pm in zip(ema.parameters(), model.parameters()):
+            pe.mul_(decay).add_(pm.detach(), alpha=1 - decay)
+        for be, bm in zip(ema.buffers(), model.buffers()):
+            be.copy_(bm)
+
+
+def train(joints, task: str, out=None, config: GANConfig | None = None, steps: int | None = None,
+          minutes: float | None = None, seed: int = 0, threads: int | None = None, checkpoint=None,
+          checkpoint_every: int = 500, resume: bool = False, log=None, progress: bool = False,
+          ema: float = 0.999, info: dict | None = None) -> TrainResult:
+    """Train a generator on demonstrations ``joints`` (N, 8, 6) [rad] of ``task``.
+
+    Args:
+        out: model file written at the end (atomically); None: not written.
+        steps: stop after this many steps in all (counting resumed ones); minutes: wall-time budget
+            of this call. At least one of the two is required.
+        checkpoint: checkpoint file (default ``<out>.ckpt``); checkpoint_every: steps between writes.
+        resume: continue from ``checkpoint`` (error if it is missing or belongs to another run).
+        log: CSV file of the losses (one row per 10 steps), appended on resume.
+        threads: torch intra-op threads (default: torch's).
+        ema: decay of the generator's moving average that is saved (0: the raw generator).
+
+    Raises:
+        InvalidInputError: bad arguments or demonstrations; ModelFileError: a bad checkpoint.
+    """
+    if task not in TASK_NAMES:
+        raise InvalidInputError("task", f"one of {list(TASK_NAMES)}", task)
+    joints = np.asarray(joints, np.float64)
+    if joints.ndim != 3 or joints.shape[1:] != (8, 6) or len(joints) < 2:
+        raise InvalidInputError("joints", "demonstrations of shape (N, 8, 6), N >= 2", f"shape {joints.shape}")
+    if not np.all(np.isfinite(joints)):
+        raise InvalidInputError("joints", "finite joint angles", "NaN or inf")
+    if steps is None and minutes is None:
+        raise InvalidInputError("steps/minutes", "a step count or a time budget", "neither")
+    if steps is not None and (not isinstance(steps, int) or steps < 1):
+        raise InvalidInputError("steps", "a positive integer", steps)
+    if minutes is not None and not (math.isfinite(minutes) and minutes > 0):
+        raise InvalidInputError("minutes", "a positive number", minutes)
+    if not 0.0 <= ema < 1.0:
+        raise InvalidInputError("ema", "a decay in [0, 1)", ema)
+    cfg = config or GANConfig()
+    if threads:
+        torch.set_num_threads(int(threads))
+    dist, rank, world = _dist()
+    checkpoint = Path(checkpoint) if checkpoint else (Path(str(out) + ".ckpt") if out else None)
+    if resume and (checkpoint is None or not checkpoint.is_file()):
+        raise ModelFileError("checkpoint", "an existing checkpoint to resume from", str(checkpoint))
+
+    torch.manual_seed(seed)
+    norm = Normalizer.fit(joints)
+    X = torch.tensor(norm.encode(joints), dtype=torch.float32)
+    G, D, T = Generator(cfg), Discriminator(cfg), Teacher(cfg)
+    G_ema = copy.deepcopy(G)
+    opt_g = torch.optim.Adam(G.parameters(), cfg.lr_g, betas=(0.5, 0.999))
+    opt_d = torch.optim.Adam(D.parameters(), cfg.lr_d, betas=(0.5, 0.999))
+    opt_t = torch.optim.Adam(T.parameters(), cfg.lr_t, betas=(0.5, 0.999))
+    g_data = torch.Generator().manual_seed(seed * 1000 + 17 + rank)
+    g_z = torch.Generator().manual_seed(seed * 1000 + 29 + rank)
+    step, elapsed_before = 0, 0.0
+    if resume:
+        ck = read_file(checkpoint)
+        if "step" not in ck or ck["task"] != task or ck["config"] != cfg.to_dict():
+            raise ModelFileError(str(checkpoint), f"a checkpoint of this run (task {task!r}, this config)",
+                                 f"task {ck['task']!r}, config {ck['config']}")
+        if not np.allclose(ck["norm_mean"].numpy(), norm.mean) or not np.allclose(ck["norm_std"].numpy(), norm.std):
+            raise ModelFileError(str(checkpoint), "a checkpoint trained on these demonstrations", "other normalisation")
+        G.load_state_dict(ck["raw_generator"])
+        G_ema.load_state_dict(ck["generator"])
+        D.load_state_dict(ck["discriminator"])
+        T.load_state_dict(ck["teacher"])
+        for o, k in ((opt_g, "opt_g"), (opt_d, "opt_d"), (opt_t, "opt_t")):
+            o.load_state_dict(ck[k])
+        g_data.set_state(ck["rng_data"][rank] if world > 1 else ck["rng_data"][0])
+        g_z.set_state(ck["rng_z"][rank] if world > 1 else ck["rng_z"][0])
+        step = int(ck["step"])
+        elapsed_before = float(ck["info"].get("seconds", 0.0))
+    resumed_from = step
+    mods = {"G": G, "D": D, "T": T}
+    if dist is not None:
+        from torch.nn.parallel import DistributedDataParallel as DDP
+
+        mods = {k: DDP(v) for k, v in mods.items()}
+    Gd, Dd, Td = mods["G"], mods["D"], mods["T"]
+
+    log_rows = []
+    log_path = Path(log) if log else None
+    if log_path and rank == 0:
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        if resume and log_path.is_file():  # keep the rows up to the checkpoint's step
+            with open(log_path) as f:
+                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= step]
+            with open(log_path, "w", newline="") as f:
+                w = csv.DictWriter(f, LOG_FIELDS)
+                w.writeheader()
+                w.writerows(rows)
+        else:
+            with open(log_path, "w", newline="") as f:
+                csv.DictWriter(f, LOG_FIELDS).writeheader()
+
+    def rng_states(gen):
+        st = gen.get_state()
+        if dist is None:
+            return [st]
+        all_st = [torch.empty_like(st) for _ in range(world)]
+        dist.all_gather(all_st, st)
+        return all_st
+
+    def write_checkpoint():
+        rd, rz = rng_states(g_data), rng_states(g_z)
+        if rank != 0 or checkpoint is None:
+            return
+        m = EditMPModel(task, cfg, copy.deepcopy(G_ema), norm, _info())
+        p = model_payload(m)
+        p.update({"raw_generator": G.state_dict(), "discriminator": D.state_dict(), "teacher": T.state_dict(),
+                  "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(), "opt_t": opt_t.state_dict(),
+                  "rng_data": rd, "rng_z": rz, "step": step})
+        save_file(p, checkpoint)
+
+    def flush_log():
+        if log_path and rank == 0 and log_rows:
+            with open(log_path, "a", newline="") as f:
+                csv.DictWriter(f, LOG_FIELDS).writerows(log_rows)
+        log_rows.clear()
+
+    t0 = time.perf_counter()
+
+    def _info():
+        d = dict(info or {})
+        d.update({"steps": step, "seed": seed, "seconds": elapsed_before + time.perf_counter() - t0,
+                  "demos": len(joints), "world_size": world, "ema": ema})
+        return d
+
+    bar = None
+    if progress and rank == 0:
+        from tqdm import tqdm
+
+        bar = tqdm(total=steps, initial=step, desc=f"train {task}", unit="step")
+    B = cfg.batch
+    ones, zeros = torch.ones(B), torch.zeros(B)
+    losses = {}
+    for mod in (G, D, T):
+        mod.train()
+    while True:
+        stop = steps is not None and step >= steps
+        if minutes is not None and time.perf_counter() - t0 >= minutes * 60:
+            stop = True
+        if dist is not None:  # rank 0 decides
+            flag = torch.tensor([1.0 if stop else 0.0])
+            dist.broadcast(flag, 0)
+            stop = bool(flag.item())
+        if stop:
+            break
+        idx = torch.randint(len(X), (B,), generator=g_data)
+        real = X[idx]
+        z = torch.randn(B, LATENT, generator=g_z)
+        z2 = torch.randn(B, LATENT, generator=g_z)
+        # (1) discriminator
+        with torch.no_grad():
+            fake = G(z)
+        real_in = real.detach().requires_grad_(cfg.r1 > 0)
+        d_out = Dd(_noisy(torch.cat([real_in, fake]), cfg.d_noise, g_z))
+        d_loss = F.binary_cross_entropy_with_logits(d_out, torch.cat([ones, zeros]))
+        if cfg.r1 > 0:  # R1: gradient penalty at the demonstrations
+            (grad,) = torch.autograd.grad(d_out[:B].sum(), real_in, create_graph=True)
+            d_total = d_loss + 0.5 * cfg.r1 * grad.pow(2).sum(dim=(1, 2)).mean()
+        else:
+            d_total = d_loss
+        opt_d.zero_grad(set_to_none=True)
+        d_total.backward()
+        opt_d.step()
+        # (2) Teacher Net
+        noise = fake - fake.mean(0, keepdim=True)
+        t_loss = F.mse_loss(Td(cfg.alpha * real + (1 - cfg.alpha) * noise), real)
+        opt_t.zero_grad(set_to_none=True)
+        t_loss.backward()
+        opt_t.step()
+        # (3) generator. The discriminator sees demonstrations and generated trajectories in one
+        # batch, here as in (1), so that its BatchNorm statistics are those it was trained with;
+        # the Teacher judges with its running statistics (eval mode), learnt on demonstrations.
+        fake = Gd(z2)
+        d_out = D(_noisy(torch.cat([real, fake]), cfg.d_noise, g_z))
+        d_real, d_fake = d_out[:B].detach(), d_out[B:]
+        T.eval()
+        g_teacher = F.mse_loss(T(fake), fake)
+        T.train()
+        g_adv = F.binary_cross_entropy_with_logits(d_fake, ones)
+        g_kl = kl_loss(d_real, d_fake)
+        g_loss = cfg.w_adv * g_adv + cfg.w_teacher * g_teacher + cfg.w_kl * g_kl
+        opt_g.zero_grad(set_to_none=True)
+        g_loss.backward()
+        opt_g.step()
+        step += 1
+        if dist is not None:  # BatchNorm statistics are per process: average them
+            for mod in (G, D, T):
+                for b in mod.buffers():
+                    if b.is_floating_point():
+                        dist.all_reduce(b)
+                        b.div_(world)
+        _ema_update(G_ema, G, ema if step > 1 else 0.0)
+        if step % 10 == 0 or step == 1:
+            losses = {"d_loss": d_loss.item(), "t_loss": t_loss.item(), "g_adv": g_adv.item(),
+                      "g_teacher": g_teacher.item(), "g_kl": g_kl.item()}
+            log_rows.append({"step": step, "seconds": round(elapsed_before + time.perf_counter() - t0, 3),
+                             **{k: f"{v:.6g}" for k, v in losses.items()}})
+            if bar is not None:
+                bar.set_postfix(d=f"{losses['d_loss']:.3f}", t=f"{losses['t_loss']:.4f}")
+        if bar is not None:
+            bar.update(1)
+        if checkpoint is not None and checkpoint_every and step % checkpoint_every == 0:
+            flush_log()
+            write_checkpoint()
+    if bar is not None:
+        bar.close()
+    flush_log()
+    write_checkpoint()
+    seconds = time.perf_counter() - t0
+    model = EditMPModel(task, cfg, copy.deepcopy(G_ema if ema > 0 else G), norm, _info())
+    if out is not None and rank == 0:
+        model.save(out)
+    n_new = step - resumed_from
+    return TrainResult(model, step, seconds, losses, n_new / seconds if seconds > 0 else float("nan"), resumed_from)

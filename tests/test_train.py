@@ -1,0 +1,100 @@
+import numpy as np
+import pytest
+import torch
+
+from editmp.cli import main
+from editmp.gan import GANConfig
+from editmp.model import ModelFileError, load_model, read_file
+from editmp.train import train
+from safety import InvalidInputError
+
+SMALL = GANConfig(depth=1, width=32, batch=32)
+
+
+@pytest.fixture(scope="module")
+def toy():
+    rng = np.random.default_rng(1)
+    return rng.normal(0, 0.3, (48, 8, 6)) + np.array([-0.4, -1.4, 2.3, -0.9, 1.3, 0.0])
+
+
+def test_resume_equals_unbroken_run(toy, tmp_path):
+    full = train(toy, "rectangle", tmp_path / "full.pt", SMALL, steps=40, seed=5, threads=1, checkpoint_every=20)
+    train(toy, "rectangle", tmp_path / "half.pt", SMALL, steps=20, seed=5, threads=1, checkpoint_every=20)
+    resumed = train(toy, "rectangle", tmp_path / "half.pt", SMALL, steps=40, seed=5, threads=1, checkpoint_every=20,
+                    resume=True)
+    assert resumed.resumed_from == 20 and resumed.steps == 40
+    a, b = full.model.generator.state_dict(), resumed.model.generator.state_dict()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    ck = read_file(tmp_path / "half.pt.ckpt")
+    assert ck["step"] == 40
+
+
+def test_model_file_round_trip(toy, tmp_path):
+    r = train(toy, "avoid", tmp_path / "m.pt", SMALL, steps=5, seed=0, threads=1)
+    m = load_model(tmp_path / "m.pt")
+    z = torch.randn(4, 8)
+    assert torch.equal(m.decode(z), r.model.decode(z))
+    assert m.task == "avoid" and m.info["steps"] == 5
+    assert m.sample(3, seed=1).shape == (3, 8, 6)
+    assert np.array_equal(m.sample(3, seed=1), m.sample(3, seed=1))
+
+
+def test_bad_model_files(toy, tmp_path):
+    train(toy, "avoid", tmp_path / "m.pt", SMALL, steps=2, seed=0, threads=1)
+    raw = (tmp_path / "m.pt").read_bytes()
+    (tmp_path / "cut.pt").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ModelFileError, match="readable EditMP model file"):
+        load_model(tmp_path / "cut.pt")
+    torch.save({"format": "something-else"}, tmp_path / "other.pt")
+    with pytest.raises(ModelFileError, match="format"):
+        load_model(tmp_path / "other.pt")
+    d = torch.load(tmp_path / "m.pt", weights_only=True)
+    d["version"] = 99
+    torch.save(d, tmp_path / "v99.pt")
+    with pytest.raises(ModelFileError, match="version"):
+        load_model(tmp_path / "v99.pt")
+    with pytest.raises(ModelFileError, match="existing"):
+        load_model(tmp_path / "missing.pt")
+    with pytest.raises(InvalidInputError, match="task name"):
+        load_model("juggle")
+
+
+def test_failed_write_keeps_the_old_model(toy, tmp_path, monkeypatch):
+    train(toy, "avoid", tmp_path / "m.pt", SMALL, steps=2, seed=0, threads=1)
+    before = (tmp_path / "m.pt").read_bytes()
+
+    def boom(*a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr("editmp.model.torch.save", boom)
+    with pytest.raises(OSError):
+        train(toy, "avoid", tmp_path / "m.pt", SMALL, steps=3, seed=1, threads=1, checkpoint=tmp_path / "c.pt")
+    assert (tmp_path / "m.pt").read_bytes() == before
+
+
+def test_bad_arguments(toy):
+    with pytest.raises(InvalidInputError, match="steps/minutes"):
+        train(toy, "avoid")
+    with pytest.raises(InvalidInputError, match="joints"):
+        train(toy[:, :7], "avoid", steps=1)
+    with pytest.raises(InvalidInputError, match="task"):
+        train(toy, "juggle", steps=1)
+    with pytest.raises(ModelFileError, match="checkpoint"):
+        train(toy, "avoid", steps=1, resume=True, checkpoint="/nonexistent/ck.pt")
+
+
+def test_time_budget_stops(toy):
+    r = train(toy, "avoid", None, SMALL, minutes=0.02, seed=0, threads=1)
+    assert 1 <= r.steps and r.seconds < 30
+
+
+def test_cli_train_and_coverage(tmp_path, capsys):
+    demos = tmp_path / "d.npz"
+    assert main(["demos", "--task", "rectangle", "-n", "12", "--seed", "1", "-o", str(demos), "-q"]) == 0
+    out = tmp_path / "r.pt"
+    assert main(["train", str(demos), "-o", str(out), "--steps", "4", "--batch", "8", "--threads", "1", "-q"]) == 0
+    assert "trained rectangle for 4 steps" in capsys.readouterr().out
+    assert (tmp_path / "r.pt.csv").is_file()
+    assert main(["coverage", str(out), str(demos), "--restarts", "1", "--steps", "5"]) == 0
+    assert "coverage at 10 mm" in capsys.readouterr().out
