@@ -117,18 +117,24 @@ def coverage(model: EditMPModel, joints, thresholds=(0.010, 0.005), **invert_kw)
     return CoverageResult(tuple(thresholds), shares, inv.distance, inv.seconds)
 
 
-def sample_quality(model: EditMPModel, scenes, n: int = 200, seed: int = 0) -> float:
+def sample_quality(model: EditMPModel, scenes, n: int = 200, seed: int = 0, candidates: int = 8) -> float:
     """Share of n samples G(z) that pass the raw success check in their best-suited scene.
 
-    For each sample the scene (among ``scenes``) with the smallest editing error norm is chosen;
-    the sample then counts if ``task.success`` holds there. An honest, if optimistic, measure of
-    how many generated movements are usable as they come.
+    For each sample, the ``candidates`` scenes (among ``scenes``) whose target is nearest to the
+    sample's last TCP waypoint are compared by their editing error norm; the sample counts if
+    ``task.success`` holds in the best of them. An honest, if optimistic, measure of how many
+    generated movements are usable as they come.
     """
+    from safety import fk_batch
+
     task = get_task(model.task)
+    scenes = list(scenes)
+    targets = np.array([s.target for s in scenes])
     samples = model.sample(n, seed=seed)
+    ends = fk_batch(samples[:, -1], tcp_of_task(model.task))[:, :3, 3]
     ok = 0
-    for tau in samples:
-        errs = [np.linalg.norm(task.edit_error(tau, s)) for s in scenes]
-        s = scenes[int(np.argmin(errs))]
-        ok += task.success(tau, s).ok
+    for tau, end in zip(samples, ends):
+        near = np.argsort(np.linalg.norm(targets - end, axis=1))[:candidates]
+        errs = [np.linalg.norm(task.edit_error(tau, scenes[i])) for i in near]
+        ok += task.success(tau, scenes[int(near[int(np.argmin(errs))])]).ok
     return ok / n

@@ -40,6 +40,13 @@ TOKEN = N_JOINTS + T_STEPS  # 14
 class GANConfig:
     """Sizes and loss weights of the EditMP GAN (defaults chosen by measurement on a 2-core CPU).
 
+    Measured on 512 avoid demonstrations, 5 minutes of training on one thread each, coverage at
+    10 / 5 mm (``benchmarks/results/training.json`` has the full-length figures): the paper's equal
+    weights (adversarial, Teacher, KL = 1, 1, 1, no codes) 2.0 / 0.0 %; with latent codes
+    (w_rec 1) 4.3 / 0.0 %; Teacher and KL at 0.1, generator lr 1e-3: 61 / 8.6 %; w_rec 10: 70 / 9.0 %;
+    width 128: 94 / 27 %; width 256: 83 / 15 % (fewer steps); width 128, w_rec 30, EMA 0.99:
+    97 / 30 % (the defaults).
+
     depth: Blocks per network; heads: attention heads (divide 14: 1, 2, 7, 14); width: hidden width
     of every MLP; alpha: Teacher mixing weight; w_adv, w_teacher, w_kl: generator loss weights;
     lr_g, lr_d, lr_t: Adam learning rates; batch: demonstrations per step (per process);
@@ -50,22 +57,30 @@ class GANConfig:
     d_noise: std of Gaussian instance noise added to every trajectory the discriminator sees (in
     normalised units; an addition: joints that never move in the demonstrations, such as
     wrist_3 in rectangles, otherwise give the discriminator a trivial tell).
+    w_rec, w_prior, lr_codes: latent codes per demonstration, learnt with the generator (an
+    addition for coverage, after GLO / latent-optimised GANs): every demonstration i keeps a code
+    z_i, the generator gets ``w_rec * ||G(z_i) - tau_i||^2`` and the codes a moment-matching
+    prior ``w_prior * (|mean z|^2 + |cov z - I|^2)`` so that z ~ N(0, I) still samples the
+    demonstrations' distribution. With w_rec = 0 the losses are the paper's alone.
     """
 
-    depth: int = 3
+    depth: int = 2
     heads: int = 2
     width: int = 128
     alpha: float = 0.95
     w_adv: float = 1.0
-    w_teacher: float = 1.0
-    w_kl: float = 1.0
+    w_teacher: float = 0.1
+    w_kl: float = 0.1
     lr_g: float = 1e-3
-    lr_d: float = 1e-3
+    lr_d: float = 2e-4
     lr_t: float = 1e-3
     batch: int = 128
     scaled_attention: bool = False
     r1: float = 1.0
     d_noise: float = 0.1
+    w_rec: float = 30.0
+    w_prior: float = 1.0
+    lr_codes: float = 1e-2
 
     def __post_init__(self):
         for f in ("depth", "heads", "width", "batch"):
@@ -76,7 +91,8 @@ class GANConfig:
             raise InvalidInputError("config.heads", "a divisor of 14 (1, 2, 7 or 14)", self.heads)
         if not 0.0 < self.alpha < 1.0:
             raise InvalidInputError("config.alpha", "a number in (0, 1)", self.alpha)
-        for f in ("w_adv", "w_teacher", "w_kl", "lr_g", "lr_d", "lr_t", "r1", "d_noise"):
+        for f in ("w_adv", "w_teacher", "w_kl", "lr_g", "lr_d", "lr_t", "r1", "d_noise", "w_rec", "w_prior",
+                  "lr_codes"):
             v = getattr(self, f)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise InvalidInputError(f"config.{f}", "a finite number >= 0", v)

@@ -43,7 +43,7 @@ from .model import EditMPModel, ModelFileError, model_payload, read_file, save_f
 
 __all__ = ["train", "TrainResult", "LOG_FIELDS"]
 
-LOG_FIELDS = ("step", "seconds", "d_loss", "t_loss", "g_adv", "g_teacher", "g_kl")
+LOG_FIELDS = ("step", "seconds", "d_loss", "t_loss", "g_adv", "g_teacher", "g_kl", "g_rec")
 
 
 @dataclass
@@ -84,7 +84,7 @@ def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> N
 def train(joints, task: str, out=None, config: GANConfig | None = None, steps: int | None = None,
           minutes: float | None = None, seed: int = 0, threads: int | None = None, checkpoint=None,
           checkpoint_every: int = 500, resume: bool = False, log=None, progress: bool = False,
-          ema: float = 0.999, info: dict | None = None) -> TrainResult:
+          ema: float = 0.99, info: dict | None = None) -> TrainResult:
     """Train a generator on demonstrations ``joints`` (N, 8, 6) [rad] of ``task``.
 
     Args:
@@ -131,6 +131,8 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
     opt_g = torch.optim.Adam(G.parameters(), cfg.lr_g, betas=(0.5, 0.999))
     opt_d = torch.optim.Adam(D.parameters(), cfg.lr_d, betas=(0.5, 0.999))
     opt_t = torch.optim.Adam(T.parameters(), cfg.lr_t, betas=(0.5, 0.999))
+    codes = torch.nn.Parameter(torch.randn(len(X), LATENT, generator=torch.Generator().manual_seed(seed + 7)))
+    opt_c = torch.optim.Adam([codes], cfg.lr_codes)
     g_data = torch.Generator().manual_seed(seed * 1000 + 17 + rank)
     g_z = torch.Generator().manual_seed(seed * 1000 + 29 + rank)
     step, elapsed_before = 0, 0.0
@@ -145,8 +147,10 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
         G_ema.load_state_dict(ck["generator"])
         D.load_state_dict(ck["discriminator"])
         T.load_state_dict(ck["teacher"])
-        for o, k in ((opt_g, "opt_g"), (opt_d, "opt_d"), (opt_t, "opt_t")):
+        for o, k in ((opt_g, "opt_g"), (opt_d, "opt_d"), (opt_t, "opt_t"), (opt_c, "opt_c")):
             o.load_state_dict(ck[k])
+        with torch.no_grad():
+            codes.copy_(ck["codes"])
         g_data.set_state(ck["rng_data"][rank] if world > 1 else ck["rng_data"][0])
         g_z.set_state(ck["rng_z"][rank] if world > 1 else ck["rng_z"][0])
         step = int(ck["step"])
@@ -190,6 +194,7 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
         p = model_payload(m)
         p.update({"raw_generator": G.state_dict(), "discriminator": D.state_dict(), "teacher": T.state_dict(),
                   "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(), "opt_t": opt_t.state_dict(),
+                  "opt_c": opt_c.state_dict(), "codes": codes.detach().clone(),
                   "rng_data": rd, "rng_z": rz, "step": step})
         save_file(p, checkpoint)
 
@@ -254,7 +259,10 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
         # (3) generator. The discriminator sees demonstrations and generated trajectories in one
         # batch, here as in (1), so that its BatchNorm statistics are those it was trained with;
         # the Teacher judges with its running statistics (eval mode), learnt on demonstrations.
-        fake = Gd(z2)
+        use_codes = cfg.w_rec > 0
+        zc = codes[idx] if use_codes else None
+        g_out = Gd(torch.cat([z2, zc]) if use_codes else z2)  # one forward (DDP), random and learnt codes
+        fake = g_out[:B]
         d_out = D(_noisy(torch.cat([real, fake]), cfg.d_noise, g_z))
         d_real, d_fake = d_out[:B].detach(), d_out[B:]
         T.eval()
@@ -263,9 +271,22 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
         g_adv = F.binary_cross_entropy_with_logits(d_fake, ones)
         g_kl = kl_loss(d_real, d_fake)
         g_loss = cfg.w_adv * g_adv + cfg.w_teacher * g_teacher + cfg.w_kl * g_kl
+        g_rec = torch.zeros(())
+        if use_codes:  # latent codes per demonstration (see GANConfig.w_rec)
+            g_rec = F.mse_loss(g_out[B:], real)
+            mu = codes.mean(0)
+            cov = torch.cov(codes.T)
+            prior = mu.pow(2).sum() + (cov - torch.eye(LATENT)).pow(2).sum()
+            g_loss = g_loss + cfg.w_rec * g_rec + cfg.w_prior * prior
+            opt_c.zero_grad(set_to_none=True)
         opt_g.zero_grad(set_to_none=True)
         g_loss.backward()
         opt_g.step()
+        if use_codes:
+            if dist is not None:
+                dist.all_reduce(codes.grad)
+                codes.grad.div_(world)
+            opt_c.step()
         step += 1
         if dist is not None:  # BatchNorm statistics are per process: average them
             for mod in (G, D, T):
@@ -276,7 +297,7 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
         _ema_update(G_ema, G, ema if step > 1 else 0.0)
         if step % 10 == 0 or step == 1:
             losses = {"d_loss": d_loss.item(), "t_loss": t_loss.item(), "g_adv": g_adv.item(),
-                      "g_teacher": g_teacher.item(), "g_kl": g_kl.item()}
+                      "g_teacher": g_teacher.item(), "g_kl": g_kl.item(), "g_rec": g_rec.item()}
             log_rows.append({"step": step, "seconds": round(elapsed_before + time.perf_counter() - t0, 3),
                              **{k: f"{v:.6g}" for k, v in losses.items()}})
             if bar is not None:

@@ -1,0 +1,73 @@
+"""Benchmark of training: steps per second, and coverage against training time.
+
+    python benchmarks/bench_training.py [--minutes 15] [--skip-curves]
+
+1. Steps per second of the default configuration and of the paper's losses alone (``w_rec = 0``),
+   200 steps each on the same 512 avoid demonstrations, measured side by side in this run.
+2. Coverage curves (share of demonstrations regenerated below 10 mm and 5 mm against training
+   time, inversion time not counted) on ``../shared/data/upstream/ractangles_8.npy`` (1024
+   published demonstrations) with the same procedure as the shipped models
+   (``benchmarks/train_shipped.py``), whose avoid curve is read from
+   ``benchmarks/results/shipped.json``.
+Writes ``benchmarks/results/training.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.train_shipped import run  # noqa: E402
+from editmp.demos import generate_demos, load_demos  # noqa: E402
+from editmp.gan import GANConfig  # noqa: E402
+from editmp.train import train  # noqa: E402
+from safety.scene import atomic_write_text  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+UPSTREAM = ROOT.parent / "shared" / "data" / "upstream"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=15.0, help="training budget per curve")
+    ap.add_argument("--chunk", type=int, default=1500)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--skip-curves", action="store_true")
+    args = ap.parse_args(argv)
+    out = ROOT / "benchmarks" / "results" / "training.json"
+    results = json.loads(out.read_text()) if out.is_file() else {}
+    demos, _ = generate_demos("avoid", 512, "high", seed=0)
+    rates = {}
+    for name, cfg in (("default", GANConfig()), ("paper_losses_only", replace(GANConfig(), w_rec=0.0))):
+        train(demos.joints, "avoid", None, cfg, steps=20, seed=0, threads=args.threads)  # warm-up
+        t0 = time.perf_counter()
+        r = train(demos.joints, "avoid", None, cfg, steps=200, seed=0, threads=args.threads)
+        rates[name] = round(200 / (time.perf_counter() - t0), 2)
+        print(name, rates[name], "steps/s", r.losses)
+    results["steps_per_s"] = rates
+    results["threads"] = args.threads
+    if not args.skip_curves and (UPSTREAM / "ractangles_8.npy").is_file():
+        joints = load_demos(UPSTREAM / "ractangles_8.npy").joints
+        probe = train(joints, "rectangle", None, GANConfig(), steps=50, seed=0, threads=args.threads)
+        steps = int(probe.steps_per_second * args.minutes * 60)
+        steps -= steps % args.chunk
+        results["ractangles_8"] = run("rectangle", joints, ROOT / "out" / "models" / "rectangle_ractangles_8.pt",
+                                      max(steps, args.chunk), args.chunk, 0, args.threads, "ractangles_8.npy")
+    shipped = ROOT / "benchmarks" / "results" / "shipped.json"
+    if shipped.is_file():
+        results["shipped"] = {k: {kk: v[kk] for kk in ("final_cov10", "final_cov5", "train_s", "steps",
+                                                       "train_s_to_cov10_99")}
+                              for k, v in json.loads(shipped.read_text()).items()}
+    atomic_write_text(out, json.dumps(results, indent=1) + "\n")
+    print(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,97 @@
+"""Regenerate the demonstrations and retrain the shipped generators from scratch.
+
+    python benchmarks/train_shipped.py [--tasks rectangle avoid chair] [--steps 9000] [--chunk 1500]
+
+For each task: 512 high-variance demonstrations (``generate_demos(task, 512, "high", seed=0)``),
+then training with seed 0 for ``--steps`` steps in chunks of ``--chunk`` (each chunk resumes the
+last checkpoint: the result equals one unbroken run, see tests/test_train.py), with the coverage
+of the 512 demonstrations measured after every chunk (inversion time not counted as training).
+Stops early once coverage reaches 99.6 % at 10 mm and 90 % at 5 mm. Deterministic in the seed
+(a fixed step count, not a time budget). Writes ``editmp/data/<task>.pt`` and
+``benchmarks/results/shipped.json`` (the coverage curve per task). Other demonstration sets:
+``--demos FILE`` (e.g. ../shared/data/upstream/ractangles_8.npy with ``--tasks rectangle
+--out-dir out/models``) measures how fast coverage rises on them without touching the shipped files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from editmp.coverage import coverage  # noqa: E402
+from editmp.demos import generate_demos, load_demos  # noqa: E402
+from editmp.gan import GANConfig  # noqa: E402
+from editmp.train import train  # noqa: E402
+from safety.scene import atomic_write_text  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(task: str, joints, out: Path, steps: int, chunk: int, seed: int, threads: int, label: str) -> dict:
+    cfg = GANConfig()
+    curve = []
+    train_s = 0.0
+    done = 0
+    ck = out.with_suffix(".ckpt")
+    if ck.exists():
+        ck.unlink()
+    while done < steps:
+        target = min(steps, done + chunk)
+        r = train(joints, task, out, cfg, steps=target, seed=seed, threads=threads, checkpoint=ck,
+                  checkpoint_every=chunk, resume=done > 0, log=out.with_suffix(".csv"),
+                  info={"demos": label})
+        train_s += r.seconds
+        done = r.steps
+        cov = coverage(r.model, joints)
+        point = {"steps": done, "train_s": round(train_s, 1), "cov10": cov.shares[0], "cov5": cov.shares[1],
+                 "median_mm": round(float(np.median(cov.distance)) * 1e3, 3),
+                 "inversion_s": round(cov.seconds, 1)}
+        curve.append(point)
+        print(task, label, json.dumps(point), flush=True)
+        if cov.shares[0] >= 0.996 and cov.shares[1] >= 0.90:
+            break
+    ck.unlink(missing_ok=True)
+    first99 = next((p["train_s"] for p in curve if p["cov10"] >= 0.99), None)
+    return {"demos": label, "config": cfg.to_dict(), "seed": seed, "steps": done, "train_s": round(train_s, 1),
+            "steps_per_s": round(done / train_s, 2), "curve": curve, "final_cov10": curve[-1]["cov10"],
+            "final_cov5": curve[-1]["cov5"], "train_s_to_cov10_99": first99, "model": str(out)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", nargs="+", default=["rectangle", "avoid", "chair"])
+    ap.add_argument("--steps", type=int, default=9000)
+    ap.add_argument("--chunk", type=int, default=3000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--demos", help="train on this file instead of regenerated demonstrations")
+    ap.add_argument("--out-dir", default=str(ROOT / "editmp" / "data"))
+    ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results" / "shipped.json"))
+    args = ap.parse_args(argv)
+    res_path = Path(args.results)
+    for task in args.tasks:
+        t0 = time.perf_counter()
+        if args.demos:
+            joints, label = load_demos(args.demos).joints, Path(args.demos).name
+        else:
+            demos, _ = generate_demos(task, 512, "high", seed=args.seed)
+            joints, label = demos.joints, f"generate_demos({task!r}, 512, 'high', seed={args.seed})"
+        out = Path(args.out_dir) / (f"{task}.pt" if not args.demos else f"{task}_{Path(args.demos).stem}.pt")
+        entry = run(task, joints, out, args.steps, args.chunk, args.seed, args.threads, label)
+        entry["wall_s"] = round(time.perf_counter() - t0, 1)
+        results = json.loads(res_path.read_text()) if res_path.is_file() else {}  # others may have written
+        results[f"{task}" if not args.demos else f"{task}:{label}"] = entry
+        atomic_write_text(res_path, json.dumps(results, indent=1) + "\n")
+    print(f"wrote {res_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
