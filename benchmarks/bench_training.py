@@ -9,6 +9,8 @@
    published demonstrations) with the same procedure as the shipped models
    (``benchmarks/train_shipped.py``), whose avoid curve is read from
    ``benchmarks/results/shipped.json``.
+3. Sample quality of each shipped model: the share of 200 samples G(z) that pass the raw success
+   check in their best-suited scene among the 512 training demonstrations' scenes.
 Writes ``benchmarks/results/training.json``.
 """
 
@@ -24,7 +26,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.train_shipped import run  # noqa: E402
+from editmp.coverage import sample_quality  # noqa: E402
 from editmp.demos import generate_demos, load_demos  # noqa: E402
+from editmp.model import load_model, shipped_model_path  # noqa: E402
 from editmp.gan import GANConfig  # noqa: E402
 from editmp.train import train  # noqa: E402
 from safety.scene import atomic_write_text  # noqa: E402
@@ -59,6 +63,13 @@ def main(argv=None) -> int:
         steps -= steps % args.chunk
         results["ractangles_8"] = run("rectangle", joints, ROOT / "out" / "models" / "rectangle_ractangles_8.pt",
                                       max(steps, args.chunk), args.chunk, 0, args.threads, "ractangles_8.npy")
+    quality = {}
+    for task in ("rectangle", "avoid", "chair"):
+        if shipped_model_path(task).is_file():
+            scenes = demos.scenes if task == "avoid" else generate_demos(task, 512, "high", seed=0)[0].scenes
+            quality[task] = sample_quality(load_model(task), scenes, n=200, seed=1)
+            print(task, "sample quality", quality[task])
+    results["sample_quality_200"] = quality
     shipped = ROOT / "benchmarks" / "results" / "shipped.json"
     if shipped.is_file():
         results["shipped"] = {k: {kk: v[kk] for kk in ("final_cov10", "final_cov5", "train_s", "steps",

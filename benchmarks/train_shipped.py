@@ -6,7 +6,9 @@ For each task: 512 high-variance demonstrations (``generate_demos(task, 512, "hi
 then training with seed 0 for ``--steps`` steps in chunks of ``--chunk`` (each chunk resumes the
 last checkpoint: the result equals one unbroken run, see tests/test_train.py), with the coverage
 of the 512 demonstrations measured after every chunk (inversion time not counted as training).
-Stops early once coverage reaches 99.6 % at 10 mm and 90 % at 5 mm. Deterministic in the seed
+Stops early once coverage reaches 99.6 % at 10 mm and 90 % at 5 mm; the chunk with the best
+coverage is the one kept (measured: avoid fell from 95.9 % to 82.8 % at 10 mm between 6000 and
+9000 steps in one run). Deterministic in the seed
 (a fixed step count, not a time budget). Writes ``editmp/data/<task>.pt`` and
 ``benchmarks/results/shipped.json`` (the coverage curve per task). Other demonstration sets:
 ``--demos FILE`` (e.g. ../shared/data/upstream/ractangles_8.npy with ``--tasks rectangle
@@ -17,6 +19,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -34,9 +38,11 @@ from safety.scene import atomic_write_text  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run(task: str, joints, out: Path, steps: int, chunk: int, seed: int, threads: int, label: str) -> dict:
+def run(task: str, joints, out: Path, steps: int, chunk: int, seed: int, threads: int, label: str,
+        log: Path | None = None) -> dict:
     cfg = GANConfig()
     curve = []
+    best, best_file = None, out.with_name(f".{out.name}.best")
     train_s = 0.0
     done = 0
     ck = out.with_suffix(".ckpt")
@@ -45,7 +51,8 @@ def run(task: str, joints, out: Path, steps: int, chunk: int, seed: int, threads
     while done < steps:
         target = min(steps, done + chunk)
         r = train(joints, task, out, cfg, steps=target, seed=seed, threads=threads, checkpoint=ck,
-                  checkpoint_every=chunk, resume=done > 0, log=out.with_suffix(".csv"),
+                  checkpoint_every=chunk, resume=done > 0,
+                  log=log or ROOT / "benchmarks" / "results" / f"train_log_{out.stem}.csv",
                   info={"demos": label})
         train_s += r.seconds
         done = r.steps
@@ -55,13 +62,18 @@ def run(task: str, joints, out: Path, steps: int, chunk: int, seed: int, threads
                  "inversion_s": round(cov.seconds, 1)}
         curve.append(point)
         print(task, label, json.dumps(point), flush=True)
+        if best is None or (cov.shares[0], cov.shares[1]) > (best["cov10"], best["cov5"]):
+            best = point
+            shutil.copyfile(out, best_file)
         if cov.shares[0] >= 0.996 and cov.shares[1] >= 0.90:
             break
     ck.unlink(missing_ok=True)
+    os.replace(best_file, out)  # keep the chunk with the best coverage (training can get worse late)
     first99 = next((p["train_s"] for p in curve if p["cov10"] >= 0.99), None)
     return {"demos": label, "config": cfg.to_dict(), "seed": seed, "steps": done, "train_s": round(train_s, 1),
-            "steps_per_s": round(done / train_s, 2), "curve": curve, "final_cov10": curve[-1]["cov10"],
-            "final_cov5": curve[-1]["cov5"], "train_s_to_cov10_99": first99, "model": str(out)}
+            "steps_per_s": round(done / train_s, 2), "curve": curve, "selected_steps": best["steps"],
+            "final_cov10": best["cov10"], "final_cov5": best["cov5"], "train_s_to_cov10_99": first99,
+            "model": str(out)}
 
 
 def main(argv=None) -> int:

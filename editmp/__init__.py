@@ -10,8 +10,11 @@ their scene samplers, movement variables and expert demonstrators, and demonstra
     demos, stats = editmp.generate_demos("avoid", 32, "high", seed=0)
     demos.save("demos.npz"); demos = editmp.load_demos("demos.npz")
 
-Not built yet (later issues): the GAN (``load_model``, training), editing (``edit``), and the
-certified post-processing and ``plan``.
+The learned side: ``editmp.load_model("avoid")`` gives the shipped generator (``.sample(n)``,
+``.decode(z)``); :mod:`editmp.train` trains one, :mod:`editmp.coverage` measures how much of a
+demonstration set it regenerates.
+
+Not built yet (later issues): editing (``edit``), the certified post-processing and ``plan``.
 """
 
 from __future__ import annotations
@@ -30,12 +33,13 @@ from safety import (
 )
 
 from .demos import Demos, generate_demos, load_demos, save_demos
+from .model import EditMPModel, ModelFileError, load_model
 from .tasks import ETA, TASKS, Task, get_task
 
 __all__ = [
     "Box", "CollisionChecker", "DemoFileError", "EditMPError", "InvalidInputError", "Scene", "SceneError",
     "UnreachableError", "Demos", "generate_demos", "load_demos", "save_demos", "ETA", "TASKS", "Task",
-    "get_task", "sample_scene",
+    "get_task", "sample_scene", "EditMPModel", "ModelFileError", "load_model",
 ]
 
 
