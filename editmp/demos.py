@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from safety import CollisionChecker, DemoFileError, InvalidInputError, Scene, load_ur5
-from safety.scene import atomic_replace
+from safety.scene import atomic_write
 
 from .tasks import T_WAYPOINTS, get_task
 from .tasks.base import DEMO_MARGIN, DemoFailed
@@ -131,19 +129,10 @@ def save_demos(demos: Demos, path) -> Path:
     path = Path(path)
     if path.suffix != ".npz":
         raise InvalidInputError("path", "a file name ending in .npz", str(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {"joints": np.asarray(demos.joints, np.float64), "meta": np.array(json.dumps(demos.meta, default=str))}
     if demos.scenes is not None:
         arrays["scenes"] = np.array([s.to_json() for s in demos.scenes])
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
-    os.close(fd)
-    try:
-        np.savez_compressed(tmp, **arrays)
-        atomic_replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, lambda tmp: np.savez_compressed(tmp, **arrays), suffix=".npz")
     return path
 
 

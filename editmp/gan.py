@@ -40,8 +40,10 @@ TOKEN = N_JOINTS + T_STEPS  # 14
 class GANConfig:
     """Sizes and loss weights of the EditMP GAN (defaults chosen by measurement on a 2-core CPU).
 
-    Measured on 512 avoid demonstrations, 5 minutes of training on one thread each, coverage at
-    10 / 5 mm (``benchmarks/results/training.json`` has the full-length figures): the paper's equal
+    Measured on 512 avoid demonstrations, 5 minutes of training on one thread each (two runs side
+    by side), coverage at 10 / 5 mm; the variants are those of ``benchmarks/ablate_gan.py`` (these
+    figures come from the session's runs of the same code paths before that script was committed;
+    its results file is not committed yet; the first variant ran 7 minutes). The paper's equal
     weights (adversarial, Teacher, KL = 1, 1, 1, no codes) 2.0 / 0.0 %; with latent codes
     (w_rec 1) 4.3 / 0.0 %; Teacher and KL at 0.1, generator lr 1e-3: 61 / 8.6 %; w_rec 10: 70 / 9.0 %;
     width 128: 94 / 27 %; width 256: 83 / 15 % (fewer steps); width 128, w_rec 30, EMA 0.99:

@@ -15,8 +15,6 @@ file raises :class:`ModelFileError` that says what is wrong.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -25,7 +23,7 @@ import numpy as np
 import torch
 
 from safety import InvalidInputError
-from safety.scene import TASK_NAMES, atomic_replace
+from safety.scene import TASK_NAMES, atomic_write
 
 from .gan import LATENT, GANConfig, Generator, Normalizer
 
@@ -89,18 +87,7 @@ def model_payload(m: EditMPModel) -> dict:
 
 def save_file(payload: dict, path) -> Path:
     """``torch.save`` to ``path`` atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(payload, tmp)
-        atomic_replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write(path, lambda tmp: torch.save(payload, tmp))
 
 
 def read_file(path) -> dict:

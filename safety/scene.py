@@ -26,7 +26,7 @@ import numpy as np
 from .errors import SceneError
 from .tools import TOOLS
 
-__all__ = ["Box", "Scene", "TASK_NAMES", "rpy_to_matrix", "atomic_write_text", "atomic_replace"]
+__all__ = ["Box", "Scene", "TASK_NAMES", "rpy_to_matrix", "atomic_write", "atomic_write_text", "atomic_replace"]
 
 TASK_NAMES = ("rectangle", "avoid", "chair")
 _KNOWN_KEYS = {"task", "start", "target", "obstacles", "tool", "params"}
@@ -231,16 +231,26 @@ def atomic_replace(tmp: str | os.PathLike, path: str | os.PathLike) -> None:
     os.replace(tmp, path)
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename: never a half-written file."""
+def atomic_write(path: str | os.PathLike, write, suffix: str = ".tmp") -> Path:
+    """Write a file through ``write(tmp_path)`` into a temporary file beside ``path``, then rename it.
+
+    A failed or interrupted write never replaces a good file (the temporary one is removed).
+    ``suffix`` is the temporary file's ending (some writers insist on theirs, e.g. ``.npz``).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=suffix)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        write(tmp)
         atomic_replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    return path
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (see :func:`atomic_write`)."""
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text))
