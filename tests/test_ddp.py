@@ -10,7 +10,12 @@ WORKER = Path(__file__).with_name("ddp_worker.py")
 def test_two_processes_hold_the_same_weights(tmp_path):
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", str(WORKER),
            str(tmp_path)]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    for attempt in range(2):  # a second try only for rendezvous / socket trouble, never for results
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        transient = any(w in r.stderr for w in ("rendezvous", "Address already in use", "Connection reset",
+                                                "Connection refused", "Broken pipe"))
+        if r.returncode == 0 or not transient:
+            break
     assert r.returncode == 0, r.stderr[-3000:]
     a, b = (torch.load(tmp_path / f"rank{i}.pt", weights_only=True) for i in (0, 1))
     assert a["world"] == b["world"] == 2 and a["steps"] == b["steps"] == 6
