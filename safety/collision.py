@@ -198,7 +198,6 @@ def robot_geometry(tool_name: str = "none") -> RobotGeometry:
         a, b, r = fit_capsule(pts)
         bodies.append(Body(sh.name, 6, P, geom, pts, capsule_spheres(a, b, r), is_tool=True))
 
-    names = [b.name for b in bodies]
     pairs = []
     for i in range(len(bodies)):
         for j in range(i + 1, len(bodies)):
@@ -229,7 +228,6 @@ def robot_geometry(tool_name: str = "none") -> RobotGeometry:
     for b in bodies:
         for arr in (b.placement, b.points, b.spheres):
             arr.setflags(write=False)
-    del names
     return RobotGeometry(tool, tuple(bodies), np.array(pairs, dtype=int).reshape(-1, 2), radii)
 
 

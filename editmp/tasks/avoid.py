@@ -93,6 +93,7 @@ from safety import (
     ur5_branch,
 )
 
+from .planning import resample_keep_corners, rrt_connect
 from .base import DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, check_tau, dense_path, dense_path_torch
 
 __all__ = ["AvoidTask", "AvoidLayout", "PLANE_Z", "START_XY", "FOOTPRINT", "WORKSPACE",
@@ -524,9 +525,6 @@ class AvoidTask(Task):
         shortcut, then resampled to 8 waypoints that keep its corners (extra points split the
         longest pieces). Raises :class:`DemoFailed` when no path is found within ``time_limit`` [s].
         """
-        from ompl import base as ob
-        from ompl import geometric as og
-        from ompl import util as ou
 
         A, B = g.boxes()
         rects = []
@@ -543,50 +541,7 @@ class AvoidTask(Task):
                     return False
             return True
 
-        level = ou.getLogLevel()
-        ou.setLogLevel(ou.LOG_NONE)  # setSeed logs an error after the first planner; seeding still holds
-        try:
-            ou.RNG.setSeed(int(rng.integers(1, 2**31 - 1)))
-            space = ob.RealVectorStateSpace(2)
-            bounds = ob.RealVectorBounds(2)
-            for i, key in enumerate(("x", "y")):
-                bounds.setLow(i, WORKSPACE[key][0] + 0.005)
-                bounds.setHigh(i, WORKSPACE[key][1] - 0.005)
-            space.setBounds(bounds)
-            ss = og.SimpleSetup(space)
-            ss.setStateValidityChecker(valid)
-            ss.getSpaceInformation().setStateValidityCheckingResolution(0.002)
-            start, goal = space.allocState(), space.allocState()
-            start[0], start[1] = float(s_xy[0]), float(s_xy[1])
-            goal[0], goal[1] = g.x_G, g.y_G
-            ss.setStartAndGoalStates(start, goal)
-            ss.setPlanner(og.RRTConnect(ss.getSpaceInformation()))
-            status = ss.solve(time_limit)
-            if not ss.haveExactSolutionPath():
-                raise DemoFailed(f"OMPL found no path ({status.asString() if hasattr(status, 'asString') else status})")
-            path = ss.getSolutionPath()
-            simp = og.PathSimplifier(ss.getSpaceInformation())
-            simp.ropeShortcutPath(path)
-            simp.reduceVertices(path)
-            pts = np.array([[path.getState(i)[0], path.getState(i)[1]] for i in range(path.getStateCount())])
-        finally:
-            ou.setLogLevel(level)
-        return _resample_keep_corners(pts, 8)
-
-
-def _resample_keep_corners(pts: np.ndarray, n: int) -> np.ndarray:
-    """n points (n, 2) on the polyline pts (m, 2): its vertices kept (if m <= n), extra points splitting
-    the longest pieces; by arc length if the polyline has more than n vertices."""
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    if len(pts) > n:
-        s = np.concatenate([[0.0], np.cumsum(seg)])
-        q = np.linspace(0, s[-1], n)
-        return np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], axis=1)
-    splits = np.ones(len(seg), int)  # pieces per segment
-    for _ in range(n - len(pts)):
-        splits[np.argmax(seg / splits)] += 1
-    out = [pts[0]]
-    for i, k in enumerate(splits):
-        for j in range(1, k + 1):
-            out.append(pts[i] + (pts[i + 1] - pts[i]) * j / k)
-    return np.array(out)
+        lo = [WORKSPACE["x"][0] + 0.005, WORKSPACE["y"][0] + 0.005]
+        hi = [WORKSPACE["x"][1] - 0.005, WORKSPACE["y"][1] - 0.005]
+        pts = rrt_connect(lo, hi, s_xy, (g.x_G, g.y_G), valid, rng, 0.002, time_limit)
+        return resample_keep_corners(pts, 8)

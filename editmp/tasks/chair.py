@@ -119,6 +119,7 @@ from safety import (
     ur5_branch,
 )
 
+from .planning import resample_keep_corners, rrt_connect
 from .base import DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, check_tau
 
 __all__ = [
@@ -318,24 +319,6 @@ class ChairLayout:
 
     def boxes(self) -> tuple[Box, ...]:
         return chair_obstacles(self.W_s, self.L_s, self.cx, self.cy, self.h)
-
-
-def _resample_keep_corners(pts: np.ndarray, n: int) -> np.ndarray:
-    """n points (n, d) on the polyline pts (m, d): its vertices kept if m <= n (extra points split the
-    longest pieces), else by arc length."""
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    if len(pts) > n:
-        s = np.concatenate([[0.0], np.cumsum(seg)])
-        q = np.linspace(0.0, s[-1], n)
-        return np.stack([np.interp(q, s, pts[:, j]) for j in range(pts.shape[1])], axis=1)
-    splits = np.ones(len(seg), int)
-    for _ in range(n - len(pts)):
-        splits[np.argmax(seg / splits)] += 1
-    out = [pts[0]]
-    for i, m in enumerate(splits):
-        for j in range(1, m + 1):
-            out.append(pts[i] + (pts[i + 1] - pts[i]) * j / m)
-    return np.array(out)
 
 
 # ----------------------------------------------------------------------------- the task
@@ -655,9 +638,6 @@ class ChairTask(Task):
         corners where it has at most 8. Raises :class:`DemoFailed` when no path is found within
         ``time_limit`` [s].
         """
-        from ompl import base as ob
-        from ompl import geometric as og
-        from ompl import util as ou
 
         self.layout(scene)
         checker = checker or CollisionChecker(scene)
@@ -677,34 +657,7 @@ class ChairTask(Task):
             q = np.array([st[i] for i in range(6)])
             return bool(checker.min_clearance(q, cap=PLAN_MARGIN).distance >= PLAN_MARGIN)
 
-        level = ou.getLogLevel()
-        ou.setLogLevel(ou.LogLevel.LOG_NONE)  # setSeed logs an error after the first planner; seeding still holds
-        try:
-            ou.RNG.setSeed(int(rng.integers(1, 2**31 - 1)))
-            space = ob.RealVectorStateSpace(6)
-            bounds = ob.RealVectorBounds(6)
-            for i in range(6):
-                bounds.setLow(i, float(lo[i]))
-                bounds.setHigh(i, float(hi[i]))
-            space.setBounds(bounds)
-            ss = og.SimpleSetup(space)
-            ss.setStateValidityChecker(valid)
-            ss.getSpaceInformation().setStateValidityCheckingResolution(0.005)
-            start, goal = space.allocState(), space.allocState()
-            for i in range(6):
-                start[i], goal[i] = float(q0[i]), float(qg[i])
-            ss.setStartAndGoalStates(start, goal)
-            ss.setPlanner(og.RRTConnect(ss.getSpaceInformation()))
-            ss.solve(time_limit)
-            if not ss.haveExactSolutionPath():
-                raise DemoFailed(f"OMPL found no joint path in {time_limit} s")
-            path = ss.getSolutionPath()
-            simp = og.PathSimplifier(ss.getSpaceInformation())
-            simp.ropeShortcutPath(path)
-            simp.reduceVertices(path)
-            pts = np.array([[path.getState(i)[j] for j in range(6)] for i in range(path.getStateCount())])
-        finally:
-            ou.setLogLevel(level)
-        tau = _resample_keep_corners(pts, 8)
+        pts = rrt_connect(lo, hi, q0, qg, valid, rng, 0.005, time_limit)
+        tau = resample_keep_corners(pts, 8)
         tau[0], tau[-1] = q0, qg
         return tau
