@@ -94,7 +94,8 @@ from safety import (
 )
 
 from .planning import resample_keep_corners, rrt_connect
-from .base import DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, check_tau, dense_path, dense_path_torch
+from .base import (DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, _torch, check_tau, dense_path,
+                   dense_path_torch)
 
 __all__ = ["AvoidTask", "AvoidLayout", "PLANE_Z", "START_XY", "FOOTPRINT", "WORKSPACE",
            "HIGH", "NOMINAL", "SEED"]
@@ -339,19 +340,46 @@ class AvoidTask(Task):
 
     def edit_error(self, tau, scene: Scene) -> np.ndarray:
         """(x7 - x_G, y7 - y_G, max(0, L + 0.01 - L_clear), max(0, L_reach - (L + gap - 0.01))) [m], (..., 4)."""
-        g = self.layout(scene)
-        v = self.vm(tau, scene)
-        return np.stack([v[..., 0] - g.x_G, v[..., 1] - g.y_G, np.maximum(0.0, g.L + CLEAR - v[..., 2]),
-                         np.maximum(0.0, v[..., 3] - (g.L + g.gap - CLEAR))], -1)
+        return self.error_from_features(self.features(check_tau(tau)), self.ve(scene))
 
     def edit_error_torch(self, tau, scene: Scene):
         """Differentiable :meth:`edit_error` (..., 4) of a tensor tau (..., 8, 6)."""
-        import torch
+        return self.error_from_features(self.features_torch(self._check_tensor(tau)), self.ve(scene))
 
-        g = self.layout(scene)
-        v = self.vm_torch(tau, scene)
-        return torch.stack([v[..., 0] - g.x_G, v[..., 1] - g.y_G, (g.L + CLEAR - v[..., 2]).clamp(min=0),
-                            (v[..., 3] - (g.L + g.gap - CLEAR)).clamp(min=0)], -1)
+    # ------------------------------------------------------------------ editing features
+    def features(self, tau) -> np.ndarray:
+        """TCP positions (..., 7 * DENSE_PER_SEGMENT + 1, 3) [m] along the dense joint path."""
+        return self._tcp_dense(check_tau(tau))
+
+    def features_torch(self, tau):
+        return fk_torch(dense_path_torch(tau, DENSE_PER_SEGMENT), _tcp())[..., :3, 3]
+
+    def error_from_features(self, F, ve):
+        """:meth:`edit_error` from features F (..., 113, 3) and ve = (W, L, gap, x_G, y_G) (numpy or torch)."""
+        W, L, gap, x_G, y_G = (float(v) for v in self.check_ve(ve))
+        xp = np if isinstance(F, np.ndarray) else _torch()
+        x, y = F[..., 0], F[..., 1]
+        yl, yh = A_Y - W / 2 - FOOTPRINT[1], A_Y + W / 2 + FOOTPRINT[1]
+        if xp is np:
+            m = self._band_mask(y, yl, yh, np)
+            l_clear = np.where(m, EDGE_X - (x + FOOTPRINT[0]), np.inf).min(-1)
+            l_reach = np.where(m, EDGE_X - (x - FOOTPRINT[0]), -np.inf).max(-1)
+            c_a, c_b = np.maximum(0.0, L + CLEAR - l_clear), np.maximum(0.0, l_reach - (L + gap - CLEAR))
+        else:
+            torch = xp
+            with torch.no_grad():
+                m = self._band_mask(y.detach(), yl, yh, torch)
+            inf = torch.tensor(float("inf"), dtype=F.dtype, device=F.device)
+            l_clear = torch.where(m, EDGE_X - (x + FOOTPRINT[0]), inf).amin(-1)
+            l_reach = torch.where(m, EDGE_X - (x - FOOTPRINT[0]), -inf).amax(-1)
+            c_a, c_b = (L + CLEAR - l_clear).clamp(min=0), (l_reach - (L + gap - CLEAR)).clamp(min=0)
+        return xp.stack([x[..., -1] - x_G, y[..., -1] - y_G, c_a, c_b], -1)
+
+    def vm_target(self, ve) -> np.ndarray:
+        """vm with the most slack for ve: the end at G, the footprint centred in the corridor."""
+        W, L, gap, x_G, y_G = self.check_ve(ve)
+        l_clear = L + (gap - 2 * FOOTPRINT[0]) / 2
+        return np.array([x_G, y_G, l_clear, l_clear + 2 * FOOTPRINT[0]])
 
     # ------------------------------------------------------------------ success
     def success(self, tau, scene: Scene, checker: CollisionChecker | None = None) -> SuccessReport:

@@ -49,6 +49,12 @@ def check_tau(tau, name: str = "tau") -> np.ndarray:
     return tau
 
 
+def _torch():
+    import torch
+
+    return torch
+
+
 def dense_path(tau: np.ndarray, per_segment: int = 16) -> np.ndarray:
     """Joint-space linear interpolation of (..., m, 6) waypoints: (..., (m-1)*per_segment + 1, 6)."""
     tau = np.asarray(tau, float)
@@ -139,6 +145,38 @@ class Task(ABC):
     @abstractmethod
     def edit_error_torch(self, tau, scene: Scene):
         """Differentiable editing error (B, n_err) of tau (B, 8, 6)."""
+
+    # ------------------------------------------------------------------ editing in ve space
+    # The editing error depends on a movement only through a few TCP features (positions [m]) and on
+    # the scene only through ve: ``edit_error(tau, scene) == error_from_features(features(tau), ve(scene))``.
+    # Editing uses this to score many candidate movements against one ve without re-running FK.
+    def check_ve(self, ve) -> np.ndarray:
+        """ve as a float array (n_ve,); raises InvalidInputError on a wrong length or NaN."""
+        try:
+            v = np.asarray(ve, dtype=float).reshape(-1) if not hasattr(ve, "detach") else ve.detach().cpu().double().numpy().reshape(-1)
+        except (TypeError, ValueError):
+            raise InvalidInputError("ve", f"{len(self.ve_names)} numbers {self.ve_names} [m]", repr(ve)) from None
+        if v.shape != (len(self.ve_names),):
+            raise InvalidInputError("ve", f"{len(self.ve_names)} numbers {self.ve_names} [m]", f"{v.size} numbers")
+        if not np.all(np.isfinite(v)):
+            raise InvalidInputError("ve", "finite numbers", v.tolist())
+        return v
+
+    @abstractmethod
+    def features(self, tau) -> np.ndarray:
+        """TCP features (..., k, 3) [m] of movements tau (..., 8, 6) that the editing error needs."""
+
+    @abstractmethod
+    def features_torch(self, tau):
+        """Differentiable :meth:`features` of a tensor tau (..., 8, 6)."""
+
+    @abstractmethod
+    def error_from_features(self, F, ve):
+        """Editing error (..., n_err) [m] from features F (numpy or torch, the same kind back) and ve."""
+
+    def vm_target(self, ve) -> np.ndarray:
+        """The movement variables (n_vm,) that fulfil ve with the most slack (default: vm = ve)."""
+        return self.check_ve(ve).copy()
 
     # ------------------------------------------------------------------ success, demonstrations
     @abstractmethod

@@ -120,7 +120,7 @@ from safety import (
 )
 
 from .planning import resample_keep_corners, rrt_connect
-from .base import DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, check_tau
+from .base import DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, _torch, check_tau
 
 __all__ = [
     "ChairTask",
@@ -477,14 +477,27 @@ class ChairTask(Task):
 
     def edit_error(self, tau, scene: Scene) -> np.ndarray:
         """vm - ve [m], shape (..., 5)."""
-        return self.vm(tau, scene) - self.ve(scene)
+        self.layout(scene)
+        return self.error_from_features(self.features(check_tau(tau)), self.ve(scene))
 
     def edit_error_torch(self, tau, scene: Scene):
         """Differentiable vm - ve (..., 5) of a tensor tau (..., 8, 6)."""
-        import torch
+        return self.error_from_features(self.features_torch(self._check_tensor(tau)), self.ve(scene))
 
-        v = self.vm_torch(tau, scene)
-        return v - torch.as_tensor(self.ve(scene), dtype=v.dtype, device=v.device)
+    # ------------------------------------------------------------------ editing features
+    def features(self, tau) -> np.ndarray:
+        """Tip positions (..., 2, 3) [m] at waypoints 7 and 4."""
+        return fk_batch(check_tau(tau)[..., [7, 4], :], _tcp())[..., :3, 3]
+
+    def features_torch(self, tau):
+        return fk_torch(tau[..., [7, 4], :], _tcp())[..., :3, 3]
+
+    def error_from_features(self, F, ve):
+        """vm - ve from the tip positions F (..., 2, 3) at waypoints 7 and 4."""
+        v = self.check_ve(ve)
+        xp = np if isinstance(F, np.ndarray) else _torch()
+        vm = xp.stack([F[..., 0, 0], F[..., 0, 1], F[..., 1, 2], F[..., 1, 0], F[..., 1, 1]], -1)
+        return vm - (v if xp is np else xp.as_tensor(v, dtype=F.dtype, device=F.device))
 
     # ------------------------------------------------------------------ success
     def success(self, tau, scene: Scene, checker: CollisionChecker | None = None) -> SuccessReport:

@@ -28,7 +28,7 @@ import numpy as np
 from safety import CollisionChecker, InvalidInputError, Scene, UnreachableError, fk_batch, fk_torch, get_tool, ik
 from safety.kinematics import pose, rotvec_to_matrix
 
-from .base import DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, check_tau
+from .base import DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, _torch, check_tau
 
 __all__ = ["RectangleTask", "PEN_ROTVEC", "PLANE_Z", "WORKSPACE", "rectangle_points"]
 
@@ -113,12 +113,25 @@ class RectangleTask(Task):
         return torch.stack([P[..., 2, 0] - P[..., 0, 0], P[..., 4, 1] - P[..., 2, 1], P[..., 0, 0], P[..., 0, 1]], -1)
 
     def edit_error(self, tau, scene: Scene) -> np.ndarray:
-        return self.vm(tau, scene) - self.ve(scene)
+        return self.error_from_features(self.features(check_tau(tau)), self.ve(scene))
 
     def edit_error_torch(self, tau, scene: Scene):
-        import torch
+        return self.error_from_features(self.features_torch(tau), self.ve(scene))
 
-        return self.vm_torch(tau, scene) - torch.as_tensor(self.ve(scene), dtype=tau.dtype, device=tau.device)
+    # ------------------------------------------------------------------ editing features
+    def features(self, tau) -> np.ndarray:
+        """Pen-tip waypoints (..., 8, 3) [m]."""
+        return fk_batch(check_tau(tau))[..., :3, 3]
+
+    def features_torch(self, tau):
+        return fk_torch(tau)[..., :3, 3]
+
+    def error_from_features(self, F, ve):
+        """vm - ve from the tip waypoints F (..., 8, 3)."""
+        v = self.check_ve(ve)
+        xp = np if isinstance(F, np.ndarray) else _torch()
+        vm = xp.stack([F[..., 2, 0] - F[..., 0, 0], F[..., 4, 1] - F[..., 2, 1], F[..., 0, 0], F[..., 0, 1]], -1)
+        return vm - (v if xp is np else xp.as_tensor(v, dtype=F.dtype, device=F.device))
 
     # ------------------------------------------------------------------ success
     def success(self, tau, scene: Scene, checker: CollisionChecker | None = None) -> SuccessReport:
