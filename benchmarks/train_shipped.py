@@ -9,7 +9,8 @@ of the 512 demonstrations measured after every chunk (inversion time not counted
 Stops early once coverage reaches 99.6 % at 10 mm and 90 % at 5 mm; the chunk with the best
 coverage is the one kept (measured: avoid fell from 95.9 % to 82.8 % at 10 mm between 6000 and
 9000 steps in one run). Deterministic in the seed
-(a fixed step count, not a time budget). Writes ``editmp/data/<task>.pt`` and
+(a fixed step count, not a time budget). The latent directions (10000 samples, the same seed)
+are computed on the kept model and stored in it. Writes ``editmp/data/<task>.pt`` and
 ``benchmarks/results/shipped.json`` (the coverage curve per task). Other demonstration sets:
 ``--demos FILE`` (e.g. ../shared/data/upstream/ractangles_8.npy with ``--tasks rectangle
 --out-dir out/models``) measures how fast coverage rises on them without touching the shipped files.
@@ -31,7 +32,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from editmp.coverage import coverage  # noqa: E402
 from editmp.demos import generate_demos, load_demos  # noqa: E402
+from editmp.directions import latent_directions  # noqa: E402
 from editmp.gan import GANConfig  # noqa: E402
+from editmp.model import load_model  # noqa: E402
 from editmp.train import train  # noqa: E402
 from safety.scene import atomic_write_text  # noqa: E402
 
@@ -69,6 +72,9 @@ def run(task: str, joints, out: Path, steps: int, chunk: int, seed: int, threads
             break
     ck.unlink(missing_ok=True)
     os.replace(best_file, out)  # keep the chunk with the best coverage (training can get worse late)
+    model = load_model(out)
+    model.directions = latent_directions(model, n=10000, seed=seed)  # stored with the model
+    model.save(out)
     first99 = next((p["train_s"] for p in curve if p["cov10"] >= 0.99), None)
     return {"demos": label, "config": cfg.to_dict(), "seed": seed, "steps": done, "train_s": round(train_s, 1),
             "steps_per_s": round(done / train_s, 2), "curve": curve, "selected_steps": best["steps"],

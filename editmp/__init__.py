@@ -14,7 +14,10 @@ The learned side: ``editmp.load_model("avoid")`` gives the shipped generator (``
 ``.decode(z)``); :mod:`editmp.train` trains one, :mod:`editmp.coverage` measures how much of a
 demonstration set it regenerates.
 
-Not built yet (later issues): editing (``edit``), the certified post-processing and ``plan``.
+Editing: ``editmp.edit(model, scene, mode="fast")`` adapts the learned movement to a scene
+(:mod:`editmp.edit`; ``mode="paper"`` is the paper's Edit-net editing).
+
+Not built yet (a later issue): the certified post-processing and ``plan``.
 """
 
 from __future__ import annotations
@@ -33,13 +36,14 @@ from safety import (
 )
 
 from .demos import Demos, generate_demos, load_demos, save_demos
+from .edit import EditConfig, EditResult, edit
 from .model import EditMPModel, ModelFileError, load_model
 from .tasks import ETA, TASKS, Task, get_task
 
 __all__ = [
     "Box", "CollisionChecker", "DemoFileError", "EditMPError", "InvalidInputError", "Scene", "SceneError",
     "UnreachableError", "Demos", "generate_demos", "load_demos", "save_demos", "ETA", "TASKS", "Task",
-    "get_task", "sample_scene", "EditMPModel", "ModelFileError", "load_model",
+    "get_task", "sample_scene", "EditMPModel", "ModelFileError", "load_model", "edit", "EditConfig", "EditResult",
 ]
 
 

@@ -1,8 +1,8 @@
 """The ``editmp`` command line (also ``python -m editmp``).
 
 Commands built so far: ``demos`` (make demonstrations), ``show`` (draw them), ``train`` (the
-GAN) and ``coverage`` (Table III). ``edit`` and ``plan`` (DESIGN.md) come with the editing and
-post-processing issues and are not available yet.
+GAN, with its latent directions), ``coverage`` (Table III) and ``edit`` (adapt a movement to a
+scene). ``plan`` (DESIGN.md) comes with the post-processing issue.
 """
 
 from __future__ import annotations
@@ -59,6 +59,10 @@ def _cmd_train(args) -> int:
               resume=args.resume, log=args.log or str(args.out) + ".csv", progress=not args.quiet,
               info={"demos_file": str(args.demos)})
     if int(__import__("os").environ.get("RANK", "0")) == 0:
+        from .directions import latent_directions
+
+        r.model.directions = latent_directions(r.model, n=10000, seed=args.seed)
+        r.model.save(args.out)
         print(f"trained {task} for {r.steps} steps ({r.steps - r.resumed_from} in this run, {r.seconds:.1f} s, "
               f"{r.steps_per_second:.1f} steps/s); wrote {args.out}")
     return 0
@@ -73,6 +77,35 @@ def _cmd_coverage(args) -> int:
     res = coverage(model, demos.joints, restarts=args.restarts, steps=args.steps, seed=args.seed)
     print(res.summary())
     return 0
+
+
+def _cmd_edit(args) -> int:
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from safety import Scene
+    from safety.scene import atomic_write_text
+
+    from .edit import edit
+    from .model import load_model
+    from .plotting import plot_movement
+
+    scene = Scene.from_json(args.scene)
+    model = load_model(args.model or scene.task)
+    r = edit(model, scene, mode=args.mode)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = {"task": scene.task, "mode": r.mode, "success": r.success, "waypoints": r.waypoints.tolist(),
+           "z": r.z.tolist(), "ve": r.ve.tolist(), "vm": np.asarray(r.vm).tolist(),
+           "error": dict(zip(r.error_names, r.error.tolist())), "eta": r.eta, "iterations": r.iterations,
+           "seconds": r.seconds, "reason": r.reason, "scene": scene.to_dict()}
+    atomic_write_text(out / "edit.json", json.dumps(doc, indent=1) + "\n")
+    pic = plot_movement(r.waypoints, scene, out / "edit.png", title=f"{scene.task}: {r.mode} edit")
+    print(r)
+    print(f"wrote {out / 'edit.json'} and {pic}")
+    return 0 if r.success else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -113,6 +146,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--steps", type=int, default=300)
     c.add_argument("--seed", type=int, default=0)
     c.set_defaults(func=_cmd_coverage)
+    e = sub.add_parser("edit", help="adapt the learned movement to a scene (latent editing)")
+    e.add_argument("scene", help="scene JSON file")
+    e.add_argument("--model", help="model file or task name (default: the shipped model of the scene's task)")
+    e.add_argument("--mode", default="fast", choices=["fast", "paper"])
+    e.add_argument("-o", "--out", default="out/edit", help="output folder (edit.json, edit.png)")
+    e.set_defaults(func=_cmd_edit)
     return p
 
 

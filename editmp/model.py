@@ -5,6 +5,7 @@ File format (``torch.save`` of a plain dict, read with ``weights_only=True``)::
     {"format": "editmp-model", "version": 1, "task": "avoid", "config": {...GANConfig...},
      "norm_mean": (8, 6) tensor, "norm_std": (8, 6) tensor, "generator": state_dict,
      "info": {"steps": ..., "seed": ..., "seconds": ..., "demos": ...},
+     "directions": {...LatentDirections.to_payload()...}  # optional: latent directions per vm
      # checkpoints also hold: "discriminator", "teacher", "optimizers", "rng", "step"
     }
 
@@ -51,6 +52,7 @@ class EditMPModel:
     generator: Generator
     normalizer: Normalizer
     info: dict = field(default_factory=dict)
+    directions: object = None  # LatentDirections (editmp.directions) when computed or stored in the file
 
     def __post_init__(self):
         self.generator.eval()
@@ -82,6 +84,7 @@ def model_payload(m: EditMPModel) -> dict:
         "norm_std": torch.tensor(m.normalizer.std),
         "generator": m.generator.state_dict(),
         "info": dict(m.info),
+        **({"directions": m.directions.to_payload()} if m.directions is not None else {}),
     }
 
 
@@ -126,7 +129,16 @@ def model_from_payload(d: dict, source: str = "model") -> EditMPModel:
     except (RuntimeError, KeyError) as e:
         raise ModelFileError(f"{source}: generator", "weights matching the config", str(e)[:200]) from None
     norm = Normalizer(d["norm_mean"].double().numpy(), d["norm_std"].double().numpy())
-    return EditMPModel(d["task"], cfg, G, norm, dict(d.get("info", {})))
+    directions = None
+    if d.get("directions") is not None:
+        from .directions import LatentDirections
+        from .tasks import get_task
+
+        try:
+            directions = LatentDirections.from_payload(d["directions"], len(get_task(d["task"]).vm_names))
+        except InvalidInputError as e:
+            raise ModelFileError(f"{source}: {e.field}", e.expected, e.got) from None
+    return EditMPModel(d["task"], cfg, G, norm, dict(d.get("info", {})), directions)
 
 
 def shipped_model_path(task: str) -> Path:

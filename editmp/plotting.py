@@ -10,7 +10,7 @@ from safety import Scene, fk_batch, get_tool
 
 from .tasks import dense_path
 
-__all__ = ["plot_demos"]
+__all__ = ["plot_demos", "plot_movement", "save_figure"]
 
 
 def _tcp_paths(joints: np.ndarray, tools: list[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -88,3 +88,59 @@ def plot_demos(joints: np.ndarray, scenes, out: str | Path, title: str = "", n_p
     plt.close(fig)
     tmp.replace(out)
     return out
+
+
+def save_figure(fig, out: str | Path, dpi: int = 110) -> Path:
+    """Save a matplotlib figure atomically (temporary file, then rename) and close it."""
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
+    fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+    tmp.replace(out)
+    return out
+
+
+def plot_movement(movements, scene: Scene, out: str | Path, title: str = "", labels=None) -> Path:
+    """TCP paths of one or more movements (8, 6) in a scene: top view (x-y) and side view (x-z).
+
+    ``movements``: (8, 6) or a list of (m, 6) joint paths (waypoints or dense samples) [rad].
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    if isinstance(movements, np.ndarray) and movements.ndim == 2:
+        movements = [movements]
+    tcp = get_tool(scene.tool).tcp
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.8))
+    _draw_boxes(a, scene)
+    for ob in scene.obstacles:  # side view: axis-aligned extents
+        lo = ob.center - ob.size / 2
+        b.add_patch(Rectangle((lo[0], lo[2]), ob.size[0], ob.size[2], facecolor="tab:red", alpha=0.3, edgecolor="k"))
+    for k, tau in enumerate(movements):
+        tau = np.asarray(tau, float)
+        dense = dense_path(tau, 12) if len(tau) <= 16 else tau
+        P = fk_batch(dense, tcp)[:, :3, 3]
+        W = fk_batch(tau, tcp)[:, :3, 3] if len(tau) <= 16 else None
+        lab = labels[k] if labels else None
+        for ax, (i, j) in ((a, (0, 1)), (b, (0, 2))):
+            line, = ax.plot(P[:, i], P[:, j], lw=1.2, label=lab if ax is a else None)
+            if W is not None:
+                ax.plot(W[:, i], W[:, j], "o", ms=3, color=line.get_color())
+    for ax, yl in ((a, "y [m]"), (b, "z [m]")):
+        ax.plot(scene.target[0], scene.target[1 if ax is a else 2], "g*", ms=11)
+        ax.set_xlabel("x [m] (base frame)")
+        ax.set_ylabel(yl)
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+    a.set_title(f"{title} (top view)" if title else "top view")
+    b.set_title("side view")
+    if labels:
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    return save_figure(fig, out)

@@ -45,3 +45,19 @@ def test_bad_file_is_a_clear_error(tmp_path, capsys):
 def test_python_dash_m(tmp_path):
     r = subprocess.run([sys.executable, "-m", "editmp", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "demos" in r.stdout and "show" in r.stdout
+
+
+def test_edit_command_writes_waypoints_and_picture(tmp_path):
+    import json
+
+    import editmp
+    from editmp.cli import main
+
+    scene = tmp_path / "scene.json"
+    editmp.sample_scene("avoid", "low", 1).to_json(scene)
+    rc = main(["edit", str(scene), "-o", str(tmp_path / "out")])
+    doc = json.loads((tmp_path / "out" / "edit.json").read_text())
+    assert rc == (0 if doc["success"] else 1)
+    assert np.array(doc["waypoints"]).shape == (8, 6)
+    assert (tmp_path / "out" / "edit.png").stat().st_size > 10_000
+    assert main(["edit", str(tmp_path / "missing.json")]) == 2

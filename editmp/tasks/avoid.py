@@ -375,6 +375,10 @@ class AvoidTask(Task):
             c_a, c_b = (L + CLEAR - l_clear).clamp(min=0), (l_reach - (L + gap - CLEAR)).clamp(min=0)
         return xp.stack([x[..., -1] - x_G, y[..., -1] - y_G, c_a, c_b], -1)
 
+    def shape_residual(self, F, ve):
+        """TCP height off its plane at every 4th dense sample, in units of 4 mm (29,)."""
+        return (F[..., ::4, 2] - PLANE_Z) / 0.004
+
     def vm_target(self, ve) -> np.ndarray:
         """vm with the most slack for ve: the end at G, the footprint centred in the corridor."""
         W, L, gap, x_G, y_G = self.check_ve(ve)

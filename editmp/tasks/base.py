@@ -174,6 +174,14 @@ class Task(ABC):
     def error_from_features(self, F, ve):
         """Editing error (..., n_err) [m] from features F (numpy or torch, the same kind back) and ve."""
 
+    def shape_residual(self, F, ve):
+        """Extra residuals (..., k) of the movement's shape that raw success asks beyond the editing
+        error, in units of their tolerances (|r| <= 1 is within), from features F; None if none.
+
+        Fast editing drives these too; the paper's editing does not.
+        """
+        return None
+
     def vm_target(self, ve) -> np.ndarray:
         """The movement variables (n_vm,) that fulfil ve with the most slack (default: vm = ve)."""
         return self.check_ve(ve).copy()

@@ -499,6 +499,10 @@ class ChairTask(Task):
         vm = xp.stack([F[..., 0, 0], F[..., 0, 1], F[..., 1, 2], F[..., 1, 0], F[..., 1, 1]], -1)
         return vm - (v if xp is np else xp.as_tensor(v, dtype=F.dtype, device=F.device))
 
+    def shape_residual(self, F, ve):
+        """The tip's height at waypoint 7 against the plate's top, in units of 5 mm (1,)."""
+        return (F[..., 0, 2:3] - PLATE_T) / 0.005
+
     # ------------------------------------------------------------------ success
     def success(self, tau, scene: Scene, checker: CollisionChecker | None = None) -> SuccessReport:
         """Raw success of one movement (8, 6); figures: end_error [m], tilt [rad], clearance_bound [m]."""

@@ -133,6 +133,15 @@ class RectangleTask(Task):
         vm = xp.stack([F[..., 2, 0] - F[..., 0, 0], F[..., 4, 1] - F[..., 2, 1], F[..., 0, 0], F[..., 0, 1]], -1)
         return vm - (v if xp is np else xp.as_tensor(v, dtype=F.dtype, device=F.device))
 
+    def shape_residual(self, F, ve):
+        """Tip waypoints against the ideal rectangle of ve: x, y in units of 3 mm, z of 1.5 mm (24,)."""
+        ideal = rectangle_points(*self.check_ve(ve))
+        tol = np.array([0.003, 0.003, 0.0015])
+        if not isinstance(F, np.ndarray):
+            ideal, tol = (_torch().as_tensor(a, dtype=F.dtype, device=F.device) for a in (ideal, tol))
+        r = (F - ideal) / tol
+        return r.reshape(r.shape[:-2] + (-1,))
+
     # ------------------------------------------------------------------ success
     def success(self, tau, scene: Scene, checker: CollisionChecker | None = None) -> SuccessReport:
         self._check_scene(scene)

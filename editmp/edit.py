@@ -1,0 +1,322 @@
+"""Movement editing: adapt a learned movement to a scene by editing its latent code.
+
+Two modes, both driving every editing error |e_i| (``task.edit_error``: vm - ve, or one-sided
+clearances for ``avoid``) below eta = 5 mm with the generator frozen:
+
+``mode="paper"`` (the paper's Sec. III-B, kept as the reference): z is initialised from the latent
+directions given ve (each variable moved along its own direction, :meth:`LatentDirections.init_paper`),
+an Edit net (three fully connected 8 x 8 layers with leaky ReLU) sits between z and G, and Adam
+optimises z and the Edit net on mean |e_i| until every |e_i| <= eta or 1000 epochs. The paper does
+not say how the Edit net starts; here it is residual, E(z) = z + MLP(z) with the last layer zero,
+so that it starts as the identity and the directions' initialisation is kept.
+
+``mode="fast"`` (the default): the same goal reached with less.
+
+1. A bank of latent samples (4096, seeded, computed once per model) with their TCP features; the
+   candidates whose editing error for this ve is smallest start the search (a learned
+   nearest-neighbour initialiser vm -> z).
+2. Levenberg-Marquardt on all candidates at once: the Jacobian of the errors with respect to z
+   by forward differences, in one batched decode of (1 + 8) codes per candidate; a small prior
+   term keeps z where the generator was trained.
+3. Early stop as soon as a candidate reaches every |e_i| <= eta (checked in float64 on the
+   decoded waypoints, the same check as ``success``); among the candidates that reach it, the one
+   with the most clearance from the scene's obstacles (sphere-cover lower bound along the joint
+   path) is chosen.
+
+The result is an :class:`EditResult`; a ve the model cannot reach ends with ``success=False``
+and the remaining error, never an exception. Bad input (a ve of the wrong length, NaN) raises
+:class:`~safety.InvalidInputError`.
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from safety import CollisionChecker, InvalidInputError, Scene
+
+from .directions import LatentDirections, latent_directions
+from .gan import LATENT
+from .model import EditMPModel
+from .tasks import ETA, get_task
+from .tasks.base import dense_path
+
+__all__ = ["EditConfig", "EditNet", "EditResult", "edit", "ensure_directions", "latent_bank"]
+
+MODES = ("fast", "paper")
+
+
+@dataclass(frozen=True)
+class EditConfig:
+    """Settings of :func:`edit`.
+
+    eta: tolerance on every editing error [m]. Paper mode: epochs, lr (Adam on z and the Edit net).
+    Fast mode: bank (latent samples kept per model), candidates (optimised together), iterations
+    (Levenberg-Marquardt steps at most), fd_step (finite-difference step in z), prior (weight of
+    |z|^2 against the errors in units of eta), select ("clearance" or "error").
+    """
+
+    eta: float = ETA
+    epochs: int = 1000
+    lr: float = 1e-2
+    bank: int = 4096
+    candidates: int = 8
+    iterations: int = 12
+    fd_step: float = 1e-3
+    prior: float = 1e-3
+    select: str = "clearance"
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("eta", "lr", "fd_step"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise InvalidInputError(f"config.{name}", "a positive number", v)
+        for name in ("epochs", "bank", "candidates", "iterations"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, np.integer)) and v >= 1):
+                raise InvalidInputError(f"config.{name}", "an integer >= 1", v)
+        if not (np.isfinite(self.prior) and self.prior >= 0):
+            raise InvalidInputError("config.prior", "a number >= 0", self.prior)
+        if self.select not in ("clearance", "error"):
+            raise InvalidInputError("config.select", "'clearance' or 'error'", self.select)
+
+
+@dataclass(frozen=True)
+class EditResult:
+    """The outcome of one edit.
+
+    waypoints: (8, 6) joint angles [rad]; z: (8,) latent code (the Edit net's output in paper
+    mode); vm: (n_vm,) and ve: (n_ve,) [m]; error: (n_err,) editing error [m] with error_names;
+    success: every |error| <= eta; iterations: optimiser steps taken; seconds: wall time;
+    clearance: the chosen movement's lower-bound clearance [m] along its joint path (NaN if not
+    computed); candidates: how many reached eta; reason: '' or why success is false.
+    """
+
+    waypoints: np.ndarray
+    z: np.ndarray
+    vm: np.ndarray
+    ve: np.ndarray
+    error: np.ndarray
+    error_names: tuple
+    success: bool
+    iterations: int
+    seconds: float
+    mode: str
+    eta: float
+    clearance: float = float("nan")
+    candidates: int = 0
+    reason: str = ""
+    info: dict = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        err = ", ".join(f"{n} {e * 1e3:+.1f}" for n, e in zip(self.error_names, self.error))
+        return (f"EditResult(success={self.success}, mode={self.mode!r}, error mm [{err}], "
+                f"iterations={self.iterations}, {self.seconds * 1e3:.1f} ms)")
+
+
+class EditNet(nn.Module):
+    """The paper's Edit net: three fully connected 8 x 8 layers with leaky ReLU, here residual
+    (E(z) = z + MLP(z), last layer zero at the start, so E starts as the identity)."""
+
+    def __init__(self):
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(LATENT, LATENT), nn.LeakyReLU(0.2), nn.Linear(LATENT, LATENT),
+                                 nn.LeakyReLU(0.2), nn.Linear(LATENT, LATENT))
+        nn.init.zeros_(self.mlp[-1].weight)
+        nn.init.zeros_(self.mlp[-1].bias)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return z + self.mlp(z)
+
+
+# ---------------------------------------------------------------------------------------------- caches
+_BANKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+@dataclass(frozen=True)
+class _Bank:
+    z: np.ndarray  # (N, 8)
+    features: np.ndarray  # (N, k, 3)
+
+
+def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
+    """n seeded latent samples of ``model`` with their task features (cached per model object)."""
+    per = _BANKS.setdefault(model.generator, {})
+    key = (n, seed)
+    if key not in per:
+        task = get_task(model.task)
+        z = np.random.default_rng(seed).standard_normal((n, LATENT))
+        feats = []
+        with torch.no_grad():
+            for i in range(0, n, 1024):
+                tau = model.decode(torch.tensor(z[i:i + 1024], dtype=torch.float32)).double().numpy()
+                feats.append(task.features(tau))
+        per[key] = _Bank(z, np.concatenate(feats))
+    return per[key]
+
+
+def ensure_directions(model: EditMPModel, n: int = 10000, seed: int = 0) -> LatentDirections:
+    """The model's latent directions, computed (and kept on the model object) if it has none."""
+    if getattr(model, "directions", None) is None:
+        model.directions = latent_directions(model, n=n, seed=seed)
+    return model.directions
+
+
+# ---------------------------------------------------------------------------------------------- edit
+def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfig | None = None, *,
+         ve=None, checker: CollisionChecker | None = None) -> EditResult:
+    """Edit ``model``'s movement to fit ``scene``.
+
+    Args:
+        model: a trained generator (:func:`editmp.load_model`). scene: a scene of the model's task.
+        mode: "fast" (default) or "paper". config: :class:`EditConfig`.
+        ve: environment variables to reach instead of ``task.ve(scene)`` (n_ve,) [m].
+        checker: the scene's CollisionChecker, reused for the clearance choice (fast mode).
+
+    Returns:
+        EditResult; ``success`` says whether every editing error is within eta.
+
+    Raises:
+        InvalidInputError: unknown mode, a scene of another task, bad ve (length, NaN), bad config.
+    """
+    if mode not in MODES:
+        raise InvalidInputError("mode", f"one of {list(MODES)}", mode)
+    if not isinstance(model, EditMPModel):
+        raise InvalidInputError("model", "an EditMPModel (editmp.load_model)", type(model).__name__)
+    config = config or EditConfig()
+    task = get_task(model.task)
+    if not isinstance(scene, Scene):
+        raise InvalidInputError("scene", "a Scene", type(scene).__name__)
+    if scene.task != model.task:
+        raise InvalidInputError("scene.task", f"{model.task!r} (the model's task)", scene.task)
+    ve = task.ve(scene) if ve is None else task.check_ve(ve)
+    t0 = time.perf_counter()
+    if mode == "paper":
+        out = _edit_paper(model, task, ve, config)
+    else:
+        out = _edit_fast(model, task, scene, ve, config, checker)
+    tau, z, iters, info = out
+    err = task.error_from_features(task.features(tau), ve)
+    ok = bool(np.all(np.abs(err) <= config.eta))
+    reason = "" if ok else (f"{task.err_names[int(np.argmax(np.abs(err)))]} error "
+                            f"{np.abs(err).max() * 1e3:.1f} mm > eta {config.eta * 1e3:.1f} mm after {iters} iterations")
+    vm = task.vm(tau, scene)
+    return EditResult(tau, z, vm, ve, err, tuple(task.err_names), ok, iters, time.perf_counter() - t0, mode,
+                      config.eta, float(info.pop("clearance", np.nan)), int(info.pop("reached", int(ok))), reason, info)
+
+
+def _edit_paper(model, task, ve, config):
+    directions = ensure_directions(model)
+    z0 = directions.init_paper(task.vm_target(ve))
+    torch.manual_seed(config.seed)
+    enet = EditNet()
+    z = torch.tensor(z0[None], dtype=torch.float32, requires_grad=True)
+    opt = torch.optim.Adam([z, *enet.parameters()], lr=config.lr)
+    eta = config.eta
+    it = 0
+    for it in range(1, config.epochs + 1):
+        e = task.error_from_features(task.features_torch(model.decode(enet(z)).double()), ve)
+        if float(e.detach().abs().max()) <= eta * 0.98:
+            it -= 1
+            break
+        loss = e.abs().mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        zf = enet(z)
+        tau = model.decode(zf).double().numpy()[0]
+    return tau, zf.numpy()[0].astype(float), it, {}
+
+
+def _residuals(task, F, ve, target: float):
+    """Editing errors in units of ``target`` [m], then the task's shape residuals (already unitless)."""
+    e = task.error_from_features(F, ve) / target
+    r = task.shape_residual(F, ve)
+    if r is None:
+        return e
+    return torch.cat([e, r], -1) if isinstance(e, torch.Tensor) else np.concatenate([e, r], -1)
+
+
+def _res_z(model, task, z: torch.Tensor, ve, target: float) -> torch.Tensor:
+    with torch.no_grad():
+        return _residuals(task, task.features_torch(model.decode(z)), ve, target).float()
+
+
+def _edit_fast(model, task, scene, ve, config, checker):
+    bank = latent_bank(model, config.bank, config.seed)
+    eta = config.eta
+    target = 0.9 * eta  # aim a little inside the tolerance: the final check runs in float64
+    R = _residuals(task, bank.features, ve, target)  # (N, n)
+    n_err = len(task.err_names)
+    score = np.abs(R[:, :n_err]).max(1) + 0.25 * np.abs(R[:, n_err:]).max(1, initial=0.0)
+    K = min(config.candidates, len(score))
+    idx = np.argpartition(score, K - 1)[:K]
+    idx = idx[np.argsort(score[idx])]
+    z = torch.tensor(bank.z[idx], dtype=torch.float32)
+    h = config.fd_step
+    eye = torch.eye(LATENT) * h
+    I8 = torch.eye(LATENT)
+    lam = torch.full((K,), 1e-2)
+    mu = config.prior
+
+    def evaluate(zc):  # residuals at zc and their forward-difference Jacobian, one batched decode
+        zz = torch.cat([zc[:, None, :], zc[:, None, :] + eye[None]], 1).reshape(-1, LATENT)
+        ee = _res_z(model, task, zz, ve, target).reshape(K, 1 + LATENT, -1)
+        r = ee[:, 0]
+        return r, (ee[:, 1:] - r[:, None]).transpose(1, 2) / h, (r ** 2).sum(1) + mu * (zc ** 2).sum(1)
+
+    def n_done(r):
+        edit_ok = r[:, :n_err].abs().amax(1) <= 1.0
+        return int((edit_ok & (r.abs().amax(1) <= 1.0)).sum()), int(edit_ok.sum())
+
+    want = min(2, K) if config.select == "clearance" else 1
+    r = _res_z(model, task, z, ve, target)
+    J = None
+    it, best_f, stall = 0, float("inf"), 0
+    for it in range(1, config.iterations + 1):
+        done, edit_done = n_done(r)
+        if done >= want or (edit_done and stall >= 2):
+            it -= 1
+            break
+        if J is None:
+            r, J, f = evaluate(z)
+            best_f = float(f.min())
+        g = J.transpose(1, 2) @ r[..., None] + mu * z[..., None]  # (K, 8, 1)
+        H = J.transpose(1, 2) @ J + mu * I8
+        z_try = z - torch.linalg.solve(H + lam[:, None, None] * I8, g)[..., 0]
+        r_try, J_try, f_try = evaluate(z_try)
+        better = f_try < f
+        z = torch.where(better[:, None], z_try, z)
+        r = torch.where(better[:, None], r_try, r)
+        J = torch.where(better[:, None, None], J_try, J)
+        f = torch.where(better, f_try, f)
+        lam = torch.where(better, lam * 0.3, lam * 10).clamp(1e-6, 1e6)
+        stall = stall + 1 if float(f.min()) > 0.98 * best_f else 0
+        best_f = min(best_f, float(f.min()))
+    with torch.no_grad():
+        taus = model.decode(z).double().numpy()
+    F = task.features(taus)
+    err = task.error_from_features(F, ve)
+    shape = task.shape_residual(F, ve)
+    ok = np.all(np.abs(err) <= eta, axis=1)
+    good = ok & (np.all(np.abs(shape) <= 1.0, axis=1) if shape is not None else True)
+    pool = good if good.any() else ok
+    info: dict = {"reached": int(ok.sum()), "shape_ok": int(good.sum())}
+    if pool.sum() > 1 and config.select == "clearance":
+        checker = checker or CollisionChecker(scene)
+        cand = np.nonzero(pool)[0]
+        clear = checker.lower_bounds(dense_path(taus[cand], 4)).min(axis=(1, 2))
+        best = int(cand[int(np.argmax(clear))])
+        info["clearance"] = float(clear.max())
+    elif pool.any():
+        best = int(np.nonzero(pool)[0][np.argmin(np.abs(err[pool]).max(1))])
+    else:
+        best = int(np.argmin(np.abs(err).max(1)))
+    return taus[best], z[best].numpy().astype(float), it, info

@@ -1,0 +1,107 @@
+"""Editing: latent directions, paper and fast editing, reachability and bad input."""
+
+import numpy as np
+import pytest
+import torch
+
+import editmp
+from editmp.directions import LatentDirections, latent_directions
+from editmp.edit import EditConfig, edit
+from editmp.model import ModelFileError, load_model, model_payload, save_file
+from editmp.tasks import ETA, get_task
+from safety import InvalidInputError
+
+
+@pytest.fixture(scope="module")
+def models():
+    return {t: editmp.load_model(t) for t in ("rectangle", "avoid", "chair")}
+
+
+def test_shipped_models_carry_directions(models):
+    for name, m in models.items():
+        d = m.directions
+        assert isinstance(d, LatentDirections)
+        assert d.names == get_task(name).vm_names
+        assert d.paper.shape == (len(d.names), 8)
+        assert np.allclose(np.linalg.norm(d.paper, axis=1), 1.0)
+
+
+def test_directions_roundtrip_and_corrupt(tmp_path, models):
+    m = models["rectangle"]
+    p = m.save(tmp_path / "r.pt")
+    d2 = load_model(p).directions
+    assert np.array_equal(d2.paper, m.directions.paper) and d2.names == m.directions.names
+    payload = model_payload(m)
+    payload["directions"]["paper"] = torch.zeros(3, 8)
+    save_file(payload, tmp_path / "bad.pt")
+    with pytest.raises(ModelFileError, match="directions.paper"):
+        load_model(tmp_path / "bad.pt")
+
+
+def test_direction_moves_its_variable_monotonically(models):
+    """Along the rectangle's w and h directions the variable grows monotonically over z in [-1, 1]."""
+    m = models["rectangle"]
+    t = get_task("rectangle")
+    d = latent_directions(m, n=2000, seed=1)  # recomputed: the method, not only the stored result
+    sc = t.sample_scene("low", 0)
+    ts = np.linspace(-1, 1, 21)
+    for name in ("w", "h"):
+        i = d.names.index(name)
+        z = torch.tensor(ts[:, None] * d.paper[i], dtype=torch.float32)
+        with torch.no_grad():
+            v = t.vm(m.decode(z).double().numpy(), sc)[:, i]
+        assert np.all(np.diff(v) > 0), (name, v)
+        assert d.slope[i] > 0.01 and d.r2[i] > 0.5
+
+
+@pytest.mark.parametrize("task", ["rectangle", "avoid", "chair"])
+def test_paper_and_fast_reach_eta_on_easy_scene(models, task):
+    t = get_task(task)
+    sc = t.sample_scene("low", 1)
+    for mode in ("paper", "fast"):
+        r = edit(models[task], sc, mode=mode)
+        assert r.success, (mode, r)
+        err = t.edit_error(r.waypoints, sc)
+        assert np.allclose(err, r.error) and np.all(np.abs(err) <= ETA)
+        assert r.waypoints.shape == (8, 6) and r.z.shape == (8,) and r.mode == mode
+
+
+@pytest.mark.parametrize("task", ["rectangle", "avoid", "chair"])
+def test_fast_edit_seeded_scenes_consistent(models, task):
+    """On seeded high-variance scenes, the reported error is the task's, success iff all <= eta."""
+    t = get_task(task)
+    for seed in range(4):
+        sc = t.sample_scene("high", 500 + seed)
+        r = edit(models[task], sc)
+        err = t.edit_error(r.waypoints, sc)
+        assert np.allclose(err, r.error, atol=1e-9)
+        assert r.success == bool(np.all(np.abs(err) <= ETA))
+        assert np.allclose(r.ve, t.ve(sc)) and r.seconds > 0
+
+
+def test_unreachable_ve_is_a_result_not_an_exception(models):
+    t = get_task("rectangle")
+    sc = t.sample_scene("low", 0)
+    ve = t.ve(sc).copy()
+    ve[0] = 1.5  # a 1.5 m wide rectangle: far outside what the model (and the arm) can draw
+    for mode in ("fast", "paper"):
+        r = edit(models["rectangle"], sc, mode=mode, ve=ve,
+                 config=EditConfig(epochs=50, iterations=4))
+        assert not r.success
+        assert abs(r.error[0]) > ETA and "w error" in r.reason
+
+
+def test_bad_input(models):
+    m = models["avoid"]
+    t = get_task("avoid")
+    sc = t.sample_scene("low", 0)
+    with pytest.raises(InvalidInputError, match="ve"):
+        edit(m, sc, ve=[0.1, 0.2])
+    with pytest.raises(InvalidInputError, match="finite"):
+        edit(m, sc, ve=[0.1, np.nan, 0.1, -0.4, 0.1])
+    with pytest.raises(InvalidInputError, match="mode"):
+        edit(m, sc, mode="slow")
+    with pytest.raises(InvalidInputError, match="scene.task"):
+        edit(m, get_task("chair").sample_scene("low", 0))
+    with pytest.raises(InvalidInputError, match="config.candidates"):
+        EditConfig(candidates=0)
