@@ -58,7 +58,8 @@ class EditConfig:
     eta: tolerance on every editing error [m]. Paper mode: epochs, lr (Adam on z and the Edit net).
     Fast mode: bank (latent samples kept per model), candidates (optimised together), iterations
     (Levenberg-Marquardt steps at most), fd_step (finite-difference step in z), prior (weight of
-    |z|^2 against the errors in units of eta), select ("clearance" or "error").
+    |z|^2 against the errors in units of eta), select ("clearance" or "error"), want (stop once
+    this many candidates reach the goal, then choose among them)).
     """
 
     eta: float = ETA
@@ -70,6 +71,7 @@ class EditConfig:
     fd_step: float = 1e-3
     prior: float = 1e-3
     select: str = "clearance"
+    want: int = 1
     seed: int = 0
 
     def __post_init__(self):
@@ -77,7 +79,7 @@ class EditConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise InvalidInputError(f"config.{name}", "a positive number", v)
-        for name in ("epochs", "bank", "candidates", "iterations"):
+        for name in ("epochs", "bank", "candidates", "iterations", "want"):
             v = getattr(self, name)
             if not (isinstance(v, (int, np.integer)) and v >= 1):
                 raise InvalidInputError(f"config.{name}", "an integer >= 1", v)
@@ -276,7 +278,7 @@ def _edit_fast(model, task, scene, ve, config, checker):
         edit_ok = r[:, :n_err].abs().amax(1) <= 1.0
         return int((edit_ok & (r.abs().amax(1) <= 1.0)).sum()), int(edit_ok.sum())
 
-    want = min(2, K) if config.select == "clearance" else 1
+    want = min(config.want, K) if config.select == "clearance" else 1
     r = _res_z(model, task, z, ve, target)
     J = None
     it, best_f, stall = 0, float("inf"), 0

@@ -376,8 +376,11 @@ class AvoidTask(Task):
         return xp.stack([x[..., -1] - x_G, y[..., -1] - y_G, c_a, c_b], -1)
 
     def shape_residual(self, F, ve):
-        """TCP height off its plane at every 4th dense sample, in units of 4 mm (29,)."""
-        return (F[..., ::4, 2] - PLANE_Z) / 0.004
+        """TCP height off its plane at every 4th dense sample, in units of 2.5 mm (29,).
+
+        Tighter than the 5 mm of success: the cube's underside is 5 mm above the table.
+        """
+        return (F[..., ::4, 2] - PLANE_Z) / 0.0025
 
     def vm_target(self, ve) -> np.ndarray:
         """vm with the most slack for ve: the end at G, the footprint centred in the corridor."""
