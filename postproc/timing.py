@@ -1,0 +1,557 @@
+"""The time law: retime the certified path q(s) into a jerk-limited trajectory at the control rate.
+
+The geometry is fixed: every sample is ``q[k] = path(s[k])`` exactly, and only the path parameter
+``s(t)`` is computed here. Three steps (method ``"fir"``, the default):
+
+1. **TOPPRA** (``toppra``, ``ParametrizeConstAccel``) gives the time-optimal ``s(t)`` under the joint
+   acceleration limits and a cap on the path speed ``sd <= cap(s)``, where ``cap`` folds in the
+   joint velocity limits (``|q_s,j| sd <= V_j``) and a geometric jerk cap
+   (``|q_sss,j| sd^3 <= jerk_share * J_j``, the jerk that the path's shape alone would cause). Its
+   ``s(t)`` is piecewise quadratic in time (constant ``sdd`` between gridpoints).
+2. **Jerk limiting along s**: ``s(t)`` is passed through a moving-average (FIR) filter of width
+   ``w = filter_factor * max_j(A_j / J_j)``: ``s_f(t) = (1/w) * integral_{t-w}^{t} s(tau) dtau``.
+   This is the S-curve construction of CNC interpolators: the filtered path acceleration is the
+   mean of ``sdd`` over the window, so the path jerk ``(sdd(t) - sdd(t - w)) / w`` is bounded, the
+   motion starts and ends at rest (``s_f`` is exactly 0 before and 1 after), stays monotone and
+   lasts ``T + w``. A second, short box of width ``w2 = smooth_factor * w`` makes the jerk
+   continuous (smoother servo targets, fewer polynomial segments in the exported program; about
+   2 % longer). Both are evaluated in closed form from the integrals of TOPPRA's piecewise
+   quadratic ``s(t)``.
+3. **Verification as the controller sees it**, on the samples at the control period ``dt``: first,
+   second and third finite differences of ``q`` (the trajectory padded with the rest positions
+   before and after) against ``limit_fraction`` times each limit, and the analytic derivatives
+   of ``q(s(t))`` at the ticks as well. Where a sample breaks a limit by
+   a ratio ``rho`` (velocity ``r_v``, acceleration ``sqrt(r_a)``, jerk ``cbrt(r_j)``: the factor by
+   which time would have to be stretched), the path speed cap over the s-range that the filter
+   window saw there is lowered to ``sd / rho`` and TOPPRA runs again (at most ``max_refinements``
+   times). What still breaks a limit afterwards is removed by a uniform slowdown of ``s(t)``
+   (stretching time by ``k`` scales velocity by ``1/k``, acceleration ``1/k^2``, jerk ``1/k^3``),
+   resampled and re-verified until every limit holds. A time law that cannot be made to hold
+   raises :class:`TimingError`, never returns.
+
+Method ``"ruckig"`` is a simple baseline: one rest-to-rest Ruckig profile (1 DOF, on s) with
+constant path limits ``min_j V_j / max|q_s,j|`` (and likewise for acceleration and jerk), followed
+by the same verification and uniform slowdown. It ignores where the path is easy and where it is
+hard, so it is slower; it exists for comparison.
+
+Units: seconds, radians. Shapes: ``n`` samples, 6 joints.
+
+    >>> traj = time_law(JointPath(waypoints), load_ur5().limits, controller="cb3")
+    >>> traj.q.shape, traj.dt, traj.duration
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from safety import EditMPError, InvalidInputError, Limits
+
+from .path import JointPath
+
+__all__ = [
+    "CONTROLLER_PERIODS",
+    "TimeLawConfig",
+    "TimeLawInfo",
+    "TimingError",
+    "Trajectory",
+    "controller_period",
+    "finite_differences",
+    "time_law",
+]
+
+#: Control period [s] of each UR controller generation: CB3 125 Hz, e-Series 500 Hz.
+CONTROLLER_PERIODS = {"cb3": 0.008, "e-series": 0.002}
+
+_PAD = 3  # rest samples assumed before and after a trajectory in the finite differences
+
+
+class TimingError(EditMPError):
+    """The time law failed.
+
+    Attributes:
+        stage: ``"toppra"``, ``"ruckig"`` or ``"verify"``: where it failed.
+        reason: Why, in words.
+        figures: Numbers that go with the reason (dict, may be empty).
+    """
+
+    def __init__(self, stage: str, reason: str, figures: dict | None = None):
+        self.stage = stage
+        self.reason = reason
+        self.figures = dict(figures or {})
+        super().__init__(f"time law, stage {stage}: {reason}")
+
+
+def controller_period(controller: str) -> float:
+    """Control period [s] of ``controller`` ("cb3" or "e-series").
+
+    Raises:
+        InvalidInputError: for another name.
+    """
+    if controller not in CONTROLLER_PERIODS:
+        raise InvalidInputError("controller", f"one of {sorted(CONTROLLER_PERIODS)}", controller)
+    return CONTROLLER_PERIODS[controller]
+
+
+@dataclass(frozen=True)
+class TimeLawConfig:
+    """Settings of :func:`time_law` (the defaults are measured choices, see the module docstring).
+
+    Attributes:
+        method: ``"fir"`` (TOPPRA, FIR jerk filter, local refinement) or ``"ruckig"`` (baseline).
+        limit_fraction: The time law aims at this fraction of every limit (the certificate checks
+            the full limit), in (0, 1].
+        n_grid: TOPPRA grid intervals (uniform in s, plus the path's knots).
+        filter_factor: Filter width in units of ``max_j(A_j / J_j)`` (2: a full swing from +A to -A
+            takes the width at the jerk limit).
+        jerk_share: Share of each jerk limit that the path's shape may use at the capped speed.
+        max_refinements: TOPPRA re-runs with locally lowered speed caps.
+        max_slowdowns: Uniform slowdown iterations before giving up.
+    """
+
+    method: str = "fir"
+    limit_fraction: float = 0.98
+    n_grid: int = 100
+    filter_factor: float = 2.0
+    jerk_share: float = 0.7
+    max_refinements: int = 4
+    max_slowdowns: int = 30
+    smooth_factor: float = 0.25
+
+    def __post_init__(self):
+        if self.method not in ("fir", "ruckig"):
+            raise InvalidInputError("config.method", "'fir' or 'ruckig'", self.method)
+        for name, lo, hi in (("limit_fraction", 0.0, 1.0), ("jerk_share", 0.0, 1.0)):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and lo < v <= hi):
+                raise InvalidInputError(f"config.{name}", f"a number in ({lo}, {hi}]", v)
+        if not (np.isfinite(self.filter_factor) and self.filter_factor > 0):
+            raise InvalidInputError("config.filter_factor", "a number > 0", self.filter_factor)
+        if not (np.isfinite(self.smooth_factor) and self.smooth_factor >= 0):
+            raise InvalidInputError("config.smooth_factor", "a number >= 0", self.smooth_factor)
+        for name, lo in (("n_grid", 10), ("max_refinements", 0), ("max_slowdowns", 1)):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < lo:
+                raise InvalidInputError(f"config.{name}", f"an integer >= {lo}", v)
+
+
+@dataclass(frozen=True)
+class TimeLawInfo:
+    """Figures of the stages of one time law.
+
+    Attributes:
+        method: The method used.
+        toppra_duration: Duration [s] of the last TOPPRA profile (velocity and acceleration limits
+            and speed caps only; ``nan`` for ``"ruckig"``).
+        filter_width: Width w [s] of the jerk filter (0 for ``"ruckig"``).
+        smooth_width: Width w2 [s] of the second, smoothing filter (0: none).
+        refinements: TOPPRA re-runs with lowered local speed caps.
+        slowdown: Final uniform time stretch (>= 1 when a slowdown was needed; the sampling
+            rounds it to whole ticks, so it is slightly above 1 otherwise).
+        ratios: Largest |finite difference| / limit of velocity, acceleration, jerk (dict).
+        n_gridpoints: TOPPRA gridpoints.
+        timings_ms: Wall time [ms] per stage (``toppra``, ``filter``, ``verify``, ``total``).
+    """
+
+    method: str
+    toppra_duration: float
+    filter_width: float
+    smooth_width: float
+    refinements: int
+    slowdown: float
+    ratios: dict
+    n_gridpoints: int
+    timings_ms: dict
+
+
+@dataclass(frozen=True, repr=False)
+class Trajectory:
+    """A time law along a path, sampled at the control period.
+
+    Attributes:
+        t: (n,) sample times [s], ``t[k] = k * dt``; ``t[-1]`` is the duration.
+        s: (n,) path parameter, from 0 to 1, non-decreasing.
+        q: (n, 6) joint positions [rad], ``q[k] == path(s[k])``.
+        qd, qdd, qddd: (n, 6) analytic velocity [rad/s], acceleration [rad/s^2] and jerk [rad/s^3]
+            of ``q(s(t))`` at the ticks (chain rule). The controller sees the finite differences
+            (:meth:`controller_derivatives`); both views are within ``limit_fraction`` of the
+            limits (the analytic ones at the ticks; between ticks the continuous jerk is not
+            sampled).
+        dt: Control period [s].
+        controller: ``"cb3"`` or ``"e-series"``.
+        path: The :class:`~postproc.path.JointPath` that was timed.
+        limits: The limits the time law was built for (after ``speed`` scaling).
+        info: :class:`TimeLawInfo`, the stage figures.
+
+    All arrays are read-only.
+    """
+
+    t: np.ndarray
+    s: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    qddd: np.ndarray
+    dt: float
+    controller: str
+    path: JointPath
+    limits: Limits
+    info: TimeLawInfo = field(compare=False)
+
+    @property
+    def duration(self) -> float:
+        """Duration [s] (``t[-1]``)."""
+        return float(self.t[-1])
+
+    @property
+    def n_samples(self) -> int:
+        return len(self.t)
+
+    def controller_derivatives(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Finite-difference velocity, acceleration and jerk, as the controller sees them.
+
+        See :func:`finite_differences` (padded with the rest positions before and after).
+        """
+        return finite_differences(self.q, self.dt)
+
+    def __repr__(self) -> str:
+        r = self.info.ratios
+        return (f"Trajectory({self.controller}, n={self.n_samples}, dt={self.dt}, duration={self.duration:.3f} s, "
+                f"method={self.info.method}, ratios v/a/j={r['velocity']:.3f}/{r['acceleration']:.3f}/"
+                f"{r['jerk']:.3f}, slowdown={self.info.slowdown:.3f})")
+
+
+def finite_differences(q, dt: float, pad: int = _PAD) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Controller-view derivatives of samples q (n, 6) at period dt [s].
+
+    The samples are padded with ``pad`` copies of ``q[0]`` before and of ``q[-1]`` after (the robot
+    rests there), then ``qd = diff(q) / dt``, ``qdd = diff(q, 2) / dt^2``, ``qddd = diff(q, 3) / dt^3``.
+
+    Returns:
+        (qd, qdd, qddd) of shapes (n + 2 pad - 1, 6), (n + 2 pad - 2, 6), (n + 2 pad - 3, 6).
+    """
+    q = np.asarray(q, float)
+    Q = np.concatenate([np.repeat(q[:1], pad, 0), q, np.repeat(q[-1:], pad, 0)])
+    d1 = np.diff(Q, axis=0)
+    d2 = np.diff(d1, axis=0)
+    d3 = np.diff(d2, axis=0)
+    return d1 / dt, d2 / dt**2, d3 / dt**3
+
+
+# ---------------------------------------------------------------------------------------------
+# TOPPRA and the piecewise-quadratic profile
+# ---------------------------------------------------------------------------------------------
+
+
+def _speed_cap_constraint(cap: np.ndarray):
+    """A toppra constraint ``0 <= sd^2 <= cap^2`` at the gridpoints (cap given on the grid)."""
+    from toppra.constraint.linear_constraint import LinearConstraint
+
+    class _SpeedCap(LinearConstraint):
+        def __init__(self):
+            super().__init__()
+            self.dof = 6
+
+        def compute_constraint_params(self, path, gridpoints):
+            xb = np.zeros((len(gridpoints), 2))
+            xb[:, 1] = cap**2
+            return None, None, None, None, None, None, xb
+
+    return _SpeedCap()
+
+
+def _acceleration_constraint(acc: np.ndarray):
+    """toppra's joint acceleration constraint |qdd_j| <= acc_j, interpolation discretisation."""
+    from toppra import constraint
+
+    return constraint.JointAccelerationConstraint(np.stack([-acc, acc], 1),
+                                                  discretization_scheme=constraint.DiscretizationType.Interpolation)
+
+
+def _toppra(tpath, grid: np.ndarray, cap: np.ndarray, acc_constraint) -> np.ndarray:
+    """Path speeds sd (N+1,) at the gridpoints, rest to rest; raises TimingError on failure."""
+    import toppra.algorithm as algo
+
+    logging.getLogger("toppra").setLevel(logging.ERROR)
+    try:
+        inst = algo.TOPPRA([_speed_cap_constraint(cap), acc_constraint], tpath, gridpoints=grid,
+                           solver_wrapper="seidel", parametrizer="ParametrizeConstAccel")
+        _, sd, _ = inst.compute_parameterization(0.0, 0.0)
+    except Exception as exc:  # toppra raises plain exceptions on bad problems
+        raise TimingError("toppra", f"TOPPRA raised {type(exc).__name__}: {exc}") from exc
+    code = getattr(inst.problem_data, "return_code", None)
+    if sd is None or not np.all(np.isfinite(sd)):
+        raise TimingError("toppra", f"TOPPRA could not parametrize the path (return code {code})",
+                          {"n_gridpoints": len(grid)})
+    sd = np.maximum(np.asarray(sd, float), 0.0)
+    sd[0] = sd[-1] = 0.0
+    return sd
+
+
+class _Profile:
+    """TOPPRA's ConstAccel time law: s(t) piecewise quadratic, extended by rest before and after."""
+
+    def __init__(self, grid: np.ndarray, sd: np.ndarray):
+        ds = np.diff(grid)
+        vsum = sd[1:] + sd[:-1]
+        if np.any(vsum <= 0):
+            i = int(np.argmin(vsum))
+            raise TimingError("toppra", f"path speed is zero on grid interval {i} (s = {grid[i]:.4f})")
+        self.a = (sd[1:] ** 2 - sd[:-1] ** 2) / (2 * ds)
+        h = 2 * ds / vsum
+        self.tau = np.concatenate([[0.0], np.cumsum(h)])
+        self.T = float(self.tau[-1])
+        self.s0, self.v0 = grid[:-1].copy(), sd[:-1].copy()
+        self.S0 = np.concatenate([[0.0], np.cumsum(self.s0 * h + self.v0 * h**2 / 2 + self.a * h**3 / 6)])
+        self.SS0 = np.concatenate([[0.0], np.cumsum(self.S0[:-1] * h + self.s0 * h**2 / 2 + self.v0 * h**3 / 6
+                                                     + self.a * h**4 / 24)])
+
+    def eval(self, t: np.ndarray):
+        """s, sd, sdd, S = int_0^t s and SS = int_0^t S at times t (any real values)."""
+        tc = np.clip(t, 0.0, self.T)
+        i = np.clip(np.searchsorted(self.tau, tc, side="right") - 1, 0, len(self.a) - 1)
+        u = tc - self.tau[i]
+        a, v0, s0 = self.a[i], self.v0[i], self.s0[i]
+        s = s0 + u * (v0 + u * a / 2)
+        v = v0 + a * u
+        S = self.S0[i] + u * (s0 + u * (v0 / 2 + u * a / 6))
+        SS = self.SS0[i] + u * (self.S0[i] + u * (s0 / 2 + u * (v0 / 6 + u * a / 24)))
+        out = (t < 0) | (t > self.T)
+        late = np.maximum(t - self.T, 0.0)
+        s = np.where(t < 0, 0.0, np.where(t > self.T, 1.0, s))
+        v = np.where(out, 0.0, v)
+        a = np.where(out, 0.0, a)
+        S = np.where(t < 0, 0.0, np.where(t > self.T, self.S0[-1] + late, S))
+        SS = np.where(t < 0, 0.0, np.where(t > self.T, self.SS0[-1] + self.S0[-1] * late + late**2 / 2, SS))
+        return s, v, a, S, SS
+
+    def filtered(self, t: np.ndarray, w: float, w2: float = 0.0):
+        """The FIR-filtered law (box of width w, then of width w2 if > 0): s, sd, sdd, sddd at times t."""
+        if w2 <= 0:
+            s1, v1, a1, S1, _ = self.eval(t)
+            s2, v2, a2, S2, _ = self.eval(t - w)
+            return (S1 - S2) / w, (s1 - s2) / w, (v1 - v2) / w, (a1 - a2) / w
+        parts = [self.eval(t - d) for d in (0.0, w, w2, w + w2)]
+        sign = (1.0, -1.0, -1.0, 1.0)
+        res = [sum(sg * p[k] for sg, p in zip(sign, parts)) / (w * w2) for k in (4, 3, 0, 1)]
+        return tuple(res)
+
+
+class _RuckigProfile:
+    """One rest-to-rest 1-DOF Ruckig profile on s (phases of constant jerk)."""
+
+    def __init__(self, v: float, a: float, j: float):
+        from ruckig import InputParameter, Result, Ruckig
+        from ruckig import Trajectory as RTrajectory
+
+        inp = InputParameter(1)
+        inp.current_position, inp.target_position = [0.0], [1.0]
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v], [a], [j]
+        traj = RTrajectory(1)
+        res = Ruckig(1).calculate(inp, traj)
+        if res not in (Result.Working, Result.Finished):
+            raise TimingError("ruckig", f"Ruckig returned {res}", {"v": v, "a": a, "j": j})
+        pr = traj.profiles[0][0]
+        self.T = float(traj.duration)
+        self.t0 = np.concatenate([[0.0], np.cumsum(pr.t)])
+        self.j, self.a0 = np.array(pr.j), np.array(pr.a)
+        self.v0, self.p0 = np.array(pr.v), np.array(pr.p)
+
+    def filtered(self, t: np.ndarray):
+        tc = np.clip(t, 0.0, self.T)
+        i = np.clip(np.searchsorted(self.t0, tc, side="right") - 1, 0, len(self.j) - 1)
+        u = tc - self.t0[i]
+        j, a0, v0, p0 = self.j[i], self.a0[i], self.v0[i], self.p0[i]
+        s = p0 + u * (v0 + u * (a0 / 2 + u * j / 6))
+        v = v0 + u * (a0 + u * j / 2)
+        a = a0 + u * j
+        out = (t <= 0) | (t >= self.T)
+        return (np.where(t >= self.T, 1.0, np.where(t <= 0, 0.0, s)), np.where(out, 0.0, v),
+                np.where(out, 0.0, a), np.where(out, 0.0, j))
+
+
+# ---------------------------------------------------------------------------------------------
+# the time law
+# ---------------------------------------------------------------------------------------------
+
+
+def _sample(path: JointPath, profile, widths: tuple, T_f: float, dt: float, kappa: float):
+    """Sample the law, stretched in time by about kappa, at whole ticks.
+
+    Returns (N, kappa, tau, arrays): tau the filter times of the N+1 ticks and arrays the list
+    [s, q, qd, qdd, qddd] (q = path(s), the derivatives by the chain rule in stretched time).
+    """
+    N = max(int(np.ceil(T_f * kappa / dt - 1e-9)), 1)
+    kappa = N * dt / T_f
+    tau = np.arange(N + 1) * (dt / kappa)
+    s, sd, sdd, sddd = profile.filtered(tau, *widths)
+    s = np.maximum.accumulate(np.clip(s, 0.0, 1.0))  # monotone against rounding at the 1e-16 level
+    s[0], s[-1] = 0.0, 1.0
+    sd, sdd, sddd = sd / kappa, sdd / kappa**2, sddd / kappa**3
+    sd[[0, -1]] = sdd[[0, -1]] = 0.0  # at rest, exactly (the closed forms leave ~1e-15)
+    p1, p2, p3 = path(s, 1), path(s, 2), path(s, 3)
+    qd = p1 * sd[:, None]
+    qdd = p2 * (sd**2)[:, None] + p1 * sdd[:, None]
+    qddd = p3 * (sd**3)[:, None] + 3 * p2 * (sd * sdd)[:, None] + p1 * sddd[:, None]
+    return N, kappa, tau, [s, path(s), qd, qdd, qddd]
+
+
+def _sample_ratios(arrays, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndarray]):
+    """Per-sample stretch factor rho (n,) that the limits ask for, and the max ratios (v, a, j).
+
+    Both views count: the finite differences at dt (what the controller sees) and the analytic
+    derivatives at the ticks. ``rho`` is ``max(r_v, sqrt(r_a), cbrt(r_j))`` over the differences
+    that involve each sample; the max ratios returned are those of the finite differences.
+    """
+    _, q, qd, qdd, qddd = arrays
+    n = len(q)
+    d1, d2, d3 = finite_differences(q, dt)
+    r1 = np.abs(d1) / lim[0]
+    r2 = np.abs(d2) / lim[1]
+    r3 = np.abs(d3) / lim[2]
+    rho = np.zeros(n + 2 * _PAD)
+    # a difference of order m starting at padded index i involves padded samples i..i+m
+    for r, m, root in ((r1.max(1), 1, 1.0), (r2.max(1), 2, 0.5), (r3.max(1), 3, 1 / 3)):
+        x = r**root
+        for o in range(m + 1):
+            seg = rho[o:o + len(x)]
+            np.maximum(seg, x, out=seg)
+    rho = rho[_PAD:_PAD + n]
+    analytic = np.maximum.reduce([(np.abs(qd) / lim[0]).max(1), np.sqrt((np.abs(qdd) / lim[1]).max(1)),
+                                  np.cbrt((np.abs(qddd) / lim[2]).max(1))])
+    return np.maximum(rho, analytic), (float(r1.max()), float(r2.max()), float(r3.max()))
+
+
+def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: float = 1.0,
+             config: TimeLawConfig | None = None) -> Trajectory:
+    """Jerk-limited time law along ``path``, sampled at the controller's period.
+
+    Args:
+        path: The certified geometric path q(s) (:class:`~postproc.path.JointPath`); never changed.
+        limits: Joint limits (velocity, acceleration, jerk are used; positions are the path's
+            business and are checked by the certificate).
+        controller: ``"cb3"`` (dt = 8 ms) or ``"e-series"`` (dt = 2 ms).
+        speed: Fraction of the limits to use, in (0, 1] (``limits.scaled(speed)``).
+        config: :class:`TimeLawConfig`; default settings if None.
+
+    Returns:
+        A :class:`Trajectory` that starts and ends at rest, with ``q[k] == path(s[k])`` and
+        finite-difference velocity, acceleration and jerk within ``limit_fraction`` of the limits.
+
+    Raises:
+        InvalidInputError: bad path, limits, controller, speed or config.
+        TimingError: TOPPRA (or Ruckig) cannot parametrize the path, or the limits cannot be met.
+    """
+    t_start = time.perf_counter()
+    if not isinstance(path, JointPath):
+        raise InvalidInputError("path", "a postproc.JointPath", type(path).__name__)
+    if not isinstance(limits, Limits):
+        raise InvalidInputError("limits", "a safety.Limits", type(limits).__name__)
+    dt = controller_period(controller)
+    cfg = TimeLawConfig() if config is None else config
+    if not isinstance(cfg, TimeLawConfig):
+        raise InvalidInputError("config", "a TimeLawConfig or None", type(cfg).__name__)
+    if isinstance(speed, bool) or not isinstance(speed, (int, float, np.integer, np.floating)):
+        raise InvalidInputError("speed", "a number in (0, 1]", speed)
+    lim = limits.scaled(float(speed)) if speed != 1.0 else limits
+    f = cfg.limit_fraction
+    V, A, J = lim.velocity * f, lim.acceleration * f, lim.jerk * f
+    timings = {"toppra": 0.0, "filter": 0.0, "verify": 0.0}
+
+    W = path.waypoints
+    if np.max(np.abs(W - W[0])) <= 1e-12:  # nothing to move: a trajectory that stays at rest
+        z = np.zeros((2, 6))
+        arrays = _frozen([np.arange(2) * dt, np.array([0.0, 1.0]), path(np.array([0.0, 1.0])), z, z, z])
+        info = TimeLawInfo(cfg.method, 0.0, 0.0, 0.0, 0, 1.0, {"velocity": 0.0, "acceleration": 0.0, "jerk": 0.0},
+                           0, {**timings, "total": 1e3 * (time.perf_counter() - t_start)})
+        return Trajectory(*arrays, dt=dt, controller=controller, path=path, limits=lim, info=info)
+
+    grid = np.union1d(np.linspace(0.0, 1.0, cfg.n_grid + 1), path.knots)
+    q1 = np.abs(path(grid, 1))
+    cap_v = np.min(V / np.maximum(q1, 1e-12), axis=1)
+    refinements = 0
+    if cfg.method == "fir":
+        # q_sss is piecewise constant (jumps at the knots): take both sides of each gridpoint
+        q3 = np.maximum(np.abs(path(grid, 3)), np.abs(path(np.clip(grid - 1e-9, 0, 1), 3)))
+        cap = np.minimum(cap_v, np.min(np.cbrt(cfg.jerk_share * J / np.maximum(q3, 1e-12)), axis=1))
+        w = cfg.filter_factor * float(np.max(A / J))
+        w2 = cfg.smooth_factor * w
+        tpath = path.toppra_path()
+        acc_constraint = _acceleration_constraint(A)
+        while True:
+            t0 = time.perf_counter()
+            sd = _toppra(tpath, grid, cap, acc_constraint)
+            profile = _Profile(grid, sd)
+            t1 = time.perf_counter()
+            T_f = profile.T + w + w2
+            N, kappa, tau, arrays = _sample(path, profile, (w, w2), T_f, dt, 1.0)
+            t2 = time.perf_counter()
+            rho, _ = _sample_ratios(arrays, dt, (V, A, J))
+            t3 = time.perf_counter()
+            timings["toppra"] += t1 - t0
+            timings["filter"] += t2 - t1
+            timings["verify"] += t3 - t2
+            if rho.max() <= 1.0 or refinements >= cfg.max_refinements:
+                break
+            cap = _lower_caps(cap, grid, sd, profile, tau, w + w2, dt / kappa, rho)
+            refinements += 1
+        toppra_T = profile.T
+    else:
+        m1 = np.max(q1, axis=0)
+        t0 = time.perf_counter()
+        profile = _RuckigProfile(*(float(np.min(x / np.maximum(m1, 1e-12))) for x in (V, A, J)))
+        w, w2, T_f, toppra_T = 0.0, 0.0, profile.T, float("nan")
+        N, kappa, tau, arrays = _sample(path, profile, (), T_f, dt, 1.0)
+        t1 = time.perf_counter()
+        rho, _ = _sample_ratios(arrays, dt, (V, A, J))
+        timings["toppra"] += t1 - t0
+        timings["verify"] += time.perf_counter() - t1
+
+    widths = (w, w2) if cfg.method == "fir" else ()
+    # uniform slowdown until every finite difference is within the (fractional) limits
+    for _ in range(cfg.max_slowdowns):
+        top = float(rho.max())
+        if top <= 1.0:
+            break
+        t1 = time.perf_counter()
+        N, kappa, tau, arrays = _sample(path, profile, widths, T_f, dt, kappa * max(top, 1.0 + 1e-6))
+        t2 = time.perf_counter()
+        rho, _ = _sample_ratios(arrays, dt, (V, A, J))
+        timings["filter"] += t2 - t1
+        timings["verify"] += time.perf_counter() - t2
+    if rho.max() > 1.0:
+        raise TimingError("verify", f"limits still exceeded by a factor {rho.max():.4f} after "
+                                    f"{cfg.max_slowdowns} slowdowns", {"rho": float(rho.max())})
+    _, rmax = _sample_ratios(arrays, dt, (lim.velocity, lim.acceleration, lim.jerk))
+    arrays = _frozen([np.arange(N + 1) * dt, *arrays])
+    timings_ms = {k: 1e3 * v for k, v in timings.items()}
+    timings_ms["total"] = 1e3 * (time.perf_counter() - t_start)
+    info = TimeLawInfo(cfg.method, float(toppra_T), float(w), float(w2), refinements, float(kappa),
+                       {"velocity": rmax[0], "acceleration": rmax[1], "jerk": rmax[2]}, len(grid), timings_ms)
+    return Trajectory(*arrays, dt=dt, controller=controller, path=path, limits=lim, info=info)
+
+
+def _lower_caps(cap, grid, sd, profile, tau, w, dtau, rho) -> np.ndarray:
+    """Lower the speed cap to sd / rho over the s-range seen by each run of offending samples."""
+    bad = rho > 1.0
+    idx = np.nonzero(bad)[0]
+    runs = np.split(idx, np.nonzero(np.diff(idx) > 1)[0] + 1)
+    new = cap.copy()
+    for run in runs:
+        lo = profile.eval(np.array([tau[run[0]] - w - dtau]))[0][0]
+        hi = profile.eval(np.array([tau[run[-1]] + 3 * dtau]))[0][0]
+        i0 = max(int(np.searchsorted(grid, lo)) - 1, 0)
+        i1 = min(int(np.searchsorted(grid, hi)) + 2, len(grid))
+        r = float(rho[run].max())
+        new[i0:i1] = np.minimum(new[i0:i1], sd[i0:i1] * (0.99 / r))
+    return np.maximum(new, 1e-6)
+
+
+def _frozen(arrays) -> list[np.ndarray]:
+    out = [np.ascontiguousarray(x, dtype=float) for x in arrays]
+    for a in out:
+        a.setflags(write=False)
+    return out
