@@ -22,17 +22,21 @@ The URScript program stays small however long the motion: it holds no line per s
     end
 
 Each segment is the quintic Hermite interpolant of the trajectory between two ticks (position,
-velocity and acceleration matched there, so the played motion is C2 across segments and its
-finite differences stay within the limits); segments are grown greedily as long as every tick
-inside is reproduced within ``fit_tol`` [rad]. The written text is parsed back
-(:func:`read_urscript`), evaluated at every tick exactly as the controller would, and checked
-against the samples (``<= max_error``, 1e-6 rad) and the limits before the file is written.
-Files are written atomically.
+velocity and acceleration of the time law matched there, so the played motion is C2 across
+segments); segments are grown greedily as long as every tick inside is reproduced within
+``fit_tol`` [rad]. The written text is parsed back (:func:`read_urscript`), evaluated at every tick
+exactly as the controller would (in double precision), and checked before the file is written:
+every target within ``max_error`` (1e-6 rad) of its sample, and the finite-difference velocity,
+acceleration and jerk of the played targets within the trajectory's limits. (A fit error of
+1e-7 rad over a few ticks is already a few rad/s^3 of jerk at 2 ms, so the jerk check, not the
+position one, is what usually binds; when it fails the fit is redone ten times tighter.)
+Coefficients are written as plain decimals with 15 places. Files are written atomically.
 """
 
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import math
@@ -53,6 +57,7 @@ __all__ = ["ExportError", "UrscriptProgram", "read_urscript", "to_csv", "to_json
 MOVEJ_ACCELERATION = 1.0
 MOVEJ_SPEED = 0.5
 _ERR_MARK = "@max_error@"
+_HERMITE_ORDER = 3  # derivatives matched at segment ends: position, velocity, acceleration (quintic, C2)
 
 
 class ExportError(EditMPError):
@@ -72,17 +77,34 @@ class ExportError(EditMPError):
 # ---------------------------------------------------------------------------------------------
 
 
-def _hermite(q, qd, qdd, a: int, b: int, dt: float) -> np.ndarray:
-    """Quintic coefficients (6 joints, 6 powers of u) on u in [0, 1] from tick a to tick b."""
+@functools.lru_cache(maxsize=4)
+def _hermite_matrix(r: int) -> np.ndarray:
+    """M (r, r) with c_high = M @ (end conditions - contribution of c_low) for Hermite order r.
+
+    The interpolant of degree 2r - 1 on u in [0, 1] has c_k = D_k(0) / k! for k < r (the start's
+    derivatives); the top coefficients c_r .. c_{2r-1} follow from the end's derivatives through the
+    constant matrix F[k, m] = m! / (m - k)! (k < r <= m), inverted once.
+    """
+    F = np.array([[math.perm(m, k) for m in range(r, 2 * r)] for k in range(r)], dtype=float)
+    return np.linalg.inv(F)
+
+
+def _hermite(D, a: int, b: int, dt: float) -> np.ndarray:
+    """Hermite coefficients (6 joints, 2r powers of u) on u in [0, 1] from tick a to tick b.
+
+    ``D`` is the list [q, qd, qdd(, qddd)] of (n, 6) arrays; r = len(D) derivatives are matched at
+    both ends (r = 3: quintic, C2; r = 4: septic, C3).
+    """
+    r = len(D)
     h = (b - a) * dt
-    p0, p1 = q[a], q[b]
-    v0, v1 = qd[a] * h, qd[b] * h
-    a0, a1 = qdd[a] * h * h, qdd[b] * h * h
-    d = p1 - p0
-    c3 = 10 * d - 6 * v0 - 4 * v1 - 1.5 * a0 + 0.5 * a1
-    c4 = -15 * d + 8 * v0 + 7 * v1 + 1.5 * a0 - a1
-    c5 = 6 * d - 3 * (v0 + v1) - 0.5 * (a0 - a1)
-    return np.stack([p0, v0, a0 / 2, c3, c4, c5], axis=1)
+    scale = [h**k for k in range(r)]
+    start = np.stack([D[k][a] * scale[k] for k in range(r)])  # (r, 6): d^k/du^k at u = 0
+    end = np.stack([D[k][b] * scale[k] for k in range(r)])
+    low = start / np.array([math.factorial(k) for k in range(r)], dtype=float)[:, None]  # c_0 .. c_{r-1}
+    # contribution of the low coefficients to the end derivatives: sum_{m<r} m!/(m-k)! c_m
+    G = np.array([[math.perm(m, k) for m in range(r)] for k in range(r)], dtype=float)
+    high = _hermite_matrix(r) @ (end - G @ low)
+    return np.concatenate([low, high]).T
 
 
 def _horner(coefs: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -93,24 +115,24 @@ def _horner(coefs: np.ndarray, u: np.ndarray) -> np.ndarray:
     return val
 
 
-def _piece_error(q, qd, qdd, a: int, b: int, dt: float) -> float:
+def _piece_error(D, a: int, b: int, dt: float) -> float:
     u = np.arange(b - a + 1) * (1.0 / (b - a))
-    return float(np.max(np.abs(_horner(_hermite(q, qd, qdd, a, b, dt), u) - q[a:b + 1])))
+    return float(np.max(np.abs(_horner(_hermite(D, a, b, dt), u) - D[0][a:b + 1])))
 
 
-def _segments(q, qd, qdd, dt: float, tol: float) -> list[tuple[int, int]]:
-    """Greedy split of ticks 0..N into (a, b) pieces whose Hermite quintic stays within tol."""
-    N = len(q) - 1
+def _segments(D, dt: float, tol: float) -> list[tuple[int, int]]:
+    """Greedy split of ticks 0..N into (a, b) pieces whose Hermite interpolant stays within tol."""
+    N = len(D[0]) - 1
     out, a = [], 0
     while a < N:
         good, step = a + 1, 1
-        while a + step <= N and _piece_error(q, qd, qdd, a, a + step, dt) <= tol:
+        while a + step <= N and _piece_error(D, a, a + step, dt) <= tol:
             good = a + step
             step *= 2
         lo, hi = good, min(a + step, N + 1)
         while hi - lo > 1:
             m = (lo + hi) // 2
-            if _piece_error(q, qd, qdd, a, m, dt) <= tol:
+            if _piece_error(D, a, m, dt) <= tol:
                 lo = m
             else:
                 hi = m
@@ -125,8 +147,8 @@ def _segments(q, qd, qdd, dt: float, tol: float) -> list[tuple[int, int]]:
 
 
 def _num(x: float) -> str:
-    """A plain decimal literal (no exponent), absolute precision 1e-12."""
-    s = f"{float(x):.12f}".rstrip("0")
+    """A plain decimal literal (no exponent), absolute precision 1e-15."""
+    s = f"{float(x):.15f}".rstrip("0")
     s = s + "0" if s.endswith(".") else s
     return "0.0" if s in ("-0.0", "0.0") else s
 
@@ -207,10 +229,11 @@ class UrscriptProgram:
 
     Attributes:
         start: (6,) target of the ``movej`` [rad].
-        segments: list of (L, u_step, coefs (6, 6)) per segment: L ticks with ``u = i * u_step``.
+        segments: list of (L, u_step, coefs (6, d+1)) per segment: L ticks with ``u = i * u_step``,
+            coefficients of u^0 .. u^d per joint (d = 5).
         goal: (6,) the held final target [rad]; hold: ticks it is held (the first is the last tick).
         dt, lookahead, gain: the ``servoj`` arguments.
-        header: the comment lines of the header.
+        header: the comment lines of the header (before the ``movej``).
     """
 
     start: np.ndarray
@@ -251,7 +274,11 @@ def _parse(text: str, path: str = "<text>") -> UrscriptProgram:
     lines = text.splitlines()
     if not lines or lines[0].strip() != "def editmp_move():" or "end" not in (ln.strip() for ln in lines[-2:]):
         raise InvalidInputError("path", "a program written by to_urscript (def editmp_move(): ... end)", path)
-    header = [ln.strip()[2:] for ln in lines if ln.strip().startswith("# ")]
+    header = []
+    for ln in lines[1:]:
+        if not ln.strip().startswith("# "):
+            break
+        header.append(ln.strip()[2:])
     mv = re.search(r"movej\(\[([^\]]*)\]", text)
     if not mv:
         raise InvalidInputError("path", "a movej to the start", path)
@@ -312,12 +339,13 @@ def to_urscript(traj: Trajectory, path, controller: str | None = None, lookahead
     fit_tol = _check_number("fit_tol", fit_tol, 1e-12, max_error)
     if header is not None and not isinstance(header, dict):
         raise InvalidInputError("header", "a dict or None", type(header).__name__)
-    q, qd, qdd, dt = traj.q, traj.qd, traj.qdd, traj.dt
+    q, dt = traj.q, traj.dt
+    D = [traj.q, traj.qd, traj.qdd, traj.qddd][:_HERMITE_ORDER]
     lim = traj.limits
     problem = ""
     for _ in range(4):
-        segs = _segments(q, qd, qdd, dt, fit_tol)
-        coefs = [_hermite(q, qd, qdd, a, b, dt) for a, b in segs]
+        segs = _segments(D, dt, fit_tol)
+        coefs = [_hermite(D, a, b, dt) for a, b in segs]
         # header first without the fit figures, to measure the program, then the final text
         extra = [(f"controller {controller}, dt {dt} s, {len(q)} ticks, duration {traj.duration:.3f} s, "
                  f"{len(segs)} quintic segments (C2), fit tolerance {fit_tol:.1e} rad, max error {_ERR_MARK} rad"),
