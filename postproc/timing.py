@@ -7,7 +7,8 @@ The geometry is fixed: every sample is ``q[k] = path(s[k])`` exactly, and only t
    acceleration limits and a cap on the path speed ``sd <= cap(s)``, where ``cap`` folds in the
    joint velocity limits (``|q_s,j| sd <= V_j``) and a geometric jerk cap
    (``|q_sss,j| sd^3 <= jerk_share * J_j``, the jerk that the path's shape alone would cause). Its
-   ``s(t)`` is piecewise quadratic in time (constant ``sdd`` between gridpoints).
+   ``s(t)`` is piecewise quadratic in time (constant ``sdd`` between gridpoints: the law of
+   toppra's ``ParametrizeConstAccel``, rebuilt here in closed form from the gridpoint speeds).
 2. **Jerk limiting along s**: ``s(t)`` is passed through a moving-average (FIR) filter of width
    ``w = filter_factor * max_j(A_j / J_j)``: ``s_f(t) = (1/w) * integral_{t-w}^{t} s(tau) dtau``.
    This is the S-curve construction of CNC interpolators: the filtered path acceleration is the
@@ -42,7 +43,6 @@ Units: seconds, radians. Shapes: ``n`` samples, 6 joints.
 
 from __future__ import annotations
 
-import logging
 import time
 from dataclasses import dataclass, field
 
@@ -275,7 +275,6 @@ def _toppra(tpath, grid: np.ndarray, cap: np.ndarray, acc_constraint) -> np.ndar
     """Path speeds sd (N+1,) at the gridpoints, rest to rest; raises TimingError on failure."""
     import toppra.algorithm as algo
 
-    logging.getLogger("toppra").setLevel(logging.ERROR)
     try:
         inst = algo.TOPPRA([_speed_cap_constraint(cap), acc_constraint], tpath, gridpoints=grid,
                            solver_wrapper="seidel", parametrizer="ParametrizeConstAccel")
