@@ -146,16 +146,19 @@ def joint_poses_torch(q, robot: Robot | None = None):
     s, c = torch.sin(q)[..., None, None], torch.cos(q)[..., None, None]
     R = torch.eye(3, **kw) + s * K + (1 - c) * (K @ K)  # (..., 6, 3, 3)
     P = torch.tensor(np.array(ch.placements), **kw)
-    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], **kw).expand(q.shape[:-1] + (1, 4))
-    T = torch.tensor(np.array(ch.world_to_base), **kw).expand(q.shape[:-1] + (4, 4))
-    out = []
+    W = torch.tensor(np.array(ch.world_to_base), **kw)
+    # rotation and translation composed apart (cheaper than 4x4 products): T_i = T_{i-1} P_i R_i
+    Rw, pw = W[:3, :3], W[:3, 3]
+    rots, poss = [], []
     for i in range(6):
-        rot = P[i, :3, :3] @ R[..., i, :, :]
-        trans = P[i, :3, 3].expand(q.shape[:-1] + (3,))[..., None]
-        M = torch.cat([torch.cat([rot, trans], dim=-1), bottom], dim=-2)
-        T = T @ M
-        out.append(T)
-    return torch.stack(out, dim=-3)
+        pw = pw + Rw @ P[i, :3, 3]
+        Rw = (Rw @ P[i, :3, :3]) @ R[..., i, :, :]
+        rots.append(Rw)
+        poss.append(pw.expand(q.shape[:-1] + (3,)))
+    Rs = torch.stack(rots, dim=-3)  # (..., 6, 3, 3)
+    ps = torch.stack(poss, dim=-2)[..., None]  # (..., 6, 3, 1)
+    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], **kw).expand(Rs.shape[:-2] + (1, 4))
+    return torch.cat([torch.cat([Rs, ps], dim=-1), bottom], dim=-2)
 
 
 def fk_torch(q, tcp=None, robot: Robot | None = None):
