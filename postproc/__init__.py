@@ -21,6 +21,7 @@ The certificate of the final samples is :func:`safety.certify` (it takes plain a
 """
 
 from .export import ExportError, UrscriptProgram, read_urscript, to_csv, to_json, to_urscript
+from .nlp import ClearanceNLP, NudgeResult, NudgeSpec, OrientationHold, Plane, build_clearance_nlp, certify_path, nudge
 from .path import JointPath, path_knots
 from .timing import (
     CONTROLLER_PERIODS,
@@ -35,15 +36,23 @@ from .timing import (
 
 __all__ = [
     "CONTROLLER_PERIODS",
+    "ClearanceNLP",
     "ExportError",
     "JointPath",
+    "NudgeResult",
+    "NudgeSpec",
+    "OrientationHold",
+    "Plane",
     "TimeLawConfig",
     "TimeLawInfo",
     "TimingError",
     "Trajectory",
     "UrscriptProgram",
+    "build_clearance_nlp",
+    "certify_path",
     "controller_period",
     "finite_differences",
+    "nudge",
     "path_knots",
     "read_urscript",
     "time_law",

@@ -33,6 +33,7 @@ T_WAYPOINTS = 8
 ETA = 0.005  # editing tolerance [m] (the paper's eta)
 VARIANCES = ("high", "low")
 DEMO_MARGIN = 0.002  # a demonstration keeps at least this clearance [m], certified between samples
+NUDGE_MARGIN = 0.010  # default clearance [m] that post-processing keeps (Task.nudge_spec)
 
 
 class DemoFailed(EditMPError):
@@ -220,6 +221,19 @@ class Task(ABC):
 
     def limits_ok(self, tau: np.ndarray) -> bool:
         return bool(np.all(load_ur5().limits.within(tau)))
+
+    # ------------------------------------------------------------------ post-processing
+    def nudge_spec(self, scene: Scene):
+        """What the clearance NLP (:func:`postproc.nlp.nudge`) must keep for this task's scene.
+
+        Default: the TCP of the last waypoint within 5 mm of ``scene.target``, clearance
+        :data:`NUDGE_MARGIN` from every obstacle and the table. Tasks with tighter needs override it.
+        Returns a :class:`postproc.nlp.NudgeSpec`.
+        """
+        from postproc.nlp import NudgeSpec
+
+        self._check_scene(scene)
+        return NudgeSpec(goal=scene.target, goal_tolerance=0.005, margin=NUDGE_MARGIN)
 
     def __repr__(self) -> str:
         return f"<Task {self.name}>"

@@ -678,3 +678,20 @@ class ChairTask(Task):
         tau = resample_keep_corners(pts, 8)
         tau[0], tau[-1] = q0, qg
         return tau
+
+    # ------------------------------------------------------------------ post-processing
+    def nudge_spec(self, scene: Scene):
+        """The clearance NLP keeps the tip within 8 mm of the target (success: 10 mm), the tool axis
+        within 4.5 deg of vertical at the end (success: 5 deg), and 4 mm from legs, plate and table.
+
+        The margin is 4 mm, not the default 10 mm: a scene is admitted when its goal configuration
+        keeps :data:`GOAL_MARGIN` (5 mm), and at the goal the tool body is 10 mm above the plate by
+        design.
+        """
+        from postproc.nlp import NudgeSpec, OrientationHold
+
+        self.layout(scene)
+        return NudgeSpec(goal=scene.target, goal_tolerance=END_TOL - 0.002,
+                         orientation=OrientationHold(tool_down(), TILT_TOL - math.radians(0.5), axis=(0.0, 0.0, 1.0),
+                                                     waypoints=(7,)),  # the last of the 8
+                         margin=0.004)

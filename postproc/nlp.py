@@ -1,0 +1,1250 @@
+"""The clearance NLP: move coarse joint waypoints as little as possible so that the path clears.
+
+    >>> from postproc.nlp import NudgeSpec, build_clearance_nlp, nudge
+    >>> nlp = build_clearance_nlp(len(scene.obstacles), scene.tool)   # built once, cached
+    >>> res = nudge(nlp, tau, scene, NudgeSpec(goal=scene.target, margin=0.005))
+    >>> res.status, res.path                                           # "solved", JointPath on tau's knots
+
+**The path.** What is made clear is the path that is then timed: the not-a-knot cubic spline q(s)
+through the waypoints at the knots of the *given* waypoints (:class:`~postproc.path.JointPath`),
+linear in the waypoints, q(s) = B(s) W. The NLP (CasADi SX, IPOPT) moves waypoints 1..m-1
+(waypoint 0, the start, stays) and keeps the task's goal (the TCP position at one waypoint within
+a tolerance), an optional plane for the TCP (at the waypoints and intermediate points), an optional
+orientation hold, an optional bound on each waypoint's TCP displacement and the joint limits.
+Objective: ``w_stay |W - W_raw|^2 + w_smooth |second differences of W - W_raw|^2`` [rad^2]:
+stay close and spread a change smoothly over the neighbours (a smooth change, not a smoothed path).
+
+**Clearance in the NLP** is stated at *slots*: a point s of the spline, a robot body, a box
+(obstacle or the table), chosen per call where the pair is near. A slot keeps the separation
+along a fixed unit direction u (from python-fcl's witness points at the current path):
+
+    sep_u(q) = min_{x in X(q)} u.x - max_{y in O} u.y  <=  signed distance(X, O)   for every u,
+
+where X is the body's convex hull as python-fcl holds it (mesh hull vertices; box corners; a tool
+cylinder's 64-gon rims grown by r (1 - cos(pi/64))) and ``max_O u.y = u.o + sum_i H_i |u.R_i|``.
+To keep it cheap, min over X uses the 24 hull vertices lowest along u at the current
+configuration, exactly, and for the others the bound ``u.c + cut - R_c |R^T u - R_0^T u|`` (a vertex
+v outside the subset has (R_0^T u).(v - c) >= cut and |v - c| <= R_c): the smooth minimum of the two
+(a log-sum-exp minimum, never above the true one) is a lower bound of sep_u for *every* q, tight
+near the current one. So the NLP's clearance is never larger than python-fcl's distance.
+
+**Certification** (:func:`certify_path`) decides, not the NLP. A sample s_j covers the path to the
+midpoints towards its neighbours. There |q_i(s) - q_i(s_j)| <= Dq_i = max over both sides of
+|q_i(e) - q_i(s_j)| + (e - s_j)^2 / 8 max|q_i''| (q'' is piecewise linear; the knots are samples),
+and, moving the distal joints first, no point of body b moves more than
+D_b = sum_i Dq_i (rho_ib + sum_{i' > i} Dq_i' R_i'b): rho_ib is the largest distance of b's cover
+from joint i's axis at q(s_j), R_i'b the global motion radius of :func:`safety.robot_geometry`.
+Every (sample, body, box) must have clearance - D_b >= margin: first by a cheap vectorised lower
+bound (each body as 32 hull vertices grown by a ball that contains the hull, boxes by separating
+axes), then, where that is not enough, by python-fcl's exact distance at the sample; samples that
+still fail have their covering intervals halved (up to :data:`REFINE_DEPTH` times). A certified
+path keeps python-fcl clearance >= margin at *every* s, so at every time sample of any time law
+along it. :func:`nudge` certifies the raw path; otherwise it solves, certifies the result, adds
+slots where it fails and solves again from there (at most ``max_rounds`` solves).
+
+Self-collision is not constrained (the demonstrations' self-clearance is large and the nudge moves
+little); the certificate downstream checks it. ``base_link`` is fixed: its clearance is checked once.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from safety import TABLE, InvalidInputError, Limits, Scene, get_tool, joint_poses, load_ur5, robot_geometry
+from safety.kinematics import joint_poses_casadi
+
+from .path import JointPath, spline_basis
+
+__all__ = [
+    "REFINE_DEPTH",
+    "BodyModel",
+    "ClearanceNLP",
+    "NudgeResult",
+    "NudgeSpec",
+    "OrientationHold",
+    "Plane",
+    "body_models",
+    "build_clearance_nlp",
+    "certify_path",
+    "model_lower_bounds",
+    "nudge",
+    "slot_function",
+]
+
+N_FILTER = 32  # vertices per body of the cheap certification bound (grown by a containing ball)
+N_SLOT = 24  # hull vertices per slot taken exactly in the NLP
+BETA = 10000.0  # log-sum-exp sharpness [1/m]
+SMOOTH = 1e-6  # [rad] smoothing of the norm |R^T u - R_0^T u|
+REFINE_DEPTH = 6  # certification: halvings of a covering interval before a sample counts as failing
+SLOT_TOL = 1e-4  # [m] a slot asks this much more than the margin (IPOPT's tolerance)
+SLOT_MOTION = 5e-4  # [m] and at most this much of its sample's motion bound (certification refines the rest)
+ACTIVE = 0.015  # [m] a (sample, body, box) whose clearance - motion is below margin + ACTIVE gets a slot
+PLANE_TOL_SLACK = 1e-5  # [m] plane, goal and hold checks accept this much over the tolerance
+MAX_ITER = 60  # IPOPT iterations per solve
+#: (slots, intermediate plane points): whether their curvature enters the Lagrangian's Hessian. Off:
+#: the Hessian is the objective's (scaled up) plus the waypoint rows', positive definite and cheap;
+#: measured on 29 avoid/chair cases it took as many iterations as the exact one, in half the time.
+SLOT_CURVATURE = [False, False]
+#: IPOPT's options (quiet; tolerances for a problem in metres and radians whose result is certified after)
+IPOPT_OPTIONS = {"print_level": 0, "sb": "yes", "tol": 1e-4, "constr_viol_tol": 1e-6, "acceptable_tol": 1e-2,
+                 "acceptable_constr_viol_tol": 1e-6, "acceptable_iter": 2, "mu_strategy": "adaptive",
+                 "mu_init": 1e-3, "bound_relax_factor": 0.0, "obj_scaling_factor": 100.0}
+SLOTS_BASE, SLOTS_PER_BOX, SLOTS_MAX = 16, 4, 64  # default slot budget
+STATUS = ("already_clear", "solved", "infeasible", "failed")
+
+
+def _vec(name: str, value, n: int) -> np.ndarray:
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInputError(name, f"{n} numbers", value) from None
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise InvalidInputError(name, f"{n} finite numbers", value)
+    a.setflags(write=False)
+    return a
+
+
+def _pos(name: str, value, allow_zero: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InvalidInputError(name, "a number", value) from None
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise InvalidInputError(name, "a finite number " + (">= 0" if allow_zero else "> 0"), value)
+    return v
+
+
+# ----------------------------------------------------------------------------- the task's asks
+
+@dataclass(frozen=True)
+class Plane:
+    """The TCP stays within ``tolerance`` [m] of the plane n . p = offset (n: unit normal in ``base``):
+    -below <= n . p - offset <= tolerance, ``below`` defaulting to ``tolerance``.
+
+    waypoints_only: held at the waypoints only; otherwise also at the NLP's intermediate points
+    (``plane_points`` per segment of :func:`build_clearance_nlp`).
+    """
+
+    normal: np.ndarray
+    offset: float
+    tolerance: float
+    waypoints_only: bool = False
+    below: float | None = None
+
+    def __post_init__(self):
+        n = _vec("plane.normal", self.normal, 3)
+        if np.linalg.norm(n) < 1e-9:
+            raise InvalidInputError("plane.normal", "a non-zero vector", n.tolist())
+        n = n / np.linalg.norm(n)
+        n.setflags(write=False)
+        object.__setattr__(self, "normal", n)
+        object.__setattr__(self, "offset", float(_vec("plane.offset", [self.offset], 1)[0]))
+        object.__setattr__(self, "tolerance", _pos("plane.tolerance", self.tolerance))
+        object.__setattr__(self, "below", self.tolerance if self.below is None else _pos("plane.below", self.below))
+        object.__setattr__(self, "waypoints_only", bool(self.waypoints_only))
+
+    def deviation(self, p) -> np.ndarray:
+        """How far (...,) [m] points p (..., 3) are outside the band (0 inside)."""
+        d = np.asarray(p, float) @ self.normal - self.offset
+        return np.maximum(np.maximum(d - self.tolerance, -self.below - d), 0.0)
+
+
+@dataclass(frozen=True)
+class OrientationHold:
+    """The TCP frame stays within ``tolerance`` [rad] of ``rotation`` (3x3, in ``base``).
+
+    axis: if given (3,), a unit axis of the TCP frame: only that axis is held (the angle between
+    R a and rotation a); waypoints: indices (1..m-1) where held, default all but the start.
+    """
+
+    rotation: np.ndarray
+    tolerance: float
+    axis: np.ndarray | None = None
+    waypoints: tuple[int, ...] | None = None
+
+    def __post_init__(self):
+        R = np.array(self.rotation, dtype=float)
+        if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not np.allclose(R.T @ R, np.eye(3), atol=1e-6):
+            raise InvalidInputError("orientation.rotation", "a 3x3 rotation matrix", R.tolist())
+        R.setflags(write=False)
+        object.__setattr__(self, "rotation", R)
+        tol = _pos("orientation.tolerance", self.tolerance)
+        if tol >= math.pi:
+            raise InvalidInputError("orientation.tolerance", "an angle in (0, pi) rad", tol)
+        object.__setattr__(self, "tolerance", tol)
+        if self.axis is not None:
+            a = _vec("orientation.axis", self.axis, 3)
+            if np.linalg.norm(a) < 1e-9:
+                raise InvalidInputError("orientation.axis", "a non-zero vector", a.tolist())
+            a = a / np.linalg.norm(a)
+            a.setflags(write=False)
+            object.__setattr__(self, "axis", a)
+        if self.waypoints is not None:
+            object.__setattr__(self, "waypoints", tuple(int(i) for i in self.waypoints))
+
+
+@dataclass(frozen=True)
+class NudgeSpec:
+    """What a task asks of the nudged waypoints. Positions are of the scene tool's TCP, in ``base`` [m].
+
+    Attributes:
+        goal: TCP goal (3,) at waypoint ``goal_index`` (default the last), within ``goal_tolerance``
+            [m]; None: no goal.
+        plane: :class:`Plane` for the TCP, or None.
+        orientation: :class:`OrientationHold`, or None.
+        tcp_tolerance: each waypoint's TCP stays within this distance [m] of the given one; None: free.
+        margin: clearance [m] kept from every obstacle and the table along the whole path.
+        samples_per_segment: certification samples per segment before refinement.
+        w_stay, w_smooth: objective weights (see the module docstring).
+    """
+
+    goal: np.ndarray | None = None
+    goal_tolerance: float = 0.002
+    goal_index: int = -1
+    plane: Plane | None = None
+    orientation: OrientationHold | None = None
+    tcp_tolerance: float | None = None
+    margin: float = 0.010
+    samples_per_segment: int = 16
+    w_stay: float = 1.0
+    w_smooth: float = 1.0
+
+    def __post_init__(self):
+        if self.goal is not None:
+            object.__setattr__(self, "goal", _vec("spec.goal", self.goal, 3))
+        object.__setattr__(self, "goal_tolerance", _pos("spec.goal_tolerance", self.goal_tolerance))
+        if isinstance(self.goal_index, bool) or not isinstance(self.goal_index, (int, np.integer)):
+            raise InvalidInputError("spec.goal_index", "an integer waypoint index", self.goal_index)
+        if self.plane is not None and not isinstance(self.plane, Plane):
+            raise InvalidInputError("spec.plane", "a Plane or None", type(self.plane).__name__)
+        if self.orientation is not None and not isinstance(self.orientation, OrientationHold):
+            raise InvalidInputError("spec.orientation", "an OrientationHold or None", type(self.orientation).__name__)
+        if self.tcp_tolerance is not None:
+            object.__setattr__(self, "tcp_tolerance", _pos("spec.tcp_tolerance", self.tcp_tolerance))
+        object.__setattr__(self, "margin", _pos("spec.margin", self.margin, allow_zero=True))
+        n = self.samples_per_segment
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= 256:
+            raise InvalidInputError("spec.samples_per_segment", "an integer in 1..256", n)
+        object.__setattr__(self, "w_stay", _pos("spec.w_stay", self.w_stay))
+        object.__setattr__(self, "w_smooth", _pos("spec.w_smooth", self.w_smooth, allow_zero=True))
+
+    def shape(self, m: int = 8) -> tuple:
+        """What the NLP's structure depends on, for m waypoints: (goal index or 0, plane: 0 none /
+        1 waypoints / 2 everywhere, orientation: 0 none / 1 frame / 2 axis, held waypoints, TCP bound)."""
+        gi = self.goal_index % m if -m <= self.goal_index < m else -1
+        if self.goal is not None and gi <= 0:
+            raise InvalidInputError("spec.goal_index", f"a waypoint index in 1..{m - 1} (or negative from the end)",
+                                    self.goal_index)
+        plane = 0 if self.plane is None else (1 if self.plane.waypoints_only else 2)
+        o = self.orientation
+        orient = 0 if o is None else (1 if o.axis is None else 2)
+        held = () if o is None else tuple(int(i) for i in _orient_rows(o, m))
+        return (gi if self.goal is not None else 0, plane, orient, held, self.tcp_tolerance is not None)
+
+
+# ----------------------------------------------------------------------------- body covers
+
+@dataclass(frozen=True)
+class BodyModel:
+    """One robot body for the NLP and the certification.
+
+    joint: 0 for a fixed body, 1..6 for the joint that moves it. hull: (n, 3) [m] the vertices of
+    the body as python-fcl holds it, in that joint's frame (``base`` for joint 0), grown by
+    ``hull_eps`` [m] (0 except for tool cylinders, whose rims are 64-gons inside the cylinder).
+    verts: (<= 32, 3) a subset of ``hull``; ``conv(verts) + ball(eps)`` contains the body.
+    centre: (3,) the hull vertices' centroid. motion_radii: (6,) bounds [m] of the distance of the
+    body's points from each joint's origin, for every configuration. rverts (8, 3), reps: a coarser
+    cover of the same kind, for the motion bounds.
+    """
+
+    name: str
+    joint: int
+    hull: np.ndarray = field(repr=False)
+    hull_eps: float
+    verts: np.ndarray = field(repr=False)
+    eps: float
+    centre: np.ndarray = field(repr=False)
+    motion_radii: np.ndarray = field(repr=False)
+    rverts: np.ndarray = field(repr=False)
+    reps: float
+    is_tool: bool = False
+
+
+def _fib_sphere(n: int) -> np.ndarray:
+    i = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * i / n)
+    th = np.pi * (1 + 5 ** 0.5) * i
+    return np.stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)], 1)
+
+
+def _dist_to_hull_upper(v: np.ndarray, S: np.ndarray) -> float:
+    """An upper bound on the distance of point v from conv(S): |v - S^T lam| for a feasible lam."""
+    from scipy.optimize import nnls
+
+    M = 10.0
+    lam, _ = nnls(np.vstack([S.T, M * np.ones(len(S))]), np.r_[v, M])
+    if lam.sum() <= 0:  # pragma: no cover - nnls returns a non-zero lam here
+        return float(np.linalg.norm(S - v, axis=1).min())
+    lam = lam / lam.sum()
+    return float(np.linalg.norm(v - S.T @ lam))
+
+
+def _hull_subset(V: np.ndarray, n: int) -> tuple[np.ndarray, float]:
+    """n of the points V (greedy: the largest support gap first) and eps with conv(V) in conv(S) + ball(eps)."""
+    if len(V) <= n:
+        return V.copy(), 0.0
+    U = _fib_sphere(2000)
+    hs = (V @ U.T).max(0)
+    idx = [int(np.argmax(V @ U[0]))]
+    while len(idx) < n:
+        gap = hs - (V[idx] @ U.T).max(0)
+        j = int(np.argmax(V @ U[int(np.argmax(gap))]))
+        if j in idx:
+            break
+        idx.append(j)
+    S = V[idx]
+    return S, max(_dist_to_hull_upper(v, S) for v in V) + 1e-7
+
+
+@functools.lru_cache(maxsize=8)
+def body_models(tool: str = "none") -> tuple[BodyModel, ...]:
+    """The bodies of :func:`safety.robot_geometry` for ``tool``, in its order (cached; arrays read-only)."""
+    geo = robot_geometry(tool)
+    shapes = {sh.name: sh for sh in get_tool(tool).shapes}
+    w2b = load_ur5().chain.world_to_base
+    out = []
+    for bi, b in enumerate(geo.bodies):
+        P = np.array(b.placement, float)
+        if b.joint == 0:
+            P = w2b @ P  # a fixed body is stored in base
+        local = np.asarray(b.points, float)
+        hull_eps = 0.0
+        if b.is_tool and shapes[b.name].kind == "cylinder":  # fcl holds a true cylinder; points are 64-gon rims
+            hull_eps = shapes[b.name].dims[0] * (1 - math.cos(math.pi / (len(local) // 2))) + 1e-9
+        hull = local @ P[:3, :3].T + P[:3, 3]
+        sub, eps = _hull_subset(hull, N_FILTER)
+        rsub, reps = _hull_subset(hull, 8)
+        rsub = np.concatenate([rsub, np.repeat(rsub[:1], 8 - len(rsub), 0)])
+        arrs = [hull, sub, hull.mean(0), np.array(geo.motion_radii[bi], float), rsub]
+        for a in arrs:
+            a.setflags(write=False)
+        out.append(BodyModel(b.name, int(b.joint), arrs[0], hull_eps, arrs[1], eps + hull_eps, arrs[2], arrs[3],
+                             arrs[4], reps + hull_eps, bool(b.is_tool)))
+    return tuple(out)
+
+
+# ----------------------------------------------------------------------------- the world of one scene
+
+class _World:
+    """Bodies, boxes and python-fcl objects of one scene, stacked for vectorised bounds."""
+
+    def __init__(self, scene: Scene):
+        import fcl
+
+        self.bodies = body_models(scene.tool)
+        boxes = list(scene.obstacles) + [TABLE]
+        self.box_names = tuple(bx.name for bx in boxes)
+        self.R = np.array([bx.rotation for bx in boxes]).reshape(-1, 3, 3)
+        self.o = np.array([bx.center for bx in boxes]).reshape(-1, 3)
+        self.H = np.array([bx.size / 2 for bx in boxes]).reshape(-1, 3)
+        nb, K = len(self.bodies), len(boxes)
+        self.pair_ok = np.ones((nb, K), bool)
+        for bi, b in enumerate(self.bodies):
+            if b.joint == 0:
+                self.pair_ok[bi, -1] = False  # base_link stands on the table
+        # every body padded to N_FILTER vertices (repeating one) so that reductions are reshapes
+        self.verts = np.array([np.concatenate([b.verts, np.repeat(b.verts[:1], N_FILTER - len(b.verts), 0)])
+                               for b in self.bodies])  # (nb, N_FILTER, 3)
+        self.eps = np.array([b.eps for b in self.bodies])
+        nh = max(len(b.hull) for b in self.bodies)  # full hulls, padded, for the exact table distance
+        self.hull = np.concatenate([np.concatenate([b.hull, np.repeat(b.hull[:1], nh - len(b.hull), 0)])
+                                    for b in self.bodies])
+        self.hjoint = np.repeat([b.joint for b in self.bodies], nh)
+        self.hull_eps = np.array([b.hull_eps for b in self.bodies])
+        self.nh = nh
+        self.bjoint = np.array([b.joint for b in self.bodies])
+        self.mradii = np.array([b.motion_radii for b in self.bodies])
+        self.moved = np.arange(1, 7)[None, :] <= self.bjoint[:, None]  # (nb, 6)
+        self.axes = np.asarray(load_ur5().chain.axes, float)
+        self.centres = np.array([b.centre for b in self.bodies])
+        self.radii = np.array([np.linalg.norm(b.hull - b.centre, axis=1).max() + b.hull_eps for b in self.bodies])
+        self.rverts = np.array([b.rverts for b in self.bodies])  # (nb, 8, 3)
+        self.reps = np.array([b.reps for b in self.bodies])
+        self.hull_by_joint = [(j, np.nonzero(self.hjoint == j)[0]) for j in range(7) if np.any(self.hjoint == j)]
+        self.Rflat = np.ascontiguousarray(self.R.transpose(1, 0, 2).reshape(3, -1))  # (3, 3K)
+        self.oR = np.einsum("ki,kij->kj", self.o, self.R).reshape(-1)  # (3K,)
+        geo = robot_geometry(scene.tool)
+        w2b = load_ur5().chain.world_to_base
+        self._place = [(w2b @ b.placement) if b.joint == 0 else np.asarray(b.placement) for b in geo.bodies]
+        self._objs = [fcl.CollisionObject(b.geometry, fcl.Transform()) for b in geo.bodies]
+        self._box_objs = [fcl.CollisionObject(fcl.Box(*bx.size), fcl.Transform(bx.rotation, bx.center)) for bx in boxes]
+        self._req = fcl.DistanceRequest(enable_signed_distance=True)
+        self.n_exact = 0
+
+    def exact(self, F: np.ndarray, bi: int, k: int) -> tuple[float, np.ndarray]:
+        """python-fcl signed distance [m] of body bi to box k at frames F (7, 4, 4), and the unit
+        direction u that separates them (from the box towards the body)."""
+        import fcl
+
+        b = self.bodies[bi]
+        T = F[b.joint] @ self._place[bi]
+        obj = self._objs[bi]
+        obj.setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
+        res = fcl.DistanceResult()
+        d = float(fcl.distance(obj, self._box_objs[k], self._req, res))
+        self.n_exact += 1
+        p1, p2 = (np.asarray(p, float) for p in res.nearest_points)
+        v = (p1 - p2) * (1.0 if d >= 0 else -1.0)
+        nv = np.linalg.norm(v)
+        if nv < 1e-7:  # touching: the box face whose separation is largest
+            c = F[b.joint][:3, :3] @ b.centre + F[b.joint][:3, 3]
+            loc = self.R[k].T @ (c - self.o[k]) / self.H[k]
+            i = int(np.argmax(np.abs(loc)))
+            v = self.R[k][:, i] * np.sign(loc[i] or 1.0)
+            nv = 1.0
+        return d, v / nv
+
+    def box_support(self, k: int, u: np.ndarray) -> float:
+        """max over box k of u . y [m]."""
+        return float(u @ self.o[k] + np.abs(u @ self.R[k]) @ self.H[k])
+
+
+def _frames(Q: np.ndarray) -> np.ndarray:
+    """Poses (n, 7, 4, 4) in ``base``: index 0 the identity (fixed bodies are stored in base), 1..6 the joints."""
+    J = joint_poses(Q)
+    eye = np.broadcast_to(np.eye(4), Q.shape[:-1] + (1, 4, 4))
+    return np.concatenate([eye, J], axis=-3)
+
+
+def _sphere_bounds(w: _World, F: np.ndarray) -> np.ndarray:
+    """Lower bounds (n, nb, K) [m] from each body's bounding sphere; the table column is exact
+    (:func:`_table_distance`); inf for unchecked pairs."""
+    n, K, nb = F.shape[0], len(w.box_names), len(w.bodies)
+    T = F[:, w.bjoint]  # (n, nb, 4, 4)
+    C = np.matmul(T[..., :3, :3], w.centres[None, :, :, None])[..., 0] + T[..., :3, 3]  # (n, nb, 3)
+    loc = np.abs((C @ w.Rflat - w.oR).reshape(n, nb, K, 3)) - w.H
+    lb = np.sqrt(np.square(np.maximum(loc, 0)).sum(-1)) + np.minimum(loc.max(-1), 0) - w.radii[None, :, None]
+    lb[:, :, -1] = _table_distance(w, F)
+    return np.where(w.pair_ok[None], lb, np.inf)
+
+
+def _vertex_bounds(w: _World, F: np.ndarray, j: np.ndarray, b: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Lower bounds (p,) [m] for the pairs (sample j, body b, box k): the body as conv(verts) + ball(eps);
+    along box axis i its extent [lo, hi] gives the separation g_i = max(lo - H_i, -H_i - hi);
+    |max(g, 0)| if some g_i > 0, else max_i g_i."""
+    T = F[j, w.bjoint[b]]  # (p, 4, 4)
+    V = np.matmul(w.verts[b], np.swapaxes(T[:, :3, :3], 1, 2)) + T[:, None, :3, 3]
+    local = np.matmul(np.swapaxes(w.R[k], 1, 2), np.swapaxes(V - w.o[k][:, None, :], 1, 2))  # (p, 3, N)
+    hi = local.max(axis=2) + w.eps[b][:, None]
+    lo = local.min(axis=2) - w.eps[b][:, None]
+    g = np.maximum(lo - w.H[k], -w.H[k] - hi)
+    gmax = g.max(-1)
+    return np.where(gmax > 0, np.sqrt(np.square(np.maximum(g, 0)).sum(-1)), gmax)
+
+
+def _cheap_bounds(w: _World, F: np.ndarray) -> np.ndarray:
+    """The cheap lower bounds (n, nb, K) [m] of every pair: bounding spheres, then the vertex bound."""
+    lb = _sphere_bounds(w, F)
+    j, b, k = np.nonzero(np.isfinite(lb))
+    keep = k < len(w.box_names) - 1
+    j, b, k = j[keep], b[keep], k[keep]
+    if len(j):
+        lb[j, b, k] = np.maximum(lb[j, b, k], _vertex_bounds(w, F, j, b, k))
+    return lb
+
+
+def _table_distance(w: _World, F: np.ndarray) -> np.ndarray:
+    """The python-fcl distance (n, nb) [m] of each body to the table: its lowest hull vertex's z
+    (the table is a box 4 m wide whose top is z = 0; the robot reaches less than 1 m)."""
+    n = F.shape[0]
+    z = np.empty((n, len(w.hull)))
+    for j, idx in w.hull_by_joint:
+        z[:, idx] = F[:, j, 2, :3] @ w.hull[idx].T + F[:, j, 2, 3:4]
+    return z.reshape(n, len(w.bodies), w.nh).min(axis=2) - w.hull_eps[None]
+
+
+def model_lower_bounds(Q, scene: Scene) -> np.ndarray:
+    """The certification's cheap lower bounds (n, nb, K) [m] on the python-fcl signed distance of each
+    body of :func:`body_models` (scene's tool) to each obstacle and the table (last), at Q (n, 6).
+
+    ``inf`` where a pair is not checked (``base_link`` and the table).
+    """
+    Q = np.atleast_2d(np.asarray(Q, float))
+    w = _World(scene)
+    return _cheap_bounds(w, _frames(Q))
+
+
+def _axis_radii(w: _World, F: np.ndarray) -> np.ndarray:
+    """rho (n, nb, 6) [m]: a bound of the largest distance of each body from each joint axis
+    (8 vertices grown by a containing ball; 0 where the joint does not move the body)."""
+    n, nb = F.shape[0], len(w.bodies)
+    T = F[:, w.bjoint]  # (n, nb, 4, 4)
+    X = np.matmul(w.rverts[None], np.swapaxes(T[..., :3, :3], -1, -2)) + T[..., None, :3, 3]  # (n, nb, 8, 3)
+    X = X.reshape(n, nb * 8, 3)
+    o = F[:, 1:, :3, 3]  # (n, 6, 3)
+    a = np.matmul(F[:, 1:, :3, :3], w.axes[None, :, :, None])[..., 0]  # (n, 6, 3)
+    r2 = np.einsum("nvi,nvi->nv", X, X)[..., None] - 2 * (X @ np.swapaxes(o, 1, 2)) + np.einsum("nki,nki->nk", o, o)[:, None]
+    along = X @ np.swapaxes(a, 1, 2) - np.einsum("nki,nki->nk", o, a)[:, None]
+    rho = np.sqrt(np.maximum(r2 - along**2, 0)).reshape(n, nb, 8, 6).max(axis=2) + w.reps[None, :, None]
+    return np.where(w.moved[None], rho, 0.0)
+
+
+def _motion(w: _World, dq: np.ndarray, rho: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Motion bounds for joint changes up to dq (n, 6) from the configurations of frames F:
+
+    D (n, nb) [m], of the displacement of any point of each body, and Dz (n, nb), of its vertical
+    displacement (the table's distance is the body's lowest z): joint i's rotation moves a point
+    vertically at most |e_z x a_i| times its distance from the axis.
+    """
+    contrib = dq[:, None, :] * w.mradii[None] * w.moved[None]  # (n, nb, 6)
+    distal = np.cumsum(contrib[..., ::-1], axis=-1)[..., ::-1] - contrib  # sum over i' > i
+    arm = (rho + distal) * w.moved[None]  # (n, nb, 6)
+    az = np.einsum("nki,ki->nk", F[:, 1:, 2, :3], w.axes)  # (n, 6): z of each joint axis in base
+    tilt = np.sqrt(np.maximum(1 - az**2, 0))  # |e_z x a_i|
+    return np.einsum("ni,nbi->nb", dq, arm), np.einsum("ni,nbi->nb", dq * tilt, arm)
+
+
+def _dq_cover(path: JointPath, s: np.ndarray) -> np.ndarray:
+    """Dq (n, 6): bound of |q(s') - q(s_j)| over the covering interval of each sample s_j."""
+    q, q2 = path(s), np.abs(path(s, 2))
+    mids = (s[1:] + s[:-1]) / 2
+    qm, q2m = path(mids), np.abs(path(mids, 2))
+    h = (mids - s[:-1])[:, None]
+    right = np.abs(qm - q[:-1]) + h**2 / 8 * np.maximum(q2[:-1], q2m)  # side [s_j, mid_j]
+    left = np.abs(q[1:] - qm) + h**2 / 8 * np.maximum(q2[1:], q2m)  # side [mid_j, s_j+1]
+    dq = np.zeros_like(q)
+    dq[:-1] = right
+    dq[1:] = np.maximum(dq[1:], left)
+    return dq
+
+
+def _grid(knots: np.ndarray, per_segment: int) -> np.ndarray:
+    pieces = [np.linspace(knots[i], knots[i + 1], per_segment + 1)[:-1] for i in range(len(knots) - 1)]
+    return np.concatenate(pieces + [[1.0]])
+
+
+@dataclass
+class _Cert:
+    ok: bool
+    reason: str
+    min_clearance: float  # smallest python-fcl clearance at a sample [m]
+    s: np.ndarray  # samples (after refinement)
+    F: np.ndarray  # their frames
+    lb: np.ndarray  # (n, nb, K) clearance: exact where computed, else a lower bound
+    D: np.ndarray  # (n, nb, K) motion bounds of the covering intervals
+    where: tuple = ()  # (s, body, box) of the worst entry when not ok
+    samples: object = None  # the _Samples behind it
+
+
+class _Samples:
+    """Samples of one path with their frames, clearance bounds and axis radii, grown by refinement.
+
+    lb holds, per (sample, body, box), the best lower bound known: the bounding sphere's at first,
+    the vertex bound or python-fcl's distance once asked for (``tighten``); level says which.
+    """
+
+    def __init__(self, w: _World, path: JointPath, s: np.ndarray):
+        self.w, self.path = w, path
+        self.s = np.zeros(0)
+        self.F = np.zeros((0, 7, 4, 4))
+        nb, K = len(w.bodies), len(w.box_names)
+        self.lb, self.level = np.zeros((0, nb, K)), np.zeros((0, nb, K), np.int8)  # 0 sphere, 1 vertex, 2 exact
+        self.rho = np.zeros((0, nb, 6))
+        self.add(s)
+
+    def add(self, s_new: np.ndarray) -> None:
+        s_new = np.setdiff1d(np.asarray(s_new, float), self.s)
+        if not len(s_new):
+            return
+        F = _frames(self.path(s_new))
+        s = np.concatenate([self.s, s_new])
+        order = np.argsort(s, kind="stable")
+        self.s = s[order]
+        self.F = np.concatenate([self.F, F])[order]
+        self.lb = np.concatenate([self.lb, _sphere_bounds(self.w, F)])[order]
+        lev = np.zeros((len(s_new),) + self.level.shape[1:], np.int8)
+        lev[:, :, -1] = 2  # the table's distance is exact
+        self.level = np.concatenate([self.level, lev])[order]
+        self.rho = np.concatenate([self.rho, _axis_radii(self.w, F)])[order]
+
+    def motion(self) -> np.ndarray:
+        """(n, nb, K) motion bound of each pair over each sample's covering interval [m]."""
+        D, Dz = _motion(self.w, _dq_cover(self.path, self.s), self.rho, self.F)
+        out = np.repeat(D[:, :, None], len(self.w.box_names), axis=2)
+        out[:, :, -1] = Dz  # the table
+        return out
+
+    def tighten(self, mask: np.ndarray) -> None:
+        """Where ``mask`` (n, nb, K): the vertex bound first, then python-fcl's distance if still in ``mask``."""
+        j, b, k = np.nonzero(mask & (self.level == 0))
+        if len(j):
+            self.lb[j, b, k] = np.maximum(self.lb[j, b, k], _vertex_bounds(self.w, self.F, j, b, k))
+            self.level[j, b, k] = 1
+        return j, b, k
+
+    def make_exact(self, mask: np.ndarray) -> None:
+        """Replace the bound by python-fcl's distance where ``mask`` (n, nb, K) and not yet exact."""
+        for j, bi, k in zip(*np.nonzero(mask & (self.level < 2))):
+            d, _ = self.w.exact(self.F[j], int(bi), int(k))
+            self.lb[j, bi, k] = max(self.lb[j, bi, k], d)
+            self.level[j, bi, k] = 2
+
+
+def _min_exact(S: _Samples) -> float:
+    """The smallest clearance at the samples [m]: python-fcl's, found by branch and bound over the bounds."""
+    lb = np.where(np.isfinite(S.lb), S.lb, np.inf)
+    for _ in range(64):
+        i = np.unravel_index(int(np.argmin(lb)), lb.shape)
+        if S.level[i] == 2 or not np.isfinite(lb[i]):
+            break
+        mask = np.zeros(lb.shape, bool)
+        mask[i] = True
+        S.make_exact(mask)
+        lb[i] = S.lb[i]
+    return float(lb.min())
+
+
+def _certify(w: _World, path: JointPath, margin: float, per_segment: int, depth: int = REFINE_DEPTH) -> _Cert:
+    S = _Samples(w, path, _grid(path.knots, per_segment))
+    for level in range(depth + 1):
+        D = S.motion()
+        S.tighten(S.lb - D < margin)
+        S.make_exact(S.lb - D < margin)
+        slack = S.lb - D
+        bad = (slack < margin).any(axis=(1, 2))
+        hard = (S.lb < margin).any(axis=(1, 2))
+        if not bad.any():
+            return _Cert(True, "", _min_exact(S), S.s, S.F, S.lb, D, (), S)
+        if hard.any() or level == depth:
+            j = int(np.argmax(hard)) if hard.any() else int(np.argmax(bad))
+            bi, k = np.unravel_index(int(np.argmin(slack[j])), slack[j].shape)
+            what = "clearance below the margin" if hard.any() else \
+                f"not certified between samples after {depth} halvings"
+            reason = (f"s = {S.s[j]:.4f}: {w.bodies[bi].name} - {w.box_names[k]}: clearance "
+                      f"{S.lb[j, bi, k] * 1e3:.2f} mm, motion bound {D[j, bi, k] * 1e3:.2f} mm, "
+                      f"margin {margin * 1e3:.1f} mm: {what}")
+            return _Cert(False, reason, _min_exact(S), S.s, S.F, S.lb, D,
+                         (float(S.s[j]), w.bodies[bi].name, w.box_names[k]), S)
+        j = np.nonzero(bad)[0]
+        lo_, hi_ = j[j > 0], j[j < len(S.s) - 1]
+        S.add(np.concatenate([(S.s[lo_] + S.s[lo_ - 1]) / 2, (S.s[hi_] + S.s[hi_ + 1]) / 2]))
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def certify_path(path: JointPath, scene: Scene, margin: float, per_segment: int = 16) -> tuple[bool, float, str]:
+    """Whether the spline ``path`` keeps python-fcl clearance >= ``margin`` [m] from the scene's boxes
+    and the table at every s in [0, 1] (see the module docstring).
+
+    Returns:
+        (ok, smallest clearance found at a sample [m], reason ('' when ok)).
+    """
+    if not isinstance(path, JointPath):
+        raise InvalidInputError("path", "a JointPath", type(path).__name__)
+    c = _certify(_World(scene), path, _pos("margin", margin, allow_zero=True), int(per_segment))
+    return c.ok, c.min_clearance, c.reason
+
+
+# ----------------------------------------------------------------------------- the NLP
+
+class _Layout:
+    """Named blocks of one flat CasADi parameter vector (column-major, like CasADi's reshape)."""
+
+    def __init__(self, blocks: list[tuple[str, tuple[int, int]]]):
+        self.blocks, off = {}, 0
+        for name, shape in blocks:
+            self.blocks[name] = (off, shape)
+            off += shape[0] * shape[1]
+        self.size = off
+
+    def sym(self, p, name: str):
+        import casadi as ca
+
+        off, (r, c) = self.blocks[name]
+        return ca.reshape(p[off:off + r * c], r, c)
+
+    def pack(self, values: dict) -> np.ndarray:
+        out = np.zeros(self.size)
+        for name, v in values.items():
+            off, (r, c) = self.blocks[name]
+            a = np.asarray(v, float)
+            a = a.reshape(r, c, order="F") if a.ndim <= 1 and a.size == r * c else np.broadcast_to(a, (r, c))
+            out[off:off + r * c] = a.reshape(-1, order="F")
+        return out
+
+
+def _slot_blocks(m: int, N: int) -> list:
+    return [("bs", (m, 1)), ("sel", (6, 1)), ("V", (N, 3)), ("w", (N, 1)), ("c", (3, 1)), ("ul0", (3, 1)),
+            ("cut", (1, 1)), ("Rc", (1, 1)), ("u", (3, 1)), ("hO", (1, 1)), ("eps", (1, 1))]
+
+
+def _smin(a, b):
+    """Smooth minimum of two SX values, never above min(a, b)."""
+    import casadi as ca
+
+    m = ca.fmin(a, b)
+    return m - ca.log(ca.exp(-BETA * (a - m)) + ca.exp(-BETA * (b - m))) / BETA
+
+
+def _slot_sep(q, P: dict):
+    """The NLP's separation bound [m] of one slot (see the module docstring) at q (6,) SX."""
+    import casadi as ca
+
+    Ts = joint_poses_casadi(q)
+    R = sum(P["sel"][j] * Ts[j][:3, :3] for j in range(6))
+    t = sum(P["sel"][j] * Ts[j][:3, 3] for j in range(6))
+    ul = R.T @ P["u"]
+    pv = P["V"] @ ul
+    m = ca.mmin(pv)
+    near = m - ca.log(ca.dot(P["w"], ca.exp(-BETA * (pv - m)))) / BETA
+    d = ul - P["ul0"]
+    far = ca.dot(ul, P["c"]) + P["cut"] - P["Rc"] * ca.sqrt(ca.dot(d, d) + SMOOTH**2)
+    return ca.dot(P["u"], t) + _smin(near, far) - P["eps"] - P["hO"]
+
+
+def slot_function(scene: Scene, body: str, box: str, q_ref):
+    """The NLP's clearance bound of one (body, box) pair as a CasADi Function q (6,) -> [m], set up
+    at the configuration ``q_ref`` (6,) as :func:`nudge` sets up a slot: the separating direction of
+    python-fcl's witness points there, the 24 hull vertices lowest along it. For every q its value is
+    at most python-fcl's signed distance; at q_ref it is that distance less the log-sum-exp smoothing
+    (at most log(24) / BETA, 0.8 mm at BETA = 4000; 0.35 mm for a box face) and a tool cylinder's hull_eps.
+
+    Raises:
+        InvalidInputError: an unknown body or box name, a fixed body (``base_link``), a bad q_ref.
+    """
+    import casadi as ca
+
+    w = _World(scene)
+    names = [b.name for b in w.bodies]
+    if body not in names or w.bodies[names.index(body)].joint == 0:
+        raise InvalidInputError("body", f"one of {[b.name for b in w.bodies if b.joint]}", body)
+    if box not in w.box_names:
+        raise InvalidInputError("box", f"one of {list(w.box_names)}", box)
+    q_ref = _vec("q_ref", q_ref, 6)
+    bi, k = names.index(body), w.box_names.index(box)
+    vals, _, _ = _slot_values(w, np.r_[1.0, np.zeros(7)], _frames(q_ref[None])[0], bi, k, 0.0)
+    lay = _Layout(_slot_blocks(8, N_SLOT))
+    q = ca.SX.sym("q", 6)
+    P = {n: lay.sym(ca.DM(lay.pack(vals)), n) for n, _ in _slot_blocks(8, N_SLOT)}
+    return ca.Function(f"clearance_{body}_{box}", [q], [_slot_sep(q, P)], ["q"], ["clearance"])
+
+
+class _Rows:
+    """Constraint rows that each depend on one configuration q = W_all b (b: spline basis weights).
+
+    Row derivatives come from 6-vectors: d row / d W_i = b_i grad_q row, and the Lagrangian Hessian
+    block (i, j) gets lam b_i b_j hess_q row; CasADi's own AD would not see this structure.
+    """
+
+    def __init__(self, m: int):
+        self.m = m
+        self.e, self.J, self.H = [], [], []  # values; (1, 6(m-1)) rows; (b, H_q) pairs
+
+    def add(self, builder, q, b=None, index: int | None = None, curvature: bool = True):
+        """Row builder(qs) at q (SX 6) = W_all b, or at waypoint ``index`` (1..m-1) when b is None.
+
+        curvature: False leaves the row's curvature out of the Lagrangian's Hessian."""
+        import casadi as ca
+
+        qs = ca.SX.sym("q", 6)
+        e = builder(qs)
+        grad = ca.gradient(e, qs)
+        hess = ca.hessian(e, qs)[0] if curvature else ca.SX(6, 6)
+        e, grad, hess = ca.substitute([e, grad, hess], [qs], [q])
+        n = self.m - 1
+        if b is None:
+            w = ca.DM.zeros(n, 1)
+            w[index - 1] = 1
+            self.J.append(ca.kron(w.T, grad.T))
+            self.H.append((index, hess))
+        else:
+            self.J.append(ca.kron(b[1:].T, grad.T))
+            self.H.append((b[1:], hess))
+        self.e.append(e)
+
+    def hessian(self, lam):
+        import casadi as ca
+
+        n = self.m - 1
+        blocks = [[ca.SX.zeros(6, 6) for _ in range(n)] for _ in range(n)]
+        for r, (b, hess) in enumerate(self.H):
+            if hess.nnz() == 0:
+                continue
+            if isinstance(b, int):
+                blocks[b - 1][b - 1] += lam[r] * hess
+            else:
+                lh = lam[r] * hess
+                for i in range(n):
+                    for j in range(i, n):
+                        blocks[i][j] += (b[i] * b[j]) * lh
+        for i in range(n):
+            for j in range(i):
+                blocks[i][j] = ca.SX.zeros(6, 6)
+        return ca.blockcat(blocks)
+
+
+@functools.lru_cache(maxsize=16)
+def _solver(m: int, K: int, pp: int, max_iter: int, shape: tuple):
+    """The CasADi nlpsol (IPOPT) for m waypoints, K slots, pp plane points per segment and a spec's
+    :meth:`NudgeSpec.shape`, with its parameter layout and row ranges."""
+    import casadi as ca
+
+    N = N_SLOT
+    gi, plane, orient, held, hold = shape
+    nP = (m - 1) * pp if plane == 2 else 0
+    lay = _Layout([("Wraw", (6, m)), ("wts", (2, 1)), ("Ftcp", (4, 4)), ("goal", (3, 1)),
+                   ("ginv", (1, 1)), ("pn", (3, 1)), ("poff", (1, 1)), ("pinv", (1, 1)), ("Bp", (nP, m)),
+                   ("Rstar", (3, 3)), ("axis", (3, 1)), ("oinv", (1, 1)), ("praw", (3, m - 1)), ("hinv", (1, 1))]
+                  + [(f"s{k}_{n}", sh) for k in range(K) for n, sh in _slot_blocks(m, N)])
+    p = ca.SX.sym("p", lay.size)
+    P = {n: lay.sym(p, n) for n in lay.blocks if not n.startswith("s")}
+    W = ca.SX.sym("W", 6, m - 1)
+    x = ca.vec(W)
+    Wall = ca.horzcat(P["Wraw"][:, 0], W)  # (6, m)
+    # objective: stay close, change smoothly
+    Dl = ca.horzcat(ca.DM.zeros(6, 1), W - P["Wraw"][:, 1:])
+    f = P["wts"][0] * ca.sumsqr(Dl) + P["wts"][1] * ca.sumsqr(Dl[:, 2:] - 2 * Dl[:, 1:-1] + Dl[:, :-2])
+
+    def tcp(q):
+        return joint_poses_casadi(q)[5] @ P["Ftcp"]
+
+    R = _Rows(m)
+    rows, count = {}, [0]
+
+    def section(name, n):
+        rows[name] = slice(count[0], count[0] + n)
+        count[0] += n
+
+    if gi:  # goal: (|p - goal| / tol)^2 <= 1
+        R.add(lambda q: ca.sumsqr(tcp(q)[:3, 3] - P["goal"]) * P["ginv"], W[:, gi - 1], index=gi)
+    section("goal", 1 if gi else 0)
+    for i in held:  # orientation: (1 - cos angle) / (1 - cos tol) <= 1, of the frame (to Rstar) or one axis
+        if orient == 1:
+            R.add(lambda q: (1 - (ca.trace(P["Rstar"].T @ tcp(q)[:3, :3]) - 1) / 2) * P["oinv"], W[:, i - 1], index=i)
+        else:
+            R.add(lambda q: (1 - ca.dot(tcp(q)[:3, :3] @ P["axis"], P["Rstar"] @ P["axis"])) * P["oinv"], W[:, i - 1],
+                  index=i)
+    section("orient", len(held))
+    if hold:  # TCP displacement bound, (|p - p_raw| / tol)^2 <= 1
+        for i in range(1, m):
+            R.add(lambda q, i=i: ca.sumsqr(tcp(q)[:3, 3] - P["praw"][:, i - 1]) * P["hinv"], W[:, i - 1], index=i)
+    section("hold", (m - 1) * hold)
+    if plane:  # plane at the waypoints, (n.p - offset) / tol in [-1, 1], and between them
+        for i in range(1, m):
+            R.add(lambda q: (ca.dot(P["pn"], tcp(q)[:3, 3]) - P["poff"]) * P["pinv"], W[:, i - 1], index=i)
+        for j in range(nP):
+            b = P["Bp"][j, :].T
+            R.add(lambda q: (ca.dot(P["pn"], tcp(q)[:3, 3]) - P["poff"]) * P["pinv"], Wall @ b, b,
+                  curvature=SLOT_CURVATURE[1])
+    section("plane", (m - 1 + nP) if plane else 0)
+    for k in range(K):
+        S = {n: lay.sym(p, f"s{k}_{n}") for n, _ in _slot_blocks(m, N)}
+        R.add(lambda q, S=S: _slot_sep(q, S), Wall @ S["bs"], S["bs"], curvature=SLOT_CURVATURE[0])
+    section("slots", K)
+    g = ca.vertcat(*R.e)
+    J = ca.vertcat(*R.J)
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.shape[0])
+    H = lam_f * ca.hessian(f, x)[0] + R.hessian(lam_g)
+    H = ca.triu(H)
+    jac_g = ca.Function("nlp_jac_g", [x, p], [g, J], ["x", "p"], ["g", "jac_g_x"])
+    hess_l = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [H], ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+    opts = {"print_time": False, "error_on_fail": False, "jac_g": jac_g, "hess_lag": hess_l,
+            **{f"ipopt.{k}": v for k, v in IPOPT_OPTIONS.items()}, "ipopt.max_iter": max_iter}
+    solver = ca.nlpsol("clearance_nudge", "ipopt", {"x": x, "p": p, "f": f, "g": g}, opts)
+    return solver, lay, rows, nP
+
+
+@dataclass(frozen=True)
+class ClearanceNLP:
+    """The clearance NLP for one tool, obstacle count, waypoint count and spec shape
+    (see :func:`build_clearance_nlp`); the CasADi solver itself is shared by equal structures.
+
+    shape: :meth:`NudgeSpec.shape` of the specs it takes; n_slots: clearance constraints per solve;
+    plane_points: intermediate plane points per segment; build_time: seconds the build took
+    (near 0 when the solver came from the cache).
+    """
+
+    tool: str
+    n_obstacles: int
+    n_waypoints: int
+    shape: tuple
+    n_slots: int
+    plane_points: int
+    max_iter: int
+    build_time: float
+    solver: object = field(repr=False, compare=False)
+    layout: _Layout = field(repr=False, compare=False)
+    rows: dict = field(repr=False, compare=False)
+    n_plane: int = field(repr=False, compare=False)
+
+
+def _int_in(name: str, v, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+        raise InvalidInputError(name, f"an integer in {lo}..{hi}", v)
+    return int(v)
+
+
+def build_clearance_nlp(n_obstacles: int, tool: str, spec: NudgeSpec | None = None, *, n_waypoints: int = 8,
+                        n_slots: int | None = None, plane_points: int = 3, max_iter: int = MAX_ITER) -> ClearanceNLP:
+    """Build (once per structure, cached) the clearance NLP for scenes with ``n_obstacles`` boxes and ``tool``.
+
+    Args:
+        n_obstacles: obstacles besides the table; sizes the default slot budget
+            (``SLOTS_BASE + SLOTS_PER_BOX * (n_obstacles + 1)``).
+        tool: tool name (:data:`safety.TOOLS`); its body covers are built now.
+        spec: the kind of spec it will take (only its :meth:`NudgeSpec.shape` matters: which of goal,
+            plane, orientation and TCP bound exist); None: a goal at the last waypoint, nothing else.
+        n_waypoints: m, waypoints per movement.
+        n_slots: clearance constraints per solve (a sample, a body, a box each).
+        plane_points: intermediate points per segment where a plane is held.
+        max_iter: IPOPT iterations per solve.
+
+    Raises:
+        InvalidInputError: a negative obstacle count, an unknown tool, a spec that is not a NudgeSpec,
+            sizes out of range.
+    """
+    _int_in("n_obstacles", n_obstacles, 0, 10_000)
+    get_tool(tool)
+    m = _int_in("n_waypoints", n_waypoints, 2, 32)
+    spec = NudgeSpec(goal=np.zeros(3)) if spec is None else spec
+    if not isinstance(spec, NudgeSpec):
+        raise InvalidInputError("spec", "a NudgeSpec or None", type(spec).__name__)
+    K = min(SLOTS_MAX, SLOTS_BASE + SLOTS_PER_BOX * (int(n_obstacles) + 1)) if n_slots is None else n_slots
+    K = _int_in("n_slots", K, 1, 512)
+    pp = _int_in("plane_points", plane_points, 0, 16)
+    it = _int_in("max_iter", max_iter, 1, 10_000)
+    t0 = time.perf_counter()
+    body_models(tool)
+    shape = spec.shape(m)
+    solver, lay, rows, nP = _solver(m, K, pp, it, shape)
+    return ClearanceNLP(tool, int(n_obstacles), m, shape, K, pp, it, time.perf_counter() - t0, solver, lay, rows, nP)
+
+
+# ----------------------------------------------------------------------------- nudge
+
+@dataclass(frozen=True)
+class NudgeResult:
+    """The outcome of :func:`nudge`.
+
+    status: "already_clear" (the given path passed; nothing solved), "solved", "infeasible" (IPOPT,
+        or a fixed body such as the start, says no) or "failed" (no certified solution within the
+        rounds); return_status: IPOPT's last return status ('' when nothing was solved);
+        waypoints: (m, 6) [rad], the nudged ones (on failure: the last iterate, not for use);
+        path: :class:`JointPath` through them at the given waypoints' knots;
+        moved_joint: largest joint change [rad]; moved_tcp: largest TCP displacement of a waypoint [m];
+        clearance_before / clearance_after: smallest clearance at a certification sample [m]
+        (python-fcl where a pair was near, else the cheap lower bound), of the given and the returned path;
+        certified: the returned path is certified at the spec's margin (see :func:`certify_path`);
+        iterations: IPOPT iterations, all rounds; rounds: solves; solve_time: IPOPT's time [s];
+        wall_time: the whole call [s]; slots: clearance constraints in the last solve; reason: why
+        not ok, in words ('' when ok).
+    """
+
+    status: str
+    return_status: str
+    waypoints: np.ndarray = field(repr=False)
+    path: JointPath = field(repr=False)
+    moved_joint: float
+    moved_tcp: float
+    clearance_before: float
+    clearance_after: float
+    certified: bool
+    iterations: int
+    rounds: int
+    solve_time: float
+    wall_time: float
+    slots: int
+    reason: str = ""
+
+    @property
+    def ok(self) -> bool:
+        """The returned waypoints hold the spec (status "already_clear" or "solved")."""
+        return self.status in ("already_clear", "solved")
+
+    @property
+    def moved(self) -> tuple[float, float]:
+        """(largest joint change [rad], largest waypoint TCP displacement [m])."""
+        return self.moved_joint, self.moved_tcp
+
+
+def _check_waypoints(waypoints, m: int, name: str = "waypoints") -> np.ndarray:
+    try:
+        W = np.asarray(waypoints, dtype=float) if not isinstance(waypoints, str) else None
+    except (TypeError, ValueError):
+        W = None
+    if W is None or W.shape != (m, 6):
+        raise InvalidInputError(name, f"joint waypoints of shape ({m}, 6)",
+                                f"shape {W.shape}" if W is not None else type(waypoints).__name__)
+    if not np.all(np.isfinite(W)):
+        raise InvalidInputError(name, "finite joint angles", "NaN or inf")
+    return W
+
+
+def _tcp_poses(W: np.ndarray, Ftcp: np.ndarray) -> np.ndarray:
+    return joint_poses(W)[..., 5, :, :] @ Ftcp
+
+
+def _spec_violation(W: np.ndarray, path: JointPath, spec: NudgeSpec, Ftcp: np.ndarray, W_raw: np.ndarray,
+                    s_plane: np.ndarray, limits: Limits, gi: int) -> str:
+    """'' if the waypoints hold the spec's goal, plane, orientation, TCP bound and limits; else why not."""
+    T = _tcp_poses(W, Ftcp)
+    tol = PLANE_TOL_SLACK
+    if spec.goal is not None:
+        e = float(np.linalg.norm(T[gi, :3, 3] - spec.goal))
+        if e > spec.goal_tolerance + tol:
+            return f"goal: waypoint {gi} TCP {e * 1e3:.2f} mm from the goal (> {spec.goal_tolerance * 1e3:.2f} mm)"
+    if spec.plane is not None:
+        pts = [T[1:, :3, 3]]
+        if not spec.plane.waypoints_only and len(s_plane):
+            pts.append(_tcp_poses(path(s_plane), Ftcp)[:, :3, 3])
+        dev = spec.plane.deviation(np.concatenate(pts))
+        if dev.max() > tol:
+            return f"plane: TCP {dev.max() * 1e3:.2f} mm outside the plane's band"
+    if spec.orientation is not None:
+        o = spec.orientation
+        idx = _orient_rows(o, len(W))
+        R = T[idx, :3, :3]
+        if o.axis is None:
+            c = (np.einsum("nij,ij->n", R, o.rotation) - 1) / 2
+        else:
+            c = (R @ o.axis) @ (o.rotation @ o.axis)
+        ang = float(np.degrees(np.arccos(np.clip(c.min(), -1, 1))))
+        if c.min() < math.cos(o.tolerance) - 1e-7:
+            return f"orientation: {ang:.2f} deg off (> {math.degrees(o.tolerance):.2f} deg)"
+    if spec.tcp_tolerance is not None:
+        d = np.linalg.norm(T[1:, :3, 3] - _tcp_poses(W_raw, Ftcp)[1:, :3, 3], axis=1).max()
+        if d > spec.tcp_tolerance + tol:
+            return f"TCP moved {d * 1e3:.2f} mm (> {spec.tcp_tolerance * 1e3:.2f} mm)"
+    if not np.all(limits.within(W, tol=1e-9)):
+        return "joint limits"
+    return ""
+
+
+def _orient_rows(o: OrientationHold, m: int) -> np.ndarray:
+    idx = np.arange(1, m) if o.waypoints is None else np.array(sorted(set(o.waypoints)), int)
+    if len(idx) and (idx.min() < 1 or idx.max() > m - 1):
+        raise InvalidInputError("orientation.waypoints", f"indices in 1..{m - 1}", list(o.waypoints))
+    return idx
+
+
+def _near(cert: _Cert, w: _World, margin: float) -> list:
+    """Candidate slots (violated, priority, s, j, bi, k, D) of a certification: pairs of moving bodies
+    whose clearance - motion bound is below margin + ACTIVE, the most urgent first. violated: the
+    slot's own constraint (clearance >= margin + min(D, SLOT_MOTION) + SLOT_TOL) fails there now."""
+    cert.samples.tighten(cert.lb - cert.D < margin + ACTIVE)  # vertex bounds where spheres say little
+    slack = cert.lb - cert.D
+    movable = np.array([b.joint > 0 for b in w.bodies])
+    j, bi, k = np.nonzero((slack < margin + ACTIVE) & movable[None, :, None])
+    prio = cert.lb[j, bi, k] - np.minimum(cert.D[j, bi, k], SLOT_MOTION) - SLOT_TOL
+    order = np.argsort(prio, kind="stable")
+    return [(bool(prio[o] < margin), float(prio[o]), float(cert.s[j[o]]), int(j[o]), int(bi[o]), int(k[o]),
+             float(cert.D[j[o], bi[o], k[o]])) for o in order]
+
+
+def _select(cands: list, K: int, gap: float) -> list:
+    """Up to K candidates: the violated ones first (at least gap / 2 apart in s per body and box),
+    then the others (at least gap apart)."""
+    chosen, seen = [], {}
+    for violated, g in ((True, gap / 2), (False, gap)):
+        for c in cands:
+            if len(chosen) >= K:
+                return chosen
+            if c[0] != violated:
+                continue
+            ss = seen.setdefault((c[4], c[5]), [])
+            if all(abs(c[2] - x) >= g for x in ss):
+                chosen.append(c)
+                ss.append(c[2])
+    return chosen
+
+
+def _slot_values(w: _World, bs: np.ndarray, F: np.ndarray, bi: int, k: int, rhs: float) -> tuple[dict, float, float]:
+    """Parameter values of one slot with basis weights bs (m,) at a sample with frames F, its bound and distance."""
+    d, u = w.exact(F, bi, k)
+    b = w.bodies[bi]
+    R = F[b.joint][:3, :3]
+    ul0 = R.T @ u
+    pv = b.hull @ ul0
+    order = np.argsort(pv)
+    sub = b.hull[order[:N_SLOT]]
+    rest = b.hull[order[N_SLOT:]]
+    wv = np.ones(N_SLOT)
+    if len(sub) < N_SLOT:
+        wv[len(sub):] = 0.0
+        sub = np.concatenate([sub, np.repeat(sub[:1], N_SLOT - len(sub), 0)])
+    if len(rest):
+        cut = float(((rest - b.centre) @ ul0).min())
+        Rc = float(np.linalg.norm(rest - b.centre, axis=1).max())
+    else:
+        cut, Rc = 1.0, 0.0
+    vals = {"bs": bs, "sel": np.eye(6)[b.joint - 1], "V": sub, "w": wv,
+            "c": b.centre, "ul0": ul0, "cut": cut, "Rc": Rc, "u": u, "hO": w.box_support(k, u), "eps": b.hull_eps}
+    return vals, rhs, d
+
+
+def _dummy_slot(m: int) -> dict:
+    return {"bs": np.eye(m)[-1], "sel": np.eye(6)[5], "V": np.zeros((N_SLOT, 3)), "w": np.ones(N_SLOT),
+            "c": np.zeros(3), "ul0": np.array([0.0, 0.0, 1.0]), "cut": 1.0, "Rc": 0.0, "u": np.array([0.0, 0.0, 1.0]),
+            "hO": -10.0, "eps": 0.0}
+
+
+def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | None = None, warm_start=None, *,
+          limits: Limits | None = None, max_rounds: int = 3) -> NudgeResult:
+    """Move ``waypoints`` (m, 6) [rad] as little as the spec allows so that their path clears the scene.
+
+    The path is the spline through the waypoints at the knots of the *given* waypoints. Waypoint 0
+    (the start) never moves. See the module docstring for the constraints and the certificate.
+
+    Args:
+        nlp: from :func:`build_clearance_nlp`; None: built (cached) for the scene's tool and obstacles.
+            If it was built for a spec of another shape, the one for this spec's shape (same sizes) is used.
+        waypoints: (m, 6) joint angles [rad], m = ``nlp.n_waypoints``.
+        scene: the scene (its tool's TCP, obstacles; the table is implicit).
+        spec: what the task asks; None: ``NudgeSpec(goal=scene.target)``.
+        warm_start: (m, 6) initial guess for the solver, or a :class:`NudgeResult`; default the waypoints.
+        limits: joint position limits; default the UR5's.
+        max_rounds: solves at most (each round adds the slots where the last solution failed).
+
+    Returns:
+        A :class:`NudgeResult`. An infeasible or failed solve is a status with the reason, never an error.
+
+    Raises:
+        InvalidInputError: a waypoint array of the wrong shape or with NaN, a spec or scene of the
+            wrong type, a goal index that names the start, an NLP built for another tool.
+    """
+    t_start = time.perf_counter()
+    if not isinstance(scene, Scene):
+        raise InvalidInputError("scene", "a Scene", type(scene).__name__)
+    spec = NudgeSpec(goal=scene.target) if spec is None else spec
+    if not isinstance(spec, NudgeSpec):
+        raise InvalidInputError("spec", "a NudgeSpec", type(spec).__name__)
+    if nlp is None:
+        m = np.asarray(waypoints).shape[0] if np.ndim(waypoints) == 2 else 8
+        nlp = build_clearance_nlp(len(scene.obstacles), scene.tool, spec, n_waypoints=max(2, min(32, m)))
+    if not isinstance(nlp, ClearanceNLP):
+        raise InvalidInputError("nlp", "a ClearanceNLP or None", type(nlp).__name__)
+    if nlp.tool != scene.tool:
+        raise InvalidInputError("nlp.tool", f"the scene's tool {scene.tool!r}", nlp.tool)
+    m = nlp.n_waypoints
+    W_raw = _check_waypoints(waypoints, m)
+    if spec.shape(m) != nlp.shape:  # the same sizes, the structure this spec needs (cached)
+        nlp = build_clearance_nlp(nlp.n_obstacles, nlp.tool, spec, n_waypoints=m, n_slots=nlp.n_slots,
+                                  plane_points=nlp.plane_points, max_iter=nlp.max_iter)
+    gi = spec.shape(m)[0]
+    if isinstance(warm_start, NudgeResult):
+        warm_start = warm_start.waypoints
+    W0 = W_raw.copy() if warm_start is None else _check_waypoints(warm_start, m, "warm_start").copy()
+    W0[0] = W_raw[0]
+    if not isinstance(max_rounds, (int, np.integer)) or max_rounds < 1:
+        raise InvalidInputError("max_rounds", "an integer >= 1", max_rounds)
+    limits = limits or load_ur5().limits
+    robot = load_ur5()
+    Ftcp = robot.chain.flange @ get_tool(scene.tool).tcp
+    margin = spec.margin
+    w = _World(scene)
+    path_raw = JointPath(W_raw)
+    knots = path_raw.knots
+    pp = nlp.plane_points
+    s_plane = np.concatenate([np.linspace(knots[i], knots[i + 1], pp + 2)[1:-1] for i in range(m - 1)]) \
+        if pp else np.zeros(0)
+    cert0 = _certify(w, path_raw, margin, spec.samples_per_segment)
+    why = _spec_violation(W_raw, path_raw, spec, Ftcp, W_raw, s_plane, limits, gi)
+
+    def result(status, ret, W, path, cert, iters, rounds, t_solve, nslots, reason):
+        T0, T1 = _tcp_poses(W_raw, Ftcp), _tcp_poses(W, Ftcp)
+        W = np.array(W, float)
+        W.setflags(write=False)
+        return NudgeResult(status, ret, W, path, float(np.abs(W - W_raw).max()),
+                           float(np.linalg.norm(T1[:, :3, 3] - T0[:, :3, 3], axis=1).max()),
+                           cert0.min_clearance, cert.min_clearance, bool(cert.ok), iters, rounds, t_solve,
+                           time.perf_counter() - t_start, nslots, reason)
+
+    if cert0.ok and not why:
+        return result("already_clear", "", W_raw, path_raw, cert0, 0, 0, 0.0, 0, "")
+    # what no nudge can change: the start and the fixed base
+    j0 = np.nonzero(cert0.s == 0.0)[0]
+    fixed = np.array([b.joint == 0 for b in w.bodies])
+    hard0 = np.argwhere(cert0.lb[j0[0]] < margin) if len(j0) else np.zeros((0, 2), int)
+    hard_fixed = np.argwhere(np.where(fixed[:, None], cert0.lb[0], np.inf) < margin)
+    for bi, k in list(hard0) + list(hard_fixed):
+        return result("infeasible", "", W_raw, path_raw, cert0, 0, 0, 0.0, 0,
+                      f"{'the start' if w.bodies[bi].joint else 'the fixed ' + w.bodies[bi].name}: "
+                      f"{w.bodies[bi].name} - {w.box_names[k]} clearance {cert0.lb[0, bi, k] * 1e3:.2f} mm "
+                      f"< margin {margin * 1e3:.1f} mm")
+
+    lay, rows, K = nlp.layout, nlp.rows, nlp.n_slots
+    s_plane = s_plane if nlp.n_plane else np.zeros(0)
+    Bp = spline_basis(knots, s_plane) if len(s_plane) else np.zeros((0, m))
+    base = {"Wraw": W_raw.T, "wts": [spec.w_stay, spec.w_smooth], "Ftcp": Ftcp,
+            "goal": spec.goal if spec.goal is not None else np.zeros(3),
+            "ginv": 1.0 / spec.goal_tolerance**2 if spec.goal is not None else 0.0,
+            "pn": spec.plane.normal if spec.plane else [0, 0, 1.0], "poff": spec.plane.offset if spec.plane else 0.0,
+            "pinv": 1.0 / max(spec.plane.tolerance, spec.plane.below) if spec.plane else 0.0, "Bp": Bp,
+            "Rstar": spec.orientation.rotation if spec.orientation else np.eye(3),
+            "axis": spec.orientation.axis if spec.orientation is not None and spec.orientation.axis is not None
+            else [0, 0, 1.0],
+            "oinv": 1.0 / (1.0 - math.cos(spec.orientation.tolerance)) if spec.orientation else 0.0,
+            "praw": _tcp_poses(W_raw, Ftcp)[1:, :3, 3].T,
+            "hinv": 1.0 / spec.tcp_tolerance**2 if spec.tcp_tolerance else 0.0}
+    ng = rows["slots"].stop
+    lbg, ubg = np.full(ng, -np.inf), np.full(ng, np.inf)
+    ubg[rows["goal"]] = 1.0
+    ubg[rows["orient"]] = 1.0
+    ubg[rows["hold"]] = 1.0
+    if spec.plane is not None:
+        scale = max(spec.plane.tolerance, spec.plane.below)
+        lbg[rows["plane"]], ubg[rows["plane"]] = -spec.plane.below / scale, spec.plane.tolerance / scale
+    lbx = np.tile(limits.lower, m - 1)
+    ubx = np.tile(limits.upper, m - 1)
+    gap = 1.0 / ((m - 1) * 4)
+    W_cur, path_cur, cert_cur = W0, JointPath(W0, knots), cert0
+    if warm_start is not None:
+        cert_cur = _certify(w, path_cur, margin, spec.samples_per_segment)
+    iters, t_solve, ret = 0, 0.0, ""
+    cert_new, W_new, path_new, nslots = cert_cur, W_cur, path_cur, 0
+    for rnd in range(1, max_rounds + 1):
+        chosen = _select(_near(cert_cur, w, margin), K, gap)
+        slot_vals, slot_lb = [], np.full(K, -np.inf)
+        B = spline_basis(knots, [c[2] for c in chosen]) if chosen else np.zeros((0, m))
+        for i, (_, _, _, j, bi, k, D) in enumerate(chosen):
+            vals, rhs, _ = _slot_values(w, B[i], cert_cur.F[j], bi, k, margin + min(D, SLOT_MOTION) + SLOT_TOL)
+            slot_vals.append(vals)
+            slot_lb[i] = rhs
+        nslots = len(chosen)
+        dummy = _dummy_slot(m)
+        params = dict(base)
+        for i in range(K):
+            for n, v in (slot_vals[i] if i < nslots else dummy).items():
+                params[f"s{i}_{n}"] = v
+        p = lay.pack(params)
+        lbg[rows["slots"]] = slot_lb
+        x0 = W_cur[1:].reshape(-1)
+        t0 = time.perf_counter()
+        sol = nlp.solver(x0=x0, p=p, lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx)
+        t_solve += time.perf_counter() - t0
+        st = nlp.solver.stats()
+        ret = str(st.get("return_status", ""))
+        iters += int(st.get("iter_count", 0))
+        x = np.asarray(sol["x"]).ravel()
+        W_new = np.vstack([W_raw[:1], x.reshape(m - 1, 6)])
+        if not np.all(np.isfinite(W_new)):
+            return result("failed", ret, W_cur, path_cur, cert_cur, iters, rnd, t_solve, nslots,
+                          f"IPOPT: {ret} (non-finite iterate)")
+        path_new = JointPath(W_new, knots)
+        cert_new = _certify(w, path_new, margin, spec.samples_per_segment)
+        why = _spec_violation(W_new, path_new, spec, Ftcp, W_raw, s_plane, limits, gi)
+        if cert_new.ok and not why:  # the certificate and the spec decide, whatever IPOPT's status
+            return result("solved", ret, W_new, path_new, cert_new, iters, rnd, t_solve, nslots, "")
+        if not st.get("success", False) or why:  # IPOPT failed, or left the spec: more slots will not help
+            status = "infeasible" if ret == "Infeasible_Problem_Detected" else "failed"
+            detail = why or cert_new.reason
+            return result(status, ret, W_new, path_new, cert_new, iters, rnd, t_solve, nslots,
+                          f"IPOPT: {ret}" + (f"; {detail}" if detail else ""))
+        W_cur, path_cur, cert_cur = W_new, path_new, cert_new
+    reason = why or f"not certified after {max_rounds} solves: {cert_new.reason}"
+    return result("failed", ret, W_new, path_new, cert_new, iters, max_rounds, t_solve, nslots,
+                  f"IPOPT: {ret}; {reason}")

@@ -1,0 +1,276 @@
+"""The clearance NLP: conservative clearance, covers that contain the bodies, nudges that clear and
+keep the goal, honest failures, typed errors on bad input. Seeded; no timing assertions."""
+
+import math
+
+import numpy as np
+import pytest
+
+from editmp.tasks import get_task
+from postproc.nlp import (
+    NudgeResult,
+    NudgeSpec,
+    OrientationHold,
+    Plane,
+    body_models,
+    build_clearance_nlp,
+    certify_path,
+    model_lower_bounds,
+    nudge,
+    slot_function,
+)
+from postproc.path import JointPath
+from safety import Box, CollisionChecker, InvalidInputError, Scene, fk, get_tool, ik, pose, robot_geometry
+
+TOOLS = ("pen", "gripper_cube", "screwdriver")
+DENSE = np.linspace(0.0, 1.0, 801)
+
+
+def _fib(n):
+    i = np.arange(n) + 0.5
+    phi, th = np.arccos(1 - 2 * i / n), np.pi * (1 + 5**0.5) * i
+    return np.stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)], 1)
+
+
+@pytest.fixture(scope="module")
+def demos():
+    """Two seeded high-variance scenes and demonstrations per task."""
+    out = {}
+    for name in ("rectangle", "avoid", "chair"):
+        task = get_task(name)
+        out[name] = []
+        for seed in (0, 1):
+            sc = task.sample_scene("high", seed)
+            ch = CollisionChecker(sc)
+            out[name].append((sc, task.demonstrate(sc, np.random.default_rng(seed), ch), ch))
+    return out
+
+
+def _goal_error(res, spec, scene):
+    return float(np.linalg.norm(fk(res.waypoints[spec.goal_index], get_tool(scene.tool).tcp)[:3, 3] - spec.goal))
+
+
+# ----------------------------------------------------------------------------- covers and bounds
+
+@pytest.mark.parametrize("tool", TOOLS)
+def test_covers_contain_the_hulls(tool):
+    """conv(verts) + ball(eps) contains every hull point (support functions in 4000 directions, and
+    point by point); a tool cylinder is inside its rim polygon's hull grown by hull_eps."""
+    from scipy.optimize import nnls
+
+    U = _fib(4000)
+    shapes = {sh.name: sh for sh in get_tool(tool).shapes}
+    for b in body_models(tool):
+        h_hull = (b.hull @ U.T).max(0)
+        assert np.all((b.verts @ U.T).max(0) + b.eps - b.hull_eps >= h_hull - 1e-9), b.name
+        assert np.all((b.rverts @ U.T).max(0) + b.reps - b.hull_eps >= h_hull - 1e-9), b.name
+        for v in b.hull[:: max(1, len(b.hull) // 40)]:  # distance from conv(verts), by a feasible combination
+            lam, _ = nnls(np.vstack([b.verts.T, 10 * np.ones(len(b.verts))]), np.r_[v, 10.0])
+            assert np.linalg.norm(v - b.verts.T @ (lam / lam.sum())) <= b.eps + 1e-9, b.name
+        if b.name in shapes and shapes[b.name].kind == "cylinder":
+            r, length = shapes[b.name].dims
+            P = np.array(robot_geometry(tool).bodies[[g.name for g in robot_geometry(tool).bodies].index(b.name)]
+                         .placement)
+            axis, centre = P[:3, 2], P[:3, 3]
+            ua = U @ axis
+            h_cyl = U @ centre + r * np.sqrt(np.clip(1 - ua**2, 0, None)) + length / 2 * np.abs(ua)
+            assert np.all(h_hull + b.hull_eps >= h_cyl - 1e-9), b.name
+
+
+@pytest.mark.parametrize("task_name", ["avoid", "chair"])
+def test_bounds_never_exceed_fcl(task_name):
+    """The certification's cheap bounds are never larger than python-fcl's distance, on random
+    configurations and on configurations of a demonstration's path."""
+    task = get_task(task_name)
+    sc = task.sample_scene("high", 3)
+    ch = CollisionChecker(sc)
+    tau = task.demonstrate(sc, np.random.default_rng(3), ch)
+    rng = np.random.default_rng(7)
+    lim = ch.robot.limits
+    Q = np.concatenate([JointPath(tau)(np.linspace(0, 1, 25)),
+                        rng.uniform(lim.lower, lim.upper, (25, 6)) * np.r_[0.5, 0.5, 0.9, 0.5, 0.5, 0.5]])
+    lb = model_lower_bounds(Q, sc)
+    for i, q in enumerate(Q):
+        d = ch.distances(q)
+        for p, (kind, a, b) in enumerate(ch.pairs):
+            if kind == 0:
+                assert lb[i, a, b] <= d[p] + 1e-9, (i, ch.pair_names[p], lb[i, a, b], d[p])
+
+
+@pytest.mark.parametrize("task_name,pairs", [("avoid", [("gripper", "B"), ("cube", "A"), ("cube", "table")]),
+                                             ("chair", [("forearm_link", "leg2"), ("screwdriver", "plate"),
+                                                        ("wrist_1_link", "leg1")])])
+def test_casadi_clearance_agrees_and_is_conservative(task_name, pairs):
+    """The NLP's CasADi clearance of a pair, set up at a configuration, matches python-fcl there
+    (to the log-sum-exp smoothing, < 1 mm) and is never larger at configurations around it."""
+    task = get_task(task_name)
+    sc = task.sample_scene("high", 2)
+    ch = CollisionChecker(sc)
+    tau = task.demonstrate(sc, np.random.default_rng(2), ch)
+    rng = np.random.default_rng(11)
+    path = JointPath(tau)
+    for body, box in pairs:
+        for s in (0.3, 0.6, 0.95):
+            q0 = path(s)
+            f = slot_function(sc, body, box, q0)
+            d0 = ch.distance(q0, (body, box))
+            assert d0 - 1e-3 <= float(f(q0)) <= d0 + 1e-9
+            for scale in (0.01, 0.05, 0.3):
+                for q in q0 + rng.normal(0, scale, (8, 6)):
+                    assert float(f(q)) <= ch.distance(q, (body, box)) + 1e-9
+
+
+def test_certify_path_implies_dense_check(demos):
+    """A certified spline passes python-fcl's certified check of its densely sampled polyline."""
+    for name in ("avoid", "chair"):
+        for sc, tau, ch in demos[name]:
+            spec = get_task(name).nudge_spec(sc)
+            ok, min_cl, reason = certify_path(JointPath(tau), sc, spec.margin)
+            dense = ch.check_path(JointPath(tau)(DENSE), spec.margin - 1e-4)
+            if ok:
+                assert dense.ok, (name, reason)
+                assert min_cl >= spec.margin
+            else:
+                assert reason
+
+
+# ----------------------------------------------------------------------------- nudging
+
+def _push_into_b(scene, tau):
+    """A demonstration of ``avoid`` whose band-crossing segment is moved (both ends, same orientation)
+    so far towards B that the spline between them passes 5 mm inside B. Returns the waypoints and s there."""
+    task = get_task("avoid")
+    lay = task.layout(scene)
+    tcp = get_tool(scene.tool).tcp
+    W = np.array(tau)
+    knots = JointPath(W).knots
+    y = [fk(q, tcp)[1, 3] for q in W]
+    i = next(i for i in range(1, 7) if y[i] < lay.band[1] and y[i + 1] > lay.band[0])
+    s_mid = (knots[i] + knots[i + 1]) / 2
+    dx = fk(JointPath(W)(s_mid), tcp)[0, 3] - (lay.xb + 0.030 - 0.005)
+    for j in (i, i + 1):
+        T = fk(W[j], tcp)
+        W[j] = ik(pose(T[:3, :3], T[:3, 3] - [dx, 0.0, 0.0]), W[j], tcp=tcp)
+    return W, s_mid
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_waypoint_inside_an_obstacle_comes_out_clear(demos, seed):
+    sc, tau, ch = demos["avoid"][seed]
+    W, s_mid = _push_into_b(sc, tau)
+    assert ch.min_clearance(JointPath(W)(s_mid)).distance < 0  # the raw spline clips B between waypoints
+    spec = get_task("avoid").nudge_spec(sc)
+    res = nudge(build_clearance_nlp(len(sc.obstacles), sc.tool, spec), W, sc, spec)
+    assert res.status == "solved", res.reason
+    assert res.certified and res.clearance_before < 0 <= spec.margin <= res.clearance_after
+    assert np.array_equal(res.path.knots, JointPath(W).knots)  # the raw knots: what is cleared is what is timed
+    assert np.array_equal(res.waypoints[0], W[0])
+    assert ch.check_path(res.path(DENSE), spec.margin - 1e-4).ok
+    assert _goal_error(res, spec, sc) <= spec.goal_tolerance + 1e-6
+    tcp_z = [fk(q, get_tool(sc.tool).tcp)[2, 3] for q in res.waypoints]
+    assert np.all(np.abs(np.array(tcp_z) - spec.plane.offset) <= spec.plane.tolerance + 1e-6)
+    assert res.moved_joint > 0 and res.moved_tcp > 0.005 and res.iterations > 0 and res.rounds >= 1
+    # warm start from the result (an initial guess for IPOPT)
+    again = nudge(None, W, sc, spec, warm_start=res)
+    assert again.status == "solved" and again.certified
+
+
+def test_perturbed_chair_movement_is_nudged_clear(demos):
+    sc, tau, ch = demos["chair"][0]
+    spec = get_task("chair").nudge_spec(sc)
+    rng = np.random.default_rng(5)
+    for _ in range(20):  # a seeded perturbation that needs moving
+        W = tau.copy()
+        W[2:6] += rng.normal(0, 0.03, (4, 6))
+        if not certify_path(JointPath(W), sc, spec.margin)[0]:
+            break
+    else:  # pragma: no cover
+        pytest.skip("no perturbation needed a nudge")
+    res = nudge(None, W, sc, spec)
+    assert res.status == "solved", res.reason
+    assert ch.check_path(res.path(DENSE), spec.margin - 1e-4).ok
+    assert _goal_error(res, spec, sc) <= spec.goal_tolerance + 1e-6
+    z = fk(res.waypoints[-1], get_tool(sc.tool).tcp)[:3, 2]
+    assert math.degrees(math.acos(-z[2])) <= 4.5 + 1e-6
+
+
+@pytest.mark.parametrize("name", ["rectangle", "avoid", "chair"])
+def test_real_demonstrations_keep_goal_and_clearance(demos, name):
+    task = get_task(name)
+    for sc, tau, ch in demos[name]:
+        spec = task.nudge_spec(sc)
+        res = nudge(build_clearance_nlp(len(sc.obstacles), sc.tool, spec), tau, sc, spec)
+        assert res.ok and res.certified, res.reason
+        if res.status == "already_clear":
+            assert np.array_equal(res.waypoints, tau) and res.iterations == 0 and res.moved == (0.0, 0.0)
+        assert ch.check_path(res.path(DENSE), spec.margin - 1e-4).ok
+        assert _goal_error(res, spec, sc) <= spec.goal_tolerance + 1e-6
+        assert np.array_equal(res.path.knots, JointPath(tau).knots)
+
+
+def test_nlp_for_another_spec_shape_is_swapped(demos):
+    sc, tau, _ = demos["avoid"][1]
+    W, _ = _push_into_b(sc, tau)
+    res = nudge(build_clearance_nlp(len(sc.obstacles), sc.tool), W, sc, get_task("avoid").nudge_spec(sc))
+    assert res.status == "solved"
+
+
+# ----------------------------------------------------------------------------- honest failures
+
+def test_goal_inside_an_obstacle_is_a_status_not_an_error(demos):
+    sc, tau, _ = demos["avoid"][0]
+    cage = Box("cage", sc.target, [0.12, 0.12, 0.12])
+    bad = Scene(sc.task, sc.start, sc.target, sc.obstacles + (cage,), sc.tool, sc.params)
+    spec = get_task("avoid").nudge_spec(bad)
+    res = nudge(None, tau, bad, spec, max_rounds=2)
+    assert isinstance(res, NudgeResult)
+    assert res.status in ("infeasible", "failed") and not res.ok and res.reason
+    assert res.return_status
+
+
+def test_start_in_collision_is_infeasible_without_solving(demos):
+    sc, tau, _ = demos["chair"][0]
+    tip = fk(sc.start, get_tool(sc.tool).tcp)[:3, 3]
+    bad = Scene(sc.task, sc.start, sc.target, sc.obstacles + (Box("block", tip, [0.05, 0.05, 0.05]),), sc.tool,
+                sc.params)
+    res = nudge(None, tau, bad, get_task("chair").nudge_spec(bad))
+    assert res.status == "infeasible" and "start" in res.reason and res.iterations == 0
+    assert np.array_equal(res.waypoints, tau)
+
+
+# ----------------------------------------------------------------------------- bad input
+
+def test_bad_input_raises(demos):
+    sc, tau, _ = demos["avoid"][0]
+    spec = get_task("avoid").nudge_spec(sc)
+    nlp = build_clearance_nlp(len(sc.obstacles), sc.tool, spec)
+    with pytest.raises(InvalidInputError, match="waypoints"):
+        nudge(nlp, tau[:7], sc, spec)
+    bad = tau.copy()
+    bad[3, 2] = np.nan
+    with pytest.raises(InvalidInputError, match="NaN"):
+        nudge(nlp, bad, sc, spec)
+    with pytest.raises(InvalidInputError, match="spec"):
+        nudge(nlp, tau, sc, {"margin": 0.01})
+    with pytest.raises(InvalidInputError, match="scene"):
+        nudge(nlp, tau, sc.to_dict(), spec)
+    with pytest.raises(InvalidInputError, match="tool"):
+        nudge(build_clearance_nlp(0, "pen"), tau, sc, spec)
+    with pytest.raises(InvalidInputError, match="warm_start|waypoints"):
+        nudge(nlp, tau, sc, spec, warm_start=np.zeros((3, 6)))
+    with pytest.raises(InvalidInputError, match="margin"):
+        NudgeSpec(margin=-0.001)
+    with pytest.raises(InvalidInputError, match="goal"):
+        NudgeSpec(goal=[0.0, 1.0])
+    with pytest.raises(InvalidInputError, match="goal_index"):
+        NudgeSpec(goal=[0.0, 0.0, 0.1], goal_index=0).shape()
+    with pytest.raises(InvalidInputError, match="normal"):
+        Plane([0, 0, 0], 0.1, 0.002)
+    with pytest.raises(InvalidInputError, match="rotation"):
+        OrientationHold(np.ones((3, 3)), 0.1)
+    with pytest.raises(InvalidInputError, match="n_obstacles"):
+        build_clearance_nlp(-1, "pen")
+    with pytest.raises(InvalidInputError, match="tool"):
+        build_clearance_nlp(0, "hammer")
+    with pytest.raises(InvalidInputError, match="body"):
+        slot_function(sc, "base_link", "A", tau[0])
