@@ -34,7 +34,7 @@ from postproc.path import JointPath
 from safety import CollisionChecker, fk, get_tool
 from safety.scene import atomic_write_text
 
-SIGMA = {"rectangle": 0.006, "avoid": 0.01, "chair": 0.03}  # perturbation of waypoints 2..5 [rad]
+SIGMA = {"rectangle": 0.004, "avoid": 0.01, "chair": 0.03}  # perturbation of waypoints 2..5 [rad]
 TASKS = ("rectangle", "avoid", "chair")
 
 

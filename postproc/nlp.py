@@ -1,49 +1,60 @@
 """The clearance NLP: move coarse joint waypoints as little as possible so that the path clears.
 
     >>> from postproc.nlp import NudgeSpec, build_clearance_nlp, nudge
-    >>> nlp = build_clearance_nlp(len(scene.obstacles), scene.tool)   # built once, cached
-    >>> res = nudge(nlp, tau, scene, NudgeSpec(goal=scene.target, margin=0.005))
-    >>> res.status, res.path                                           # "solved", JointPath on tau's knots
+    >>> spec = task.nudge_spec(scene)                                   # or NudgeSpec(goal=..., margin=...)
+    >>> nlp = build_clearance_nlp(len(scene.obstacles), scene.tool, spec)   # built once per structure, cached
+    >>> res = nudge(nlp, tau, scene, spec)
+    >>> res.status, res.path      # "already_clear" / "solved" / "infeasible" / "failed", JointPath on tau's knots
 
 **The path.** What is made clear is the path that is then timed: the not-a-knot cubic spline q(s)
 through the waypoints at the knots of the *given* waypoints (:class:`~postproc.path.JointPath`),
 linear in the waypoints, q(s) = B(s) W. The NLP (CasADi SX, IPOPT) moves waypoints 1..m-1
 (waypoint 0, the start, stays) and keeps the task's goal (the TCP position at one waypoint within
-a tolerance), an optional plane for the TCP (at the waypoints and intermediate points), an optional
-orientation hold, an optional bound on each waypoint's TCP displacement and the joint limits.
-Objective: ``w_stay |W - W_raw|^2 + w_smooth |second differences of W - W_raw|^2`` [rad^2]:
-stay close and spread a change smoothly over the neighbours (a smooth change, not a smoothed path).
+a tolerance), an optional plane band for the TCP (at the waypoints, optionally at
+``plane_points`` intermediate points per segment too), an optional orientation hold (the frame, or
+one axis), an optional bound on each waypoint's TCP displacement, and the joint limits (waypoints).
+Objective: ``w_stay |W - W_raw|^2 + w_smooth |second differences of W - W_raw|^2`` [rad^2]: stay
+close and spread a change smoothly over the neighbours (a smooth change, not a smoothed path).
 
 **Clearance in the NLP** is stated at *slots*: a point s of the spline, a robot body, a box
-(obstacle or the table), chosen per call where the pair is near. A slot keeps the separation
-along a fixed unit direction u (from python-fcl's witness points at the current path):
+(obstacle or the table), chosen per call where the pair is near (the structure is fixed, the
+slots are parameters). A slot keeps the separation along a fixed unit direction u (from
+python-fcl's witness points at the current path)
 
     sep_u(q) = min_{x in X(q)} u.x - max_{y in O} u.y  <=  signed distance(X, O)   for every u,
 
-where X is the body's convex hull as python-fcl holds it (mesh hull vertices; box corners; a tool
-cylinder's 64-gon rims grown by r (1 - cos(pi/64))) and ``max_O u.y = u.o + sum_i H_i |u.R_i|``.
-To keep it cheap, min over X uses the 24 hull vertices lowest along u at the current
-configuration, exactly, and for the others the bound ``u.c + cut - R_c |R^T u - R_0^T u|`` (a vertex
-v outside the subset has (R_0^T u).(v - c) >= cut and |v - c| <= R_c): the smooth minimum of the two
-(a log-sum-exp minimum, never above the true one) is a lower bound of sep_u for *every* q, tight
-near the current one. So the NLP's clearance is never larger than python-fcl's distance.
+where X is the body as python-fcl holds it (the convex hull of the mesh's hull vertices; box
+corners; a tool cylinder's 64-gon rims grown by r (1 - cos(pi/64))) and
+``max_O u.y = u.o + sum_i H_i |u.R_i|``. To keep it cheap, min over X takes the 24 hull vertices
+lowest along u at the current configuration exactly, and for the others the bound
+``u.c + cut - R_c |R^T u - R_0^T u|`` (a vertex v outside the subset has (R_0^T u).(v - c) >= cut and
+|v - c| <= R_c); log-sum-exp minima (never above the true minimum) join them. The result is a lower
+bound of python-fcl's distance for *every* q, tight near the current one: the NLP's clearance is
+conservative. Each slot asks clearance >= margin + min(its motion bound, 0.5 mm) + 0.1 mm.
+Row derivatives are assembled by hand (each row depends on one q = W_all b); the Hessian is the
+objective's plus the waypoint rows' curvature, the slots' left out (:data:`SLOT_CURVATURE`).
 
 **Certification** (:func:`certify_path`) decides, not the NLP. A sample s_j covers the path to the
 midpoints towards its neighbours. There |q_i(s) - q_i(s_j)| <= Dq_i = max over both sides of
 |q_i(e) - q_i(s_j)| + (e - s_j)^2 / 8 max|q_i''| (q'' is piecewise linear; the knots are samples),
 and, moving the distal joints first, no point of body b moves more than
-D_b = sum_i Dq_i (rho_ib + sum_{i' > i} Dq_i' R_i'b): rho_ib is the largest distance of b's cover
-from joint i's axis at q(s_j), R_i'b the global motion radius of :func:`safety.robot_geometry`.
-Every (sample, body, box) must have clearance - D_b >= margin: first by a cheap vectorised lower
-bound (each body as 32 hull vertices grown by a ball that contains the hull, boxes by separating
-axes), then, where that is not enough, by python-fcl's exact distance at the sample; samples that
-still fail have their covering intervals halved (up to :data:`REFINE_DEPTH` times). A certified
-path keeps python-fcl clearance >= margin at *every* s, so at every time sample of any time law
-along it. :func:`nudge` certifies the raw path; otherwise it solves, certifies the result, adds
-slots where it fails and solves again from there (at most ``max_rounds`` solves).
+D_b = sum_i Dq_i (rho_ib + sum_{i' > i} Dq_i' R_i'b): rho_ib bounds the distance of b from joint
+i's axis at q(s_j), R_i'b is the global motion radius of :func:`safety.robot_geometry`; against the
+table (a body's distance to it is its lowest z) only the vertical part counts, |e_z x a_i| times
+that. Every (sample, body, box) must have clearance - D >= margin: by the body's bounding sphere,
+else a vectorised bound (32 hull vertices grown by a ball that contains the hull, separations along
+the box's axes), else python-fcl's distance at the sample; samples that still fail have their
+covering intervals halved (up to :data:`REFINE_DEPTH` times). A certified path keeps python-fcl
+clearance >= margin at *every* s, so at every time sample of any time law along it.
+
+:func:`nudge` certifies the given path and checks the spec; if both hold it returns
+"already_clear". Otherwise it solves, certifies the result and, if that fails, solves again from
+there with slots chosen anew (at most ``max_rounds`` solves). Expected failures are statuses with
+the reason: the start or the fixed base closer than the margin, a spec that contradicts itself (a
+waypoint farther from the plane than it may move), IPOPT's infeasibility or no certified result.
 
 Self-collision is not constrained (the demonstrations' self-clearance is large and the nudge moves
-little); the certificate downstream checks it. ``base_link`` is fixed: its clearance is checked once.
+little); the certificate downstream checks it.
 """
 
 from __future__ import annotations
@@ -1024,6 +1035,27 @@ def _spec_violation(W: np.ndarray, path: JointPath, spec: NudgeSpec, Ftcp: np.nd
     return ""
 
 
+def _spec_conflict(W: np.ndarray, spec: NudgeSpec, Ftcp: np.ndarray, gi: int) -> str:
+    """'' unless the spec contradicts itself for these waypoints: with a TCP bound, a waypoint farther
+    from the plane's band, or the goal waypoint farther from the goal, than it may move."""
+    if spec.tcp_tolerance is None:
+        return ""
+    P = _tcp_poses(W, Ftcp)[:, :3, 3]
+    tol = spec.tcp_tolerance + PLANE_TOL_SLACK
+    if spec.plane is not None:
+        dev = spec.plane.deviation(P[1:])
+        if dev.max() > tol:
+            i = int(np.argmax(dev)) + 1
+            return (f"waypoint {i}: TCP {dev.max() * 1e3:.2f} mm outside the plane's band, farther than the "
+                    f"{spec.tcp_tolerance * 1e3:.2f} mm it may move")
+    if spec.goal is not None:
+        e = float(np.linalg.norm(P[gi] - spec.goal)) - spec.goal_tolerance
+        if e > tol:
+            return (f"waypoint {gi}: TCP {e * 1e3:.2f} mm beyond the goal tolerance, farther than the "
+                    f"{spec.tcp_tolerance * 1e3:.2f} mm it may move")
+    return ""
+
+
 def _orient_rows(o: OrientationHold, m: int) -> np.ndarray:
     idx = np.arange(1, m) if o.waypoints is None else np.array(sorted(set(o.waypoints)), int)
     if len(idx) and (idx.min() < 1 or idx.max() > m - 1):
@@ -1107,7 +1139,8 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
         spec: what the task asks; None: ``NudgeSpec(goal=scene.target)``.
         warm_start: (m, 6) initial guess for the solver, or a :class:`NudgeResult`; default the waypoints.
         limits: joint position limits; default the UR5's.
-        max_rounds: solves at most (each round adds the slots where the last solution failed).
+        max_rounds: solves at most; each starts where the last ended, with slots (points, bodies,
+            boxes and separating directions) chosen again at that path.
 
     Returns:
         A :class:`NudgeResult`. An infeasible or failed solve is a status with the reason, never an error.
@@ -1165,16 +1198,22 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
 
     if cert0.ok and not why:
         return result("already_clear", "", W_raw, path_raw, cert0, 0, 0, 0.0, 0, "")
-    # what no nudge can change: the start and the fixed base
-    j0 = np.nonzero(cert0.s == 0.0)[0]
-    fixed = np.array([b.joint == 0 for b in w.bodies])
-    hard0 = np.argwhere(cert0.lb[j0[0]] < margin) if len(j0) else np.zeros((0, 2), int)
-    hard_fixed = np.argwhere(np.where(fixed[:, None], cert0.lb[0], np.inf) < margin)
-    for bi, k in list(hard0) + list(hard_fixed):
+    # what no nudge can change: the start (sample s = 0) and the fixed base, by python-fcl
+    S0 = cert0.samples
+    at0 = np.zeros(S0.lb.shape, bool)
+    at0[0] = True
+    S0.make_exact(at0 & (S0.lb < margin))
+    hard = np.argwhere(S0.lb[0] < margin)
+    if len(hard):
+        bi, k = hard[np.argmin(S0.lb[0][tuple(hard.T)])]
+        who = "the start" if w.bodies[bi].joint else f"the fixed {w.bodies[bi].name}"
         return result("infeasible", "", W_raw, path_raw, cert0, 0, 0, 0.0, 0,
-                      f"{'the start' if w.bodies[bi].joint else 'the fixed ' + w.bodies[bi].name}: "
-                      f"{w.bodies[bi].name} - {w.box_names[k]} clearance {cert0.lb[0, bi, k] * 1e3:.2f} mm "
+                      f"{who}: {w.bodies[bi].name} - {w.box_names[k]} clearance {S0.lb[0, bi, k] * 1e3:.2f} mm "
                       f"< margin {margin * 1e3:.1f} mm")
+
+    conflict = _spec_conflict(W_raw, spec, Ftcp, gi)
+    if conflict:
+        return result("infeasible", "", W_raw, path_raw, cert0, 0, 0, 0.0, 0, conflict)
 
     lay, rows, K = nlp.layout, nlp.rows, nlp.n_slots
     s_plane = s_plane if nlp.n_plane else np.zeros(0)
@@ -1239,12 +1278,9 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
         why = _spec_violation(W_new, path_new, spec, Ftcp, W_raw, s_plane, limits, gi)
         if cert_new.ok and not why:  # the certificate and the spec decide, whatever IPOPT's status
             return result("solved", ret, W_new, path_new, cert_new, iters, rnd, t_solve, nslots, "")
-        if not st.get("success", False) or why:  # IPOPT failed, or left the spec: more slots will not help
-            status = "infeasible" if ret == "Infeasible_Problem_Detected" else "failed"
-            detail = why or cert_new.reason
-            return result(status, ret, W_new, path_new, cert_new, iters, rnd, t_solve, nslots,
-                          f"IPOPT: {ret}" + (f"; {detail}" if detail else ""))
+        # next round from here: slots (and their separating directions) set up again at this path
         W_cur, path_cur, cert_cur = W_new, path_new, cert_new
-    reason = why or f"not certified after {max_rounds} solves: {cert_new.reason}"
-    return result("failed", ret, W_new, path_new, cert_new, iters, max_rounds, t_solve, nslots,
-                  f"IPOPT: {ret}; {reason}")
+    status = "infeasible" if ret == "Infeasible_Problem_Detected" else "failed"
+    detail = why or cert_new.reason
+    return result(status, ret, W_new, path_new, cert_new, iters, max_rounds, t_solve, nslots,
+                  f"IPOPT: {ret} after {max_rounds} solves; {detail}")

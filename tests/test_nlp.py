@@ -215,6 +215,35 @@ def test_nlp_for_another_spec_shape_is_swapped(demos):
     assert res.status == "solved"
 
 
+def test_rectangle_waypoint_off_the_plane_is_put_back(demos):
+    """A waypoint 3 mm below the drawing plane comes back within 2 mm, moving at most 2 mm; at 5 mm
+    the spec contradicts itself (2 mm band, 2 mm move), which is reported without solving."""
+    sc, tau, _ = demos["rectangle"][0]
+    task = get_task("rectangle")
+    spec = task.nudge_spec(sc)
+    tcp = get_tool(sc.tool).tcp
+    for drop, status in ((0.003, "solved"), (0.005, "infeasible")):
+        W = tau.copy()
+        T = fk(W[3], tcp)
+        W[3] = ik(pose(T[:3, :3], T[:3, 3] - [0.0, 0.0, drop]), W[3], tcp=tcp)
+        res = nudge(None, W, sc, spec)
+        assert res.status == status, res.reason
+        if status == "solved":
+            z = np.array([fk(q, tcp)[2, 3] for q in res.waypoints])
+            assert np.all(spec.plane.deviation(np.c_[np.zeros((8, 2)), z]) <= 1e-5)
+            assert res.moved_tcp <= spec.tcp_tolerance + 1e-5
+            assert task.success(res.waypoints, sc).ok
+        else:
+            assert "plane" in res.reason and res.iterations == 0
+
+
+def test_plane_band_can_be_asymmetric():
+    p = Plane([0, 0, 2.0], 0.1, 0.004, below=0.001)
+    assert np.allclose(p.normal, [0, 0, 1])
+    assert np.allclose(p.deviation([[0, 0, 0.103], [0, 0, 0.0985], [0, 0, 0.106], [0, 0, 0.098]]),
+                       [0, 0.0005, 0.002, 0.001])
+
+
 # ----------------------------------------------------------------------------- honest failures
 
 def test_goal_inside_an_obstacle_is_a_status_not_an_error(demos):

@@ -583,16 +583,15 @@ class AvoidTask(Task):
 
     # ------------------------------------------------------------------ post-processing
     def nudge_spec(self, scene: Scene):
-        """The clearance NLP keeps the end within 8 mm of G (success: 10 mm), the TCP from 1 mm below
-        to 4.5 mm above its plane at the waypoints and between them (success: 5 mm either way), and
-        3 mm from A, B and the table.
+        """The clearance NLP keeps the end within 8 mm of G (success: 10 mm), the TCP within 4.5 mm of
+        its plane at the waypoints and between them (success: 5 mm), and 3 mm from A, B and the table.
 
         The margin is 3 mm, not the default 10 mm: the cube rides 5 mm above the table by design, and
-        a gap of 0.08 m leaves the 0.06 m footprint 10 mm on each side. The band below the plane keeps
-        the cube's bottom above the margin (the joint spline of a demonstration dips up to 3.8 mm).
+        a gap of 0.08 m leaves the 0.06 m footprint 10 mm on each side. The margin, not the plane,
+        keeps the cube off the table (the joint spline of a demonstration dips up to 3.8 mm).
         """
         from postproc.nlp import NudgeSpec, Plane
 
         self.layout(scene)
         return NudgeSpec(goal=scene.target, goal_tolerance=END_TOL - 0.002,
-                         plane=Plane((0.0, 0.0, 1.0), PLANE_Z, PLANE_TOL - 0.0005, below=0.001), margin=0.003)
+                         plane=Plane((0.0, 0.0, 1.0), PLANE_Z, PLANE_TOL - 0.0005), margin=0.003)
