@@ -2,9 +2,12 @@
 
     python benchmarks/bench_nlp.py [--n 50] [--out benchmarks/results/nlp.json] [--no-verify]
 
-Per task: ``n`` seeded high-variance scenes with their demonstrations (kind "demo"), and the same
+Per task: ``n`` seeded high-variance scenes with their demonstrations (kind "demo"), the same
 demonstrations with waypoints 2..5 perturbed by seeded Gaussian joint noise (kind "perturbed"; sigma
-per task below), each nudged with the task's :meth:`nudge_spec`. Reported: how often the waypoints
+per task below), and pushed ones (kind "pushed", :func:`push`: rectangle: waypoint 3 3 mm below the
+plane; avoid: the band-crossing segment moved until the spline passes 5 mm inside B; chair: the
+apex 20 mm lower than the clearance above the crossed leg), each nudged with the task's
+:meth:`nudge_spec`. Reported: how often the waypoints
 had to move, the statuses, IPOPT's solve time (solves only: median / p95), the whole call's wall
 time, iterations, rounds, slots, the joint and TCP moves, and (unless ``--no-verify``) an
 independent check of every returned path: python-fcl's certified check of the spline sampled at
@@ -31,7 +34,7 @@ from editmp.tasks import get_task
 from postproc import nlp as nlp_mod
 from postproc.nlp import build_clearance_nlp, certify_path, nudge
 from postproc.path import JointPath
-from safety import CollisionChecker, fk, get_tool
+from safety import CollisionChecker, UnreachableError, fk, get_tool, ik, pose
 from safety.scene import atomic_write_text
 
 SIGMA = {"rectangle": 0.004, "avoid": 0.01, "chair": 0.03}  # perturbation of waypoints 2..5 [rad]
@@ -44,6 +47,33 @@ def _stats(x) -> dict:
         return {"n": 0}
     return {"n": len(x), "median": float(np.median(x)), "p95": float(np.percentile(x, 95)),
             "max": float(x.max())}
+
+
+def push(name: str, scene, tau: np.ndarray) -> np.ndarray | None:
+    """The demonstration moved into trouble (see the module docstring); None where IK fails."""
+    task = get_task(name)
+    tcp = get_tool(scene.tool).tcp
+    W = np.array(tau, float)
+    try:
+        if name == "rectangle":
+            T = fk(W[3], tcp)
+            W[3] = ik(pose(T[:3, :3], T[:3, 3] - [0.0, 0.0, 0.003]), W[3], tcp=tcp)
+        elif name == "avoid":
+            lay = task.layout(scene)
+            knots = JointPath(W).knots
+            y = [fk(q, tcp)[1, 3] for q in W]
+            i = next(i for i in range(1, 7) if y[i] < lay.band[1] and y[i + 1] > lay.band[0])
+            dx = fk(JointPath(W)((knots[i] + knots[i + 1]) / 2), tcp)[0, 3] - (lay.xb + 0.030 - 0.005)
+            for j in (i, i + 1):
+                T = fk(W[j], tcp)
+                W[j] = ik(pose(T[:3, :3], T[:3, 3] - [dx, 0.0, 0.0]), W[j], tcp=tcp)
+        else:
+            lay = task.layout(scene)
+            T = fk(W[4], tcp)
+            W[4] = ik(pose(T[:3, :3], T[:3, 3] - [0.0, 0.0, lay.clearance + 0.02]), W[4], tcp=tcp)
+    except (UnreachableError, StopIteration):
+        return None
+    return W
 
 
 def run_task(name: str, n: int, verify: bool, variance: str) -> dict:
@@ -61,7 +91,9 @@ def run_task(name: str, n: int, verify: bool, variance: str) -> dict:
             build_time = time.perf_counter() - t0
         W_pert = tau.copy()
         W_pert[2:6] += rng.normal(0.0, SIGMA[name], (4, 6))
-        for kind, W in (("demo", tau), ("perturbed", W_pert)):
+        for kind, W in (("demo", tau), ("perturbed", W_pert), ("pushed", push(name, scene, tau))):
+            if W is None:
+                continue
             needs = not certify_path(JointPath(W), scene, spec.margin)[0]
             res = nudge(nlp, W, scene, spec)
             row = {"seed": seed, "kind": kind, "raw_clear": not needs, "status": res.status,
@@ -79,7 +111,7 @@ def run_task(name: str, n: int, verify: bool, variance: str) -> dict:
             rows.append(row)
     out = {"build_s": build_time, "margin_m": task.nudge_spec(task.sample_scene(variance, 0)).margin,
            "sigma_perturbation_rad": SIGMA[name], "kinds": {}}
-    for kind in ("demo", "perturbed"):
+    for kind in ("demo", "perturbed", "pushed"):
         R = [r for r in rows if r["kind"] == kind]
         solved = [r for r in R if r["rounds"] > 0]
         statuses = {}
@@ -87,6 +119,7 @@ def run_task(name: str, n: int, verify: bool, variance: str) -> dict:
             statuses[r["status"]] = statuses.get(r["status"], 0) + 1
         out["kinds"][kind] = {
             "cases": len(R),
+            "raw_not_clear": sum(not r["raw_clear"] for r in R),
             "statuses": statuses,
             "moved_fraction": sum(r["status"] == "solved" for r in R) / max(len(R), 1),
             "solve_ms": _stats([r["solve_ms"] for r in solved]),

@@ -94,6 +94,7 @@ SMOOTH = 1e-6  # [rad] smoothing of the norm |R^T u - R_0^T u|
 REFINE_DEPTH = 6  # certification: halvings of a covering interval before a sample counts as failing
 SLOT_TOL = 1e-4  # [m] a slot asks this much more than the margin (IPOPT's tolerance)
 SLOT_MOTION = 5e-4  # [m] and at most this much of its sample's motion bound (certification refines the rest)
+SLOT_SPREAD = 0.004  # [m] violated slots of one pair are spaced so that about this much motion lies between
 ACTIVE = 0.015  # [m] a (sample, body, box) whose clearance - motion is below margin + ACTIVE gets a slot
 PLANE_TOL_SLACK = 1e-5  # [m] plane, goal and hold checks accept this much over the tolerance
 MAX_ITER = 60  # IPOPT iterations per solve
@@ -1063,34 +1064,40 @@ def _orient_rows(o: OrientationHold, m: int) -> np.ndarray:
     return idx
 
 
-def _near(cert: _Cert, w: _World, margin: float) -> list:
-    """Candidate slots (violated, priority, s, j, bi, k, D) of a certification: pairs of moving bodies
+def _near(cert: _Cert, w: _World, margin: float, buffer: float) -> list:
+    """Candidate slots (violated, priority, s, F, bi, k, D) of a certification: pairs of moving bodies
     whose clearance - motion bound is below margin + ACTIVE, the most urgent first. violated: the
-    slot's own constraint (clearance >= margin + min(D, SLOT_MOTION) + SLOT_TOL) fails there now."""
+    slot's own constraint (clearance >= margin + min(D, buffer) + SLOT_TOL) fails there now."""
     cert.samples.tighten(cert.lb - cert.D < margin + ACTIVE)  # vertex bounds where spheres say little
     slack = cert.lb - cert.D
     movable = np.array([b.joint > 0 for b in w.bodies])
     j, bi, k = np.nonzero((slack < margin + ACTIVE) & movable[None, :, None])
-    prio = cert.lb[j, bi, k] - np.minimum(cert.D[j, bi, k], SLOT_MOTION) - SLOT_TOL
+    prio = cert.lb[j, bi, k] - np.minimum(cert.D[j, bi, k], buffer) - SLOT_TOL
     order = np.argsort(prio, kind="stable")
-    return [(bool(prio[o] < margin), float(prio[o]), float(cert.s[j[o]]), int(j[o]), int(bi[o]), int(k[o]),
+    return [(bool(prio[o] < margin), float(prio[o]), float(cert.s[j[o]]), cert.F[j[o]], int(bi[o]), int(k[o]),
              float(cert.D[j[o], bi[o], k[o]])) for o in order]
 
 
-def _select(cands: list, K: int, gap: float) -> list:
-    """Up to K candidates: the violated ones first (at least gap / 2 apart in s per body and box),
-    then the others (at least gap apart)."""
+def _select(cands: list, K: int, gap: float, kept: list = ()) -> list:
+    """Up to K candidates: the violated ones first (most violated first, per body and box at least
+    gap / 2 apart in s, closer where the motion bound D exceeds SLOT_SPREAD), then ``kept`` (the last
+    round's slots, set up again at this path), then the others (gap apart)."""
     chosen, seen = [], {}
-    for violated, g in ((True, gap / 2), (False, gap)):
-        for c in cands:
-            if len(chosen) >= K:
-                return chosen
-            if c[0] != violated:
-                continue
-            ss = seen.setdefault((c[4], c[5]), [])
-            if all(abs(c[2] - x) >= g for x in ss):
-                chosen.append(c)
-                ss.append(c[2])
+
+    def take(c, g):
+        ss = seen.setdefault((c[4], c[5]), [])
+        if len(chosen) < K and all(abs(c[2] - x) >= g for x in ss):
+            chosen.append(c)
+            ss.append(c[2])
+
+    for c in cands:
+        if c[0]:  # closer where the path moves fast: the motion between two slots stays near SLOT_SPREAD
+            take(c, gap / 2 * min(1.0, SLOT_SPREAD / max(c[6], 1e-9)))
+    for c in kept:
+        take(c, gap / 4)
+    for c in cands:
+        if not c[0]:
+            take(c, gap)
     return chosen
 
 
@@ -1245,14 +1252,20 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
         cert_cur = _certify(w, path_cur, margin, spec.samples_per_segment)
     iters, t_solve, ret = 0, 0.0, ""
     cert_new, W_new, path_new, nslots = cert_cur, W_cur, path_cur, 0
+    kept: list = []
     for rnd in range(1, max_rounds + 1):
-        chosen = _select(_near(cert_cur, w, margin), K, gap)
+        buffer = SLOT_MOTION * 2 ** (rnd - 1)  # later rounds keep more of the motion bound in hand
+        if kept:  # the last round's slots at this path (their sample's motion bound as it was)
+            F_kept = _frames(path_cur(np.array([c[2] for c in kept])))
+            kept = [(False, c[1], c[2], F_kept[i], c[4], c[5], c[6]) for i, c in enumerate(kept)]
+        chosen = _select(_near(cert_cur, w, margin, buffer), K, gap, kept)
         slot_vals, slot_lb = [], np.full(K, -np.inf)
         B = spline_basis(knots, [c[2] for c in chosen]) if chosen else np.zeros((0, m))
-        for i, (_, _, _, j, bi, k, D) in enumerate(chosen):
-            vals, rhs, _ = _slot_values(w, B[i], cert_cur.F[j], bi, k, margin + min(D, SLOT_MOTION) + SLOT_TOL)
+        for i, (_, _, _, F, bi, k, D) in enumerate(chosen):
+            vals, rhs, _ = _slot_values(w, B[i], F, bi, k, margin + min(D, buffer) + SLOT_TOL)
             slot_vals.append(vals)
             slot_lb[i] = rhs
+        kept = chosen
         nslots = len(chosen)
         dummy = _dummy_slot(m)
         params = dict(base)
