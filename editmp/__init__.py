@@ -17,7 +17,8 @@ demonstration set it regenerates.
 Editing: ``editmp.edit(model, scene, mode="fast")`` adapts the learned movement to a scene
 (:mod:`editmp.edit`; ``mode="paper"`` is the paper's Edit-net editing).
 
-Not built yet (a later issue): the certified post-processing and ``plan``.
+Planning: ``editmp.plan(scene)`` edits, nudges the waypoints for clearance (CasADi NLP), times
+them (TOPPRA + jerk limiting) and certifies the samples; ``plan.to_urscript("prog.script")``.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from safety import (
 
 from .demos import Demos, generate_demos, load_demos, save_demos
 from .edit import EditConfig, EditResult, edit
+from .plan import Plan, PlanConfig, PlanningError, plan
 from .model import EditMPModel, ModelFileError, load_model
 from .tasks import ETA, TASKS, Task, get_task
 
@@ -44,6 +46,7 @@ __all__ = [
     "Box", "CollisionChecker", "DemoFileError", "EditMPError", "InvalidInputError", "Scene", "SceneError",
     "UnreachableError", "Demos", "generate_demos", "load_demos", "save_demos", "ETA", "TASKS", "Task",
     "get_task", "sample_scene", "EditMPModel", "ModelFileError", "load_model", "edit", "EditConfig", "EditResult",
+    "plan", "Plan", "PlanConfig", "PlanningError",
 ]
 
 

@@ -1,8 +1,8 @@
 """The ``editmp`` command line (also ``python -m editmp``).
 
 Commands built so far: ``demos`` (make demonstrations), ``show`` (draw them), ``train`` (the
-GAN, with its latent directions), ``coverage`` (Table III) and ``edit`` (adapt a movement to a
-scene). ``plan`` (DESIGN.md) comes with the post-processing issue.
+GAN, with its latent directions), ``coverage`` (Table III), ``edit`` (adapt a movement to a
+scene) and ``plan`` (a certified trajectory, URScript program, CSV/JSON and pictures).
 """
 
 from __future__ import annotations
@@ -85,14 +85,13 @@ def _cmd_edit(args) -> int:
 
     import numpy as np
 
-    from safety import Scene
     from safety.scene import atomic_write_text
 
     from .edit import edit
     from .model import load_model
     from .plotting import plot_movement
 
-    scene = Scene.from_json(args.scene)
+    scene = _scene_arg(args.scene)
     model = load_model(args.model or scene.task)
     r = edit(model, scene, mode=args.mode)
     out = Path(args.out)
@@ -106,6 +105,50 @@ def _cmd_edit(args) -> int:
     print(r)
     print(f"wrote {out / 'edit.json'} and {pic}")
     return 0 if r.success else 1
+
+
+def _scene_arg(name: str):
+    """A scene file, or the name of an example scene shipped with the package (rectangle, avoid, chair)."""
+    from pathlib import Path
+
+    from safety import Scene
+
+    from .model import example_scene_path
+
+    if not Path(name).exists() and name in ("rectangle", "avoid", "chair"):
+        name = example_scene_path(name)
+    return Scene.from_json(name)
+
+
+def _cmd_plan(args) -> int:
+    import json
+    from pathlib import Path
+
+    from safety.scene import atomic_write_text
+
+    from .plan import PlanConfig, PlanningError, plan
+    from .plotting import plot_movement, plot_trajectory
+
+    scene = _scene_arg(args.scene)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = PlanConfig(mode=args.mode, controller=args.controller, speed=args.speed,
+                     **({} if args.margin is None else {"margin": args.margin}))
+    try:
+        p = plan(scene, model=args.model, config=cfg)
+    except PlanningError as e:
+        atomic_write_text(out / "failure.json", json.dumps({"stage": e.stage, "reason": e.reason,
+                                                            "scene": scene.to_dict()}, indent=1) + "\n")
+        raise
+    files = [p.to_urscript(out / "program.script", lookahead=args.lookahead, gain=args.gain),
+             p.to_csv(out / "trajectory.csv"), p.to_json(out / "trajectory.json"),
+             plot_trajectory(p.trajectory, out / "limits.png", title=f"{scene.task}: joint motion against limits"),
+             plot_movement([p.raw_waypoints, p.trajectory.q], scene, out / "path.png",
+                           title=f"{scene.task}: TCP path", labels=["edited waypoints", "certified trajectory"])]
+    print(p)
+    print(p.certificate.summary())
+    print("wrote " + ", ".join(str(f) for f in files))
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -152,6 +195,17 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--mode", default="fast", choices=["fast", "paper"])
     e.add_argument("-o", "--out", default="out/edit", help="output folder (edit.json, edit.png)")
     e.set_defaults(func=_cmd_edit)
+    pl = sub.add_parser("plan", help="plan a certified UR5 trajectory for a scene and export it (URScript, CSV, JSON)")
+    pl.add_argument("scene", help="scene JSON file, or rectangle / avoid / chair for a shipped example scene")
+    pl.add_argument("--model", help="model file or task name (default: the shipped model of the scene's task)")
+    pl.add_argument("--mode", default="fast", choices=["fast", "paper"], help="editing mode")
+    pl.add_argument("--controller", default="cb3", choices=["cb3", "e-series"])
+    pl.add_argument("--speed", type=float, default=1.0, help="fraction of the joint limits, in (0, 1]")
+    pl.add_argument("--margin", type=float, help="clearance [m] (default: the task's)")
+    pl.add_argument("--lookahead", type=float, default=0.1, help="servoj lookahead time [s], 0.03 .. 0.2")
+    pl.add_argument("--gain", type=float, default=300, help="servoj gain, 100 .. 2000")
+    pl.add_argument("-o", "--out", default="out/plan", help="output folder")
+    pl.set_defaults(func=_cmd_plan)
     return p
 
 

@@ -29,7 +29,7 @@ from safety.scene import TASK_NAMES, atomic_write
 from .gan import LATENT, GANConfig, Generator, Normalizer
 
 __all__ = ["EditMPModel", "ModelFileError", "load_model", "save_file", "read_file", "FORMAT", "VERSION",
-           "shipped_model_path"]
+           "shipped_model_path", "example_scene_path"]
 
 FORMAT = "editmp-model"
 VERSION = 1
@@ -139,6 +139,13 @@ def model_from_payload(d: dict, source: str = "model") -> EditMPModel:
         except InvalidInputError as e:
             raise ModelFileError(f"{source}: {e.field}", e.expected, e.got) from None
     return EditMPModel(d["task"], cfg, G, norm, dict(d.get("info", {})), directions)
+
+
+def example_scene_path(task: str) -> Path:
+    """Path of the example scene shipped for ``task`` (``editmp/data/scenes/<task>.json``)."""
+    if task not in TASK_NAMES:
+        raise InvalidInputError("task", f"one of {list(TASK_NAMES)}", task)
+    return Path(str(resources.files("editmp") / "data" / "scenes" / f"{task}.json"))
 
 
 def shipped_model_path(task: str) -> Path:

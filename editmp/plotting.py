@@ -10,7 +10,7 @@ from safety import Scene, fk_batch, get_tool
 
 from .tasks import dense_path
 
-__all__ = ["plot_demos", "plot_movement", "save_figure"]
+__all__ = ["plot_demos", "plot_movement", "plot_trajectory", "save_figure"]
 
 
 def _tcp_paths(joints: np.ndarray, tools: list[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -142,5 +142,37 @@ def plot_movement(movements, scene: Scene, out: str | Path, title: str = "", lab
     b.set_title("side view")
     if labels:
         a.legend(fontsize=7)
+    fig.tight_layout()
+    return save_figure(fig, out)
+
+
+def plot_trajectory(traj, out: str | Path, title: str = "") -> Path:
+    """Joint position, velocity, acceleration and jerk of a trajectory against its limits.
+
+    Velocity, acceleration and jerk are the finite differences at the control period, as the
+    controller sees them (``traj.controller_derivatives()``); dashed lines are the limits.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lim = traj.limits
+    qd, qdd, qddd = traj.controller_derivatives()
+    rows = [("position [rad]", traj.q, None), ("velocity [rad/s]", qd, lim.velocity),
+            ("acceleration [rad/s^2]", qdd, lim.acceleration), ("jerk [rad/s^3]", qddd, lim.jerk)]
+    fig, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+    for ax, (name, y, L) in zip(axes, rows):
+        t = traj.dt * (np.arange(len(y)) - (len(y) - len(traj.t)) // 2) if len(y) != len(traj.t) else traj.t
+        for j in range(6):
+            line, = ax.plot(t, y[:, j], lw=1, label=f"q{j}")
+            if L is not None:
+                ax.axhline(L[j], color=line.get_color(), ls="--", lw=0.7)
+                ax.axhline(-L[j], color=line.get_color(), ls="--", lw=0.7)
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+    axes[0].legend(ncol=6, fontsize=7)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(title or f"{traj.controller}: {traj.n_samples} samples, dt {traj.dt} s, {traj.duration:.2f} s")
     fig.tight_layout()
     return save_figure(fig, out)
