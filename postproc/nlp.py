@@ -209,7 +209,10 @@ class NudgeSpec:
             [m]; None: no goal.
         plane: :class:`Plane` for the TCP, or None.
         orientation: :class:`OrientationHold`, or None.
-        tcp_tolerance: each waypoint's TCP stays within this distance [m] of the given one; None: free.
+        tcp_tolerance: each waypoint's TCP stays within this distance [m] of the given one (or of
+            ``tcp_reference``); None: free.
+        tcp_reference: (m, 3) TCP positions [m] that ``tcp_tolerance`` measures from instead of the
+            given waypoints' (for a task whose waypoints have known ideal positions); row 0 is unused.
         margin: clearance [m] kept from every obstacle and the table along the whole path.
         samples_per_segment: certification samples per segment before refinement.
         w_stay, w_smooth: objective weights (see the module docstring).
@@ -221,6 +224,7 @@ class NudgeSpec:
     plane: Plane | None = None
     orientation: OrientationHold | None = None
     tcp_tolerance: float | None = None
+    tcp_reference: np.ndarray | None = None
     margin: float = 0.010
     samples_per_segment: int = 16
     w_stay: float = 1.0
@@ -238,6 +242,16 @@ class NudgeSpec:
             raise InvalidInputError("spec.orientation", "an OrientationHold or None", type(self.orientation).__name__)
         if self.tcp_tolerance is not None:
             object.__setattr__(self, "tcp_tolerance", _pos("spec.tcp_tolerance", self.tcp_tolerance))
+        if self.tcp_reference is not None:
+            ref = np.asarray(self.tcp_reference, float)
+            if ref.ndim != 2 or ref.shape[1] != 3 or len(ref) < 2 or not np.all(np.isfinite(ref)):
+                raise InvalidInputError("spec.tcp_reference", "finite TCP positions of shape (m, 3)",
+                                        getattr(ref, "shape", ref))
+            if self.tcp_tolerance is None:
+                raise InvalidInputError("spec.tcp_tolerance", "a tolerance when tcp_reference is given", None)
+            ref = ref.copy()
+            ref.setflags(write=False)
+            object.__setattr__(self, "tcp_reference", ref)
         object.__setattr__(self, "margin", _pos("spec.margin", self.margin, allow_zero=True))
         n = self.samples_per_segment
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= 256:
@@ -1028,7 +1042,7 @@ def _spec_violation(W: np.ndarray, path: JointPath, spec: NudgeSpec, Ftcp: np.nd
         if c.min() < math.cos(o.tolerance) - 1e-7:
             return f"orientation: {ang:.2f} deg off (> {math.degrees(o.tolerance):.2f} deg)"
     if spec.tcp_tolerance is not None:
-        d = np.linalg.norm(T[1:, :3, 3] - _tcp_poses(W_raw, Ftcp)[1:, :3, 3], axis=1).max()
+        d = np.linalg.norm(T[1:, :3, 3] - _tcp_ref(spec, W_raw, Ftcp)[1:], axis=1).max()
         if d > spec.tcp_tolerance + tol:
             return f"TCP moved {d * 1e3:.2f} mm (> {spec.tcp_tolerance * 1e3:.2f} mm)"
     if not np.all(limits.within(W, tol=1e-9)):
@@ -1036,12 +1050,21 @@ def _spec_violation(W: np.ndarray, path: JointPath, spec: NudgeSpec, Ftcp: np.nd
     return ""
 
 
+def _tcp_ref(spec: NudgeSpec, W: np.ndarray, Ftcp: np.ndarray) -> np.ndarray:
+    """(m, 3) positions the TCP bound measures from: ``spec.tcp_reference`` or the waypoints' TCPs."""
+    if spec.tcp_reference is not None:
+        if len(spec.tcp_reference) != len(W):
+            raise InvalidInputError("spec.tcp_reference", f"{len(W)} rows (one per waypoint)", len(spec.tcp_reference))
+        return np.asarray(spec.tcp_reference)
+    return _tcp_poses(W, Ftcp)[:, :3, 3]
+
+
 def _spec_conflict(W: np.ndarray, spec: NudgeSpec, Ftcp: np.ndarray, gi: int) -> str:
     """'' unless the spec contradicts itself for these waypoints: with a TCP bound, a waypoint farther
     from the plane's band, or the goal waypoint farther from the goal, than it may move."""
     if spec.tcp_tolerance is None:
         return ""
-    P = _tcp_poses(W, Ftcp)[:, :3, 3]
+    P = _tcp_ref(spec, W, Ftcp)
     tol = spec.tcp_tolerance + PLANE_TOL_SLACK
     if spec.plane is not None:
         dev = spec.plane.deviation(P[1:])
@@ -1234,7 +1257,7 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
             "axis": spec.orientation.axis if spec.orientation is not None and spec.orientation.axis is not None
             else [0, 0, 1.0],
             "oinv": 1.0 / (1.0 - math.cos(spec.orientation.tolerance)) if spec.orientation else 0.0,
-            "praw": _tcp_poses(W_raw, Ftcp)[1:, :3, 3].T,
+            "praw": _tcp_ref(spec, W_raw, Ftcp)[1:].T,
             "hinv": 1.0 / spec.tcp_tolerance**2 if spec.tcp_tolerance else 0.0}
     ng = rows["slots"].stop
     lbg, ubg = np.full(ng, -np.inf), np.full(ng, np.inf)

@@ -61,3 +61,14 @@ def test_edit_command_writes_waypoints_and_picture(tmp_path):
     assert np.array(doc["waypoints"]).shape == (8, 6)
     assert (tmp_path / "out" / "edit.png").stat().st_size > 10_000
     assert main(["edit", str(tmp_path / "missing.json")]) == 2
+
+
+def test_plan_command_on_shipped_example(tmp_path, capsys):
+    from editmp.cli import main
+
+    out = tmp_path / "plan"
+    assert main(["plan", "chair", "-o", str(out)]) == 0
+    for name in ("program.script", "trajectory.csv", "trajectory.json", "limits.png", "path.png"):
+        assert (out / name).stat().st_size > 1000, name
+    assert "Certificate: OK" in capsys.readouterr().out
+    assert main(["plan", "chair", "-o", str(out), "--lookahead", "0.5"]) == 2  # servoj lookahead out of range

@@ -216,25 +216,28 @@ def test_nlp_for_another_spec_shape_is_swapped(demos):
 
 
 def test_rectangle_waypoint_off_the_plane_is_put_back(demos):
-    """A waypoint 3 mm below the drawing plane comes back within 2 mm, moving at most 2 mm; at 5 mm
-    the spec contradicts itself (2 mm band, 2 mm move), which is reported without solving."""
+    """A waypoint 3 or 5 mm below the drawing plane comes back within 2 mm, within 3 mm of its ideal
+    point (the spec's tcp_reference); a reference 6 mm below the plane contradicts the spec (2 mm band,
+    3 mm move), which is reported without solving."""
+    from dataclasses import replace
+
     sc, tau, _ = demos["rectangle"][0]
     task = get_task("rectangle")
     spec = task.nudge_spec(sc)
     tcp = get_tool(sc.tool).tcp
-    for drop, status in ((0.003, "solved"), (0.005, "infeasible")):
+    for drop in (0.003, 0.005):
         W = tau.copy()
         T = fk(W[3], tcp)
         W[3] = ik(pose(T[:3, :3], T[:3, 3] - [0.0, 0.0, drop]), W[3], tcp=tcp)
         res = nudge(None, W, sc, spec)
-        assert res.status == status, res.reason
-        if status == "solved":
-            z = np.array([fk(q, tcp)[2, 3] for q in res.waypoints])
-            assert np.all(spec.plane.deviation(np.c_[np.zeros((8, 2)), z]) <= 1e-5)
-            assert res.moved_tcp <= spec.tcp_tolerance + 1e-5
-            assert task.success(res.waypoints, sc).ok
-        else:
-            assert "plane" in res.reason and res.iterations == 0
+        assert res.status == "solved", res.reason
+        P = np.array([fk(q, tcp)[:3, 3] for q in res.waypoints])
+        assert np.all(spec.plane.deviation(np.c_[np.zeros((8, 2)), P[:, 2]]) <= 1e-5)
+        assert np.linalg.norm(P[1:] - spec.tcp_reference[1:], axis=1).max() <= spec.tcp_tolerance + 1e-5
+        assert task.success(res.waypoints, sc).ok
+    bad = replace(spec, tcp_reference=spec.tcp_reference - [0.0, 0.0, 0.006])
+    res = nudge(None, tau, sc, bad)
+    assert res.status == "infeasible" and "plane" in res.reason and res.iterations == 0
 
 
 def test_plane_band_can_be_asymmetric():

@@ -209,9 +209,11 @@ class RectangleTask(Task):
 
     # ------------------------------------------------------------------ post-processing
     def nudge_spec(self, scene: Scene):
-        """The clearance NLP keeps the drawing: each waypoint's tip within 2 mm of the given one and
-        2 mm of the plane, the pen within 1.8 deg of its orientation at every waypoint, the corner p4
-        within 5 mm of ``scene.target``, 10 mm from the table (the pen never comes near it).
+        """The clearance NLP keeps the drawing: each waypoint's tip within 3 mm of its ideal corner or
+        edge midpoint (so the mean error of success, 5 mm, holds) and 2 mm of the plane, the pen within
+        1.8 deg of its orientation at every waypoint, the corner p4 within 5 mm of ``scene.target``,
+        10 mm from the table (the pen never comes near it). The NLP thereby also pulls an edited
+        rectangle that is a few mm off its ideal shape onto it.
 
         The plane is held at the waypoints only, as the success check does: the joint spline between
         two waypoints leaves the plane by up to 9 mm over large rectangles (20 demonstrations), which
@@ -223,4 +225,4 @@ class RectangleTask(Task):
         return NudgeSpec(goal=scene.target, goal_tolerance=ETA, goal_index=4,
                          plane=Plane((0.0, 0.0, 1.0), PLANE_Z, 0.002, waypoints_only=True),
                          orientation=OrientationHold(_pen_rotation(), np.radians(1.8)),
-                         tcp_tolerance=0.002, margin=0.010)
+                         tcp_tolerance=0.003, tcp_reference=rectangle_points(*self.ve(scene)), margin=0.010)
