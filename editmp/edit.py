@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import time
 import weakref
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -72,6 +72,7 @@ class EditConfig:
     prior: float = 1e-3
     select: str = "clearance"
     want: int = 1
+    retries: int = 1
     seed: int = 0
 
     def __post_init__(self):
@@ -79,6 +80,8 @@ class EditConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise InvalidInputError(f"config.{name}", "a positive number", v)
+        if not (isinstance(self.retries, (int, np.integer)) and self.retries >= 0):
+            raise InvalidInputError("config.retries", "an integer >= 0", self.retries)
         for name in ("epochs", "bank", "candidates", "iterations", "want"):
             v = getattr(self, name)
             if not (isinstance(v, (int, np.integer)) and v >= 1):
@@ -208,6 +211,12 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
     ok = bool(np.all(np.abs(err) <= config.eta))
     reason = "" if ok else (f"{task.err_names[int(np.argmax(np.abs(err)))]} error "
                             f"{np.abs(err).max() * 1e3:.1f} mm > eta {config.eta * 1e3:.1f} mm after {iters} iterations")
+    if mode == "fast" and not ok and config.retries > 0:
+        wider = replace(config, candidates=4 * config.candidates, iterations=2 * config.iterations,
+                        retries=config.retries - 1)
+        r2 = edit(model, scene, "fast", wider, ve=ve, checker=checker)
+        if r2.success or np.abs(r2.error).max() < np.abs(err).max():
+            return replace(r2, seconds=time.perf_counter() - t0, iterations=iters + r2.iterations)
     vm = task.vm(tau, scene)
     return EditResult(tau, z, vm, ve, err, tuple(task.err_names), ok, iters, time.perf_counter() - t0, mode,
                       config.eta, float(info.pop("clearance", np.nan)), int(info.pop("reached", int(ok))), reason, info)

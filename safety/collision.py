@@ -345,6 +345,65 @@ class CollisionChecker:
         self._data = self.robot.model.createData()
         self._path_cache: dict = {}
         self._box_Rflat = np.ascontiguousarray(self._box_R.transpose(1, 0, 2).reshape(3, -1))
+        self._init_table()
+
+    def _init_table(self) -> None:
+        """Exact distances to the table for free: the table is a box 4 x 4 m whose top face is the
+        plane z = top, so a convex body's signed distance to it is (lowest point's z - top) while the
+        body is above it (and a lower bound of it otherwise). The lowest point of a hull is its
+        lowest vertex; of a tool cylinder, c_z - h |a_z| - r sqrt(1 - a_z^2)."""
+        self._tab_cols = np.zeros(0, int)
+        self.exact_pairs = np.zeros(len(self.pairs), bool)  # pairs that lower_bounds gives exactly
+        # the table is the last box when the checker has one (``table=True`` appends it); sphere
+        # bounds are computed for the boxes before it
+        k = len(self.boxes) - 1 if self.boxes and self.boxes[-1] is TABLE else None
+        self._sph_nbox = len(self.boxes) if k is None else k
+        self._sph_cols = np.nonzero(self._env_k[: self.n_env] != (-1 if k is None else k))[0]
+        if k is None:
+            return
+        g = self.geometry
+        shapes = {sh.name: sh for sh in g.tool.shapes}
+        cols, verts, vjoint, owner, cyl = [], [], [], [], []
+        for p in range(self.n_env):
+            if self._env_k[p] != k:
+                continue
+            b = g.bodies[self._env_b[p]]
+            sh = shapes.get(b.name) if b.is_tool else None
+            if sh is not None and sh.kind == "cylinder":
+                cyl.append((len(cols), b.joint, b.placement, sh.dims[0], sh.dims[1] / 2))
+            else:
+                V = b.points @ b.placement[:3, :3].T + b.placement[:3, 3]  # in the joint frame
+                verts.append(V)
+                vjoint += [b.joint] * len(V)
+                owner += [len(cols)] * len(V)
+            cols.append(p)
+        self._tab_cols = np.array(cols, int)
+        self._tab_top = float(TABLE.center[2] + TABLE.size[2] / 2)
+        self._tab_V = np.concatenate(verts) if verts else np.zeros((0, 3))
+        self._tab_vjoint = np.array(vjoint, int)
+        self._tab_owner = np.array(owner, int)
+        self._tab_poly = np.unique(self._tab_owner)  # table-column indices of the polytope bodies
+        self._tab_starts = np.searchsorted(self._tab_owner, self._tab_poly)
+        self._tab_cyl = cyl
+        js = self._tab_vjoint
+        edges = np.flatnonzero(np.diff(js)) + 1 if len(js) else np.zeros(0, int)
+        bounds = np.concatenate([[0], edges, [len(js)]]) if len(js) else np.zeros(0, int)
+        self._tab_jslices = [(int(js[a]), slice(int(a), int(b))) for a, b in zip(bounds[:-1], bounds[1:])]
+        self.exact_pairs[self._tab_cols] = True
+
+    def _table_distances(self, F: np.ndarray) -> np.ndarray:
+        """Exact signed distances (..., n_table_pairs) of the bodies to the table (see _init_table)."""
+        out = np.empty(F.shape[:-3] + (len(self._tab_cols),))
+        if len(self._tab_V):
+            z = np.empty(F.shape[:-3] + (len(self._tab_V),))
+            for j, sl in self._tab_jslices:  # one matrix product per joint frame
+                z[..., sl] = F[..., j, 2, :3] @ self._tab_V[sl].T + F[..., j, 2, 3:4]
+            out[..., self._tab_poly] = np.minimum.reduceat(z, self._tab_starts, axis=-1) - self._tab_top
+        for col, j, P, r, h in self._tab_cyl:
+            T = F[..., j, :, :] @ P
+            az = np.abs(T[..., 2, 2])
+            out[..., col] = T[..., 2, 3] - h * az - r * np.sqrt(np.clip(1 - az * az, 0, None)) - self._tab_top
+        return out
 
     @classmethod
     def from_boxes(cls, boxes, tool: str = "none", **kw) -> "CollisionChecker":
@@ -378,14 +437,21 @@ class CollisionChecker:
     # ------------------------------------------------------------------ bounds
     def lower_bounds(self, q, frames=None) -> np.ndarray:
         """Lower bounds (..., P) on every pair's signed distance [m], from the sphere covers."""
-        C = self.sphere_centers(q, frames)
-        # spheres vs boxes: signed point-box distance in each box's frame
-        nbox = len(self.boxes)
-        loc = np.abs((C @ self._box_Rflat).reshape(C.shape[:-1] + (nbox, 3)) - self._box_cR) - self._box_h
-        pos = np.maximum(loc, 0)
-        sb = np.sqrt(np.einsum("...k,...k->...", pos, pos)) + np.minimum(loc.max(-1), 0) - self._sph_r[:, None]
-        body_box = np.minimum.reduceat(sb, self._sph_starts, axis=-2)
-        env = body_box[..., self._env_b, self._env_k]
+        F = self.frames(q) if frames is None else frames
+        C = self.sphere_centers(q, F)
+        # spheres vs boxes (the table apart: its pairs are exact, _table_distances): signed point-box
+        # distance in each box's frame
+        nbox = self._sph_nbox
+        env = np.empty(C.shape[:-2] + (self.n_env,))
+        if nbox:
+            loc = np.abs((C @ self._box_Rflat[:, : 3 * nbox]).reshape(C.shape[:-1] + (nbox, 3))
+                         - self._box_cR[:nbox]) - self._box_h[:nbox]
+            pos = np.maximum(loc, 0)
+            sb = np.sqrt(np.einsum("...k,...k->...", pos, pos)) + np.minimum(loc.max(-1), 0) - self._sph_r[:, None]
+            body_box = np.minimum.reduceat(sb, self._sph_starts, axis=-2)
+            env[..., self._sph_cols] = body_box[..., self._env_b[self._sph_cols], self._env_k[self._sph_cols]]
+        if len(self._tab_cols):
+            env[..., self._tab_cols] = self._table_distances(F)
         if len(self._ss_i):
             diff = C[..., self._ss_i, :] - C[..., self._ss_j, :]
             dd = np.sqrt(np.einsum("...k,...k->...", diff, diff)) - self._ss_r
@@ -452,7 +518,7 @@ class CollisionChecker:
         for p in order:
             if lb[p] >= min(best, cap):
                 break
-            d = self._exact_pairs(T, [p], posed)[0]
+            d = lb[p] if self.exact_pairs[p] and lb[p] >= 0 else self._exact_pairs(T, [p], posed)[0]
             if d < best:
                 best, best_p = d, int(p)
         if best > cap:  # nothing below the cap: report the cap (the clearance is at least that)
@@ -521,7 +587,7 @@ class CollisionChecker:
         report = 0.01  # [m]
         cfg = [np.asarray(Q, float)]  # configurations, grown level by level
         LB = [self.lower_bounds(Q)]  # bounds, replaced by exact distances where computed
-        EX = [np.zeros((len(Q), P), bool)]  # which entries are exact
+        EX = [np.broadcast_to(self.exact_pairs, (len(Q), P)).copy()]  # which entries are exact
         BP = [self.body_poses(Q)]
         min_sample = np.inf
 
@@ -608,7 +674,7 @@ class CollisionChecker:
             # 3. midpoints of the intervals that still fail, all at once
             qm = (Qall[ia[rows]] + Qall[ib[rows]]) / 2
             Lm = self.lower_bounds(qm)
-            Em = np.zeros_like(Lm, bool)
+            Em = np.broadcast_to(self.exact_pairs, Lm.shape).copy()
             Tm = self.body_poses(qm)
             r, c = np.nonzero(fail[rows] & (Lm < margin))
             if len(r):

@@ -89,8 +89,33 @@ def test_sphere_bounds_never_exceed_exact(rng):
         pos = ex > 0
         assert np.all(lb[pos] <= ex[pos] + 1e-9)
         assert np.all(lb[~pos] <= 1e-9)  # a collision is never hidden by the bound
+        # table pairs are computed exactly from the hull vertices (python-fcl's GJK can be above it)
+        ref = np.where(cc.exact_pairs & (lb >= 0), lb, ex)
         m = cc.min_clearance(q).distance
-        assert m == pytest.approx(ex.min(), abs=1e-9) or ex.min() < 0
+        assert m == pytest.approx(ref.min(), abs=1e-9) or ex.min() < 0
+
+
+def test_table_distances_are_the_lowest_hull_point(rng):
+    """The table pairs' exact distances: the lowest vertex (cylinder: analytic lowest point) above
+    the table top, never above python-fcl's distance, and equal to a brute-force vertex check."""
+    for tool in ("gripper_cube", "screwdriver", "pen"):
+        cc = CollisionChecker.from_boxes([], tool=tool)
+        Q = rng.normal(scale=1.0, size=(40, 6)) + [0, -1.57, 1.57, -1.57, -1.57, 0]
+        LB = cc.lower_bounds(Q)
+        cols = np.nonzero(cc.exact_pairs)[0]
+        assert len(cols) == cc.n_env  # every body but base_link against the table
+        for q, lb in zip(Q, LB):
+            ex = cc.distances(q)
+            assert np.all(lb[cols] <= ex[cols] + 1e-9)
+            T = cc.body_poses(q)
+            for c in cols:
+                b = cc.geometry.bodies[cc.pairs[c, 1]]
+                if b.name == "screwdriver" or b.name == "pen":
+                    pts = b.points @ T[cc.pairs[c, 1], :3, :3].T + T[cc.pairs[c, 1], :3, 3]  # sampled rims
+                    assert lb[c] <= pts[:, 2].min() + 1e-12 and lb[c] >= pts[:, 2].min() - 2e-4
+                else:
+                    pts = b.points @ T[cc.pairs[c, 1], :3, :3].T + T[cc.pairs[c, 1], :3, 3]
+                    assert lb[c] == pytest.approx(pts[:, 2].min(), abs=1e-12)
 
 
 @pytest.mark.parametrize("tool", ["none", "pen", "gripper_cube", "screwdriver"])
