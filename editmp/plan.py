@@ -49,7 +49,7 @@ from safety import (
     pose,
 )
 
-__all__ = ["PlanConfig", "Plan", "PlanningError", "plan"]
+__all__ = ["Plan", "PlanConfig", "PlanningError", "plan"]
 
 STAGES = ("check", "edit", "nudge", "time_law", "certify")
 
@@ -136,7 +136,7 @@ class Plan:
                 "margin_m": self.margin, "goal_error_m": self.goal_error, "nudge": self.nudge.status,
                 "timings_ms": {k: round(v * 1e3, 2) for k, v in self.timings.items()}}
 
-    def for_controller(self, controller: str) -> "Plan":
+    def for_controller(self, controller: str) -> Plan:
         """This plan re-timed and re-certified for another controller (same path, same checks)."""
         if controller == self.trajectory.controller:
             return self

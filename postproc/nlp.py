@@ -121,6 +121,16 @@ def _vec(name: str, value, n: int) -> np.ndarray:
     return a
 
 
+def _unit(name: str, value) -> np.ndarray:
+    """A read-only unit vector (3,) from a non-zero 3-vector; InvalidInputError naming ``name``."""
+    v = _vec(name, value, 3)
+    if np.linalg.norm(v) < 1e-9:
+        raise InvalidInputError(name, "a non-zero vector", v.tolist())
+    v = v / np.linalg.norm(v)
+    v.setflags(write=False)
+    return v
+
+
 def _pos(name: str, value, allow_zero: bool = False) -> float:
     try:
         v = float(value)
@@ -149,12 +159,7 @@ class Plane:
     below: float | None = None
 
     def __post_init__(self):
-        n = _vec("plane.normal", self.normal, 3)
-        if np.linalg.norm(n) < 1e-9:
-            raise InvalidInputError("plane.normal", "a non-zero vector", n.tolist())
-        n = n / np.linalg.norm(n)
-        n.setflags(write=False)
-        object.__setattr__(self, "normal", n)
+        object.__setattr__(self, "normal", _unit("plane.normal", self.normal))
         object.__setattr__(self, "offset", float(_vec("plane.offset", [self.offset], 1)[0]))
         object.__setattr__(self, "tolerance", _pos("plane.tolerance", self.tolerance))
         object.__setattr__(self, "below", self.tolerance if self.below is None else _pos("plane.below", self.below))
@@ -190,12 +195,7 @@ class OrientationHold:
             raise InvalidInputError("orientation.tolerance", "an angle in (0, pi) rad", tol)
         object.__setattr__(self, "tolerance", tol)
         if self.axis is not None:
-            a = _vec("orientation.axis", self.axis, 3)
-            if np.linalg.norm(a) < 1e-9:
-                raise InvalidInputError("orientation.axis", "a non-zero vector", a.tolist())
-            a = a / np.linalg.norm(a)
-            a.setflags(write=False)
-            object.__setattr__(self, "axis", a)
+            object.__setattr__(self, "axis", _unit("orientation.axis", self.axis))
         if self.waypoints is not None:
             object.__setattr__(self, "waypoints", tuple(int(i) for i in self.waypoints))
 

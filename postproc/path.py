@@ -86,7 +86,7 @@ class JointPath:
         """B (n, m) with ``path(s, order) == B @ waypoints`` for the knots of this path."""
         return spline_basis(self.knots, s, order)
 
-    def with_waypoints(self, waypoints) -> "JointPath":
+    def with_waypoints(self, waypoints) -> JointPath:
         """The same knots through other waypoints (what the NLP returns)."""
         return JointPath(waypoints, self.knots)
 
