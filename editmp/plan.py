@@ -72,7 +72,8 @@ class PlanConfig:
     controller: "cb3" (125 Hz) or "e-series" (500 Hz); speed: fraction of the limits in (0, 1];
     limits: :class:`~safety.Limits` (default the UR5's); margin: clearance [m] for the NLP and the
     certificate (default: the task's, :meth:`Task.nudge_spec`); time_law: a
-    :class:`~postproc.TimeLawConfig` or None.
+    :class:`~postproc.TimeLawConfig` or None; nudge_rounds: NLP solves at most (each from the last
+    iterate with its constraints chosen anew; 6 solved chair scenes that 3 left unsolved).
     """
 
     mode: str = "fast"
@@ -82,6 +83,7 @@ class PlanConfig:
     limits: Limits | None = None
     margin: float | None = None
     time_law: object = None
+    nudge_rounds: int = 6
 
     def __post_init__(self):
         from postproc import controller_period
@@ -93,6 +95,8 @@ class PlanConfig:
             raise InvalidInputError("config.speed", "a number in (0, 1]", self.speed)
         if self.limits is not None and not isinstance(self.limits, Limits):
             raise InvalidInputError("config.limits", "a safety.Limits", type(self.limits).__name__)
+        if not (isinstance(self.nudge_rounds, int) and self.nudge_rounds >= 1):
+            raise InvalidInputError("config.nudge_rounds", "an integer >= 1", self.nudge_rounds)
         if self.margin is not None and not (np.isfinite(self.margin) and self.margin >= 0):
             raise InvalidInputError("config.margin", "a clearance >= 0 [m]", self.margin)
 
@@ -247,7 +251,7 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
     if config.margin is not None:
         spec = replace(spec, margin=config.margin)
     nlp = build_clearance_nlp(len(scene.obstacles), scene.tool)
-    nres = nudge(nlp, raw, scene, spec)
+    nres = nudge(nlp, raw, scene, spec, limits=limits, max_rounds=config.nudge_rounds)
     timings["nudge"] = time.perf_counter() - t0
     if nres.status not in ("already_clear", "solved"):
         raise PlanningError("nudge", f"{nres.status} ({nres.return_status or 'no solve'}): {nres.reason}",
