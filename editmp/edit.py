@@ -59,7 +59,10 @@ class EditConfig:
     Fast mode: bank (latent samples kept per model), candidates (optimised together), iterations
     (Levenberg-Marquardt steps at most), fd_step (finite-difference step in z), prior (weight of
     |z|^2 against the errors in units of eta), select ("clearance" or "error"), want (stop once
-    this many candidates reach the goal, then choose among them)).
+    this many candidates reach the goal, then choose among them), retries (when no candidate
+    reaches eta, search again with 4x the candidates, 2x the iterations and a fifth of the shape
+    weight, this many times), shape_weight (weight of the task's shape residuals against the
+    editing errors).
     """
 
     eta: float = ETA
@@ -73,6 +76,7 @@ class EditConfig:
     select: str = "clearance"
     want: int = 1
     retries: int = 1
+    shape_weight: float = 1.0
     seed: int = 0
 
     def __post_init__(self):
@@ -86,6 +90,8 @@ class EditConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, np.integer)) and v >= 1):
                 raise InvalidInputError(f"config.{name}", "an integer >= 1", v)
+        if not (np.isfinite(self.shape_weight) and self.shape_weight >= 0):
+            raise InvalidInputError("config.shape_weight", "a number >= 0", self.shape_weight)
         if not (np.isfinite(self.prior) and self.prior >= 0):
             raise InvalidInputError("config.prior", "a number >= 0", self.prior)
         if self.select not in ("clearance", "error"):
@@ -213,7 +219,7 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
                             f"{np.abs(err).max() * 1e3:.1f} mm > eta {config.eta * 1e3:.1f} mm after {iters} iterations")
     if mode == "fast" and not ok and config.retries > 0:
         wider = replace(config, candidates=4 * config.candidates, iterations=2 * config.iterations,
-                        retries=config.retries - 1)
+                        retries=config.retries - 1, shape_weight=0.2 * config.shape_weight)
         r2 = edit(model, scene, "fast", wider, ve=ve, checker=checker)
         if r2.success or np.abs(r2.error).max() < np.abs(err).max():
             return replace(r2, seconds=time.perf_counter() - t0, iterations=iters + r2.iterations)
@@ -246,27 +252,28 @@ def _edit_paper(model, task, ve, config):
     return tau, zf.numpy()[0].astype(float), it, {}
 
 
-def _residuals(task, F, ve, target: float):
-    """Editing errors in units of ``target`` [m], then the task's shape residuals (already unitless)."""
+def _residuals(task, F, ve, target: float, w: float = 1.0):
+    """Editing errors in units of ``target`` [m], then the task's shape residuals (unitless) times w."""
     e = task.error_from_features(F, ve) / target
     r = task.shape_residual(F, ve)
     if r is None:
         return e
-    return torch.cat([e, r], -1) if isinstance(e, torch.Tensor) else np.concatenate([e, r], -1)
+    return torch.cat([e, w * r], -1) if isinstance(e, torch.Tensor) else np.concatenate([e, w * r], -1)
 
 
-def _res_z(model, task, z: torch.Tensor, ve, target: float) -> torch.Tensor:
+def _res_z(model, task, z: torch.Tensor, ve, target: float, w: float = 1.0) -> torch.Tensor:
     with torch.no_grad():
-        return _residuals(task, task.features_torch(model.decode(z)), ve, target).float()
+        return _residuals(task, task.features_torch(model.decode(z)), ve, target, w).float()
 
 
 def _edit_fast(model, task, scene, ve, config, checker):
     bank = latent_bank(model, config.bank, config.seed)
     eta = config.eta
     target = 0.9 * eta  # aim a little inside the tolerance: the final check runs in float64
-    R = _residuals(task, bank.features, ve, target)  # (N, n)
+    w = config.shape_weight
+    R = _residuals(task, bank.features, ve, target, w)  # (N, n)
     n_err = len(task.err_names)
-    score = np.abs(R[:, :n_err]).max(1) + 0.25 * np.abs(R[:, n_err:]).max(1, initial=0.0)
+    score = np.abs(R[:, :n_err]).max(1) + 0.25 * np.abs(R[:, n_err:]).max(1, initial=0.0) / max(w, 1e-9)
     K = min(config.candidates, len(score))
     idx = np.argpartition(score, K - 1)[:K]
     idx = idx[np.argsort(score[idx])]
@@ -279,16 +286,17 @@ def _edit_fast(model, task, scene, ve, config, checker):
 
     def evaluate(zc):  # residuals at zc and their forward-difference Jacobian, one batched decode
         zz = torch.cat([zc[:, None, :], zc[:, None, :] + eye[None]], 1).reshape(-1, LATENT)
-        ee = _res_z(model, task, zz, ve, target).reshape(K, 1 + LATENT, -1)
+        ee = _res_z(model, task, zz, ve, target, w).reshape(K, 1 + LATENT, -1)
         r = ee[:, 0]
         return r, (ee[:, 1:] - r[:, None]).transpose(1, 2) / h, (r ** 2).sum(1) + mu * (zc ** 2).sum(1)
 
     def n_done(r):
         edit_ok = r[:, :n_err].abs().amax(1) <= 1.0
-        return int((edit_ok & (r.abs().amax(1) <= 1.0)).sum()), int(edit_ok.sum())
+        shape_ok = (r[:, n_err:].abs() <= w).all(1)
+        return int((edit_ok & shape_ok).sum()), int(edit_ok.sum())
 
     want = min(config.want, K) if config.select == "clearance" else 1
-    r = _res_z(model, task, z, ve, target)
+    r = _res_z(model, task, z, ve, target, w)
     J = None
     it, best_f, stall = 0, float("inf"), 0
     for it in range(1, config.iterations + 1):
