@@ -378,6 +378,8 @@ class CollisionChecker:
                 owner += [len(cols)] * len(V)
             cols.append(p)
         self._tab_cols = np.array(cols, int)
+        # second-order motion bound for the table pairs (see _check_path): max_j R_jb per body
+        self._tab_rmax = self.geometry.motion_radii[self._env_b[self._tab_cols]].max(axis=1)
         self._tab_top = float(TABLE.center[2] + TABLE.size[2] / 2)
         self._tab_V = np.concatenate(verts) if verts else np.zeros((0, 3))
         self._tab_vjoint = np.array(vjoint, int)
@@ -637,6 +639,14 @@ class CollisionChecker:
             def judge():
                 la, lb = Lall[ia], Lall[ib]
                 bound = (la + lb - delta) / 2
+                if len(self._tab_cols):
+                    # Table pairs (exact ends): every point's height along the segment is within
+                    # M/8 of its linear interpolation, M = (sum_j |dq_j|)^2 max_j R_jb bounding
+                    # |d^2 p / ds^2| on a revolute chain, so the lowest point keeps
+                    # min(d_a, d_b) - M/8: second order in the step instead of first.
+                    c = self._tab_cols
+                    m2 = dq.sum(axis=1)[:, None] ** 2 * self._tab_rmax[None, :] / 8
+                    bound[:, c] = np.maximum(bound[:, c], np.minimum(la[:, c], lb[:, c]) - m2)
                 need = margin + tighten * np.clip(np.minimum(la, lb) - margin, 0, None)
                 # a bound within `report` of the margin is accepted on exact end values only, so that
                 # the reported clearance is not the sphere covers' slack

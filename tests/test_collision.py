@@ -151,3 +151,19 @@ def test_bad_path_input():
         cc.check_path(np.zeros((3, 5)))
     with pytest.raises(InvalidInputError, match="finite"):
         cc.check_path(np.full((2, 6), np.nan))
+
+
+def test_table_second_order_bound_holds_on_dense_segments(rng):
+    """Along a joint-space segment the lowest point's height stays >= min(ends) - M/8 (M = (sum|dq|)^2
+    max_j R_jb): checked on dense exact table distances of random segments near the table."""
+    cc = CollisionChecker.from_boxes([], tool="gripper_cube")
+    cols = np.nonzero(cc.exact_pairs)[0]
+    rmax = cc.geometry.motion_radii[cc.pairs[cols, 1]].max(axis=1)
+    home = np.array([-0.099, -1.694, 2.579, -2.456, -1.571, 1.472])
+    for _ in range(30):
+        qa = home + rng.normal(scale=0.2, size=6)
+        qb = qa + rng.normal(scale=0.15, size=6)
+        s = np.linspace(0, 1, 201)[:, None]
+        d = cc.lower_bounds(qa + s * (qb - qa))[:, cols]
+        bound = np.minimum(d[0], d[-1]) - np.abs(qb - qa).sum() ** 2 * rmax / 8
+        assert np.all(d.min(axis=0) >= bound - 1e-12)
