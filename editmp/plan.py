@@ -73,7 +73,9 @@ class PlanConfig:
     limits: :class:`~safety.Limits` (default the UR5's); margin: clearance [m] for the NLP and the
     certificate (default: the task's, :meth:`Task.nudge_spec`); time_law: a
     :class:`~postproc.TimeLawConfig` or None; nudge_rounds: NLP solves at most (each from the last
-    iterate with its constraints chosen anew; 6 solved chair scenes that 3 left unsolved).
+    iterate with its constraints chosen anew; 6 solved chair scenes that 3 left unsolved);
+    attempts: how many edits (fast mode: each from another latent bank) to try when a later stage
+    fails; the last failure is raised.
     """
 
     mode: str = "fast"
@@ -84,6 +86,7 @@ class PlanConfig:
     margin: float | None = None
     time_law: object = None
     nudge_rounds: int = 6
+    attempts: int = 2
 
     def __post_init__(self):
         from postproc import controller_period
@@ -95,6 +98,8 @@ class PlanConfig:
             raise InvalidInputError("config.speed", "a number in (0, 1]", self.speed)
         if self.limits is not None and not isinstance(self.limits, Limits):
             raise InvalidInputError("config.limits", "a safety.Limits", type(self.limits).__name__)
+        if not (isinstance(self.attempts, int) and self.attempts >= 1):
+            raise InvalidInputError("config.attempts", "an integer >= 1", self.attempts)
         if not (isinstance(self.nudge_rounds, int) and self.nudge_rounds >= 1):
             raise InvalidInputError("config.nudge_rounds", "an integer >= 1", self.nudge_rounds)
         if self.margin is not None and not (np.isfinite(self.margin) and self.margin >= 0):
@@ -109,6 +114,7 @@ class Plan:
     (8, 6) after the NLP; trajectory: :class:`~postproc.Trajectory` (t, q, qd, qdd, ...);
     certificate: :class:`~safety.Certificate` (``ok`` is True); edit, nudge: the stage results;
     timings: stage -> wall time [s] (and "total"); margin: the clearance certified [m];
+    attempts: edits tried (see :attr:`PlanConfig.attempts`);
     goal_error: the TCP's distance [m] to the spec's goal at its waypoint (the path passes through it).
     """
 
@@ -124,6 +130,7 @@ class Plan:
     goal_error: float
     config: PlanConfig = field(default_factory=PlanConfig)
     spec: object = None
+    attempts: int = 1
 
     def __repr__(self) -> str:
         tr, c = self.trajectory, self.certificate
@@ -194,11 +201,11 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
 
     Raises:
         InvalidInputError: not a Scene, a model of another task, bad config.
-        CollisionError: the start collides (or is within the limits' outside).
+        CollisionError: the start collides or lies outside the position limits.
         UnreachableError: the target cannot be reached.
-        PlanningError: editing, the NLP, the time law or the certificate failed (``.stage``).
+        PlanningError: editing, the NLP, the time law or the certificate failed (``.stage``) in
+            every attempt; the last attempt's failure is raised.
     """
-    from .edit import edit
     from .model import EditMPModel, load_model
     from .tasks import get_task
 
@@ -228,11 +235,41 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
     _check_reach(scene)
     timings["check"] = time.perf_counter() - t0
 
+    from postproc.nlp import build_clearance_nlp
+
+    spec = task.nudge_spec(scene)
+    if config.margin is not None:
+        spec = replace(spec, margin=config.margin)
+    nlp = build_clearance_nlp(len(scene.obstacles), scene.tool)
+    edit_cfg = config.edit
+    if edit_cfg is None:
+        from .edit import EditConfig
+
+        edit_cfg = EditConfig()
+    failure = None
+    for attempt in range(config.attempts):
+        # a later attempt edits from another latent bank (another seed): another movement to nudge
+        cfg_a = replace(edit_cfg, seed=edit_cfg.seed + attempt) if config.mode == "fast" else edit_cfg
+        try:
+            return _edit_to_plan(scene, model, config, cfg_a, spec, nlp, checker, limits, start, dict(timings),
+                                 t_all, attempt)
+        except PlanningError as e:
+            if e.stage == "edit" and config.mode == "paper":
+                raise
+            failure = e
+    raise failure
+
+
+def _edit_to_plan(scene, model, config, edit_cfg, spec, nlp, checker, limits, start, timings, t_all, attempt):
+    from postproc.nlp import nudge
+
+    from .edit import edit
+
     # 2. edit
     t0 = time.perf_counter()
-    ed = edit(model, scene, mode=config.mode, config=config.edit, checker=checker)
+    ed = edit(model, scene, mode=config.mode, config=edit_cfg, checker=checker)
     if not ed.success:
-        raise PlanningError("edit", ed.reason, {"edit": ed})
+        raise PlanningError("edit", ed.reason, {"edit": ed, "attempt": attempt})
     raw = np.array(ed.waypoints, float)
     raw[0] = start
     tcp = get_tool(scene.tool).tcp
@@ -245,18 +282,12 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
 
     # 3. nudge
     t0 = time.perf_counter()
-    from postproc.nlp import build_clearance_nlp, nudge
-
-    spec = task.nudge_spec(scene)
-    if config.margin is not None:
-        spec = replace(spec, margin=config.margin)
-    nlp = build_clearance_nlp(len(scene.obstacles), scene.tool)
     nres = nudge(nlp, raw, scene, spec, limits=limits, max_rounds=config.nudge_rounds)
     timings["nudge"] = time.perf_counter() - t0
     if nres.status not in ("already_clear", "solved"):
         raise PlanningError("nudge", f"{nres.status} ({nres.return_status or 'no solve'}): {nres.reason}",
-                            {"edit": ed, "nudge": nres})
-    return _time_and_certify(scene, raw, ed, nres, config, spec, checker, timings, t_all)
+                            {"edit": ed, "nudge": nres, "attempt": attempt})
+    return replace(_time_and_certify(scene, raw, ed, nres, config, spec, checker, timings, t_all), attempts=attempt + 1)
 
 
 def _check_reach(scene: Scene) -> None:

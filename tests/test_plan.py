@@ -42,6 +42,7 @@ def test_example_scene_plans_are_certified_and_recheck(example_plans, task):
     assert np.allclose(tr.q[0], p.scene.start) and np.allclose(tr.q[-1], p.waypoints[-1])
     assert np.allclose(p.raw_waypoints[0], p.scene.start)
     assert set(p.timings) >= {"check", "edit", "nudge", "time_law", "certify", "total"}
+    assert p.attempts in (1, 2)
     _dense_recheck(p)
 
 
