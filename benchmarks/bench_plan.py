@@ -49,6 +49,7 @@ def bench_task(task: str, n: int, controller: str) -> dict:
     times = {k: [] for k in STAGES}
     fails, reasons = Counter(), Counter()
     moved_j, moved_t, statuses, clear, dur = [], [], Counter(), [], []
+    retried = 0
     for i in range(n):
         scene = editmp.sample_scene(task, "high", 300000 + i)
         t1 = time.perf_counter()
@@ -72,6 +73,7 @@ def bench_task(task: str, n: int, controller: str) -> dict:
             moved_j.append(p.nudge.moved_joint)
             moved_t.append(p.nudge.moved_tcp)
         clear.append(p.certificate.min_clearance)
+        retried += p.attempts > 1
         dur.append(p.trajectory.duration)
         if (i + 1) % 50 == 0:
             print(f"{task}: {i + 1}/{n}, certified {len(clear)}", flush=True)
@@ -85,6 +87,7 @@ def bench_task(task: str, n: int, controller: str) -> dict:
         "nudge_moved_joint_rad": {"median": float(np.median(moved_j)), "max": float(np.max(moved_j))} if moved_j else {},
         "nudge_moved_tcp_mm": {"median": float(np.median(moved_t) * 1e3), "max": float(np.max(moved_t) * 1e3)}
         if moved_t else {},
+        "certified_on_second_attempt": retried,
         "min_certified_clearance_mm": round(float(np.min(clear)) * 1e3, 2) if clear else None,
         "duration_s": {"median": round(float(np.median(dur)), 3)} if dur else {},
         "warmup_s": round(warm, 2),
