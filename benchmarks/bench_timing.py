@@ -31,7 +31,6 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _toppra_duration(path: JointPath, limits) -> float:
-    import toppra
     import toppra.algorithm as algo
     import toppra.constraint as constraint
 

@@ -67,9 +67,6 @@ class LatentDirections:
         steps = (vm_target - self.vm_ref) / np.where(np.abs(self.slope) > 1e-9, self.slope, np.inf)
         return (np.clip(steps, -max_step, max_step)[:, None] * self.paper).sum(0)
 
-    def init_lstsq(self, vm_target) -> np.ndarray:
-        return (np.asarray(vm_target, float) - self.vm_ref) @ self.lstsq
-
     def summary(self) -> str:
         rows = [f"{n:>8s}: R^2 {r:.3f} along its direction, {s * 1e3:+.1f} mm per unit step; affine fit R^2 {f:.3f}"
                 for n, r, s, f in zip(self.names, self.r2, self.slope, self.fit_r2)]
