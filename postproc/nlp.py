@@ -599,10 +599,32 @@ class _Samples:
         self.rho = np.concatenate([self.rho, _axis_radii(self.w, F)])[order]
 
     def motion(self) -> np.ndarray:
-        """(n, nb, K) motion bound of each pair over each sample's covering interval [m]."""
+        """(n, nb, K) motion bound of each pair over each sample's covering interval [m].
+
+        For the table (whose column of ``lb`` is a lower bound of each body's lowest point), also a
+        second-order bound over the intervals between neighbouring samples, and the smaller of the
+        two is kept: on [s_j, s_j+1] the spline is the chord plus e with |e_i| <= h^2/8 max|q_i''|
+        (q'' is linear between samples, which never straddle a knot); along the chord every point's
+        height is within M/8 of its linear interpolation, M = (sum_i |dq_i|)^2 max_i R_ib bounding
+        |d^2 p/dt^2| on a revolute chain; e moves a point by at most sum_i |e_i| R_ib. So the lowest
+        point keeps min(lb_j, lb_j+1) - M/8 - sum_i E_i R_ib over the interval, and sample j, whose
+        cover lies in the two intervals beside it, the smaller of their two bounds.
+        """
         D, Dz = _motion(self.w, _dq_cover(self.path, self.s), self.rho, self.F)
         out = np.repeat(D[:, :, None], len(self.w.box_names), axis=2)
         out[:, :, -1] = Dz  # the table
+        if len(self.s) >= 2:
+            q, q2 = self.path(self.s), np.abs(self.path(self.s, 2))
+            dq = np.abs(np.diff(q, axis=0))  # (n-1, 6)
+            E = np.diff(self.s)[:, None] ** 2 / 8 * np.maximum(q2[:-1], q2[1:])  # (n-1, 6)
+            R = self.w.mradii * self.w.moved  # (nb, 6)
+            h = self.lb[:, :, -1]  # (n, nb)
+            L = np.minimum(h[:-1], h[1:]) - dq.sum(1)[:, None] ** 2 * R.max(axis=1)[None] / 8 - E @ R.T
+            Lj = np.full_like(h, np.inf)
+            Lj[:-1] = L
+            Lj[1:] = np.minimum(Lj[1:], L)
+            with np.errstate(invalid="ignore"):
+                out[:, :, -1] = np.minimum(out[:, :, -1], np.where(np.isfinite(h), h - Lj, np.inf))
         return out
 
     def tighten(self, mask: np.ndarray) -> None:

@@ -306,3 +306,24 @@ def test_bad_input_raises(demos):
         build_clearance_nlp(0, "hammer")
     with pytest.raises(InvalidInputError, match="body"):
         slot_function(sc, "base_link", "A", tau[0])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_certified_spline_keeps_the_table_margin_densely(seed):
+    """certify_path's table bound (second order between samples): a path it certifies keeps the
+    margin from the table at 2000 dense points of the spline (exact lowest-point heights); on
+    seeded avoid demonstrations lowered so that the cube skims the table."""
+    task = get_task("avoid")
+    rng = np.random.default_rng(seed)
+    sc = task.sample_scene("high", 700 + seed)
+    tau = task.demonstrate(sc, rng)
+    W = tau.copy()
+    W[1:] += rng.normal(scale=0.004, size=(7, 6))
+    path = JointPath(W)
+    checker = CollisionChecker(sc)
+    cols = np.nonzero(checker.exact_pairs)[0]
+    heights = checker.lower_bounds(path(np.linspace(0, 1, 2001)))[:, cols].min()
+    for margin in (0.001, 0.003, 0.0045):
+        ok, _, _ = certify_path(path, sc, margin)
+        if ok:
+            assert heights >= margin - 1e-9, (margin, heights)
