@@ -29,7 +29,7 @@ from editmp.edit import edit, ensure_directions, latent_bank  # noqa: E402
 from editmp.model import load_model  # noqa: E402
 from editmp.tasks import get_task  # noqa: E402
 from safety import CollisionChecker  # noqa: E402
-from safety.scene import atomic_write_text  # noqa: E402
+from benchmarks._results import merge_result  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_RAW = {"avoid": 0.974, "chair": 0.916, "rectangle": 0.99}
@@ -84,9 +84,7 @@ def main(argv=None) -> int:
         res = bench_task(task, args.n)
         res["threads"] = args.threads
         print(task, json.dumps(res), flush=True)
-        results = json.loads(path.read_text()) if path.is_file() else {}
-        results[task] = res
-        atomic_write_text(path, json.dumps(results, indent=1) + "\n")
+        merge_result(path, task, res)
     print(f"wrote {path}")
     return 0
 

@@ -29,7 +29,7 @@ import editmp  # noqa: E402
 from editmp.model import example_scene_path  # noqa: E402
 from editmp.plan import PlanConfig, PlanningError, plan  # noqa: E402
 from safety import EditMPError  # noqa: E402
-from safety.scene import atomic_write_text  # noqa: E402
+from benchmarks._results import merge_result  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("check", "edit", "nudge", "time_law", "certify", "total")
@@ -107,9 +107,7 @@ def main(argv=None) -> int:
     for task in args.tasks:
         res = bench_task(task, args.n, args.controller)
         print(task, json.dumps(res), flush=True)
-        results = json.loads(path.read_text()) if path.is_file() else {}
-        results[f"{task}:{args.controller}"] = res
-        atomic_write_text(path, json.dumps(results, indent=1) + "\n")
+        merge_result(path, f"{task}:{args.controller}", res)
     print(f"wrote {path}")
     return 0
 

@@ -36,7 +36,7 @@ from editmp.directions import latent_directions  # noqa: E402
 from editmp.gan import GANConfig  # noqa: E402
 from editmp.model import load_model  # noqa: E402
 from editmp.train import train  # noqa: E402
-from safety.scene import atomic_write_text  # noqa: E402
+from benchmarks._results import merge_result  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -104,9 +104,7 @@ def main(argv=None) -> int:
         out = Path(args.out_dir) / (f"{task}.pt" if not args.demos else f"{task}_{Path(args.demos).stem}.pt")
         entry = run(task, joints, out, args.steps, args.chunk, args.seed, args.threads, label)
         entry["wall_s"] = round(time.perf_counter() - t0, 1)
-        results = json.loads(res_path.read_text()) if res_path.is_file() else {}  # others may have written
-        results[f"{task}" if not args.demos else f"{task}:{label}"] = entry
-        atomic_write_text(res_path, json.dumps(results, indent=1) + "\n")
+        merge_result(res_path, f"{task}" if not args.demos else f"{task}:{label}", entry)
     print(f"wrote {res_path}")
     return 0
 

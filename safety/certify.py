@@ -156,14 +156,6 @@ def _array(name: str, value, shape_tail: tuple, min_len: int = 1) -> np.ndarray:
     return a
 
 
-def _pair_radii(checker) -> np.ndarray:
-    """Motion bound (P, 6) [m per rad] of each checked pair (both bodies of a self pair move)."""
-    R = np.asarray(checker.geometry.motion_radii, float)
-    kind, a, b = (np.asarray(checker.pairs)[:, i] for i in range(3))
-    Rb = np.where((kind == 1)[:, None], R[np.minimum(b, len(R) - 1)], 0.0)
-    return R[a] + Rb
-
-
 def thin_samples(q: np.ndarray, pair_radii: np.ndarray, tol: float, max_stride: int = 256):
     """Anchors among the samples such that the sample polyline stays within ``tol`` [m] of theirs.
 
@@ -336,7 +328,7 @@ def certify(t, q, limits: Limits, checker, margin: float = 0.01, dt: float | Non
     # clearance, certified between samples
     pc, anchors, delta = None, np.arange(n), 0.0
     if thin_tol > 0 and n > 2:
-        anchors, delta = thin_samples(q, _pair_radii(checker), thin_tol)
+        anchors, delta = thin_samples(q, checker.pair_radii, thin_tol)
         pc = checker.check_path(q[anchors], margin + delta, tighten=0.0)
         if not pc.ok:  # thinning only ever costs the inflation: decide on the full polyline
             pc, anchors, delta = None, np.arange(n), 0.0

@@ -308,6 +308,7 @@ class CollisionChecker:
         R = g.motion_radii
         self._pair_radii = np.where(self.pairs[:, :1] == 0, R[self.pairs[:, 1]],
                                     R[self.pairs[:, 1]] + R[np.minimum(self.pairs[:, 2], nb - 1)])
+        self._pair_radii.setflags(write=False)
         # sphere tables
         sph, owner = [], []
         for bi, b in enumerate(g.bodies):
@@ -406,6 +407,12 @@ class CollisionChecker:
             az = np.abs(T[..., 2, 2])
             out[..., col] = T[..., 2, 3] - h * az - r * np.sqrt(np.clip(1 - az * az, 0, None)) - self._tab_top
         return out
+
+    @property
+    def pair_radii(self) -> np.ndarray:
+        """Motion bound (P, 6) [m per rad] of each pair: no point of it moves more than
+        ``sum_j |dq_j| pair_radii[p, j]`` for a joint change dq (both bodies of a self pair move)."""
+        return self._pair_radii
 
     @classmethod
     def from_boxes(cls, boxes, tool: str = "none", **kw) -> "CollisionChecker":

@@ -18,3 +18,20 @@ def upstream():
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+#: seeded (task, seed) cases of real scenes and demonstrations shared by the post-processing tests
+DEMO_CASES = (("avoid", 0), ("avoid", 3), ("chair", 1), ("chair", 4), ("rectangle", 2), ("rectangle", 5))
+
+
+@pytest.fixture(scope="session")
+def seeded_demos():
+    """[(scene, tau)] for :data:`DEMO_CASES`: ``task.demonstrate`` on ``sample_scene(task, "high", seed)``."""
+    from editmp.tasks import get_task
+
+    out = []
+    for task, seed in DEMO_CASES:
+        t = get_task(task)
+        scene = t.sample_scene("high", seed)
+        out.append((scene, t.demonstrate(scene, np.random.default_rng(seed))))
+    return out

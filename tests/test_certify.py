@@ -8,23 +8,16 @@ import pytest
 
 from postproc import JointPath, time_law
 from safety import Box, Certificate, CollisionChecker, InvalidInputError, certify, fk, get_tool, load_ur5, thin_samples
-from safety.certify import _pair_radii
 
 LIMITS = load_ur5().limits
 MARGIN = 0.001  # demonstrations start and end a few mm above the table
-BATCH = [("avoid", 0), ("avoid", 3), ("chair", 1), ("chair", 4), ("rectangle", 2), ("rectangle", 5)]
 
 
 @pytest.fixture(scope="module")
-def batch():
+def batch(seeded_demos):
     """(scene, waypoints, path, cb3 trajectory, checker) for seeded real scenes and demonstrations."""
-    from editmp.tasks import get_task
-
     out = []
-    for task, seed in BATCH:
-        t = get_task(task)
-        scene = t.sample_scene("high", seed)
-        tau = t.demonstrate(scene, np.random.default_rng(seed))
+    for scene, tau in seeded_demos:
         path = JointPath(tau)
         out.append((scene, tau, path, time_law(path, LIMITS, "cb3"), CollisionChecker(scene)))
     return out
@@ -154,11 +147,11 @@ def test_start_goal_and_rest(batch):
 def test_thinning_is_sound_and_matches_the_full_check(batch):
     for item in batch[:3]:
         _scene, _tau, _path, tr, checker = item
-        anchors, delta = thin_samples(tr.q, _pair_radii(checker), 5e-4)
+        anchors, delta = thin_samples(tr.q, checker.pair_radii, 5e-4)
         assert anchors[0] == 0 and anchors[-1] == len(tr.q) - 1 and np.all(np.diff(anchors) > 0)
         assert 0 <= delta <= 5e-4
         # every sample is within the reported deviation of its anchors' chord
-        R = _pair_radii(checker)
+        R = checker.pair_radii
         for a, b in itertools.pairwise(anchors):
             lam = (np.arange(a, b + 1) - a)[:, None] / (b - a)
             eps = np.abs(tr.q[a:b + 1] - (tr.q[a] + lam * (tr.q[b] - tr.q[a]))).max(axis=0)

@@ -7,20 +7,12 @@ from postproc import JointPath, TimeLawConfig, TimingError, Trajectory, finite_d
 from safety import EditMPError, InvalidInputError, load_ur5
 
 LIMITS = load_ur5().limits
-CASES = [("avoid", 0), ("avoid", 3), ("chair", 1), ("chair", 4), ("rectangle", 2), ("rectangle", 5)]
 
 
 @pytest.fixture(scope="module")
-def paths():
+def paths(seeded_demos):
     """Paths through real demonstrations (8 collision-free waypoints) of seeded scenes."""
-    from editmp.tasks import get_task
-
-    out = []
-    for task, seed in CASES:
-        t = get_task(task)
-        tau = t.demonstrate(t.sample_scene("high", seed), np.random.default_rng(seed))
-        out.append(JointPath(tau))
-    return out
+    return [JointPath(tau) for _scene, tau in seeded_demos]
 
 
 def within(traj: Trajectory, lim, fraction=1.0):
