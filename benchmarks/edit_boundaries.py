@@ -30,17 +30,49 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from editmp.demos import generate_demos  # noqa: E402
-from editmp.edit import edit  # noqa: E402
-from editmp.model import load_model  # noqa: E402
-from editmp.tasks import get_task  # noqa: E402
-from safety import CollisionChecker, InvalidInputError  # noqa: E402
-from safety.scene import atomic_write_text  # noqa: E402
+from editmp.demos import generate_demos
+from editmp.edit import edit
+from editmp.model import load_model
+from editmp.tasks import get_task
+from safety import CollisionChecker, InvalidInputError
+from safety.scene import atomic_write_text
 
 ROOT = Path(__file__).resolve().parents[1]
 WIDTHS = (0.02, 0.035, 0.05, 0.065, 0.08)
 GAP = 0.10
 GOAL = (-0.30, 0.08)
+
+
+def boundaries(model, ve: np.ndarray, widths=WIDTHS, step: float = 0.01, l_max: float = 0.40) -> list[dict]:
+    """Table IV rows for ``avoid``: per width W, L_max^D from the demonstrations' ve (N, 5) and L_max^G
+    from editing with ``model`` towards ever longer L (see the module docstring)."""
+    task = get_task("avoid")
+    rows = []
+    for W in widths:
+        near = np.abs(ve[:, 0] - W) <= 0.0075
+        l_d = float(ve[near, 1].max()) if near.any() else float("nan")
+        first_fail, best, tried, reason = None, None, 0, ""
+        for L in np.arange(0.0, l_max + 1e-9, step):
+            try:
+                scene = task.make_scene(W, float(L), GAP, *GOAL)
+            except InvalidInputError as e:
+                reason = f"scene refused at L = {L:.2f}: {e}"
+                break
+            tried += 1
+            checker = CollisionChecker(scene)
+            r = edit(model, scene, checker=checker)
+            ok = r.success and task.success(r.waypoints, scene, checker).ok
+            if ok:
+                best = float(L)
+            elif first_fail is None:
+                first_fail = float(L)
+        l_g = (first_fail - step) if first_fail is not None else best
+        rows.append({"W": W, "demos_in_bin": int(near.sum()), "L_max_D": round(l_d, 4),
+                     "L_max_G": None if l_g is None or l_g < 0 else round(l_g, 4),
+                     "L_longest_success": best, "first_failure_L": first_fail, "scenes_tried": tried,
+                     "stopped": reason or f"reached --l-max {l_max}"})
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
 
 
 def main(argv=None) -> int:
@@ -55,31 +87,7 @@ def main(argv=None) -> int:
     model = load_model("avoid")
     demos, _ = generate_demos("avoid", 512, "high", seed=0)
     ve = np.array([task.ve(s) for s in demos.scenes])  # (N, 5): W, L, gap, x_G, y_G
-    rows = []
-    for W in WIDTHS:
-        near = np.abs(ve[:, 0] - W) <= 0.0075
-        l_d = float(ve[near, 1].max()) if near.any() else float("nan")
-        first_fail, best, tried, reason = None, None, 0, ""
-        for L in np.arange(0.0, args.l_max + 1e-9, args.step):
-            try:
-                scene = task.make_scene(W, float(L), GAP, *GOAL)
-            except InvalidInputError as e:
-                reason = f"scene refused at L = {L:.2f}: {e}"
-                break
-            tried += 1
-            checker = CollisionChecker(scene)
-            r = edit(model, scene, checker=checker)
-            ok = r.success and task.success(r.waypoints, scene, checker).ok
-            if ok:
-                best = float(L)
-            elif first_fail is None:
-                first_fail = float(L)
-        l_g = (first_fail - args.step) if first_fail is not None else best
-        rows.append({"W": W, "demos_in_bin": int(near.sum()), "L_max_D": round(l_d, 4),
-                     "L_max_G": None if l_g is None or l_g < 0 else round(l_g, 4),
-                     "L_longest_success": best, "first_failure_L": first_fail, "scenes_tried": tried,
-                     "stopped": reason or f"reached --l-max {args.l_max}"})
-        print(json.dumps(rows[-1]), flush=True)
+    rows = boundaries(model, ve, WIDTHS, args.step, args.l_max)
     res = {"gap": GAP, "goal": GOAL, "step": args.step, "mode": "fast", "rows": rows,
            "seconds": round(time.perf_counter() - t0, 1)}
     out = Path(args.out)

@@ -38,7 +38,7 @@ from safety import (
 
 from .demos import Demos, generate_demos, load_demos, save_demos
 from .edit import EditConfig, EditResult, edit
-from .plan import Plan, PlanConfig, PlanningError, plan
+from .plan import Plan, PlanConfig, PlanningError, plan, postprocess
 from .model import EditMPModel, ModelFileError, load_model
 from .tasks import ETA, TASKS, Task, get_task
 
@@ -46,7 +46,7 @@ __all__ = [
     "Box", "CollisionChecker", "DemoFileError", "EditMPError", "InvalidInputError", "Scene", "SceneError",
     "UnreachableError", "Demos", "generate_demos", "load_demos", "save_demos", "ETA", "TASKS", "Task",
     "get_task", "sample_scene", "EditMPModel", "ModelFileError", "load_model", "edit", "EditConfig", "EditResult",
-    "plan", "Plan", "PlanConfig", "PlanningError",
+    "plan", "postprocess", "Plan", "PlanConfig", "PlanningError",
 ]
 
 

@@ -49,7 +49,7 @@ from safety import (
     pose,
 )
 
-__all__ = ["Plan", "PlanConfig", "PlanningError", "plan"]
+__all__ = ["Plan", "PlanConfig", "PlanningError", "plan", "postprocess"]
 
 STAGES = ("check", "edit", "nudge", "time_law", "certify")
 
@@ -223,6 +223,28 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
     timings: dict = {}
 
     # 1. check the scene
+    limits, start, checker, spec, nlp = _check_scene(scene, task, config, timings)
+    edit_cfg = config.edit
+    if edit_cfg is None:
+        from .edit import EditConfig
+
+        edit_cfg = EditConfig()
+    failure = None
+    for attempt in range(config.attempts):
+        # a later attempt edits from another latent bank (another seed): another movement to nudge
+        cfg_a = replace(edit_cfg, seed=edit_cfg.seed + attempt) if config.mode == "fast" else edit_cfg
+        try:
+            return _edit_to_plan(scene, model, config, cfg_a, spec, nlp, checker, limits, start, dict(timings),
+                                 t_all, attempt)
+        except PlanningError as e:
+            if e.stage == "edit" and config.mode == "paper":
+                raise
+            failure = e
+    raise failure
+
+
+def _check_scene(scene: Scene, task, config: PlanConfig, timings: dict):
+    """Stage ``check``: start within limits and clear, target within reach; the task's NLP spec."""
     t0 = time.perf_counter()
     limits = config.limits or load_ur5().limits
     start = np.asarray(scene.start, float)
@@ -241,23 +263,44 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
     if config.margin is not None:
         spec = replace(spec, margin=config.margin)
     nlp = build_clearance_nlp(len(scene.obstacles), scene.tool)
-    edit_cfg = config.edit
-    if edit_cfg is None:
-        from .edit import EditConfig
+    return limits, start, checker, spec, nlp
 
-        edit_cfg = EditConfig()
-    failure = None
-    for attempt in range(config.attempts):
-        # a later attempt edits from another latent bank (another seed): another movement to nudge
-        cfg_a = replace(edit_cfg, seed=edit_cfg.seed + attempt) if config.mode == "fast" else edit_cfg
-        try:
-            return _edit_to_plan(scene, model, config, cfg_a, spec, nlp, checker, limits, start, dict(timings),
-                                 t_all, attempt)
-        except PlanningError as e:
-            if e.stage == "edit" and config.mode == "paper":
-                raise
-            failure = e
-    raise failure
+
+def postprocess(scene: Scene, waypoints, config: PlanConfig | None = None) -> Plan:
+    """Certify any 8 joint waypoints for ``scene``: check -> nudge -> time law -> certify.
+
+    The post-processing of :func:`plan` without the editing stage, for waypoints from anywhere (a
+    baseline of the comparison, a user's own movement). Waypoint 0 is replaced by the scene's start
+    (the robot is there); ``Plan.edit`` is None. ``config.mode``, ``edit`` and ``attempts`` are not used.
+
+    Raises:
+        InvalidInputError: waypoints not (8, 6) finite, not a Scene.
+        CollisionError, UnreachableError: as :func:`plan`.
+        PlanningError: the NLP, the time law or the certificate failed (``.stage``).
+    """
+    from postproc.nlp import nudge
+
+    from .tasks import get_task
+    from .tasks.base import check_tau
+
+    t_all = time.perf_counter()
+    config = config or PlanConfig()
+    if not isinstance(scene, Scene):
+        raise InvalidInputError("scene", "a Scene (Scene.from_json, editmp.sample_scene)", type(scene).__name__)
+    raw = np.array(check_tau(waypoints, "waypoints"), float)
+    if raw.ndim != 2:
+        raise InvalidInputError("waypoints", "one movement of shape (8, 6)", f"shape {raw.shape}")
+    task = get_task(scene.task)
+    timings: dict = {}
+    limits, start, checker, spec, nlp = _check_scene(scene, task, config, timings)
+    raw[0] = start
+    t0 = time.perf_counter()
+    nres = nudge(nlp, raw, scene, spec, limits=limits, max_rounds=config.nudge_rounds)
+    timings["nudge"] = time.perf_counter() - t0
+    if nres.status not in ("already_clear", "solved"):
+        raise PlanningError("nudge", f"{nres.status} ({nres.return_status or 'no solve'}): {nres.reason}",
+                            {"nudge": nres})
+    return _time_and_certify(scene, raw, None, nres, config, spec, checker, timings, t_all)
 
 
 def _edit_to_plan(scene, model, config, edit_cfg, spec, nlp, checker, limits, start, timings, t_all, attempt):

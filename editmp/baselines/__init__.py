@@ -3,7 +3,22 @@
 See :mod:`editmp.baselines.base` for the scene information every method is given.
 """
 
-from .base import Baseline, BaselineFailed, Conditioning, check_fit_demos, conditioning, resample_waypoints, task_rotation
+from .base import (
+           Baseline,
+           BaselineFailed,
+           Conditioning,
+           check_fit_demos,
+           conditioning,
+           resample_waypoints,
+           task_rotation,
+)
 
-__all__ = ["Baseline", "BaselineFailed", "Conditioning", "conditioning", "resample_waypoints", "task_rotation",
-           "check_fit_demos"]
+__all__ = [
+           "Baseline",
+           "BaselineFailed",
+           "Conditioning",
+           "check_fit_demos",
+           "conditioning",
+           "resample_waypoints",
+           "task_rotation",
+]

@@ -31,8 +31,15 @@ import numpy as np
 
 from safety import EditMPError, InvalidInputError, Scene, UnreachableError, get_tool, ik, pose
 
-__all__ = ["Baseline", "BaselineFailed", "Conditioning", "conditioning", "task_rotation", "resample_waypoints",
-           "check_fit_demos"]
+__all__ = [
+    "Baseline",
+    "BaselineFailed",
+    "Conditioning",
+    "check_fit_demos",
+    "conditioning",
+    "resample_waypoints",
+    "task_rotation",
+]
 
 T = 8  # waypoints of a movement
 
@@ -175,7 +182,7 @@ class Baseline(ABC):
     task: str | None = None
 
     @abstractmethod
-    def fit(self, demos) -> "Baseline":
+    def fit(self, demos) -> Baseline:
         """Learn from demonstrations; returns self."""
 
     @abstractmethod
