@@ -399,6 +399,21 @@ class AvoidTask(Task):
         # the joint polyline through tau, handed over densely sampled: the same path, certified faster
         return self._report(tau, scene, checker.check_path(tau, margin=0.0))
 
+    def final_checks(self, q, waypoints, scene: Scene) -> SuccessReport:
+        """End at G, TCP in its plane and inside the workspace at every sample of ``q`` (n, 6)."""
+        self.layout(scene)
+        P = fk_batch(np.asarray(q, float), _tcp())[:, :3, 3]
+        end = float(np.linalg.norm(P[-1] - scene.target))
+        plane = float(np.abs(P[:, 2] - PLANE_Z).max())
+        (xl, xh), (yl, yh) = WORKSPACE["x"], WORKSPACE["y"]
+        out = float(max(xl - P[:, 0].min(), P[:, 0].max() - xh, yl - P[:, 1].min(), P[:, 1].max() - yh, 0.0))
+        checks = {"end": end <= END_TOL, "plane": plane <= PLANE_TOL, "workspace": out == 0.0}
+        reasons = {"end": f"end error {end * 1e3:.2f} mm > {END_TOL * 1e3:.0f} mm",
+                   "plane": f"TCP {plane * 1e3:.2f} mm off its plane (> {PLANE_TOL * 1e3:.0f} mm) between samples",
+                   "workspace": f"TCP {out * 1e3:.2f} mm outside the workspace"}
+        return SuccessReport.from_checks(checks, {"end_error": end, "plane_dev": plane, "workspace_excess": out},
+                                         reasons)
+
     def _report(self, tau: np.ndarray, scene: Scene, path: PathCheck, P: np.ndarray | None = None) -> SuccessReport:
         P = self._tcp_dense(tau) if P is None else P
         end = float(np.linalg.norm(P[-1] - scene.target))

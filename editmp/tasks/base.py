@@ -192,6 +192,12 @@ class Task(ABC):
     def success(self, tau: np.ndarray, scene: Scene, checker: CollisionChecker | None = None) -> SuccessReport:
         """The task's raw success check of one movement (8, 6) in a scene."""
 
+    @abstractmethod
+    def final_checks(self, q, waypoints, scene: Scene) -> SuccessReport:
+        """The task's success criteria besides collision and joint limits (which the certificate
+        holds), judged on a post-processed trajectory: its samples ``q`` (n, 6) [rad] and the
+        waypoints (8, 6) its path passes through. Used for the certified success of the tables."""
+
     def demonstrate(self, scene: Scene, rng: np.random.Generator,
                     checker: CollisionChecker | None = None) -> np.ndarray:
         """An expert movement (8, 6) for the scene; raises :class:`DemoFailed` if none is found.

@@ -513,6 +513,17 @@ class ChairTask(Task):
         checker = checker or CollisionChecker(scene)
         return self._report(tau, scene, checker.check_path(tau, margin=0.0))
 
+    def final_checks(self, q, waypoints, scene: Scene) -> SuccessReport:
+        """Tip at the target and the tool vertical at the last sample of ``q`` (n, 6)."""
+        self.layout(scene)
+        T = fk(np.asarray(q, float)[-1], _tcp())
+        end = float(np.linalg.norm(T[:3, 3] - scene.target))
+        tilt = float(math.acos(float(np.clip(-T[2, 2], -1.0, 1.0))))
+        checks = {"end": end <= END_TOL, "vertical": tilt <= TILT_TOL}
+        reasons = {"end": f"end error {end * 1e3:.2f} mm > {END_TOL * 1e3:.0f} mm",
+                   "vertical": f"tool tilted {math.degrees(tilt):.2f} deg > {math.degrees(TILT_TOL):.0f} deg at the end"}
+        return SuccessReport.from_checks(checks, {"end_error": end, "tilt": tilt}, reasons)
+
     def _report(self, tau: np.ndarray, scene: Scene, path: PathCheck) -> SuccessReport:
         T = fk(tau[7], _tcp())
         end = float(np.linalg.norm(T[:3, 3] - scene.target))

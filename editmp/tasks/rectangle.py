@@ -176,6 +176,23 @@ class RectangleTask(Task):
         }
         return SuccessReport.from_checks(checks, figures, reasons)
 
+    def final_checks(self, q, waypoints, scene: Scene) -> SuccessReport:
+        """The rectangle's shape, plane and pen orientation at the ``waypoints`` (8, 6) the path passes
+        through (TASKS.md judges them at the waypoints); ``q`` is not needed beyond them."""
+        self._check_scene(scene)
+        T = fk_batch(check_tau(waypoints, "waypoints"))
+        P = T[:, :3, 3]
+        mean_err = float(np.linalg.norm(P - rectangle_points(*self.ve(scene)), axis=1).mean())
+        plane = float(np.abs(P[:, 2] - PLANE_Z).max())
+        cosang = np.clip((np.einsum("nij,ij->n", T[:, :3, :3], _pen_rotation()) - 1) / 2, -1, 1)
+        tilt = float(np.degrees(np.arccos(cosang)).max())
+        checks = {"mean_error": mean_err <= ETA, "plane": plane <= 0.002, "orientation": tilt <= 2.0}
+        reasons = {"mean_error": f"mean waypoint error {mean_err * 1e3:.2f} mm > 5 mm",
+                   "plane": f"a waypoint is {plane * 1e3:.2f} mm off the drawing plane (> 2 mm)",
+                   "orientation": f"pen orientation off by {tilt:.2f} deg (> 2 deg)"}
+        return SuccessReport.from_checks(checks, {"mean_error": mean_err, "plane_dev": plane,
+                                                  "orientation_dev_deg": tilt}, reasons)
+
     # ------------------------------------------------------------------ demonstrations
     def _ik(self, p: np.ndarray, seed: np.ndarray) -> np.ndarray:
         try:

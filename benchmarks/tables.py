@@ -1,0 +1,508 @@
+"""The paper's tables, raw and certified: EditMP against the baselines (issue 6).
+
+    python benchmarks/tables.py            # the full run: 512 demonstrations, 500 test scenes per set
+    python benchmarks/tables.py --quick    # 32 demonstrations, 20 scenes, short training: minutes
+
+What it does, every number produced by the run (none typed in, the paper's beside them):
+
+1. Training sets: ``generate_demos(task, N, variance, seed=0)`` for avoid/high, avoid/low and
+   chair/high (N = 512; the shipped models' training sets are the high-variance ones of seed 0).
+2. Methods, each fitted on each set (in parallel processes): EditMP (the shipped model for the
+   high-variance sets; for avoid/low a generator trained here on the low-variance set for
+   ``--minutes-low`` minutes), ProMP, DMP, AdaptProMP, KMP, GAMP (``editmp.baselines``) and the
+   RRTConnect planner pipeline (learns nothing).
+3. Test scenes: ``sample_scene(task, variance, 400000 + i)``, the set's own distribution (the low-
+   variance training set is tested on low-variance scenes), never a training scene.
+4. Per method and scene, in parallel processes:
+   - raw: ``method.generate(scene)`` -> 8 waypoints, judged by ``task.success`` (joint-linear path
+     between them, TASKS.md); its wall time.
+   - certified: the waypoints through the post-processing (EditMP: ``editmp.plan``, which edits again
+     with its own retry from a second latent bank; a baseline: ``editmp.postprocess``: NLP, time
+     law, certificate), then ``task.final_checks`` on the final trajectory (end, plane, tilt: the
+     criteria that the certificate's clearance and limits do not cover). A scene counts when the
+     certificate holds and the final checks pass. Planning time = generate + post-processing.
+5. Table III: coverage (GAN inversion, 10 mm and 5 mm) of each shipped model on its N training
+   demonstrations. Table IV: editing boundaries for avoid (``benchmarks/edit_boundaries.py``).
+6. Pictures like the paper's Fig. 6: the TCP paths of every method over the same scenes.
+
+Writes ``<out>/tables.md``, ``tables.json``, ``tables_records.csv.gz`` (one row per method and
+scene) and ``fig6_<task>.png``. Default ``--out``: ``benchmarks/results`` for the full run,
+``out/tables_quick`` for ``--quick`` (so that a quick run never replaces the committed results).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import gzip
+import io
+import json
+import os
+import pickle
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+ROOT = Path(__file__).resolve().parents[1]
+SETS = {"avoid/high": ("avoid", "high"), "avoid/low": ("avoid", "low"), "chair/high": ("chair", "high")}
+METHODS = ("EditMP", "ProMP", "DMP", "AdaptProMP", "KMP", "GAMP", "RRTConnect")
+SCENE_SEED = 400000
+# The paper's success rates (TASKS.md), shown beside ours; methods the paper did not run have none.
+PAPER = {
+    "avoid/high": {"ProMP": 0.054, "GAMP": 0.106, "KMP": 0.774, "EditMP": 0.974},
+    "avoid/low": {"ProMP": 0.058, "GAMP": 0.906, "KMP": 1.0, "EditMP": 1.0},
+    "chair/high": {"AdaptProMP": 0.094, "GAMP": 0.046, "KMP": 0.042, "EditMP": 0.916},
+}
+PAPER_COVERAGE = {"cov10": 0.9961, "cov5": 0.8398}
+PAPER_TABLE_IV = "L_max^G about 0.240-0.260 m against L_max^D 0.103-0.198 m (W 40..180 mm; larger obstacles)"
+FIG_SCENES = 3  # scenes per set drawn in the Fig. 6 pictures
+
+_WORKER: dict = {}
+
+
+# ----------------------------------------------------------------------------- methods
+def make_method(name: str, quick: bool):
+    """An unfitted method by its table name."""
+    if name == "ProMP":
+        from editmp.baselines.promp import ProMPBaseline
+
+        return ProMPBaseline()
+    if name == "DMP":
+        from editmp.baselines.promp import DMPBaseline
+
+        return DMPBaseline()
+    if name == "AdaptProMP":
+        from editmp.baselines.promp import AdaptProMPBaseline
+
+        return AdaptProMPBaseline()
+    if name == "KMP":
+        from editmp.baselines.kmp import KMPBaseline
+
+        return KMPBaseline()
+    if name == "GAMP":
+        from editmp.baselines.gamp import GAMPBaseline, GAMPConfig
+
+        return GAMPBaseline(GAMPConfig(steps=200) if quick else None)
+    if name == "RRTConnect":
+        from editmp.baselines.rrt import RRTConnectBaseline
+
+        return RRTConnectBaseline()
+    raise ValueError(f"unknown method {name!r}")
+
+
+def _fit_job(args):
+    """Fit one method on one training set in a worker; returns (set, method, pickled method, seconds, error)."""
+    set_key, name, demos_file, quick, minutes_low, model_dir = args
+    import torch
+
+    torch.set_num_threads(1)
+    from editmp.baselines.editmp_method import EditMPMethod
+    from editmp.demos import load_demos
+
+    t0 = time.perf_counter()
+    try:
+        demos = load_demos(demos_file)
+        if name == "EditMP":
+            task, variance = SETS[set_key]
+            if variance == "high":
+                m = EditMPMethod(task)  # the shipped model, trained on this very set (seed 0, N = 512)
+            else:
+                out = Path(model_dir) / f"{task}_{variance}.pt"
+                m = EditMPMethod().fit(demos, out=out, minutes=minutes_low, seed=0)
+        else:
+            m = make_method(name, quick).fit(demos)
+        return set_key, name, pickle.dumps(m), time.perf_counter() - t0, ""
+    except Exception as e:  # a method that cannot be fitted is reported, not hidden
+        return set_key, name, None, time.perf_counter() - t0, f"{type(e).__name__}: {e}"
+
+
+# ----------------------------------------------------------------------------- evaluation
+def _init_worker(fitted_file: str) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    with open(fitted_file, "rb") as f:
+        _WORKER["fitted"] = {k: pickle.loads(v) for k, v in pickle.load(f).items()}
+
+
+def evaluate(method, scene, keep_tau: bool = False) -> dict:
+    """Raw and certified result of one method in one scene (see the module docstring)."""
+    from editmp.baselines import BaselineFailed
+    from editmp.baselines.editmp_method import EditMPMethod
+    from editmp.plan import PlanningError, postprocess
+    from editmp.tasks import get_task
+    from safety import CollisionChecker, EditMPError
+
+    task = get_task(scene.task)
+    rec = {"raw": False, "raw_reason": "", "gen_ms": float("nan"), "certified": False, "cert_stage": "",
+           "cert_reason": "", "plan_ms": float("nan"), "min_clearance_mm": float("nan")}
+    t0 = time.perf_counter()
+    try:
+        tau = method.generate(scene)
+    except BaselineFailed as e:
+        rec.update(gen_ms=(time.perf_counter() - t0) * 1e3, raw_reason=f"generate: {e}"[:200], cert_stage="generate",
+                   cert_reason=str(e)[:200])
+        return rec
+    gen_s = time.perf_counter() - t0
+    rec["gen_ms"] = gen_s * 1e3
+    if keep_tau:
+        rec["tau"] = np.asarray(tau).tolist()
+    checker = CollisionChecker(scene)
+    rep = task.success(tau, scene, checker)
+    rec["raw"] = bool(rep.ok)
+    rec["raw_reason"] = "" if rep.ok else next(k for k, v in rep.checks.items() if not v)
+    t1 = time.perf_counter()
+    try:
+        if isinstance(method, EditMPMethod):
+            p = method.plan(scene)  # edits again (with its retry); its time replaces the raw edit's
+            plan_s = time.perf_counter() - t1
+        else:
+            p = postprocess(scene, tau)
+            plan_s = gen_s + time.perf_counter() - t1
+        fin = task.final_checks(p.trajectory.q, p.waypoints, scene)
+        rec["plan_ms"] = plan_s * 1e3
+        rec["min_clearance_mm"] = p.certificate.min_clearance * 1e3
+        rec["certified"] = bool(fin.ok)
+        if not fin.ok:
+            rec.update(cert_stage="final_checks", cert_reason=fin.reason[:200])
+    except PlanningError as e:
+        rec.update(cert_stage=e.stage, cert_reason=e.reason[:200])
+    except EditMPError as e:  # CollisionError / UnreachableError at the check stage, InvalidInputError
+        rec.update(cert_stage="check", cert_reason=f"{type(e).__name__}: {e}"[:200])
+    return rec
+
+
+def _eval_job(args):
+    set_key, name, seeds = args
+    import editmp
+
+    task, variance = SETS[set_key]
+    method = _WORKER["fitted"][(set_key, name)]
+    out = []
+    for i, seed in enumerate(seeds):
+        scene = editmp.sample_scene(task, variance, seed=seed)
+        rec = evaluate(method, scene, keep_tau=(seed - SCENE_SEED) < FIG_SCENES)
+        rec.update(set=set_key, method=name, seed=seed)
+        out.append(rec)
+    return out
+
+
+# ----------------------------------------------------------------------------- tables
+def _summary(rows: list[dict]) -> dict:
+    n = len(rows)
+    if n == 0:
+        return {"n": 0}
+    gen = np.array([r["gen_ms"] for r in rows], float)
+    plan = np.array([r["plan_ms"] for r in rows if r["certified"]], float)
+    raw_fail, cert_fail = {}, {}
+    for r in rows:
+        if not r["raw"]:
+            k = r["raw_reason"].split(":")[0]
+            raw_fail[k] = raw_fail.get(k, 0) + 1
+        if not r["certified"]:
+            cert_fail[r["cert_stage"]] = cert_fail.get(r["cert_stage"], 0) + 1
+    return {"n": n, "raw_success": round(float(np.mean([r["raw"] for r in rows])), 4),
+            "certified_success": round(float(np.mean([r["certified"] for r in rows])), 4),
+            "median_generate_ms": round(float(np.nanmedian(gen)), 2) if np.isfinite(gen).any() else None,
+            "median_certified_plan_ms": round(float(np.median(plan)), 1) if len(plan) else None,
+            "raw_failures": raw_fail, "certified_failures": cert_fail}
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.1f} %"
+
+
+def _ms(x) -> str:
+    return "-" if x is None else f"{x:.0f}"
+
+
+def write_markdown(res: dict, path: Path) -> None:
+    from safety.scene import atomic_write_text
+
+    L = ["# The paper's tables, measured (benchmarks/tables.py)", "",
+         f"Command: `{res['command']}`; {res['wall_min']:.1f} min on this machine ({res['workers']} worker processes).",
+         f"Training sets: {res['n_demos']} demonstrations each (`generate_demos(task, N, variance, seed=0)`); "
+         f"test scenes: {res['n_scenes']} per set, `sample_scene(task, variance, {SCENE_SEED} + i)`.",
+         "Raw: the 8 waypoints as generated, `task.success` (joint-linear path). Certified: after the post-processing "
+         "(EditMP: `editmp.plan`; baselines: `editmp.postprocess`), certificate and `task.final_checks` on the final "
+         "trajectory. Planning time: generate + post-processing, median over certified scenes.", ""]
+
+    def table(title, set_keys, names):
+        L.extend([f"## {title}", ""])
+        head = "| method |"
+        sep = "|---|"
+        for k in set_keys:
+            v = SETS[k][1]
+            head += f" raw ({v}) | certified ({v}) | paper ({v}) | generate ms ({v}) | plan ms ({v}) |"
+            sep += "---|---|---|---|---|"
+        L.extend([head, sep])
+        for m in names:
+            row = f"| {m} |"
+            for k in set_keys:
+                s = res["sets"].get(k, {}).get(m)
+                if s is None or s.get("n", 0) == 0:
+                    err = res.get("fit_errors", {}).get(f"{k}:{m}", "not run")
+                    row += f" {err[:40]} | - | {_pct(PAPER[k].get(m))} | - | - |"
+                    continue
+                row += (f" {_pct(s['raw_success'])} | {_pct(s['certified_success'])} | {_pct(PAPER[k].get(m))} |"
+                        f" {_ms(s['median_generate_ms'])} | {_ms(s['median_certified_plan_ms'])} |")
+            L.append(row)
+        L.append("")
+
+    names = [m for m in METHODS if any(m in res["sets"].get(k, {}) for k in SETS)]
+    table("Table I: avoid, high- and low-variance training sets", ["avoid/high", "avoid/low"], names)
+    table("Table II: chair", ["chair/high"], names)
+    L.extend(["### Why scenes failed (counts)", "", "| set | method | raw failures | certified failures (stage) |",
+              "|---|---|---|---|"])
+    for k, per in res["sets"].items():
+        for m, s in per.items():
+            L.append(f"| {k} | {m} | {json.dumps(s.get('raw_failures', {}))} | "
+                     f"{json.dumps(s.get('certified_failures', {}))} |")
+    L.append("")
+    cov = res.get("table_iii")
+    if cov:
+        L.extend(["## Table III: coverage (GAN inversion of the training demonstrations)", "",
+                  "| model | demonstrations | coverage 10 mm | coverage 5 mm | median distance mm | paper 10 mm / 5 mm |",
+                  "|---|---|---|---|---|---|"])
+        for t, c in cov.items():
+            L.append(f"| {t} (shipped) | {c['n']} | {_pct(c['cov10'])} | {_pct(c['cov5'])} | {c['median_mm']:.2f} | "
+                     f"{_pct(PAPER_COVERAGE['cov10'])} / {_pct(PAPER_COVERAGE['cov5'])} |")
+        L.append("")
+    b = res.get("table_iv")
+    if b:
+        L.extend(["## Table IV: editing boundaries for avoid", "",
+                  f"gap {b['gap']} m, goal {b['goal']}, L step {b['step']} m; paper: {PAPER_TABLE_IV}.", "",
+                  "| W [m] | demos in bin | L_max^D [m] | L_max^G [m] | longest success [m] |", "|---|---|---|---|---|"])
+        for r in b["rows"]:
+            L.append(f"| {r['W']:.3f} | {r['demos_in_bin']} | {r['L_max_D']} | {r['L_max_G']} | {r['L_longest_success']} |")
+        L.append("")
+    L.extend(["## Fit times [s]", "", "| set | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)])
+    for k in SETS:
+        L.append(f"| {k} | " + " | ".join(str(res["fit_seconds"].get(f"{k}:{m}", "-")) for m in names) + " |")
+    L.append("")
+    atomic_write_text(path, "\n".join(L) + "\n")
+
+
+def _records_csv(records: list[dict], path: Path) -> None:
+    from safety.scene import atomic_write
+
+    cols = ["set", "method", "seed", "raw", "raw_reason", "gen_ms", "certified", "cert_stage", "cert_reason",
+            "plan_ms", "min_clearance_mm"]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, cols, extrasaction="ignore")
+    w.writeheader()
+    for r in sorted(records, key=lambda r: (r["set"], r["method"], r["seed"])):
+        w.writerow({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()})
+    data = gzip.compress(buf.getvalue().encode(), mtime=0)
+    atomic_write(path, lambda tmp: Path(tmp).write_bytes(data), suffix=".gz")
+
+
+def fig6(records: list[dict], out_dir: Path) -> list[Path]:
+    """One PNG per task: rows = (variance, scene), columns = methods; TCP path of the raw waypoints
+    (joint-linear between them) among the obstacles (avoid: top view; chair: side view x-z)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    import editmp
+    from editmp.plotting import save_figure
+    from editmp.tasks import dense_path
+    from safety import fk_batch, get_tool
+
+    paths = []
+    for task in ("avoid", "chair"):
+        keys = [k for k in SETS if SETS[k][0] == task]
+        rows = [(k, s) for k in keys for s in range(SCENE_SEED, SCENE_SEED + FIG_SCENES)]
+        names = [m for m in METHODS if any(r["method"] == m and r["set"] in keys for r in records)]
+        if not names:
+            continue
+        fig, axes = plt.subplots(len(rows), len(names), figsize=(2.3 * len(names), 2.3 * len(rows)), squeeze=False)
+        i, j = (0, 1) if task == "avoid" else (0, 2)
+        for r_i, (k, seed) in enumerate(rows):
+            scene = editmp.sample_scene(task, SETS[k][1], seed=seed)
+            tcp = get_tool(scene.tool).tcp
+            for c_i, m in enumerate(names):
+                ax = axes[r_i, c_i]
+                for ob in scene.obstacles:
+                    lo = ob.center - ob.size / 2
+                    ax.add_patch(Rectangle((lo[i], lo[j]), ob.size[i], ob.size[j], fc="tab:red", alpha=0.3, ec="k",
+                                           lw=0.5))
+                rec = next((r for r in records if r["set"] == k and r["method"] == m and r["seed"] == seed), None)
+                if rec is not None and "tau" in rec:
+                    P = fk_batch(dense_path(np.asarray(rec["tau"]), 12), tcp)[:, :3, 3]
+                    ax.plot(P[:, i], P[:, j], color="tab:green" if rec["raw"] else "tab:blue", lw=1.2)
+                    ax.set_title(f"{m}: {'ok' if rec['raw'] else rec['raw_reason']}", fontsize=7)
+                else:
+                    ax.set_title(f"{m}: {rec['raw_reason'][:20] if rec else 'not run'}", fontsize=7)
+                ax.plot(scene.target[i], scene.target[j], "g*", ms=7)
+                ax.set_aspect("equal")
+                ax.tick_params(labelsize=5)
+                if c_i == 0:
+                    ax.set_ylabel(f"{k} #{seed - SCENE_SEED}", fontsize=7)
+        fig.suptitle(f"{task}: raw TCP paths of every method over the same scenes "
+                     f"({'top view x-y' if task == 'avoid' else 'side view x-z'}; green = raw success)", fontsize=9)
+        fig.tight_layout()
+        paths.append(save_figure(fig, out_dir / f"fig6_{task}.png"))
+    return paths
+
+
+# ----------------------------------------------------------------------------- main
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="32 demonstrations, 20 scenes, short training")
+    ap.add_argument("--scenes", type=int, default=None, help="test scenes per set (default 500; quick 20)")
+    ap.add_argument("--demos", type=int, default=None, help="demonstrations per training set (default 512; quick 32)")
+    ap.add_argument("--minutes-low", type=float, default=None,
+                    help="training budget of EditMP on avoid/low [min] (default 10; quick 0.2)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--sets", default=",".join(SETS))
+    ap.add_argument("--skip-coverage", action="store_true")
+    ap.add_argument("--skip-boundaries", action="store_true")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    n_scenes = args.scenes or (20 if args.quick else 500)
+    n_demos = args.demos or (32 if args.quick else 512)
+    minutes_low = args.minutes_low if args.minutes_low is not None else (0.2 if args.quick else 10.0)
+    out = Path(args.out or (ROOT / ("out/tables_quick" if args.quick else "benchmarks/results")))
+    work = ROOT / "out" / ("tables_quick_work" if args.quick else "tables_work")
+    out.mkdir(parents=True, exist_ok=True)
+    work.mkdir(parents=True, exist_ok=True)
+    names = [m for m in args.methods.split(",") if m]
+    set_keys = [k for k in args.sets.split(",") if k]
+    for m in names:
+        if m not in METHODS:
+            ap.error(f"--methods: unknown method {m!r} (known: {', '.join(METHODS)})")
+    for k in set_keys:
+        if k not in SETS:
+            ap.error(f"--sets: unknown set {k!r} (known: {', '.join(SETS)})")
+    import torch
+
+    torch.set_num_threads(1)
+    from editmp.demos import generate_demos, save_demos
+
+    t_start = time.perf_counter()
+    phase: dict = {}
+
+    # 1. training sets
+    t0 = time.perf_counter()
+    demo_files = {}
+    for k in set_keys:
+        task, variance = SETS[k]
+        f = work / f"demos_{task}_{variance}_{n_demos}.npz"
+        if not f.is_file():
+            demos, _ = generate_demos(task, n_demos, variance, seed=0)
+            save_demos(demos, f)
+        demo_files[k] = str(f)
+        print(f"training set {k}: {f}", flush=True)
+    phase["demos_s"] = round(time.perf_counter() - t0, 1)
+
+    # 2. fit every method on every set, in parallel (the slow ones first)
+    t0 = time.perf_counter()
+    order = {"EditMP": 0, "GAMP": 1}
+    jobs = sorted([(k, m, demo_files[k], args.quick, minutes_low, str(work)) for k in set_keys for m in names],
+                  key=lambda j: (order.get(j[1], 2), 0 if SETS[j[0]][1] == "low" else 1))
+    fitted, fit_seconds, fit_errors = {}, {}, {}
+    ctx = get_context("spawn")
+    with ProcessPoolExecutor(args.workers, mp_context=ctx) as ex:
+        for k, m, blob, sec, err in ex.map(_fit_job, jobs):
+            fit_seconds[f"{k}:{m}"] = round(sec, 1)
+            if err:
+                fit_errors[f"{k}:{m}"] = err
+                print(f"fit {k} {m}: FAILED {err}", flush=True)
+            else:
+                fitted[(k, m)] = blob
+                print(f"fit {k} {m}: {sec:.1f} s", flush=True)
+    phase["fit_s"] = round(time.perf_counter() - t0, 1)
+    fitted_file = work / "fitted.pkl"
+    with open(fitted_file, "wb") as f:
+        pickle.dump(fitted, f)
+
+    # 3-4. evaluate, in parallel, in chunks
+    t0 = time.perf_counter()
+    chunk = 10 if args.quick else 25
+    seeds = list(range(SCENE_SEED, SCENE_SEED + n_scenes))
+    ejobs = [(k, m, seeds[i:i + chunk]) for (k, m) in fitted for i in range(0, n_scenes, chunk)]
+    records = []
+    with ProcessPoolExecutor(args.workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(str(fitted_file),)) as ex:
+        for n_done, recs in enumerate(ex.map(_eval_job, ejobs), 1):
+            records.extend(recs)
+            if n_done % max(1, len(ejobs) // 20) == 0 or n_done == len(ejobs):
+                print(f"evaluated {n_done}/{len(ejobs)} chunks ({time.perf_counter() - t0:.0f} s)", flush=True)
+    phase["evaluate_s"] = round(time.perf_counter() - t0, 1)
+    sets = {k: {m: _summary([r for r in records if r["set"] == k and r["method"] == m])
+                for m in names if (k, m) in fitted} for k in set_keys}
+
+    res = {"command": "python benchmarks/tables.py" + (" " + " ".join(argv if argv is not None else sys.argv[1:])
+                                                         if (argv if argv is not None else sys.argv[1:]) else ""),
+           "quick": args.quick, "n_demos": n_demos, "n_scenes": n_scenes, "workers": args.workers,
+           "minutes_low": minutes_low, "sets": sets, "paper": PAPER, "fit_seconds": fit_seconds,
+           "fit_errors": fit_errors}
+
+    # 5. Table III and Table IV
+    from editmp.model import load_model
+
+    if not args.skip_coverage:
+        t0 = time.perf_counter()
+        from editmp.coverage import coverage
+
+        cov = {}
+        for task in ("rectangle", "avoid", "chair"):
+            f = work / f"demos_{task}_high_{n_demos}.npz"
+            if not f.is_file():
+                demos, _ = generate_demos(task, n_demos, "high", seed=0)
+                save_demos(demos, f)
+            from editmp.demos import load_demos
+
+            c = coverage(load_model(task), load_demos(f).joints)
+            cov[task] = {"n": len(c.distance), "cov10": round(c.shares[0], 4), "cov5": round(c.shares[1], 4),
+                         "median_mm": round(float(np.median(c.distance)) * 1e3, 3), "inversion_s": round(c.seconds, 1)}
+            print(f"Table III {task}: {c.summary()}", flush=True)
+        res["table_iii"] = cov
+        phase["coverage_s"] = round(time.perf_counter() - t0, 1)
+    if not args.skip_boundaries:
+        t0 = time.perf_counter()
+        from benchmarks.edit_boundaries import GAP, GOAL, WIDTHS, boundaries
+        from editmp.demos import load_demos
+        from editmp.tasks import get_task
+
+        f = work / f"demos_avoid_high_{n_demos}.npz"
+        if not f.is_file():
+            demos, _ = generate_demos("avoid", n_demos, "high", seed=0)
+            save_demos(demos, f)
+        ve = np.array([get_task("avoid").ve(s) for s in load_demos(f).scenes])
+        step, l_max, widths = (0.04, 0.12, (0.05,)) if args.quick else (0.01, 0.40, WIDTHS)
+        res["table_iv"] = {"gap": GAP, "goal": list(GOAL), "step": step, "l_max": l_max,
+                           "rows": boundaries(load_model("avoid"), ve, widths, step, l_max)}
+        phase["boundaries_s"] = round(time.perf_counter() - t0, 1)
+
+    # 6. pictures, files
+    t0 = time.perf_counter()
+    figs = fig6(records, out)
+    phase["figures_s"] = round(time.perf_counter() - t0, 1)
+    res["phases_s"] = phase
+    res["wall_min"] = round((time.perf_counter() - t_start) / 60, 2)
+    res["figures"] = [p.name for p in figs]
+    from safety.scene import atomic_write_text
+
+    atomic_write_text(out / "tables.json", json.dumps(res, indent=1) + "\n")
+    _records_csv(records, out / "tables_records.csv.gz")
+    write_markdown(res, out / "tables.md")
+    print((out / "tables.md").read_text())
+    print(f"wrote {out / 'tables.md'}, tables.json, tables_records.csv.gz, {', '.join(res['figures'])} "
+          f"in {res['wall_min']:.1f} min")
+    return 0
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    sys.exit(main())
