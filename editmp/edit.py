@@ -62,7 +62,9 @@ class EditConfig:
     this many candidates reach the goal, then choose among them), retries (when no candidate
     reaches eta, search again with 4x the candidates, 2x the iterations and a fifth of the shape
     weight, this many times), shape_weight (weight of the task's shape residuals against the
-    editing errors).
+    editing errors), accept ("success": among the candidates that reach eta, the one chosen must
+    also pass the task's raw success check in the scene (collision-free joint path, plane, ...),
+    tried in order of clearance; if none does, the retry runs; "eta": the editing errors alone).
     """
 
     eta: float = ETA
@@ -77,6 +79,7 @@ class EditConfig:
     want: int = 1
     retries: int = 1
     shape_weight: float = 1.0
+    accept: str = "success"
     seed: int = 0
 
     def __post_init__(self):
@@ -96,6 +99,8 @@ class EditConfig:
             raise InvalidInputError("config.prior", "a number >= 0", self.prior)
         if self.select not in ("clearance", "error"):
             raise InvalidInputError("config.select", "'clearance' or 'error'", self.select)
+        if self.accept not in ("success", "eta"):
+            raise InvalidInputError("config.accept", "'success' or 'eta'", self.accept)
 
 
 @dataclass(frozen=True)
@@ -217,11 +222,13 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
     ok = bool(np.all(np.abs(err) <= config.eta))
     reason = "" if ok else (f"{task.err_names[int(np.argmax(np.abs(err)))]} error "
                             f"{np.abs(err).max() * 1e3:.1f} mm > eta {config.eta * 1e3:.1f} mm after {iters} iterations")
-    if mode == "fast" and not ok and config.retries > 0:
+    raw_ok = info.get("raw_ok", True)
+    if mode == "fast" and (not ok or not raw_ok) and config.retries > 0:
         wider = replace(config, candidates=4 * config.candidates, iterations=2 * config.iterations,
                         retries=config.retries - 1, shape_weight=0.2 * config.shape_weight)
         r2 = edit(model, scene, "fast", wider, ve=ve, checker=checker)
-        if r2.success or np.abs(r2.error).max() < np.abs(err).max():
+        r2_raw = r2.info.get("raw_ok", True)
+        if (r2.success and (r2_raw or not ok)) or (not ok and np.abs(r2.error).max() < np.abs(err).max()):
             return replace(r2, seconds=time.perf_counter() - t0, iterations=iters + r2.iterations)
     vm = task.vm(tau, scene)
     return EditResult(tau, z, vm, ve, err, tuple(task.err_names), ok, iters, time.perf_counter() - t0, mode,
@@ -332,10 +339,20 @@ def _edit_fast(model, task, scene, ve, config, checker):
         checker = checker or CollisionChecker(scene)
         cand = np.nonzero(pool)[0]
         clear = checker.lower_bounds(dense_path(taus[cand], 4)).min(axis=(1, 2))
-        best = int(cand[int(np.argmax(clear))])
+        order = cand[np.argsort(-clear)]
         info["clearance"] = float(clear.max())
     elif pool.any():
-        best = int(np.nonzero(pool)[0][np.argmin(np.abs(err[pool]).max(1))])
+        cand = np.nonzero(pool)[0]
+        order = cand[np.argsort(np.abs(err[cand]).max(1))]
     else:
-        best = int(np.argmin(np.abs(err).max(1)))
+        order = np.array([int(np.argmin(np.abs(err).max(1)))])
+    best = int(order[0])
+    if config.accept == "success" and ok.any():
+        # the first candidate (by clearance, else by error) that passes the raw success check
+        checker = checker or CollisionChecker(scene)
+        info["raw_ok"] = False
+        for c in order:
+            if task.success(taus[c], scene, checker).ok:
+                best, info["raw_ok"] = int(c), True
+                break
     return taus[best], z[best].numpy().astype(float), it, info
