@@ -114,3 +114,37 @@ def test_failing_stage_is_named():
     with pytest.raises(PlanningError) as e:
         plan(scene, config=PlanConfig(margin=0.2))
     assert e.value.stage == "nudge" and "edit" in e.value.partial
+
+
+def test_postprocess_certifies_demonstrations_and_final_checks_hold(seeded_demos):
+    """Any waypoints (here: demonstrations) come out certified, and the task's criteria hold on the
+    final trajectory; the same trajectory moved off the avoid plane fails the plane check."""
+    from editmp.tasks import get_task
+
+    for scene, tau in seeded_demos[:4]:  # avoid and chair
+        p = editmp.postprocess(scene, tau)
+        assert p.edit is None and p.certificate.ok
+        np.testing.assert_array_equal(p.raw_waypoints[0], scene.start)
+        _dense_recheck(p)
+        task = get_task(scene.task)
+        fin = task.final_checks(p.trajectory.q, p.waypoints, scene)
+        assert fin.ok, fin.reason
+    scene, tau = seeded_demos[0]
+    p = editmp.postprocess(scene, tau)
+    q = p.trajectory.q.copy()
+    n = len(q)
+    q[n // 3: 2 * n // 3, 1] -= 0.05  # shoulder lift in the middle third: the TCP leaves its plane
+    fin = get_task("avoid").final_checks(q, p.waypoints, scene)
+    assert fin.checks["end"] and not fin.checks["plane"] and "plane" in fin.reason
+
+
+def test_postprocess_rejects_bad_waypoints(seeded_demos):
+    scene, tau = seeded_demos[0]
+    with pytest.raises(InvalidInputError, match="waypoints"):
+        editmp.postprocess(scene, tau[:5])
+    bad = np.array(tau, float)
+    bad[3, 2] = np.nan
+    with pytest.raises(InvalidInputError, match="waypoints"):
+        editmp.postprocess(scene, bad)
+    with pytest.raises(InvalidInputError, match="scene"):
+        editmp.postprocess("avoid", tau)
