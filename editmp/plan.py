@@ -68,7 +68,9 @@ class PlanningError(EditMPError):
 class PlanConfig:
     """Settings of :func:`plan`.
 
-    mode: editing mode ("fast" or "paper"); edit: an :class:`~editmp.EditConfig` or None;
+    mode: editing mode ("fast" or "paper"); edit: an :class:`~editmp.EditConfig` or None (default
+    ``EditConfig(accept="eta")``: editing stops at eta without the raw success check, which the
+    NLP and the certificate make redundant and which costs the rectangle a retry in most scenes);
     controller: "cb3" (125 Hz) or "e-series" (500 Hz); speed: fraction of the limits in (0, 1];
     limits: :class:`~safety.Limits` (default the UR5's); margin: clearance [m] for the NLP and the
     certificate (default: the task's, :meth:`Task.nudge_spec`); time_law: a
@@ -228,7 +230,8 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
     if edit_cfg is None:
         from .edit import EditConfig
 
-        edit_cfg = EditConfig()
+        # the NLP and the certificate judge clearance and shape anyway: editing need not retry for them
+        edit_cfg = EditConfig(accept="eta")
     failure = None
     for attempt in range(config.attempts):
         # a later attempt edits from another latent bank (another seed): another movement to nudge
