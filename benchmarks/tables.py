@@ -11,7 +11,7 @@ What it does, every number produced by the run (none typed in, the paper's besid
    high-variance sets; for avoid/low a generator trained here on the low-variance set for
    ``--minutes-low`` minutes), ProMP, DMP, AdaptProMP, KMP, GAMP (``editmp.baselines``) and the
    RRTConnect planner pipeline (learns nothing).
-3. Test scenes: ``sample_scene(task, variance, 400000 + i)``, the set's own distribution (the low-
+3. Test scenes: ``sample_scene(task, variance, 500000 + i)``, the set's own distribution (the low-
    variance training set is tested on low-variance scenes), never a training scene.
 4. Per method and scene, in parallel processes:
    - raw: ``method.generate(scene)`` -> 8 waypoints, judged by ``task.success`` (joint-linear path
@@ -52,7 +52,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 ROOT = Path(__file__).resolve().parents[1]
 SETS = {"avoid/high": ("avoid", "high"), "avoid/low": ("avoid", "low"), "chair/high": ("chair", "high")}
 METHODS = ("EditMP", "ProMP", "DMP", "AdaptProMP", "KMP", "GAMP", "RRTConnect")
-SCENE_SEED = 400000
+SCENE_SEED = 500000  # baselines' defaults were chosen on 300000+ and 400000+ scenes: never these
 # The paper's success rates (TASKS.md), shown beside ours; methods the paper did not run have none.
 PAPER = {
     "avoid/high": {"ProMP": 0.054, "GAMP": 0.106, "KMP": 0.774, "EditMP": 0.974},
@@ -384,6 +384,8 @@ def main(argv=None) -> int:
     for k in set_keys:
         if k not in SETS:
             ap.error(f"--sets: unknown set {k!r} (known: {', '.join(SETS)})")
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")  # worker processes: one thread each (BLAS threads fight over 2 cores)
     import torch
 
     torch.set_num_threads(1)
@@ -504,5 +506,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     sys.exit(main())
