@@ -9,7 +9,8 @@ What it does, every number produced by the run (none typed in, the paper's besid
    chair/high (N = 512; the shipped models' training sets are the high-variance ones of seed 0).
 2. Methods, each fitted on each set (in parallel processes): EditMP (the shipped model for the
    high-variance sets; for avoid/low a generator trained here on the low-variance set for
-   ``--minutes-low`` minutes), ProMP, DMP, AdaptProMP, KMP, GAMP (``editmp.baselines``) and the
+   ``--minutes-low`` minutes, or the one an earlier run trained so in the work folder
+   ``out/tables_work``, unless ``--retrain``), ProMP, DMP, AdaptProMP, KMP, GAMP (``editmp.baselines``) and the
    RRTConnect planner pipeline (learns nothing).
 3. Test scenes: ``sample_scene(task, variance, 500000 + i)``, the set's own distribution (the low-
    variance training set is tested on low-variance scenes), never a training scene.
@@ -68,37 +69,17 @@ _WORKER: dict = {}
 
 # ----------------------------------------------------------------------------- methods
 def make_method(name: str, quick: bool):
-    """An unfitted method by its table name."""
-    if name == "ProMP":
-        from editmp.baselines.promp import ProMPBaseline
+    """An unfitted method by its table name (:data:`editmp.baselines.METHODS`)."""
+    import editmp.baselines as bl
 
-        return ProMPBaseline()
-    if name == "DMP":
-        from editmp.baselines.promp import DMPBaseline
-
-        return DMPBaseline()
-    if name == "AdaptProMP":
-        from editmp.baselines.promp import AdaptProMPBaseline
-
-        return AdaptProMPBaseline()
-    if name == "KMP":
-        from editmp.baselines.kmp import KMPBaseline
-
-        return KMPBaseline()
-    if name == "GAMP":
-        from editmp.baselines.gamp import GAMPBaseline, GAMPConfig
-
-        return GAMPBaseline(GAMPConfig(steps=200) if quick else None)
-    if name == "RRTConnect":
-        from editmp.baselines.rrt import RRTConnectBaseline
-
-        return RRTConnectBaseline()
-    raise ValueError(f"unknown method {name!r}")
+    if name == "GAMP" and quick:
+        return bl.GAMPBaseline(bl.GAMPConfig(steps=200))
+    return getattr(bl, bl.METHODS[name])()
 
 
 def _fit_job(args):
     """Fit one method on one training set in a worker; returns (set, method, pickled method, seconds, error)."""
-    set_key, name, demos_file, quick, minutes_low, model_dir = args
+    set_key, name, demos_file, quick, minutes_low, model_dir, retrain = args
     import torch
 
     torch.set_num_threads(1)
@@ -113,8 +94,11 @@ def _fit_job(args):
             if variance == "high":
                 m = EditMPMethod(task)  # the shipped model, trained on this very set (seed 0, N = 512)
             else:
-                out = Path(model_dir) / f"{task}_{variance}.pt"
-                m = EditMPMethod().fit(demos, out=out, minutes=minutes_low, seed=0)
+                out = Path(model_dir) / f"{task}_{variance}_{len(demos)}_{minutes_low:g}min.pt"
+                if out.is_file() and not retrain:  # trained on this very set by an earlier run
+                    m = EditMPMethod(out)
+                else:
+                    m = EditMPMethod().fit(demos, out=out, minutes=minutes_low, seed=0)
         else:
             m = make_method(name, quick).fit(demos)
         return set_key, name, pickle.dumps(m), time.perf_counter() - t0, ""
@@ -363,6 +347,8 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes-low", type=float, default=None,
                     help="training budget of EditMP on avoid/low [min] (default 10; quick 0.2)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--retrain", action="store_true",
+                    help="train EditMP on avoid/low even if an earlier run left its model in the work folder")
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--sets", default=",".join(SETS))
     ap.add_argument("--skip-coverage", action="store_true")
@@ -410,7 +396,8 @@ def main(argv=None) -> int:
     # 2. fit every method on every set, in parallel (the slow ones first)
     t0 = time.perf_counter()
     order = {"EditMP": 0, "GAMP": 1}
-    jobs = sorted([(k, m, demo_files[k], args.quick, minutes_low, str(work)) for k in set_keys for m in names],
+    jobs = sorted([(k, m, demo_files[k], args.quick, minutes_low, str(work), args.retrain)
+                   for k in set_keys for m in names],
                   key=lambda j: (order.get(j[1], 2), 0 if SETS[j[0]][1] == "low" else 1))
     fitted, fit_seconds, fit_errors = {}, {}, {}
     ctx = get_context("spawn")

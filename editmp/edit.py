@@ -77,7 +77,7 @@ class EditConfig:
     prior: float = 1e-3
     select: str = "clearance"
     want: int = 1
-    retries: int = 1
+    retries: int = 2
     shape_weight: float = 1.0
     accept: str = "success"
     seed: int = 0
@@ -221,7 +221,7 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
     err = task.error_from_features(task.features(tau), ve)
     ok = bool(np.all(np.abs(err) <= config.eta))
     reason = "" if ok else (f"{task.err_names[int(np.argmax(np.abs(err)))]} error "
-                            f"{np.abs(err).max() * 1e3:.1f} mm > eta {config.eta * 1e3:.1f} mm after {iters} iterations")
+                            f"{np.abs(err).max() * 1e3:.1f} mm > eta {config.eta * 1e3:.1f} mm")
     raw_ok = info.get("raw_ok", True)
     if mode == "fast" and (not ok or not raw_ok) and config.retries > 0:
         wider = replace(config, candidates=4 * config.candidates, iterations=2 * config.iterations,

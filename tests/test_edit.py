@@ -88,7 +88,9 @@ def test_unreachable_ve_is_a_result_not_an_exception(models):
         r = edit(models["rectangle"], sc, mode=mode, ve=ve,
                  config=EditConfig(epochs=50, iterations=4))
         assert not r.success
-        assert abs(r.error[0]) > ETA and "w error" in r.reason
+        assert abs(r.error[0]) > ETA
+        worst = r.error_names[int(np.argmax(np.abs(r.error)))]
+        assert f"{worst} error {np.abs(r.error).max() * 1e3:.1f} mm" in r.reason
 
 
 def test_bad_input(models):
