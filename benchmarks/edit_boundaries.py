@@ -12,7 +12,7 @@ For each obstacle width W (5 values over the high-variance range 0.02 .. 0.08 m)
   succeeds (every |e_i| <= eta) and the edited waypoints pass the task's raw success check
   (collision-free, end, plane, workspace, limits). L_max^G is the longest L before the first failure;
   the longest single success is reported too. L stops where the scene itself can no longer be built
-  (``make_scene`` refuses it) or at ``--l-max``.
+  (``make_scene`` refuses it), at ``--l-max``, or after ``--stop-after`` (5) failures in a row.
 
 Writes ``benchmarks/results/edit_boundaries.json`` and ``.md``.
 """
@@ -43,16 +43,21 @@ GAP = 0.10
 GOAL = (-0.30, 0.08)
 
 
-def boundaries(model, ve: np.ndarray, widths=WIDTHS, step: float = 0.01, l_max: float = 0.40) -> list[dict]:
+def boundaries(model, ve: np.ndarray, widths=WIDTHS, step: float = 0.01, l_max: float = 0.40,
+               stop_after: int = 5) -> list[dict]:
     """Table IV rows for ``avoid``: per width W, L_max^D from the demonstrations' ve (N, 5) and L_max^G
-    from editing with ``model`` towards ever longer L (see the module docstring)."""
+    from editing with ``model`` towards ever longer L (see the module docstring); the scan of a W
+    stops after ``stop_after`` failures in a row (failing edits are the slow ones: they retry)."""
     task = get_task("avoid")
     rows = []
     for W in widths:
         near = np.abs(ve[:, 0] - W) <= 0.0075
         l_d = float(ve[near, 1].max()) if near.any() else float("nan")
-        first_fail, best, tried, reason = None, None, 0, ""
+        first_fail, best, tried, reason, in_row = None, None, 0, "", 0
         for L in np.arange(0.0, l_max + 1e-9, step):
+            if in_row >= stop_after:
+                reason = f"{stop_after} failures in a row up to L = {L - step:.2f}"
+                break
             try:
                 scene = task.make_scene(W, float(L), GAP, *GOAL)
             except InvalidInputError as e:
@@ -62,6 +67,7 @@ def boundaries(model, ve: np.ndarray, widths=WIDTHS, step: float = 0.01, l_max: 
             checker = CollisionChecker(scene)
             r = edit(model, scene, checker=checker)
             ok = r.success and task.success(r.waypoints, scene, checker).ok
+            in_row = 0 if ok else in_row + 1
             if ok:
                 best = float(L)
             elif first_fail is None:
@@ -79,6 +85,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--step", type=float, default=0.01)
     ap.add_argument("--l-max", type=float, default=0.40)
+    ap.add_argument("--stop-after", type=int, default=5, help="stop a width's scan after this many failures in a row")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "edit_boundaries"))
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -87,7 +94,7 @@ def main(argv=None) -> int:
     model = load_model("avoid")
     demos, _ = generate_demos("avoid", 512, "high", seed=0)
     ve = np.array([task.ve(s) for s in demos.scenes])  # (N, 5): W, L, gap, x_G, y_G
-    rows = boundaries(model, ve, WIDTHS, args.step, args.l_max)
+    rows = boundaries(model, ve, WIDTHS, args.step, args.l_max, args.stop_after)
     res = {"gap": GAP, "goal": GOAL, "step": args.step, "mode": "fast", "rows": rows,
            "seconds": round(time.perf_counter() - t0, 1)}
     out = Path(args.out)
