@@ -64,7 +64,9 @@ class EditConfig:
     weight, this many times), shape_weight (weight of the task's shape residuals against the
     editing errors), accept ("success": among the candidates that reach eta, the one chosen must
     also pass the task's raw success check in the scene (collision-free joint path, plane, ...),
-    tried in order of clearance; if none does, the retry runs; "eta": the editing errors alone).
+    tried in order of clearance; if none does and the first collides, the retry runs (a failed
+    plane or precision check does not retry: more candidates rarely fix the generator's accuracy);
+    "eta": the editing errors alone).
     """
 
     eta: float = ETA
@@ -222,12 +224,14 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
     ok = bool(np.all(np.abs(err) <= config.eta))
     reason = "" if ok else (f"{task.err_names[int(np.argmax(np.abs(err)))]} error "
                             f"{np.abs(err).max() * 1e3:.1f} mm > eta {config.eta * 1e3:.1f} mm")
-    raw_ok = info.get("raw_ok", True)
+    # a retry for raw success only where more candidates can help: a collision (the shape checks,
+    # plane and precision, are the generator's accuracy, which more candidates rarely improve)
+    raw_ok = info.get("raw_ok", True) or "collision_free" not in info.get("raw_failed", ())
     if mode == "fast" and (not ok or not raw_ok) and config.retries > 0:
         wider = replace(config, candidates=4 * config.candidates, iterations=2 * config.iterations,
                         retries=config.retries - 1, shape_weight=0.2 * config.shape_weight)
         r2 = edit(model, scene, "fast", wider, ve=ve, checker=checker)
-        r2_raw = r2.info.get("raw_ok", True)
+        r2_raw = r2.info.get("raw_ok", True) or "collision_free" not in r2.info.get("raw_failed", ())
         if (r2.success and (r2_raw or not ok)) or (not ok and np.abs(r2.error).max() < np.abs(err).max()):
             return replace(r2, seconds=time.perf_counter() - t0, iterations=iters + r2.iterations)
     vm = task.vm(tau, scene)
@@ -351,8 +355,11 @@ def _edit_fast(model, task, scene, ve, config, checker):
         # the first candidate (by clearance, else by error) that passes the raw success check
         checker = checker or CollisionChecker(scene)
         info["raw_ok"] = False
-        for c in order:
-            if task.success(taus[c], scene, checker).ok:
+        for k, c in enumerate(order):
+            rep = task.success(taus[c], scene, checker)
+            if rep.ok:
                 best, info["raw_ok"] = int(c), True
                 break
+            if k == 0:
+                info["raw_failed"] = tuple(n for n, v in rep.checks.items() if not v)
     return taus[best], z[best].numpy().astype(float), it, info
