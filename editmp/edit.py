@@ -64,9 +64,8 @@ class EditConfig:
     weight, this many times), shape_weight (weight of the task's shape residuals against the
     editing errors), accept ("success": among the candidates that reach eta, the one chosen must
     also pass the task's raw success check in the scene (collision-free joint path, plane, ...),
-    tried in order of clearance; if none does and the first collides, the retry runs (a failed
-    plane or precision check does not retry: more candidates rarely fix the generator's accuracy);
-    "eta": the editing errors alone).
+    tried in order of clearance; if none does, the retry runs when a failed check is one of the
+    task's :attr:`~editmp.tasks.Task.edit_retry_checks`; "eta": the editing errors alone).
     """
 
     eta: float = ETA
@@ -224,14 +223,19 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
     ok = bool(np.all(np.abs(err) <= config.eta))
     reason = "" if ok else (f"{task.err_names[int(np.argmax(np.abs(err)))]} error "
                             f"{np.abs(err).max() * 1e3:.1f} mm > eta {config.eta * 1e3:.1f} mm")
-    # a retry for raw success only where more candidates can help: a collision (the shape checks,
-    # plane and precision, are the generator's accuracy, which more candidates rarely improve)
-    raw_ok = info.get("raw_ok", True) or "collision_free" not in info.get("raw_failed", ())
+    # a retry for raw success only where the task says more candidates help (Task.edit_retry_checks)
+    retry_on = task.edit_retry_checks
+
+    def raw_fine(inf):
+        failed = inf.get("raw_failed", ())
+        return inf.get("raw_ok", True) or (retry_on is not None and not set(failed) & set(retry_on))
+
+    raw_ok = raw_fine(info)
     if mode == "fast" and (not ok or not raw_ok) and config.retries > 0:
         wider = replace(config, candidates=4 * config.candidates, iterations=2 * config.iterations,
                         retries=config.retries - 1, shape_weight=0.2 * config.shape_weight)
         r2 = edit(model, scene, "fast", wider, ve=ve, checker=checker)
-        r2_raw = r2.info.get("raw_ok", True) or "collision_free" not in r2.info.get("raw_failed", ())
+        r2_raw = raw_fine(r2.info)
         if (r2.success and (r2_raw or not ok)) or (not ok and np.abs(r2.error).max() < np.abs(err).max()):
             return replace(r2, seconds=time.perf_counter() - t0, iterations=iters + r2.iterations)
     vm = task.vm(tau, scene)

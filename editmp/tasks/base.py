@@ -120,6 +120,8 @@ class Task(ABC):
     ve_names: tuple[str, ...]
     vm_names: tuple[str, ...]
     err_names: tuple[str, ...]
+    #: raw success checks whose failure makes fast editing retry with more candidates (None: any)
+    edit_retry_checks: tuple[str, ...] | None = None
 
     # ------------------------------------------------------------------ scenes
     @abstractmethod

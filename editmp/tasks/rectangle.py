@@ -64,6 +64,9 @@ class RectangleTask(Task):
     ve_names = ("w", "h", "x0", "y0")
     vm_names = ("w", "h", "x0", "y0")
     err_names = ("w", "h", "x0", "y0")
+    # Retrying for the 2 mm plane and 5 mm shape checks (the generator's accuracy) lifted raw success
+    # from ~22 % to ~50 % but the median edit from ~45 to ~650 ms (bench_editing, 80 scenes): not worth it.
+    edit_retry_checks = ("collision_free", "limits")
 
     # ------------------------------------------------------------------ scenes
     def make_scene(self, w: float, h: float, x0: float, y0: float) -> Scene:
