@@ -65,7 +65,8 @@ class RectangleTask(Task):
     vm_names = ("w", "h", "x0", "y0")
     err_names = ("w", "h", "x0", "y0")
     # Retrying for the 2 mm plane and 5 mm shape checks (the generator's accuracy) lifted raw success
-    # from ~22 % to ~50 % but the median edit from ~45 to ~650 ms (bench_editing, 80 scenes): not worth it.
+    # to ~50 % but the median edit to ~650 ms (bench_editing at commit 2cff8f5, stopped after 80
+    # scenes; 39 % and 63 ms without, benchmarks/results/editing.json): not worth it.
     edit_retry_checks = ("collision_free", "limits")
 
     # ------------------------------------------------------------------ scenes
