@@ -431,8 +431,8 @@ def main(argv=None) -> int:
     sets = {k: {m: _summary([r for r in records if r["set"] == k and r["method"] == m])
                 for m in names if (k, m) in fitted} for k in set_keys}
 
-    res = {"command": "python benchmarks/tables.py" + (" " + " ".join(argv if argv is not None else sys.argv[1:])
-                                                         if (argv if argv is not None else sys.argv[1:]) else ""),
+    cli = list(sys.argv[1:] if argv is None else argv)
+    res = {"command": " ".join(["python benchmarks/tables.py", *cli]),
            "quick": args.quick, "n_demos": n_demos, "n_scenes": n_scenes, "workers": args.workers,
            "minutes_low": minutes_low, "sets": sets, "paper": PAPER, "fit_seconds": fit_seconds,
            "fit_errors": fit_errors}

@@ -217,6 +217,7 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
     if mode == "paper":
         out = _edit_paper(model, task, ve, config)
     else:
+        checker = checker or CollisionChecker(scene)  # one for the choice, the checks and every retry
         out = _edit_fast(model, task, scene, ve, config, checker)
     tau, z, iters, info = out
     err = task.error_from_features(task.features(tau), ve)
@@ -344,7 +345,6 @@ def _edit_fast(model, task, scene, ve, config, checker):
     pool = good if good.any() else ok
     info: dict = {"reached": int(ok.sum()), "shape_ok": int(good.sum())}
     if pool.sum() > 1 and config.select == "clearance":
-        checker = checker or CollisionChecker(scene)
         cand = np.nonzero(pool)[0]
         clear = checker.lower_bounds(dense_path(taus[cand], 4)).min(axis=(1, 2))
         order = cand[np.argsort(-clear)]
@@ -357,7 +357,6 @@ def _edit_fast(model, task, scene, ve, config, checker):
     best = int(order[0])
     if config.accept == "success" and ok.any():
         # the first candidate (by clearance, else by error) that passes the raw success check
-        checker = checker or CollisionChecker(scene)
         info["raw_ok"] = False
         for k, c in enumerate(order):
             rep = task.success(taus[c], scene, checker)
