@@ -18,9 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from safety import InvalidInputError, fk_torch, get_tool
+from safety import InvalidInputError, get_tool, tcp_positions_torch
 
-from .gan import LATENT
 from .model import EditMPModel
 from .tasks import get_task
 
@@ -71,7 +70,7 @@ def invert(model: EditMPModel, joints, restarts: int = 4, steps: int = 300, lr: 
     if joints.ndim != 3 or joints.shape[1:] != (8, 6):
         raise InvalidInputError("joints", "an array of shape (N, 8, 6)", f"shape {joints.shape}")
     tcp = tcp_of_task(model.task) if tcp is None else np.asarray(tcp, float)
-    target = fk_torch(torch.tensor(joints, dtype=torch.float32), tcp)[..., :3, 3]  # (N, 8, 3)
+    target = tcp_positions_torch(torch.tensor(joints, dtype=torch.float32), tcp)  # (N, 8, 3)
     return invert_tcp(model, target.numpy(), restarts, steps, lr, seed, tcp)
 
 
@@ -88,13 +87,13 @@ def invert_tcp(model: EditMPModel, target, restarts: int = 4, steps: int = 300, 
     N = len(target)
     target = torch.tensor(target, dtype=torch.float32).repeat(restarts, 1, 1)
     g = torch.Generator().manual_seed(seed)
-    z0 = torch.randn(restarts * N, LATENT, generator=g)
+    z0 = torch.randn(restarts * N, model.latent, generator=g)
     z0[:N] = 0.0
     z = z0.clone().requires_grad_(True)
     opt = torch.optim.Adam([z], lr)
 
     def dist(zz):
-        P = fk_torch(model.decode(zz), tcp)[..., :3, 3]
+        P = tcp_positions_torch(model.decode(zz), tcp)
         return (P - target).norm(dim=-1).mean(-1)
 
     for _ in range(steps):
@@ -105,7 +104,7 @@ def invert_tcp(model: EditMPModel, target, restarts: int = 4, steps: int = 300, 
     with torch.no_grad():
         d = dist(z).reshape(restarts, N)
         best = d.argmin(0)
-        zb = z.detach().reshape(restarts, N, LATENT)[best, torch.arange(N)]
+        zb = z.detach().reshape(restarts, N, model.latent)[best, torch.arange(N)]
         db = d[best, torch.arange(N)]
     return Inversion(zb.numpy(), db.double().numpy(), time.perf_counter() - t0)
 

@@ -79,7 +79,7 @@ class LatentDirections:
                 "scene": self.scene, "seconds": float(self.seconds), "pairs_used": list(self.pairs_used)}
 
     @classmethod
-    def from_payload(cls, d: dict, n_vm: int) -> LatentDirections:
+    def from_payload(cls, d: dict, n_vm: int, latent: int = LATENT) -> LatentDirections:
         """Raises InvalidInputError (field named) on a malformed payload."""
         if not isinstance(d, dict):
             raise InvalidInputError("directions", "a dict", type(d).__name__)
@@ -90,8 +90,8 @@ class LatentDirections:
         except KeyError as e:
             raise InvalidInputError(f"directions.{e.args[0]}", "a value (required field)", "nothing") from None
         for k in ("paper", "lstsq"):
-            if arrays[k].shape != (n_vm, LATENT) or not np.all(np.isfinite(arrays[k])):
-                raise InvalidInputError(f"directions.{k}", f"a finite ({n_vm}, {LATENT}) array", arrays[k].shape)
+            if arrays[k].shape != (n_vm, latent) or not np.all(np.isfinite(arrays[k])):
+                raise InvalidInputError(f"directions.{k}", f"a finite ({n_vm}, {latent}) array", arrays[k].shape)
         for k in ("slope", "r2", "fit_r2", "vm_ref"):
             if arrays[k].shape != (n_vm,):
                 raise InvalidInputError(f"directions.{k}", f"a ({n_vm},) array", arrays[k].shape)
@@ -126,7 +126,8 @@ def latent_directions(model, n: int = 10000, seed: int = 0, scene: Scene | None 
     task = get_task(model.task)
     scene = task.sample_scene("low", 0) if scene is None else scene
     rng = np.random.default_rng(seed)
-    z = rng.standard_normal((n, LATENT))
+    nz = model.latent
+    z = rng.standard_normal((n, nz))
     vm = _vm_of(model, task, scene, z)
     ok = np.all(np.isfinite(vm), axis=1)
     z, vm = z[ok], vm[ok]
@@ -134,7 +135,7 @@ def latent_directions(model, n: int = 10000, seed: int = 0, scene: Scene | None 
     # least squares: vm ~ [z, 1] @ C
     X = np.concatenate([z, np.ones((len(z), 1))], 1)
     C, *_ = np.linalg.lstsq(X, vm, rcond=None)
-    A = C[:LATENT].T  # (nv, 8)
+    A = C[:nz].T  # (nv, nz)
     res = vm - X @ C
     fit_r2 = 1 - res.var(0) / np.maximum(vm.var(0), 1e-18)
     lstsq_dirs = np.linalg.pinv(A).T  # (nv, 8): row i moves vm_i by +1, others 0 (to first order)
@@ -144,7 +145,7 @@ def latent_directions(model, n: int = 10000, seed: int = 0, scene: Scene | None 
     b = rng.integers(0, len(z), pairs)
     dv = (vm[a] - vm[b]) / sd
     dz = z[a] - z[b]
-    paper = np.zeros((nv, LATENT))
+    paper = np.zeros((nv, nz))
     used = []
     for i in range(nv):
         others = np.delete(np.abs(dv), i, axis=1).max(1)
@@ -162,7 +163,7 @@ def latent_directions(model, n: int = 10000, seed: int = 0, scene: Scene | None 
     # linearity along each paper direction, from z = 0
     t = np.linspace(-2, 2, 41)
     zz = np.concatenate([ti * paper for ti in t])  # (41 * nv, 8), grouped by t
-    vv = _vm_of(model, task, scene, np.concatenate([zz, np.zeros((1, LATENT))]))
+    vv = _vm_of(model, task, scene, np.concatenate([zz, np.zeros((1, nz))]))
     vm_ref = vv[-1]
     vv = vv[:-1].reshape(len(t), nv, nv)
     slope, r2 = np.zeros(nv), np.zeros(nv)

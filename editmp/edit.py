@@ -141,10 +141,10 @@ class EditNet(nn.Module):
     """The paper's Edit net: three fully connected 8 x 8 layers with leaky ReLU, here residual
     (E(z) = z + MLP(z), last layer zero at the start, so E starts as the identity)."""
 
-    def __init__(self):
+    def __init__(self, latent: int = LATENT):
         super().__init__()
-        self.mlp = nn.Sequential(nn.Linear(LATENT, LATENT), nn.LeakyReLU(0.2), nn.Linear(LATENT, LATENT),
-                                 nn.LeakyReLU(0.2), nn.Linear(LATENT, LATENT))
+        self.mlp = nn.Sequential(nn.Linear(latent, latent), nn.LeakyReLU(0.2), nn.Linear(latent, latent),
+                                 nn.LeakyReLU(0.2), nn.Linear(latent, latent))
         nn.init.zeros_(self.mlp[-1].weight)
         nn.init.zeros_(self.mlp[-1].bias)
 
@@ -168,7 +168,7 @@ def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
     key = (n, seed)
     if key not in per:
         task = get_task(model.task)
-        z = np.random.default_rng(seed).standard_normal((n, LATENT))
+        z = np.random.default_rng(seed).standard_normal((n, model.latent))
         feats = []
         with torch.no_grad():
             for i in range(0, n, 1024):
@@ -248,7 +248,7 @@ def _edit_paper(model, task, ve, config):
     directions = ensure_directions(model)
     z0 = directions.init_paper(task.vm_target(ve))
     torch.manual_seed(config.seed)
-    enet = EditNet()
+    enet = EditNet(model.latent)
     z = torch.tensor(z0[None], dtype=torch.float32, requires_grad=True)
     opt = torch.optim.Adam([z, *enet.parameters()], lr=config.lr)
     eta = config.eta
@@ -295,14 +295,15 @@ def _edit_fast(model, task, scene, ve, config, checker):
     idx = idx[np.argsort(score[idx])]
     z = torch.tensor(bank.z[idx], dtype=torch.float32)
     h = config.fd_step
-    eye = torch.eye(LATENT) * h
-    I8 = torch.eye(LATENT)
+    nz = model.latent
+    eye = torch.eye(nz) * h
+    I8 = torch.eye(nz)
     lam = torch.full((K,), 1e-2)
     mu = config.prior
 
     def evaluate(zc):  # residuals at zc and their forward-difference Jacobian, one batched decode
-        zz = torch.cat([zc[:, None, :], zc[:, None, :] + eye[None]], 1).reshape(-1, LATENT)
-        ee = _res_z(model, task, zz, ve, target, w).reshape(K, 1 + LATENT, -1)
+        zz = torch.cat([zc[:, None, :], zc[:, None, :] + eye[None]], 1).reshape(-1, nz)
+        ee = _res_z(model, task, zz, ve, target, w).reshape(K, 1 + nz, -1)
         r = ee[:, 0]
         return r, (ee[:, 1:] - r[:, None]).transpose(1, 2) / h, (r ** 2).sum(1) + mu * (zc ** 2).sum(1)
 

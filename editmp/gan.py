@@ -64,6 +64,10 @@ class GANConfig:
     z_i, the generator gets ``w_rec * ||G(z_i) - tau_i||^2`` and the codes a moment-matching
     prior ``w_prior * (|mean z|^2 + |cov z - I|^2)`` so that z ~ N(0, I) still samples the
     demonstrations' distribution. With w_rec = 0 the losses are the paper's alone.
+    latent: dimension of z (the paper's 8, the default and what the shipped models use). Our
+    demonstrators vary in more independent directions than 8 (``benchmarks/ablate_latent.py``:
+    the best 8-dimensional affine fit reproduces 47 % of the chair demonstrations within 10 mm, a
+    12-dimensional one 100 %), so a wider latent is the first thing to try for coverage.
     """
 
     depth: int = 2
@@ -83,9 +87,10 @@ class GANConfig:
     w_rec: float = 30.0
     w_prior: float = 1.0
     lr_codes: float = 1e-2
+    latent: int = LATENT
 
     def __post_init__(self):
-        for f in ("depth", "heads", "width", "batch"):
+        for f in ("depth", "heads", "width", "batch", "latent"):
             v = getattr(self, f)
             if not isinstance(v, int) or v < 1:
                 raise InvalidInputError(f"config.{f}", "a positive integer", v)
@@ -173,13 +178,13 @@ class Generator(nn.Module):
     def __init__(self, cfg: GANConfig):
         super().__init__()
         self.cfg = cfg
-        self.noise = nn.Sequential(nn.Linear(LATENT, cfg.width), nn.GELU(), nn.Linear(cfg.width, T_STEPS * N_JOINTS))
+        self.noise = nn.Sequential(nn.Linear(cfg.latent, cfg.width), nn.GELU(), nn.Linear(cfg.width, T_STEPS * N_JOINTS))
         self.blocks = _blocks(cfg)
         self.head = nn.Sequential(nn.Linear(TOKEN, cfg.width), nn.GELU(), nn.Linear(cfg.width, N_JOINTS))
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
-        if z.ndim != 2 or z.shape[1] != LATENT:
-            raise InvalidInputError("z", f"a tensor of shape (B, {LATENT})", f"shape {tuple(z.shape)}")
+        if z.ndim != 2 or z.shape[1] != self.cfg.latent:
+            raise InvalidInputError("z", f"a tensor of shape (B, {self.cfg.latent})", f"shape {tuple(z.shape)}")
         x = self.noise(z).reshape(-1, T_STEPS, N_JOINTS)
         return self.head(self.blocks(_with_code(x)))
 

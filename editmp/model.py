@@ -26,7 +26,7 @@ import torch
 from safety import InvalidInputError
 from safety.scene import TASK_NAMES, atomic_write
 
-from .gan import LATENT, GANConfig, Generator, Normalizer
+from .gan import GANConfig, Generator, Normalizer
 
 __all__ = ["EditMPModel", "ModelFileError", "load_model", "save_file", "read_file", "FORMAT", "VERSION",
            "shipped_model_path", "example_scene_path"]
@@ -59,6 +59,11 @@ class EditMPModel:
         for p in self.generator.parameters():
             p.requires_grad_(False)
 
+    @property
+    def latent(self) -> int:
+        """The latent dimension (the paper's 8 unless the config says otherwise)."""
+        return self.generator.cfg.latent
+
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         """Joint trajectories (B, 8, 6) [rad] of latent codes z (B, 8); differentiable in z."""
         return self.normalizer.decode(self.generator(z))
@@ -66,7 +71,7 @@ class EditMPModel:
     def sample(self, n: int, seed: int | None = None) -> np.ndarray:
         """n trajectories (n, 8, 6) [rad] from z ~ N(0, I) (seeded)."""
         g = torch.Generator().manual_seed(seed) if seed is not None else None
-        z = torch.randn(n, LATENT, generator=g)
+        z = torch.randn(n, self.latent, generator=g)
         with torch.no_grad():
             return self.decode(z).double().numpy()
 
@@ -135,7 +140,7 @@ def model_from_payload(d: dict, source: str = "model") -> EditMPModel:
         from .tasks import get_task
 
         try:
-            directions = LatentDirections.from_payload(d["directions"], len(get_task(d["task"]).vm_names))
+            directions = LatentDirections.from_payload(d["directions"], len(get_task(d["task"]).vm_names), cfg.latent)
         except InvalidInputError as e:
             raise ModelFileError(f"{source}: {e.field}", e.expected, e.got) from None
     return EditMPModel(d["task"], cfg, G, norm, dict(d.get("info", {})), directions)

@@ -38,7 +38,7 @@ from torch.nn import functional as F
 from safety import InvalidInputError
 from safety.scene import TASK_NAMES
 
-from .gan import LATENT, Discriminator, GANConfig, Generator, Normalizer, Teacher, kl_loss
+from .gan import Discriminator, GANConfig, Generator, Normalizer, Teacher, kl_loss
 from .model import EditMPModel, ModelFileError, model_payload, read_file, save_file
 
 __all__ = ["train", "TrainResult", "LOG_FIELDS"]
@@ -71,6 +71,14 @@ def _dist():
 
 def _noisy(x: torch.Tensor, std: float, gen: torch.Generator) -> torch.Tensor:
     return x + std * torch.randn(x.shape, generator=gen) if std > 0 else x
+
+
+def _same_config(saved: dict, cfg: GANConfig) -> bool:
+    """Whether a checkpoint's config is ``cfg`` (fields a file predates take their defaults)."""
+    try:
+        return GANConfig.from_dict(saved) == cfg
+    except InvalidInputError:
+        return False
 
 
 def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
@@ -131,14 +139,14 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
     opt_g = torch.optim.Adam(G.parameters(), cfg.lr_g, betas=(0.5, 0.999))
     opt_d = torch.optim.Adam(D.parameters(), cfg.lr_d, betas=(0.5, 0.999))
     opt_t = torch.optim.Adam(T.parameters(), cfg.lr_t, betas=(0.5, 0.999))
-    codes = torch.nn.Parameter(torch.randn(len(X), LATENT, generator=torch.Generator().manual_seed(seed + 7)))
+    codes = torch.nn.Parameter(torch.randn(len(X), cfg.latent, generator=torch.Generator().manual_seed(seed + 7)))
     opt_c = torch.optim.Adam([codes], cfg.lr_codes)
     g_data = torch.Generator().manual_seed(seed * 1000 + 17 + rank)
     g_z = torch.Generator().manual_seed(seed * 1000 + 29 + rank)
     step, elapsed_before = 0, 0.0
     if resume:
         ck = read_file(checkpoint)
-        if "step" not in ck or ck["task"] != task or ck["config"] != cfg.to_dict():
+        if "step" not in ck or ck["task"] != task or not _same_config(ck["config"], cfg):
             raise ModelFileError(str(checkpoint), f"a checkpoint of this run (task {task!r}, this config)",
                                  f"task {ck['task']!r}, config {ck['config']}")
         if not np.allclose(ck["norm_mean"].numpy(), norm.mean) or not np.allclose(ck["norm_std"].numpy(), norm.std):
@@ -234,8 +242,8 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
             break
         idx = torch.randint(len(X), (B,), generator=g_data)
         real = X[idx]
-        z = torch.randn(B, LATENT, generator=g_z)
-        z2 = torch.randn(B, LATENT, generator=g_z)
+        z = torch.randn(B, cfg.latent, generator=g_z)
+        z2 = torch.randn(B, cfg.latent, generator=g_z)
         # (1) discriminator
         with torch.no_grad():
             fake = G(z)
@@ -276,7 +284,7 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
             g_rec = F.mse_loss(g_out[B:], real)
             mu = codes.mean(0)
             cov = torch.cov(codes.T)
-            prior = mu.pow(2).sum() + (cov - torch.eye(LATENT)).pow(2).sum()
+            prior = mu.pow(2).sum() + (cov - torch.eye(cfg.latent)).pow(2).sum()
             g_loss = g_loss + cfg.w_rec * g_rec + cfg.w_prior * prior
             opt_c.zero_grad(set_to_none=True)
         opt_g.zero_grad(set_to_none=True)

@@ -40,6 +40,30 @@ def test_model_file_round_trip(toy, tmp_path):
     assert np.array_equal(m.sample(3, seed=1), m.sample(3, seed=1))
 
 
+def test_other_latent_dimension_trains_saves_and_edits(toy, tmp_path):
+    from dataclasses import replace
+
+    import editmp
+    from editmp.edit import EditConfig, edit
+
+    cfg = replace(SMALL, latent=12)
+    r = train(toy, "avoid", tmp_path / "m12.pt", cfg, steps=5, seed=0, threads=1)
+    m = load_model(tmp_path / "m12.pt")
+    assert m.latent == 12 and m.config.latent == 12
+    assert torch.equal(m.decode(torch.ones(2, 12)), r.model.decode(torch.ones(2, 12)))
+    with pytest.raises(InvalidInputError, match="12"):
+        m.decode(torch.ones(2, 8))
+    scene = editmp.sample_scene("avoid", variance="high", seed=3)
+    for mode in ("fast", "paper"):
+        res = edit(m, scene, mode, EditConfig(epochs=3, bank=256, retries=0))
+        assert res.z.shape == (12,) and res.waypoints.shape == (8, 6)
+    # a model file from before the field existed loads as the paper's 8
+    d = read_file(tmp_path / "m12.pt")
+    assert GANConfig.from_dict({k: v for k, v in d["config"].items() if k != "latent"}).latent == 8
+    with pytest.raises(InvalidInputError, match="latent"):
+        GANConfig(latent=0)
+
+
 def test_bad_model_files(toy, tmp_path):
     train(toy, "avoid", tmp_path / "m.pt", SMALL, steps=2, seed=0, threads=1)
     raw = (tmp_path / "m.pt").read_bytes()
