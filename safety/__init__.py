@@ -24,6 +24,8 @@ from .kinematics import (
     matrix_to_rotvec,
     pose,
     rotvec_to_matrix,
+    tcp_positions,
+    tcp_positions_torch,
     ur5_branch,
 )
 from .robot import JOINT_NAMES, Limits, Robot, load_ur5
@@ -56,6 +58,8 @@ __all__ = [
     "fk_batch",
     "fk_casadi",
     "fk_torch",
+    "tcp_positions",
+    "tcp_positions_torch",
     "get_tool",
     "ik",
     "joint_poses",

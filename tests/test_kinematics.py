@@ -17,6 +17,8 @@ from safety import (
     load_ur5,
     pose,
     rotvec_to_matrix,
+    tcp_positions,
+    tcp_positions_torch,
     ur5_branch,
 )
 
@@ -45,6 +47,19 @@ def test_joint_poses_views_agree(rng):
     A = joint_poses(Q)
     B = joint_poses_torch(torch.tensor(Q)).numpy()
     assert np.abs(A - B).max() < 1e-12
+
+
+@pytest.mark.parametrize("tool", ["none", "pen", "gripper_cube", "screwdriver"])
+def test_position_only_fk_agrees(rng, tool):
+    Q = random_q(rng, 500).reshape(50, 10, 6)  # any batch shape
+    tcp = None if tool == "none" else get_tool(tool).tcp
+    A = fk_batch(Q, tcp)[..., :3, 3]
+    assert tcp_positions(Q, tcp).shape == (50, 10, 3)
+    assert np.abs(tcp_positions(Q, tcp) - A).max() < 1e-12
+    assert np.abs(tcp_positions_torch(torch.tensor(Q), tcp).numpy() - A).max() < 1e-12
+    assert np.abs(tcp_positions(Q[0, 0], tcp) - A[0, 0]).max() < 1e-12  # one configuration
+    q = torch.tensor(Q[0, :4], requires_grad=True)
+    assert torch.autograd.gradcheck(lambda x: tcp_positions_torch(x, tcp), (q,), eps=1e-6, atol=1e-7)
 
 
 def test_torch_fk_float32(rng):

@@ -84,11 +84,11 @@ from safety import (
     SceneError,
     UnreachableError,
     fk,
-    fk_batch,
-    fk_torch,
     get_tool,
     ik,
     pose,
+    tcp_positions,
+    tcp_positions_torch,
     rotvec_to_matrix,
     ur5_branch,
 )
@@ -293,7 +293,7 @@ class AvoidTask(Task):
     # ------------------------------------------------------------------ movement variables
     def _tcp_dense(self, tau: np.ndarray) -> np.ndarray:
         """TCP positions (..., 7 * DENSE_PER_SEGMENT + 1, 3) [m] along the dense joint path."""
-        return fk_batch(dense_path(tau, DENSE_PER_SEGMENT), _tcp())[..., :3, 3]
+        return tcp_positions(dense_path(tau, DENSE_PER_SEGMENT), _tcp())
 
     @staticmethod
     def _band_mask(y, yl: float, yh: float, xp):
@@ -329,7 +329,7 @@ class AvoidTask(Task):
 
         g = self.layout(scene)
         tau = self._check_tensor(tau)
-        P = fk_torch(dense_path_torch(tau, DENSE_PER_SEGMENT), _tcp())[..., :3, 3]
+        P = tcp_positions_torch(dense_path_torch(tau, DENSE_PER_SEGMENT), _tcp())
         x, y = P[..., 0], P[..., 1]
         with torch.no_grad():
             m = self._band_mask(y.detach(), *g.band, torch)
@@ -352,7 +352,7 @@ class AvoidTask(Task):
         return self._tcp_dense(check_tau(tau))
 
     def features_torch(self, tau):
-        return fk_torch(dense_path_torch(tau, DENSE_PER_SEGMENT), _tcp())[..., :3, 3]
+        return tcp_positions_torch(dense_path_torch(tau, DENSE_PER_SEGMENT), _tcp())
 
     def error_from_features(self, F, ve):
         """:meth:`edit_error` from features F (..., 113, 3) and ve = (W, L, gap, x_G, y_G) (numpy or torch)."""
@@ -402,7 +402,7 @@ class AvoidTask(Task):
     def final_checks(self, q, waypoints, scene: Scene) -> SuccessReport:
         """End at G, TCP in its plane and inside the workspace at every sample of ``q`` (n, 6)."""
         self.layout(scene)
-        P = fk_batch(np.asarray(q, float), _tcp())[:, :3, 3]
+        P = tcp_positions(np.asarray(q, float), _tcp())
         end = float(np.linalg.norm(P[-1] - scene.target))
         plane = float(np.abs(P[:, 2] - PLANE_Z).max())
         (xl, xh), (yl, yh) = WORKSPACE["x"], WORKSPACE["y"]

@@ -111,11 +111,11 @@ from safety import (
     SceneError,
     UnreachableError,
     fk,
-    fk_batch,
-    fk_torch,
     get_tool,
     ik,
     pose,
+    tcp_positions,
+    tcp_positions_torch,
     ur5_branch,
 )
 
@@ -454,8 +454,8 @@ class ChairTask(Task):
         """(x7, y7, z4, x4, y4) [m], shape (..., 5), of tau (..., 8, 6)."""
         self.layout(scene)
         tau = check_tau(tau)
-        T = fk_batch(tau[..., [7, 4], :], _tcp())
-        return np.stack([T[..., 0, 0, 3], T[..., 0, 1, 3], T[..., 1, 2, 3], T[..., 1, 0, 3], T[..., 1, 1, 3]], -1)
+        P = tcp_positions(tau[..., [7, 4], :], _tcp())
+        return np.stack([P[..., 0, 0], P[..., 0, 1], P[..., 1, 2], P[..., 1, 0], P[..., 1, 1]], -1)
 
     def _check_tensor(self, tau):
         import torch
@@ -472,8 +472,8 @@ class ChairTask(Task):
 
         self.layout(scene)
         tau = self._check_tensor(tau)
-        T = fk_torch(tau[..., [7, 4], :], _tcp())
-        return torch.stack([T[..., 0, 0, 3], T[..., 0, 1, 3], T[..., 1, 2, 3], T[..., 1, 0, 3], T[..., 1, 1, 3]], -1)
+        P = tcp_positions_torch(tau[..., [7, 4], :], _tcp())
+        return torch.stack([P[..., 0, 0], P[..., 0, 1], P[..., 1, 2], P[..., 1, 0], P[..., 1, 1]], -1)
 
     def edit_error(self, tau, scene: Scene) -> np.ndarray:
         """vm - ve [m], shape (..., 5)."""
@@ -487,10 +487,10 @@ class ChairTask(Task):
     # ------------------------------------------------------------------ editing features
     def features(self, tau) -> np.ndarray:
         """Tip positions (..., 2, 3) [m] at waypoints 7 and 4."""
-        return fk_batch(check_tau(tau)[..., [7, 4], :], _tcp())[..., :3, 3]
+        return tcp_positions(check_tau(tau)[..., [7, 4], :], _tcp())
 
     def features_torch(self, tau):
-        return fk_torch(tau[..., [7, 4], :], _tcp())[..., :3, 3]
+        return tcp_positions_torch(tau[..., [7, 4], :], _tcp())
 
     def error_from_features(self, F, ve):
         """vm - ve from the tip positions F (..., 2, 3) at waypoints 7 and 4."""

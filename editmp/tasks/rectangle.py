@@ -25,7 +25,8 @@ import functools
 
 import numpy as np
 
-from safety import CollisionChecker, InvalidInputError, Scene, UnreachableError, fk_batch, fk_torch, get_tool, ik
+from safety import (CollisionChecker, InvalidInputError, Scene, UnreachableError, fk_batch, get_tool, ik,
+                    tcp_positions, tcp_positions_torch)
 from safety.kinematics import pose, rotvec_to_matrix
 
 from .base import DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, _torch, check_tau
@@ -107,13 +108,13 @@ class RectangleTask(Task):
 
     # ------------------------------------------------------------------ movement variables
     def vm(self, tau, scene: Scene | None = None) -> np.ndarray:
-        P = fk_batch(check_tau(tau))[..., :3, 3]
+        P = tcp_positions(check_tau(tau))
         return np.stack([P[..., 2, 0] - P[..., 0, 0], P[..., 4, 1] - P[..., 2, 1], P[..., 0, 0], P[..., 0, 1]], -1)
 
     def vm_torch(self, tau, scene: Scene | None = None):
         import torch
 
-        P = fk_torch(tau)[..., :3, 3]
+        P = tcp_positions_torch(tau)
         return torch.stack([P[..., 2, 0] - P[..., 0, 0], P[..., 4, 1] - P[..., 2, 1], P[..., 0, 0], P[..., 0, 1]], -1)
 
     def edit_error(self, tau, scene: Scene) -> np.ndarray:
@@ -125,10 +126,10 @@ class RectangleTask(Task):
     # ------------------------------------------------------------------ editing features
     def features(self, tau) -> np.ndarray:
         """Pen-tip waypoints (..., 8, 3) [m]."""
-        return fk_batch(check_tau(tau))[..., :3, 3]
+        return tcp_positions(check_tau(tau))
 
     def features_torch(self, tau):
-        return fk_torch(tau)[..., :3, 3]
+        return tcp_positions_torch(tau)
 
     def error_from_features(self, F, ve):
         """vm - ve from the tip waypoints F (..., 8, 3)."""
