@@ -341,6 +341,11 @@ class CollisionChecker:
         self._sph_local = np.einsum("sij,sj->si", self._placements[self._owner, :3, :3], self._sph[:, :3]) \
             + self._placements[self._owner, :3, 3]
         self._sph_starts = np.searchsorted(self._owner, np.arange(nb))
+        js = self._sph_joint
+        if np.any(np.diff(js) < 0):
+            raise AssertionError("robot_geometry's bodies must come in joint order")  # sphere slices below
+        cut = np.concatenate([[0], np.flatnonzero(np.diff(js)) + 1, [len(js)]])
+        self._sph_jslices = [(int(js[a]), slice(int(a), int(b))) for a, b in zip(cut[:-1], cut[1:])]
         # box frame: local = R^T (c - t)  ->  C @ R - t @ R
         self._box_cR = np.einsum("bj,bjk->bk", self._box_c, self._box_R)
         self._data = self.robot.model.createData()
@@ -440,8 +445,10 @@ class CollisionChecker:
     def sphere_centers(self, q, frames=None) -> np.ndarray:
         """Centres (..., S, 3) of all bodies' covering spheres in ``base``."""
         F = self.frames(q) if frames is None else frames
-        T = F[..., self._sph_joint, :, :]
-        return np.einsum("...sij,sj->...si", T[..., :3, :3], self._sph_local) + T[..., :3, 3]
+        C = np.empty(F.shape[:-3] + (len(self._sph_local), 3))
+        for j, sl in self._sph_jslices:  # one matrix product per joint frame (spheres sorted by joint)
+            C[..., sl, :] = self._sph_local[sl] @ np.swapaxes(F[..., j, :3, :3], -1, -2) + F[..., j, None, :3, 3]
+        return C
 
     # ------------------------------------------------------------------ bounds
     def lower_bounds(self, q, frames=None) -> np.ndarray:
@@ -462,8 +469,12 @@ class CollisionChecker:
         if len(self._tab_cols):
             env[..., self._tab_cols] = self._table_distances(F)
         if len(self._ss_i):
-            diff = C[..., self._ss_i, :] - C[..., self._ss_j, :]
-            dd = np.sqrt(np.einsum("...k,...k->...", diff, diff)) - self._ss_r
+            # centre distances from the Gram matrix (one product instead of a gather per sphere
+            # pair); its rounding (|c|^2 ~ 1 m^2) is below 1e-7 m, taken off to stay a lower bound
+            G = C @ np.swapaxes(C, -1, -2)
+            n2 = np.einsum("...sk,...sk->...s", C, C)
+            d2 = n2[..., self._ss_i] + n2[..., self._ss_j] - 2.0 * G[..., self._ss_i, self._ss_j]
+            dd = np.sqrt(np.maximum(d2, 0.0)) - self._ss_r - 1e-7
             selfd = np.minimum.reduceat(dd, self._ss_start, axis=-1)
             return np.concatenate([env, selfd], axis=-1)
         return env
