@@ -360,6 +360,10 @@ def _edit_fast(model, task, scene, ve, config, checker):
         # the first candidate (by clearance, else by error) that passes the raw success check
         info["raw_ok"] = False
         for k, c in enumerate(order):
+            # the first candidate gets the whole check (its failed checks decide a retry); later ones
+            # are ruled out by the kinematic checks before the certified path check
+            if k > 0 and not task.precheck(taus[c], scene).ok:
+                continue
             rep = task.success(taus[c], scene, checker)
             if rep.ok:
                 best, info["raw_ok"] = int(c), True

@@ -96,6 +96,10 @@ class SuccessReport:
         return cls(not failed, checks, figures, reasons.get(failed[0], failed[0]) if failed else "")
 
 
+#: the path check :meth:`Task.precheck` assumes (clear everywhere)
+_ASSUMED_CLEAR = PathCheck(True, np.inf, np.inf, (), "", 0, 0)
+
+
 @dataclass(frozen=True)
 class DemoResult:
     """A demonstration and how it was found.
@@ -193,6 +197,23 @@ class Task(ABC):
     @abstractmethod
     def success(self, tau: np.ndarray, scene: Scene, checker: CollisionChecker | None = None) -> SuccessReport:
         """The task's raw success check of one movement (8, 6) in a scene."""
+
+    def precheck(self, tau: np.ndarray, scene: Scene) -> SuccessReport:
+        """:meth:`success` without the certified path check (its "collision_free" check left out):
+        what can be judged from the waypoints' kinematics alone, for ruling candidates out cheaply.
+        ``success(tau).ok`` implies ``precheck(tau).ok``."""
+        self._check_scene(scene)
+        tau = check_tau(tau)
+        if tau.shape != (8, 6):
+            raise InvalidInputError("tau", "one movement of shape (8, 6)", f"shape {tau.shape}")
+        rep = self._report(tau, scene, _ASSUMED_CLEAR)
+        checks = {k: v for k, v in rep.checks.items() if k != "collision_free"}
+        figures = {k: v for k, v in rep.figures.items() if k not in ("clearance_bound", "min_sample_clearance")}
+        return SuccessReport(all(checks.values()), checks, figures, rep.reason)
+
+    def _report(self, tau: np.ndarray, scene: Scene, path: PathCheck) -> SuccessReport:
+        """The success report of ``tau`` given its path check (every task implements it)."""
+        raise NotImplementedError
 
     @abstractmethod
     def final_checks(self, q, waypoints, scene: Scene) -> SuccessReport:

@@ -25,7 +25,7 @@ import functools
 
 import numpy as np
 
-from safety import (CollisionChecker, InvalidInputError, Scene, UnreachableError, fk_batch, get_tool, ik,
+from safety import (CollisionChecker, InvalidInputError, PathCheck, Scene, UnreachableError, fk_batch, get_tool, ik,
                     tcp_positions, tcp_positions_torch)
 from safety.kinematics import pose, rotvec_to_matrix
 
@@ -153,6 +153,10 @@ class RectangleTask(Task):
         tau = check_tau(tau)
         if tau.shape != (8, 6):
             raise InvalidInputError("tau", "one movement of shape (8, 6)", f"shape {tau.shape}")
+        checker = checker or CollisionChecker(scene)
+        return self._report(tau, scene, checker.check_path(tau, margin=0.0))
+
+    def _report(self, tau: np.ndarray, scene: Scene, path: PathCheck) -> SuccessReport:
         T = fk_batch(tau)
         P = T[:, :3, 3]
         ideal = rectangle_points(*self.ve(scene))
@@ -161,8 +165,6 @@ class RectangleTask(Task):
         Rt = _pen_rotation()
         cosang = np.clip((np.einsum("nij,ij->n", T[:, :3, :3], Rt) - 1) / 2, -1, 1)
         tilt = float(np.degrees(np.arccos(cosang)).max())
-        checker = checker or CollisionChecker(scene)
-        path = checker.check_path(tau, margin=0.0)
         checks = {
             "mean_error": mean_err <= ETA,
             "plane": plane <= 0.002,
