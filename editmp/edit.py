@@ -282,17 +282,39 @@ def _res_z(model, task, z: torch.Tensor, ve, target: float, w: float = 1.0) -> t
         return _residuals(task, task.features_torch(model.decode(z)), ve, target, w).float()
 
 
+def _score(task, F, ve, target, w, n_err):
+    R = _residuals(task, F, ve, target, w)  # (N, n)
+    return np.abs(R[:, :n_err]).max(1) + 0.25 * np.abs(R[:, n_err:]).max(1, initial=0.0) / max(w, 1e-9)
+
+
+def _preselect(task, F, ve, target, w, n_err, K, first: int = 512):
+    """Indices of the K bank entries with the lowest score, best first.
+
+    Where the task gives a cheap lower bound of the score (:meth:`Task.score_lower_bound`), only the
+    ``first`` entries lowest in it are scored, and the choice is exact: it is kept only if no entry
+    left out can beat the K-th score found (its bound is at least that score); else all are scored.
+    """
+    lb = task.score_lower_bound(F, ve, target)
+    if lb is not None and len(lb) > first >= K:
+        part = np.argpartition(lb, first)
+        head, rest_lb = part[:first], lb[part[first]]  # part[first]: the lowest bound left out
+        s = _score(task, F[head], ve, target, w, n_err)
+        order = np.argsort(s)[:K]
+        if s[order[-1]] <= rest_lb:
+            return head[order]
+    s = _score(task, F, ve, target, w, n_err)
+    idx = np.argpartition(s, K - 1)[:K]
+    return idx[np.argsort(s[idx])]
+
+
 def _edit_fast(model, task, scene, ve, config, checker):
     bank = latent_bank(model, config.bank, config.seed)
     eta = config.eta
     target = 0.9 * eta  # aim a little inside the tolerance: the final check runs in float64
     w = config.shape_weight
-    R = _residuals(task, bank.features, ve, target, w)  # (N, n)
     n_err = len(task.err_names)
-    score = np.abs(R[:, :n_err]).max(1) + 0.25 * np.abs(R[:, n_err:]).max(1, initial=0.0) / max(w, 1e-9)
-    K = min(config.candidates, len(score))
-    idx = np.argpartition(score, K - 1)[:K]
-    idx = idx[np.argsort(score[idx])]
+    K = min(config.candidates, len(bank.z))
+    idx = _preselect(task, bank.features, ve, target, w, n_err, K)
     z = torch.tensor(bank.z[idx], dtype=torch.float32)
     h = config.fd_step
     nz = model.latent

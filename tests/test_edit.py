@@ -107,3 +107,20 @@ def test_bad_input(models):
         edit(m, get_task("chair").sample_scene("low", 0))
     with pytest.raises(InvalidInputError, match="config.candidates"):
         EditConfig(candidates=0)
+
+
+def test_preselection_by_lower_bound_is_exact(models):
+    """The bank preselection that scores only the entries lowest in the task's bound picks the same
+    candidates (by score) as scoring the whole bank, on seeded scenes."""
+    from editmp.edit import _preselect, _score, latent_bank
+
+    task = get_task("avoid")
+    bank = latent_bank(models["avoid"])
+    for i in range(12):
+        ve = task.ve(editmp.sample_scene("avoid", variance="high", seed=700 + i))
+        lb = task.score_lower_bound(bank.features, ve, 0.0045)
+        full = _score(task, bank.features, ve, 0.0045, 1.0, 4)
+        assert np.all(lb <= full + 1e-12)
+        for K, first in ((8, 512), (32, 64)):
+            idx = _preselect(task, bank.features, ve, 0.0045, 1.0, 4, K, first)
+            assert np.allclose(full[idx], np.sort(full)[:K])

@@ -382,6 +382,11 @@ class AvoidTask(Task):
         """
         return (F[..., ::4, 2] - PLANE_Z) / 0.0025
 
+    def score_lower_bound(self, F, ve, target: float) -> np.ndarray:
+        """max(|x_end - x_G|, |y_end - y_G|) / target: the end-point part of the editing errors."""
+        W, L, gap, x_G, y_G = (float(v) for v in self.check_ve(ve))
+        return np.maximum(np.abs(F[:, -1, 0] - x_G), np.abs(F[:, -1, 1] - y_G)) / target
+
     def vm_target(self, ve) -> np.ndarray:
         """vm with the most slack for ve: the end at G, the footprint centred in the corridor."""
         W, L, gap, x_G, y_G = self.check_ve(ve)

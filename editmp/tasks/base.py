@@ -189,6 +189,11 @@ class Task(ABC):
         """
         return None
 
+    def score_lower_bound(self, F: np.ndarray, ve, target: float) -> np.ndarray | None:
+        """A cheap lower bound (N,) of max_i |editing error_i| / target over features F (N, ...), or
+        None (the default): fast editing then scores its whole latent bank."""
+        return None
+
     def vm_target(self, ve) -> np.ndarray:
         """The movement variables (n_vm,) that fulfil ve with the most slack (default: vm = ve)."""
         return self.check_ve(ve).copy()
