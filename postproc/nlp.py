@@ -402,6 +402,18 @@ class _World:
         self.rverts = np.array([b.rverts for b in self.bodies])  # (nb, 8, 3)
         self.reps = np.array([b.reps for b in self.bodies])
         self.hull_by_joint = [(j, np.nonzero(self.hjoint == j)[0]) for j in range(7) if np.any(self.hjoint == j)]
+        # per joint: the unpadded hulls (3, P) of its bodies that are checked against the table, where
+        # each body's vertices start (np.minimum.reduceat), the bodies; and its bodies' rverts (3, 8 nb_j)
+        self.table_groups, self.rvert_groups = [], []
+        for j in range(7):
+            bis = [bi for bi, b in enumerate(self.bodies) if b.joint == j and self.pair_ok[bi, -1]]
+            if bis:
+                starts = np.cumsum([0] + [len(self.bodies[bi].hull) for bi in bis[:-1]])
+                self.table_groups.append((j, np.ascontiguousarray(np.concatenate([self.bodies[bi].hull for bi in bis]).T),
+                                          starts, np.array(bis)))
+            bis = [bi for bi, b in enumerate(self.bodies) if b.joint == j]
+            if j and bis:
+                self.rvert_groups.append((j, np.array(bis), np.ascontiguousarray(self.rverts[bis].reshape(-1, 3).T)))
         self.Rflat = np.ascontiguousarray(self.R.transpose(1, 0, 2).reshape(3, -1))  # (3, 3K)
         self.oR = np.einsum("ki,kij->kj", self.o, self.R).reshape(-1)  # (3K,)
         geo = robot_geometry(scene.tool)
@@ -486,12 +498,13 @@ def _cheap_bounds(w: _World, F: np.ndarray) -> np.ndarray:
 
 def _table_distance(w: _World, F: np.ndarray) -> np.ndarray:
     """The python-fcl distance (n, nb) [m] of each body to the table: its lowest hull vertex's z
-    (the table is a box 4 m wide whose top is z = 0; the robot reaches less than 1 m)."""
-    n = F.shape[0]
-    z = np.empty((n, len(w.hull)))
-    for j, idx in w.hull_by_joint:
-        z[:, idx] = F[:, j, 2, :3] @ w.hull[idx].T + F[:, j, 2, 3:4]
-    return z.reshape(n, len(w.bodies), w.nh).min(axis=2) - w.hull_eps[None]
+    (the table is a box 4 m wide whose top is z = 0; the robot reaches less than 1 m); inf for a
+    body not checked against the table (``base_link``)."""
+    out = np.full((F.shape[0], len(w.bodies)), np.inf)
+    for j, V, starts, bis in w.table_groups:
+        z = F[:, j, 2, :3] @ V  # (n, P): heights of the bodies' hull vertices less the frame's
+        out[:, bis] = np.minimum.reduceat(z, starts, axis=1) + F[:, j, 2, 3:4] - w.hull_eps[bis]
+    return out
 
 
 def model_lower_bounds(Q, scene: Scene) -> np.ndarray:
@@ -508,16 +521,19 @@ def model_lower_bounds(Q, scene: Scene) -> np.ndarray:
 def _axis_radii(w: _World, F: np.ndarray) -> np.ndarray:
     """rho (n, nb, 6) [m]: a bound of the largest distance of each body from each joint axis
     (8 vertices grown by a containing ball; 0 where the joint does not move the body)."""
-    n, nb = F.shape[0], len(w.bodies)
-    T = F[:, w.bjoint]  # (n, nb, 4, 4)
-    X = np.matmul(w.rverts[None], np.swapaxes(T[..., :3, :3], -1, -2)) + T[..., None, :3, 3]  # (n, nb, 8, 3)
-    X = X.reshape(n, nb * 8, 3)
+    n = F.shape[0]
     o = F[:, 1:, :3, 3]  # (n, 6, 3)
-    a = np.matmul(F[:, 1:, :3, :3], w.axes[None, :, :, None])[..., 0]  # (n, 6, 3)
-    r2 = np.einsum("nvi,nvi->nv", X, X)[..., None] - 2 * (X @ np.swapaxes(o, 1, 2)) + np.einsum("nki,nki->nk", o, o)[:, None]
-    along = X @ np.swapaxes(a, 1, 2) - np.einsum("nki,nki->nk", o, a)[:, None]
-    rho = np.sqrt(np.maximum(r2 - along**2, 0)).reshape(n, nb, 8, 6).max(axis=2) + w.reps[None, :, None]
-    return np.where(w.moved[None], rho, 0.0)
+    a = np.einsum("nkij,kj->nki", F[:, 1:, :3, :3], w.axes)  # (n, 6, 3)
+    oa = np.einsum("nki,nki->nk", o, a)
+    oo = np.einsum("nki,nki->nk", o, o)
+    rho = np.zeros((n, len(w.bodies), 6))
+    for j, bis, P in w.rvert_groups:  # the bodies on joint j, moved by joints 1..j
+        X = F[:, j, :3, :3] @ P + F[:, j, :3, 3:4]  # (n, 3, 8 nb_j)
+        r2 = np.einsum("nip,nip->np", X, X)[:, None, :] - 2 * (o[:, :j] @ X) + oo[:, :j, None]  # (n, j, 8 nb_j)
+        along = a[:, :j] @ X - oa[:, :j, None]
+        d = np.sqrt(np.maximum(r2 - along**2, 0)).reshape(n, j, len(bis), 8).max(axis=3)  # (n, j, nb_j)
+        rho[:, bis, :j] = np.swapaxes(d, 1, 2) + w.reps[bis][None, :, None]
+    return rho
 
 
 def _motion(w: _World, dq: np.ndarray, rho: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
