@@ -8,7 +8,7 @@ per task below), and pushed ones (kind "pushed", :func:`push`: rectangle: waypoi
 plane; avoid: the band-crossing segment moved until the spline passes 5 mm inside B; chair: the
 apex 20 mm lower than the clearance above the crossed leg), each nudged with the task's
 :meth:`nudge_spec`. Reported: how often the waypoints
-had to move, the statuses, IPOPT's solve time (solves only: median / p95), the whole call's wall
+had to move, the statuses, the solvers' time (solves only: median / p95), the whole call's wall
 time, iterations, rounds, slots, the joint and TCP moves, and (unless ``--no-verify``) an
 independent check of every returned path: python-fcl's certified check of the spline sampled at
 801 points (``CollisionChecker.check_path``, margin - 0.1 mm) and the goal. The NLP build time is the
@@ -149,6 +149,7 @@ def main(argv=None) -> int:
     result = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
                           "cpus": os.cpu_count(), "casadi": casadi.__version__},
               "settings": {"n": args.n, "variance": args.variance, "ipopt": dict(nlp_mod.IPOPT_OPTIONS),
+                           "solver": nlp_mod.SOLVER, "sqp": dict(nlp_mod.SQP_OPTIONS),
                            "slot_curvature": list(nlp_mod.SLOT_CURVATURE), "beta": nlp_mod.BETA},
               "tasks": {}}
     t0 = time.perf_counter()

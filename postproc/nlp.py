@@ -8,7 +8,8 @@
 
 **The path.** What is made clear is the path that is then timed: the not-a-knot cubic spline q(s)
 through the waypoints at the knots of the *given* waypoints (:class:`~postproc.path.JointPath`),
-linear in the waypoints, q(s) = B(s) W. The NLP (CasADi SX, IPOPT) moves waypoints 1..m-1
+linear in the waypoints, q(s) = B(s) W. The NLP (CasADi SX; an SQP with DAQP's QPs, IPOPT where
+the SQP does not succeed) moves waypoints 1..m-1
 (waypoint 0, the start, stays) and keeps the task's goal (the TCP position at one waypoint within
 a tolerance), an optional plane band for the TCP (at the waypoints, optionally at
 ``plane_points`` intermediate points per segment too), an optional orientation hold (the frame, or
@@ -49,7 +50,11 @@ clearance >= margin at *every* s, so at every time sample of any time law along 
 
 :func:`nudge` certifies the given path and checks the spec; if both hold it returns
 "already_clear". Otherwise it solves, certifies the result and, if that fails, solves again from
-there with slots chosen anew (at most ``max_rounds`` solves). Expected failures are statuses with
+there with slots chosen anew (at most ``max_rounds`` solves). Each solve is the SQP's (from
+waypoints near the solution a few iterations of about 0.5 ms, against IPOPT's ~10 of ~1.3 ms);
+where it does not succeed (a QP it cannot solve, no step, out of iterations) IPOPT solves that
+round from the same start. The SQP ends on its active bounds, so its goal, plane, orientation and
+TCP rows ask :data:`SQP_INSET` of their normalised band inside. Expected failures are statuses with
 the reason: the start or the fixed base closer than the margin, a spec that contradicts itself (a
 waypoint farther from the plane than it may move), IPOPT's infeasibility or no certified result.
 
@@ -106,6 +111,16 @@ SLOT_CURVATURE = [False, False]
 IPOPT_OPTIONS = {"print_level": 0, "sb": "yes", "tol": 1e-4, "constr_viol_tol": 1e-6, "acceptable_tol": 1e-2,
                  "acceptable_constr_viol_tol": 1e-6, "acceptable_iter": 2, "mu_strategy": "adaptive",
                  "mu_init": 1e-3, "bound_relax_factor": 0.0, "obj_scaling_factor": 100.0}
+#: The SQP tried first (CasADi sqpmethod, exact Hessian, line search; its QPs by DAQP, dense): from
+#: waypoints near the solution it needs a few iterations of about 0.5 ms where IPOPT's interior
+#: point takes ~10 of ~1.3 ms. A round whose SQP does not succeed is solved by IPOPT from the same start.
+SQP_OPTIONS = {"tol_pr": 1e-6, "tol_du": 1e-4, "min_step_size": 1e-12}
+SQP_MAX_ITER = 30  # SQP iterations per solve (at most MAX_ITER)
+#: the SQP's goal, orientation, TCP and plane rows (normalised: the band is [-1, 1] or <= 1) ask this
+#: much inside their band: an SQP ends on an active bound, which downstream checks (``<=`` the
+#: tolerance) must not see a rounding error over
+SQP_INSET = 1e-3
+SOLVER = "sqp"  # "sqp": the SQP first, IPOPT where it fails; "ipopt": IPOPT only
 SLOTS_BASE, SLOTS_PER_BOX, SLOTS_MAX = 16, 4, 64  # default slot budget
 STATUS = ("already_clear", "solved", "infeasible", "failed")
 
@@ -746,6 +761,9 @@ def _slot_blocks(m: int, N: int) -> list:
             ("cut", (1, 1)), ("Rc", (1, 1)), ("u", (3, 1)), ("hO", (1, 1)), ("eps", (1, 1))]
 
 
+_SLOT_NAMES = tuple(n for n, _ in _slot_blocks(2, 1))
+
+
 def _smin(a, b):
     """Smooth minimum of two SX values, never above min(a, b)."""
     import casadi as ca
@@ -853,7 +871,7 @@ class _Rows:
 
 @functools.lru_cache(maxsize=16)
 def _solver(m: int, K: int, pp: int, max_iter: int, shape: tuple):
-    """The CasADi nlpsol (IPOPT) for m waypoints, K slots, pp plane points per segment and a spec's
+    """The CasADi nlpsols (IPOPT, and the SQP tried first) for m waypoints, K slots, pp plane points per segment and a spec's
     :meth:`NudgeSpec.shape`, with its parameter layout and row ranges."""
     import casadi as ca
 
@@ -919,7 +937,20 @@ def _solver(m: int, K: int, pp: int, max_iter: int, shape: tuple):
     opts = {"print_time": False, "error_on_fail": False, "jac_g": jac_g, "hess_lag": hess_l,
             **{f"ipopt.{k}": v for k, v in IPOPT_OPTIONS.items()}, "ipopt.max_iter": max_iter}
     solver = ca.nlpsol("clearance_nudge", "ipopt", {"x": x, "p": p, "f": f, "g": g}, opts)
-    return solver, lay, rows, nP
+    # the SQP on the same problem: objective, constraints and their derivatives in one function, the
+    # Hessian as a full symmetric matrix
+    jac_fg = ca.Function("nlp_jac_fg", [x, p], [f, ca.gradient(f, x), g, J], ["x", "p"],
+                         ["f", "grad_f_x", "g", "jac_g_x"])
+    hess_full = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [H + ca.triu(H, False).T],
+                            ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+    if not ca.has_conic("daqp"):  # pragma: no cover - a CasADi without DAQP: IPOPT alone
+        return solver, None, lay, rows, nP
+    sqp = ca.nlpsol("clearance_nudge_sqp", "sqpmethod", {"x": x, "p": p, "f": f, "g": g},
+                    {"print_time": False, "error_on_fail": False, "jac_fg": jac_fg, "hess_lag": hess_full,
+                     "qpsol": "daqp", "qpsol_options": {"error_on_fail": False}, "print_header": False,
+                     "print_iteration": False, "print_status": False, **SQP_OPTIONS,
+                     "max_iter": min(max_iter, SQP_MAX_ITER)})
+    return solver, sqp, lay, rows, nP
 
 
 @dataclass(frozen=True)
@@ -944,6 +975,7 @@ class ClearanceNLP:
     layout: _Layout = field(repr=False, compare=False)
     rows: dict = field(repr=False, compare=False)
     n_plane: int = field(repr=False, compare=False)
+    sqp: object = field(default=None, repr=False, compare=False)
 
 
 def _int_in(name: str, v, lo: int, hi: int) -> int:
@@ -965,7 +997,7 @@ def build_clearance_nlp(n_obstacles: int, tool: str, spec: NudgeSpec | None = No
         n_waypoints: m, waypoints per movement.
         n_slots: clearance constraints per solve (a sample, a body, a box each).
         plane_points: intermediate points per segment where a plane is held.
-        max_iter: IPOPT iterations per solve.
+        max_iter: IPOPT iterations per solve (the SQP's: at most :data:`SQP_MAX_ITER`).
 
     Raises:
         InvalidInputError: a negative obstacle count, an unknown tool, a spec that is not a NudgeSpec,
@@ -984,8 +1016,9 @@ def build_clearance_nlp(n_obstacles: int, tool: str, spec: NudgeSpec | None = No
     t0 = time.perf_counter()
     body_models(tool)
     shape = spec.shape(m)
-    solver, lay, rows, nP = _solver(m, K, pp, it, shape)
-    return ClearanceNLP(tool, int(n_obstacles), m, shape, K, pp, it, time.perf_counter() - t0, solver, lay, rows, nP)
+    solver, sqp, lay, rows, nP = _solver(m, K, pp, it, shape)
+    return ClearanceNLP(tool, int(n_obstacles), m, shape, K, pp, it, time.perf_counter() - t0, solver, lay, rows, nP,
+                        sqp)
 
 
 # ----------------------------------------------------------------------------- nudge
@@ -996,14 +1029,15 @@ class NudgeResult:
 
     status: "already_clear" (the given path passed; nothing solved), "solved", "infeasible" (IPOPT,
         or a fixed body such as the start, says no) or "failed" (no certified solution within the
-        rounds); return_status: IPOPT's last return status ('' when nothing was solved);
+        rounds); return_status: the last solver's return status, the SQP's or IPOPT's ('' when
+        nothing was solved);
         waypoints: (m, 6) [rad], the nudged ones (on failure: the last iterate, not for use);
         path: :class:`JointPath` through them at the given waypoints' knots;
         moved_joint: largest joint change [rad]; moved_tcp: largest TCP displacement of a waypoint [m];
         clearance_before / clearance_after: smallest clearance at a certification sample [m]
         (python-fcl where a pair was near, else the cheap lower bound), of the given and the returned path;
         certified: the returned path is certified at the spec's margin (see :func:`certify_path`);
-        iterations: IPOPT iterations, all rounds; rounds: solves; solve_time: IPOPT's time [s];
+        iterations: SQP and IPOPT iterations, all rounds; rounds: solves; solve_time: the solvers' time [s];
         wall_time: the whole call [s]; slots: clearance constraints in the last solve; reason: why
         not ok, in words ('' when ok).
     """
@@ -1186,6 +1220,11 @@ def _slot_values(w: _World, bs: np.ndarray, F: np.ndarray, bi: int, k: int, rhs:
     return vals, rhs, d
 
 
+def _pack_slot(vals: dict) -> np.ndarray:
+    """One slot's parameter values as :class:`_Layout` packs its blocks (:func:`_slot_blocks`, column-major)."""
+    return np.concatenate([np.ravel(np.asarray(vals[n], float), order="F") for n in _SLOT_NAMES])
+
+
 def _dummy_slot(m: int) -> dict:
     return {"bs": np.eye(m)[-1], "sel": np.eye(6)[5], "V": np.zeros((N_SLOT, 3)), "w": np.ones(N_SLOT),
             "c": np.zeros(3), "ul0": np.array([0.0, 0.0, 1.0]), "cut": 1.0, "Rc": 0.0, "u": np.array([0.0, 0.0, 1.0]),
@@ -1305,10 +1344,17 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
     if spec.plane is not None:
         scale = max(spec.plane.tolerance, spec.plane.below)
         lbg[rows["plane"]], ubg[rows["plane"]] = -spec.plane.below / scale, spec.plane.tolerance / scale
+    lbg_sqp, ubg_sqp = lbg.copy(), ubg.copy()
+    for name in ("goal", "orient", "hold", "plane"):
+        lbg_sqp[rows[name]] += SQP_INSET
+        ubg_sqp[rows[name]] -= SQP_INSET
     lbx = np.tile(limits.lower, m - 1)
     ubx = np.tile(limits.upper, m - 1)
     gap = 1.0 / ((m - 1) * 4)
-    W_cur, path_cur, cert_cur = W0, JointPath(W0, knots), cert0
+    p_base = lay.pack(base)
+    slot0, slot_size = lay.blocks["s0_bs"][0], sum(r * c for _, (r, c) in _slot_blocks(m, N_SLOT))
+    dummy = _pack_slot(_dummy_slot(m))
+    W_cur, path_cur, cert_cur = W0, (path_raw if warm_start is None else JointPath(W0, knots)), cert0
     if warm_start is not None:
         cert_cur = _certify(w, path_cur, margin, spec.samples_per_segment)
     iters, t_solve, ret = 0, 0.0, ""
@@ -1328,21 +1374,29 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
             slot_lb[i] = rhs
         kept = chosen
         nslots = len(chosen)
-        dummy = _dummy_slot(m)
-        params = dict(base)
+        p = p_base.copy()  # the slots' blocks follow each other, slot after slot, from s0_bs
         for i in range(K):
-            for n, v in (slot_vals[i] if i < nslots else dummy).items():
-                params[f"s{i}_{n}"] = v
-        p = lay.pack(params)
+            p[slot0 + i * slot_size:slot0 + (i + 1) * slot_size] = \
+                _pack_slot(slot_vals[i]) if i < nslots else dummy
         lbg[rows["slots"]] = slot_lb
+        lbg_sqp[rows["slots"]] = slot_lb
         x0 = W_cur[1:].reshape(-1)
         t0 = time.perf_counter()
-        sol = nlp.solver(x0=x0, p=p, lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx)
-        t_solve += time.perf_counter() - t0
-        st = nlp.solver.stats()
+        x = None
+        if SOLVER == "sqp" and nlp.sqp is not None:  # the SQP first; IPOPT where it does not succeed
+            sol = nlp.sqp(x0=x0, p=p, lbg=lbg_sqp, ubg=ubg_sqp, lbx=lbx, ubx=ubx)
+            st = nlp.sqp.stats()
+            iters += int(st.get("iter_count", 0))
+            x = np.asarray(sol["x"]).ravel()
+            if not (st.get("success", False) and np.all(np.isfinite(x))):
+                x = None
+        if x is None:
+            sol = nlp.solver(x0=x0, p=p, lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx)
+            st = nlp.solver.stats()
+            iters += int(st.get("iter_count", 0))
+            x = np.asarray(sol["x"]).ravel()
         ret = str(st.get("return_status", ""))
-        iters += int(st.get("iter_count", 0))
-        x = np.asarray(sol["x"]).ravel()
+        t_solve += time.perf_counter() - t0
         W_new = np.vstack([W_raw[:1], x.reshape(m - 1, 6)])
         if not np.all(np.isfinite(W_new)):
             return result("failed", ret, W_cur, path_cur, cert_cur, iters, rnd, t_solve, nslots,

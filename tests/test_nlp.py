@@ -175,6 +175,26 @@ def test_a_waypoint_inside_an_obstacle_comes_out_clear(demos, seed):
     assert again.status == "solved" and again.certified
 
 
+@pytest.mark.parametrize("solver", ["sqp", "ipopt"])
+def test_sqp_and_ipopt_alone_both_clear_a_pushed_waypoint(demos, solver, monkeypatch):
+    """The SQP solves the pushed avoid movement in a few iterations and keeps SQP_INSET inside the
+    plane band; IPOPT alone (``SOLVER = "ipopt"``, also the fallback) solves it too."""
+    import postproc.nlp as nlp_mod
+
+    monkeypatch.setattr(nlp_mod, "SOLVER", solver)
+    sc, tau, ch = demos["avoid"][0]
+    W, _ = _push_into_b(sc, tau)
+    spec = get_task("avoid").nudge_spec(sc)
+    res = nudge(build_clearance_nlp(len(sc.obstacles), sc.tool, spec), W, sc, spec)
+    assert res.status == "solved" and res.certified, res.reason
+    assert ch.check_path(res.path(DENSE), spec.margin - 1e-4).ok
+    assert _goal_error(res, spec, sc) <= spec.goal_tolerance + 1e-6
+    tcp_z = np.array([fk(q, get_tool(sc.tool).tcp)[2, 3] for q in res.waypoints[1:]])
+    scale = max(spec.plane.tolerance, spec.plane.below)
+    inset = nlp_mod.SQP_INSET * scale if solver == "sqp" and res.return_status == "Solve_Succeeded" else 0.0
+    assert np.all(np.abs(tcp_z - spec.plane.offset) <= spec.plane.tolerance - inset + 1e-6)
+
+
 def test_perturbed_chair_movement_is_nudged_clear(demos):
     sc, tau, ch = demos["chair"][0]
     spec = get_task("chair").nudge_spec(sc)
