@@ -51,7 +51,7 @@ clearance >= margin at *every* s, so at every time sample of any time law along 
 :func:`nudge` certifies the given path and checks the spec; if both hold it returns
 "already_clear". Otherwise it solves, certifies the result and, if that fails, solves again from
 there with slots chosen anew (at most ``max_rounds`` solves). Each solve is the SQP's (from
-waypoints near the solution a few iterations of about 0.5 ms, against IPOPT's ~10 of ~1.3 ms);
+waypoints near the solution 2-5 iterations, 3-4 ms, against IPOPT's ~10 of ~1.3 ms);
 where it does not succeed (a QP it cannot solve, no step, out of iterations) IPOPT solves that
 round from the same start. The SQP ends on its active bounds, so its goal, plane, orientation and
 TCP rows ask :data:`SQP_INSET` of their normalised band inside. Expected failures are statuses with
@@ -112,7 +112,7 @@ IPOPT_OPTIONS = {"print_level": 0, "sb": "yes", "tol": 1e-4, "constr_viol_tol": 
                  "acceptable_constr_viol_tol": 1e-6, "acceptable_iter": 2, "mu_strategy": "adaptive",
                  "mu_init": 1e-3, "bound_relax_factor": 0.0, "obj_scaling_factor": 100.0}
 #: The SQP tried first (CasADi sqpmethod, exact Hessian, line search; its QPs by DAQP, dense): from
-#: waypoints near the solution it needs a few iterations of about 0.5 ms where IPOPT's interior
+#: waypoints near the solution it needs 2-5 iterations (3-4 ms a solve) where IPOPT's interior
 #: point takes ~10 of ~1.3 ms. A round whose SQP does not succeed is solved by IPOPT from the same start.
 SQP_OPTIONS = {"tol_pr": 1e-6, "tol_du": 1e-4, "min_step_size": 1e-12}
 SQP_MAX_ITER = 30  # SQP iterations per solve (at most MAX_ITER)
