@@ -1,0 +1,74 @@
+"""Fast editing with the shipped model against another model of the same task, side by side.
+
+    python benchmarks/compare_edit_models.py TASK MODEL.pt [--n 100] [--label NAME]
+
+For ``--n`` unseen high-variance scenes (``sample_scene(task, "high", seed=100000 + i)``, as
+``bench_editing.py``), both models edit every scene with ``mode="fast"`` (default
+:class:`~editmp.edit.EditConfig`), one after the other, so that they see the same machine load.
+Reported per model: edit success, raw success (``task.success`` of the edited waypoints), median
+and p95 wall time. One thread; the latent banks are built before timing. Used for the latent
+dimension comparison of ``benchmarks/ablate_latent.py`` (its models are not committed: train them
+with ``ablate_latent.py --save-models DIR``). Writes ``benchmarks/results/compare_edit_models.json``
+under the key ``TASK/LABEL``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks._results import merge_result  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "results" / "compare_edit_models.json"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("task", choices=["rectangle", "avoid", "chair"])
+    ap.add_argument("model", type=Path)
+    ap.add_argument("--n", type=int, default=100)
+    ap.add_argument("--label", default=None)
+    args = ap.parse_args(argv)
+
+    import torch
+
+    import editmp
+    from editmp.edit import edit, latent_bank
+    from editmp.model import load_model
+
+    torch.set_num_threads(1)
+    task = editmp.get_task(args.task)
+    models = {"shipped": editmp.load_model(args.task), "other": load_model(args.model)}
+    if models["other"].task != args.task:
+        raise SystemExit(f"{args.model} is a model of {models['other'].task!r}, not {args.task!r}")
+    for m in models.values():
+        latent_bank(m)
+    rows = {k: [] for k in models}
+    for i in range(args.n):
+        scene = task.sample_scene("high", 100000 + i)
+        for k, m in models.items():
+            t0 = time.perf_counter()
+            r = edit(m, scene)
+            dt = time.perf_counter() - t0
+            rows[k].append((dt, r.success, task.success(r.waypoints, scene).ok))
+    out = {"n": args.n, "model": str(args.model), "threads": 1}
+    for k, v in rows.items():
+        a = np.array(v, float)
+        out[k] = {"latent": models[k].latent, "success": float(a[:, 1].mean()), "raw_success": float(a[:, 2].mean()),
+                  "median_ms": round(float(np.median(a[:, 0]) * 1e3), 1),
+                  "p95_ms": round(float(np.percentile(a[:, 0], 95) * 1e3), 1)}
+        print(f"{args.task} {k} (latent {models[k].latent}): raw {out[k]['raw_success'] * 100:.1f} %, "
+              f"median {out[k]['median_ms']} ms, p95 {out[k]['p95_ms']} ms", flush=True)
+    merge_result(OUT, f"{args.task}/{args.label or args.model.stem}", out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
