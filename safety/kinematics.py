@@ -189,8 +189,8 @@ def _position_chain(tcp, robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarr
     """
     key = (id(robot), None if tcp is None else np.asarray(tcp, float).tobytes())
     hit = _POSITION_CHAINS.get(key)
-    if hit is not None:
-        return hit
+    if hit is not None and hit[0] is robot:  # the robot itself kept: an id is reused once it is gone
+        return hit[1]
     ch = robot.chain
     M = np.empty((6, 9, 3))
     for i in range(6):
@@ -205,7 +205,9 @@ def _position_chain(tcp, robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarr
     M[0] = np.concatenate([W[:3, :3] @ M[0][3 * k:3 * k + 3] for k in range(3)])
     t[0] = W[:3, :3] @ t[0] + W[:3, 3]
     out = (M, t, F[:3, 3].copy())
-    _POSITION_CHAINS[key] = out
+    if len(_POSITION_CHAINS) >= 64:
+        _POSITION_CHAINS.clear()
+    _POSITION_CHAINS[key] = (robot, out)
     return out
 
 
