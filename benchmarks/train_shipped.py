@@ -14,6 +14,8 @@ are computed on the kept model and stored in it. Writes ``editmp/data/<task>.pt`
 ``benchmarks/results/shipped.json`` (the coverage curve per task). Other demonstration sets:
 ``--demos FILE`` (e.g. ../shared/data/upstream/ractangles_8.npy with ``--tasks rectangle
 --out-dir out/models``) measures how fast coverage rises on them without touching the shipped files.
+``--latent N`` trains with another latent dimension (give ``--out-dir`` and ``--results`` elsewhere
+to leave the shipped files alone).
 """
 
 from __future__ import annotations
@@ -42,8 +44,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def run(task: str, joints, out: Path, steps: int, chunk: int, seed: int, threads: int, label: str,
-        log: Path | None = None) -> dict:
-    cfg = GANConfig()
+        log: Path | None = None, latent: int = 8) -> dict:
+    cfg = GANConfig(latent=latent)
     curve = []
     best, best_file = None, out.with_name(f".{out.name}.best")
     train_s = 0.0
@@ -90,6 +92,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--demos", help="train on this file instead of regenerated demonstrations")
+    ap.add_argument("--latent", type=int, default=8,
+                    help="latent dimension (the shipped models: the paper's 8; see benchmarks/ablate_latent.py)")
     ap.add_argument("--out-dir", default=str(ROOT / "editmp" / "data"))
     ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results" / "shipped.json"))
     args = ap.parse_args(argv)
@@ -102,7 +106,7 @@ def main(argv=None) -> int:
             demos, _ = generate_demos(task, 512, "high", seed=args.seed)
             joints, label = demos.joints, f"generate_demos({task!r}, 512, 'high', seed={args.seed})"
         out = Path(args.out_dir) / (f"{task}.pt" if not args.demos else f"{task}_{Path(args.demos).stem}.pt")
-        entry = run(task, joints, out, args.steps, args.chunk, args.seed, args.threads, label)
+        entry = run(task, joints, out, args.steps, args.chunk, args.seed, args.threads, label, latent=args.latent)
         entry["wall_s"] = round(time.perf_counter() - t0, 1)
         merge_result(res_path, f"{task}" if not args.demos else f"{task}:{label}", entry)
     print(f"wrote {res_path}")
