@@ -106,7 +106,9 @@ def main(argv=None) -> int:
             demos, _ = generate_demos(task, 512, "high", seed=args.seed)
             joints, label = demos.joints, f"generate_demos({task!r}, 512, 'high', seed={args.seed})"
         out = Path(args.out_dir) / (f"{task}.pt" if not args.demos else f"{task}_{Path(args.demos).stem}.pt")
-        entry = run(task, joints, out, args.steps, args.chunk, args.seed, args.threads, label, latent=args.latent)
+        log = res_path.parent / f"train_log_{out.stem}.csv"  # beside the results file
+        entry = run(task, joints, out, args.steps, args.chunk, args.seed, args.threads, label, log=log,
+                    latent=args.latent)
         entry["wall_s"] = round(time.perf_counter() - t0, 1)
         merge_result(res_path, f"{task}" if not args.demos else f"{task}:{label}", entry)
     print(f"wrote {res_path}")
