@@ -1,6 +1,6 @@
-"""Benchmark of the world: clearance queries, certified path checks, demonstration rate.
+"""Benchmark of the world: kinematics, clearance queries, certified path checks, demonstration rate.
 
-    python benchmarks/bench_world.py [--demos 64] [--out benchmarks/results/world.json]
+    python benchmarks/bench_world.py [--demos 64] [--out benchmarks/results/world.json] [--kinematics-only]
 
 Prints the figures and writes them (atomically) to a JSON results file. Timings are medians
 over many calls measured in this one run; this machine is shared, so compare ratios, not runs.
@@ -22,6 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from editmp.demos import generate_demos  # noqa: E402
+from benchmarks._results import merge_result  # noqa: E402
 from safety import CollisionChecker  # noqa: E402
 from safety.scene import atomic_write_text  # noqa: E402
 
@@ -42,13 +43,44 @@ def _median_us(fn, args_list, repeat: int = 5, rounds: int = 3) -> float:
     return float(np.median(medians) * 1e6)
 
 
+def kinematics() -> dict:
+    """TCP position of 8136 configurations (one avoid editing step: 72 trajectories x 113 dense
+    samples), full poses against positions only, numpy float64 and torch float32, one thread."""
+    import torch
+
+    from safety import fk_batch, fk_torch, get_tool, load_ur5, tcp_positions, tcp_positions_torch
+
+    torch.set_num_threads(1)
+    lim = load_ur5().limits
+    q = np.random.default_rng(0).uniform(lim.lower, lim.upper, (8136, 6))
+    qt = torch.tensor(q, dtype=torch.float32)
+    tcp = get_tool("gripper_cube").tcp
+    out = {"configurations": len(q)}
+    with torch.no_grad():
+        for name, fn in (("fk_batch_ms", lambda _: fk_batch(q, tcp)), ("tcp_positions_ms", lambda _: tcp_positions(q, tcp)),
+                         ("fk_torch_f32_ms", lambda _: fk_torch(qt, tcp)),
+                         ("tcp_positions_torch_f32_ms", lambda _: tcp_positions_torch(qt, tcp))):
+            out[name] = round(_median_us(fn, [None] * 20, repeat=3) / 1e3, 3)
+    out["numpy_ratio"] = round(out["fk_batch_ms"] / out["tcp_positions_ms"], 2)
+    out["torch_ratio"] = round(out["fk_torch_f32_ms"] / out["tcp_positions_torch_f32_ms"], 2)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--demos", type=int, default=64, help="demonstrations per task and variance for the rate")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "world.json"))
+    ap.add_argument("--kinematics-only", action="store_true", help="measure the kinematics alone (merged into --out)")
     args = ap.parse_args(argv)
+    kin = kinematics()
+    print(json.dumps({"kinematics": kin}, indent=1), flush=True)
+    if args.kinematics_only:
+        merge_result(args.out, "kinematics", kin)
+        print(f"wrote {args.out}")
+        return 0
 
-    results = {"machine": platform.processor() or platform.machine(), "python": platform.python_version()}
+    results = {"machine": platform.processor() or platform.machine(), "python": platform.python_version(),
+               "kinematics": kin}
     # --- clearance and path checks on chair demonstrations (5 boxes + table)
     demos, _ = generate_demos("chair", 40, "high", seed=11)
     cases = []
