@@ -445,6 +445,9 @@ class CollisionChecker:
     def sphere_centers(self, q, frames=None) -> np.ndarray:
         """Centres (..., S, 3) of all bodies' covering spheres in ``base``."""
         F = self.frames(q) if frames is None else frames
+        if F.ndim == 3:  # one configuration: one gather and product is cheaper than a loop
+            T = F[self._sph_joint]
+            return np.einsum("sij,sj->si", T[:, :3, :3], self._sph_local) + T[:, :3, 3]
         C = np.empty(F.shape[:-3] + (len(self._sph_local), 3))
         for j, sl in self._sph_jslices:  # one matrix product per joint frame (spheres sorted by joint)
             C[..., sl, :] = self._sph_local[sl] @ np.swapaxes(F[..., j, :3, :3], -1, -2) + F[..., j, None, :3, 3]
@@ -469,12 +472,17 @@ class CollisionChecker:
         if len(self._tab_cols):
             env[..., self._tab_cols] = self._table_distances(F)
         if len(self._ss_i):
-            # centre distances from the Gram matrix (one product instead of a gather per sphere
-            # pair); its rounding (|c|^2 ~ 1 m^2) is below 1e-7 m, taken off to stay a lower bound
-            G = C @ np.swapaxes(C, -1, -2)
-            n2 = np.einsum("...sk,...sk->...s", C, C)
-            d2 = n2[..., self._ss_i] + n2[..., self._ss_j] - 2.0 * G[..., self._ss_i, self._ss_j]
-            dd = np.sqrt(np.maximum(d2, 0.0)) - self._ss_r - 1e-7
+            if C.ndim == 2:  # one configuration: the differences directly
+                diff = C[self._ss_i] - C[self._ss_j]
+                dd = np.sqrt(np.einsum("pk,pk->p", diff, diff)) - self._ss_r - 1e-7
+            else:
+                # centre distances from the Gram matrix (one product instead of a gather per sphere
+                # pair); its rounding (|c|^2 ~ 1 m^2) is below 1e-7 m, taken off to stay a lower
+                # bound (and off the single-configuration value too, so that both agree)
+                G = C @ np.swapaxes(C, -1, -2)
+                n2 = np.einsum("...sk,...sk->...s", C, C)
+                d2 = n2[..., self._ss_i] + n2[..., self._ss_j] - 2.0 * G[..., self._ss_i, self._ss_j]
+                dd = np.sqrt(np.maximum(d2, 0.0)) - self._ss_r - 1e-7
             selfd = np.minimum.reduceat(dd, self._ss_start, axis=-1)
             return np.concatenate([env, selfd], axis=-1)
         return env
