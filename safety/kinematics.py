@@ -4,8 +4,8 @@
 - batched differentiable: :func:`fk_torch`, :func:`joint_poses_torch` (float32 or float64);
 - symbolic: :func:`fk_casadi`, :func:`joint_poses_casadi` (CasADi SX or MX);
 - positions only: :func:`tcp_positions` (numpy), :func:`tcp_positions_torch` (differentiable): the
-  TCP's position without the rotations; on the 8136 configurations of one avoid editing step 3.5x
-  (numpy) and 4.4x (torch float32) cheaper than the full poses (``benchmarks/bench_world.py``).
+  TCP's position without the rotations; on the 8136 configurations of one avoid editing step about 3x
+  (numpy) and 4.5x (torch float32) cheaper than the full poses (``benchmarks/bench_world.py``).
 
 All poses are 4x4 homogeneous transforms in the task frame ``base`` [m]. ``tcp`` is an optional
 4x4 pose of the tool centre point in ``tool0``; without it the pose of ``tool0`` is returned.
