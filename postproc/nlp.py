@@ -747,9 +747,12 @@ class _Layout:
         return ca.reshape(p[off:off + r * c], r, c)
 
     def pack(self, values: dict) -> np.ndarray:
-        out = np.zeros(self.size)
+        return self.pack_into(np.zeros(self.size), values)
+
+    def pack_into(self, out: np.ndarray, values: dict, prefix: str = "") -> np.ndarray:
+        """Write the blocks ``prefix + name`` of ``values`` into the flat vector ``out``, in place."""
         for name, v in values.items():
-            off, (r, c) = self.blocks[name]
+            off, (r, c) = self.blocks[prefix + name]
             a = np.asarray(v, float)
             a = a.reshape(r, c, order="F") if a.ndim <= 1 and a.size == r * c else np.broadcast_to(a, (r, c))
             out[off:off + r * c] = a.reshape(-1, order="F")
@@ -759,9 +762,6 @@ class _Layout:
 def _slot_blocks(m: int, N: int) -> list:
     return [("bs", (m, 1)), ("sel", (6, 1)), ("V", (N, 3)), ("w", (N, 1)), ("c", (3, 1)), ("ul0", (3, 1)),
             ("cut", (1, 1)), ("Rc", (1, 1)), ("u", (3, 1)), ("hO", (1, 1)), ("eps", (1, 1))]
-
-
-_SLOT_NAMES = tuple(n for n, _ in _slot_blocks(2, 1))
 
 
 def _smin(a, b):
@@ -1220,11 +1220,6 @@ def _slot_values(w: _World, bs: np.ndarray, F: np.ndarray, bi: int, k: int, rhs:
     return vals, rhs, d
 
 
-def _pack_slot(vals: dict) -> np.ndarray:
-    """One slot's parameter values as :class:`_Layout` packs its blocks (:func:`_slot_blocks`, column-major)."""
-    return np.concatenate([np.ravel(np.asarray(vals[n], float), order="F") for n in _SLOT_NAMES])
-
-
 def _dummy_slot(m: int) -> dict:
     return {"bs": np.eye(m)[-1], "sel": np.eye(6)[5], "V": np.zeros((N_SLOT, 3)), "w": np.ones(N_SLOT),
             "c": np.zeros(3), "ul0": np.array([0.0, 0.0, 1.0]), "cut": 1.0, "Rc": 0.0, "u": np.array([0.0, 0.0, 1.0]),
@@ -1352,8 +1347,7 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
     ubx = np.tile(limits.upper, m - 1)
     gap = 1.0 / ((m - 1) * 4)
     p_base = lay.pack(base)
-    slot0, slot_size = lay.blocks["s0_bs"][0], sum(r * c for _, (r, c) in _slot_blocks(m, N_SLOT))
-    dummy = _pack_slot(_dummy_slot(m))
+    dummy = _dummy_slot(m)
     W_cur, path_cur, cert_cur = W0, (path_raw if warm_start is None else JointPath(W0, knots)), cert0
     if warm_start is not None:
         cert_cur = _certify(w, path_cur, margin, spec.samples_per_segment)
@@ -1374,10 +1368,9 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
             slot_lb[i] = rhs
         kept = chosen
         nslots = len(chosen)
-        p = p_base.copy()  # the slots' blocks follow each other, slot after slot, from s0_bs
+        p = p_base.copy()
         for i in range(K):
-            p[slot0 + i * slot_size:slot0 + (i + 1) * slot_size] = \
-                _pack_slot(slot_vals[i]) if i < nslots else dummy
+            lay.pack_into(p, slot_vals[i] if i < nslots else dummy, f"s{i}_")
         lbg[rows["slots"]] = slot_lb
         lbg_sqp[rows["slots"]] = slot_lb
         x0 = W_cur[1:].reshape(-1)
