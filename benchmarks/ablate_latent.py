@@ -38,10 +38,10 @@ OUT = ROOT / "benchmarks" / "results" / "ablation_latent.json"
 def pca_bound(joints: np.ndarray, task: str, ks=(4, 6, 8, 10, 12, 14, 16)) -> dict:
     """Share of demonstrations within 10 / 5 mm of their projection on the best k-dim affine subspace."""
     from editmp.coverage import tcp_of_task
-    from safety import fk_batch
+    from safety import tcp_positions
 
     N = len(joints)
-    P = np.asarray(fk_batch(joints.reshape(-1, 6), tcp=tcp_of_task(task)))[:, :3, 3].reshape(N, 24)
+    P = tcp_positions(joints, tcp_of_task(task)).reshape(N, 24)
     Pm = P - P.mean(0)
     _, _, Vt = np.linalg.svd(Pm, full_matrices=False)
     out = {}

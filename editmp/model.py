@@ -65,7 +65,7 @@ class EditMPModel:
         return self.generator.cfg.latent
 
     def decode(self, z: torch.Tensor) -> torch.Tensor:
-        """Joint trajectories (B, 8, 6) [rad] of latent codes z (B, 8); differentiable in z."""
+        """Joint trajectories (B, 8, 6) [rad] of latent codes z (B, latent); differentiable in z."""
         return self.normalizer.decode(self.generator(z))
 
     def sample(self, n: int, seed: int | None = None) -> np.ndarray:

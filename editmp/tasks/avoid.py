@@ -384,7 +384,7 @@ class AvoidTask(Task):
 
     def score_lower_bound(self, F, ve, target: float) -> np.ndarray:
         """max(|x_end - x_G|, |y_end - y_G|) / target: the end-point part of the editing errors."""
-        W, L, gap, x_G, y_G = (float(v) for v in self.check_ve(ve))
+        *_, x_G, y_G = (float(v) for v in self.check_ve(ve))
         return np.maximum(np.abs(F[:, -1, 0] - x_G), np.abs(F[:, -1, 1] - y_G)) / target
 
     def vm_target(self, ve) -> np.ndarray:
