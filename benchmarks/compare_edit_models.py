@@ -1,6 +1,11 @@
 """Fast editing with the shipped model against another model of the same task, side by side.
 
     python benchmarks/compare_edit_models.py TASK MODEL.pt [--n 100] [--label NAME]
+    python benchmarks/compare_edit_models.py TASK shipped --set jacobian=broyden [--base FILE]
+
+MODEL (and ``--base``, default the shipped model) is a model file or ``shipped``; ``--set
+KEY=VALUE`` (repeatable) changes the :class:`~editmp.edit.EditConfig` of MODEL's edits only, so
+that one model can be compared with itself under two settings.
 
 For ``--n`` unseen high-variance scenes (``sample_scene(task, "high", seed=100000 + i)``, as
 ``bench_editing.py``), both models edit every scene with ``mode="fast"`` (default
@@ -32,7 +37,10 @@ OUT = ROOT / "benchmarks" / "results" / "compare_edit_models.json"
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("task", choices=["rectangle", "avoid", "chair"])
-    ap.add_argument("model", type=Path)
+    ap.add_argument("model", help="a model file, or 'shipped'")
+    ap.add_argument("--base", default="shipped", help="the model compared against (a file, or 'shipped')")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="EditConfig field for MODEL's edits (repeatable)")
     ap.add_argument("--n", type=int, default=100)
     ap.add_argument("--label", default=None)
     args = ap.parse_args(argv)
@@ -40,14 +48,30 @@ def main(argv=None) -> int:
     import torch
 
     import editmp
-    from editmp.edit import edit, latent_bank
+    from dataclasses import fields
+
+    from editmp.edit import EditConfig, edit, latent_bank
     from editmp.model import load_model
 
     torch.set_num_threads(1)
     task = editmp.get_task(args.task)
-    models = {"shipped": editmp.load_model(args.task), "other": load_model(args.model)}
-    if models["other"].task != args.task:
-        raise SystemExit(f"{args.model} is a model of {models['other'].task!r}, not {args.task!r}")
+
+    def get(name):
+        m = editmp.load_model(args.task) if name == "shipped" else load_model(name)
+        if m.task != args.task:
+            raise SystemExit(f"{name} is a model of {m.task!r}, not {args.task!r}")
+        return m
+
+    types = {f.name: f.type for f in fields(EditConfig)}
+    changes = {}
+    for kv in args.set:
+        k, _, v = kv.partition("=")
+        if k not in types:
+            raise SystemExit(f"--set {kv}: EditConfig has no field {k!r} (fields: {sorted(types)})")
+        t = types[k]
+        changes[k] = v if t in ("str", str) else (float(v) if t in ("float", float) else int(v))
+    configs = {"shipped": EditConfig(), "other": EditConfig(**changes)}
+    models = {"shipped": get(args.base), "other": get(args.model)}
     for m in models.values():
         latent_bank(m)
     rows = {k: [] for k in models}
@@ -55,10 +79,10 @@ def main(argv=None) -> int:
         scene = task.sample_scene("high", 100000 + i)
         for k, m in models.items():
             t0 = time.perf_counter()
-            r = edit(m, scene)
+            r = edit(m, scene, config=configs[k])
             dt = time.perf_counter() - t0
             rows[k].append((dt, r.success, task.success(r.waypoints, scene).ok))
-    out = {"n": args.n, "model": str(args.model), "threads": 1}
+    out = {"n": args.n, "model": str(args.model), "base": str(args.base), "set": changes, "threads": 1}
     for k, v in rows.items():
         a = np.array(v, float)
         out[k] = {"latent": models[k].latent, "success": float(a[:, 1].mean()), "raw_success": float(a[:, 2].mean()),
@@ -66,7 +90,7 @@ def main(argv=None) -> int:
                   "p95_ms": round(float(np.percentile(a[:, 0], 95) * 1e3), 1)}
         print(f"{args.task} {k} (latent {models[k].latent}): raw {out[k]['raw_success'] * 100:.1f} %, "
               f"median {out[k]['median_ms']} ms, p95 {out[k]['p95_ms']} ms", flush=True)
-    merge_result(OUT, f"{args.task}/{args.label or args.model.stem}", out)
+    merge_result(OUT, f"{args.task}/{args.label or Path(args.model).stem}", out)
     return 0
 
 

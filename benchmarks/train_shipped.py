@@ -14,7 +14,10 @@ are computed on the kept model and stored in it. Writes ``editmp/data/<task>.pt`
 ``benchmarks/results/shipped.json`` (the coverage curve per task). Other demonstration sets:
 ``--demos FILE`` (e.g. ../shared/data/upstream/ractangles_8.npy with ``--tasks rectangle
 --out-dir out/models``) measures how fast coverage rises on them without touching the shipped files.
-``--latent N`` trains with another latent dimension (give ``--out-dir`` and ``--results`` elsewhere
+The latent dimension is chosen per task (``SHIPPED_LATENT``: the paper's 8 for rectangle, 16 for
+avoid, 32 for chair; why: docs/design_notes.md and benchmarks/results/ablation_latent.json), and
+so are the task-space losses (``SHIPPED_LOSSES``: the rectangle's TCP reconstruction and plane);
+``--latent N`` trains every task with N instead (give ``--out-dir`` and ``--results`` elsewhere
 to leave the shipped files alone).
 """
 
@@ -42,10 +45,20 @@ from benchmarks._results import merge_result  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
+# Latent dimension of each shipped generator. The paper's 8 reaches Table III's coverage on the
+# rectangles only; avoid and chair demonstrations vary in more independent directions (a linear
+# fit needs 12 and 16 dimensions for 5 mm), and 15 minutes of training reach the target with 16
+# and 32 (benchmarks/ablate_latent.py).
+SHIPPED_LATENT = {"rectangle": 8, "avoid": 16, "chair": 32}
+# Task-space losses of each shipped generator (GANConfig.w_tcp, w_task). The rectangle's raw success
+# needs every waypoint within 2 mm of the drawing plane, which joint-space losses alone miss (12 %
+# of the samples; with these, 98.5 %).
+SHIPPED_LOSSES = {"rectangle": {"w_tcp": 3.0, "w_task": 1.0}}
+
 
 def run(task: str, joints, out: Path, steps: int, chunk: int, seed: int, threads: int, label: str,
-        log: Path | None = None, latent: int = 8) -> dict:
-    cfg = GANConfig(latent=latent)
+        log: Path | None = None, latent: int = 8, losses: dict | None = None) -> dict:
+    cfg = GANConfig(latent=latent, **(losses or {}))
     curve = []
     best, best_file = None, out.with_name(f".{out.name}.best")
     train_s = 0.0
@@ -92,8 +105,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--demos", help="train on this file instead of regenerated demonstrations")
-    ap.add_argument("--latent", type=int, default=8,
-                    help="latent dimension (the shipped models: the paper's 8; see benchmarks/ablate_latent.py)")
+    ap.add_argument("--latent", type=int, default=None,
+                    help="latent dimension for every task (default: SHIPPED_LATENT, per task)")
     ap.add_argument("--out-dir", default=str(ROOT / "editmp" / "data"))
     ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results" / "shipped.json"))
     args = ap.parse_args(argv)
@@ -108,7 +121,7 @@ def main(argv=None) -> int:
         out = Path(args.out_dir) / (f"{task}.pt" if not args.demos else f"{task}_{Path(args.demos).stem}.pt")
         log = res_path.parent / f"train_log_{out.stem}.csv"  # beside the results file
         entry = run(task, joints, out, args.steps, args.chunk, args.seed, args.threads, label, log=log,
-                    latent=args.latent)
+                    latent=args.latent or SHIPPED_LATENT.get(task, 8), losses=SHIPPED_LOSSES.get(task))
         entry["wall_s"] = round(time.perf_counter() - t0, 1)
         merge_result(res_path, f"{task}" if not args.demos else f"{task}:{label}", entry)
     print(f"wrote {res_path}")

@@ -65,7 +65,10 @@ class EditConfig:
     editing errors), accept ("success": among the candidates that reach eta, the one chosen must
     also pass the task's raw success check in the scene (collision-free joint path, plane, ...),
     tried in order of clearance; if none does, the retry runs when a failed check is one of the
-    task's :attr:`~editmp.tasks.Task.edit_retry_checks`; "eta": the editing errors alone).
+    task's :attr:`~editmp.tasks.Task.edit_retry_checks`; "eta": the editing errors alone),
+    jacobian ("fd": forward differences at every Levenberg-Marquardt step, 1 + latent decodes per
+    candidate; "broyden": forward differences once, then Broyden's secant update from each step's
+    one decode, differences again when the search stalls).
     """
 
     eta: float = ETA
@@ -81,6 +84,7 @@ class EditConfig:
     retries: int = 2
     shape_weight: float = 1.0
     accept: str = "success"
+    jacobian: str = "fd"
     seed: int = 0
 
     def __post_init__(self):
@@ -100,6 +104,8 @@ class EditConfig:
             raise InvalidInputError("config.prior", "a number >= 0", self.prior)
         if self.select not in ("clearance", "error"):
             raise InvalidInputError("config.select", "'clearance' or 'error'", self.select)
+        if self.jacobian not in ("fd", "broyden"):
+            raise InvalidInputError("config.jacobian", "'fd' or 'broyden'", self.jacobian)
         if self.accept not in ("success", "eta"):
             raise InvalidInputError("config.accept", "'success' or 'eta'", self.accept)
 
@@ -108,7 +114,7 @@ class EditConfig:
 class EditResult:
     """The outcome of one edit.
 
-    waypoints: (8, 6) joint angles [rad]; z: (8,) latent code (the Edit net's output in paper
+    waypoints: (8, 6) joint angles [rad]; z: (latent,) latent code (the Edit net's output in paper
     mode); vm: (n_vm,) and ve: (n_ve,) [m]; error: (n_err,) editing error [m] with error_names;
     success: every |error| <= eta; iterations: optimiser steps taken; seconds: wall time;
     clearance: the chosen movement's lower-bound clearance [m] along its joint path (NaN if not
@@ -334,6 +340,7 @@ def _edit_fast(model, task, scene, ve, config, checker):
         shape_ok = (r[:, n_err:].abs() <= w).all(1)
         return int((edit_ok & shape_ok).sum()), int(edit_ok.sum())
 
+    broyden = config.jacobian == "broyden"
     want = min(config.want, K) if config.select == "clearance" else 1
     r = _res_z(model, task, z, ve, target, w)
     J = None
@@ -348,8 +355,16 @@ def _edit_fast(model, task, scene, ve, config, checker):
             best_f = float(f.min())
         g = J.transpose(1, 2) @ r[..., None] + mu * z[..., None]  # (K, 8, 1)
         H = J.transpose(1, 2) @ J + mu * I8
-        z_try = z - torch.linalg.solve(H + lam[:, None, None] * I8, g)[..., 0]
-        r_try, J_try, f_try = evaluate(z_try)
+        dz = -torch.linalg.solve(H + lam[:, None, None] * I8, g)[..., 0]
+        z_try = z + dz
+        if broyden:  # the residuals at z_try alone; the Jacobian takes Broyden's secant update
+            r_try = _res_z(model, task, z_try, ve, target, w)
+            f_try = (r_try ** 2).sum(1) + mu * (z_try ** 2).sum(1)
+            dd = (dz ** 2).sum(1).clamp_min(1e-12)
+            J = J + ((r_try - r) - (J @ dz[..., None])[..., 0])[..., None] * (dz / dd[:, None])[:, None, :]
+            J_try = J
+        else:
+            r_try, J_try, f_try = evaluate(z_try)
         better = f_try < f
         z = torch.where(better[:, None], z_try, z)
         r = torch.where(better[:, None], r_try, r)
@@ -358,6 +373,8 @@ def _edit_fast(model, task, scene, ve, config, checker):
         lam = torch.where(better, lam * 0.3, lam * 10).clamp(1e-6, 1e6)
         stall = stall + 1 if float(f.min()) > 0.98 * best_f else 0
         best_f = min(best_f, float(f.min()))
+        if broyden and stall == 1:  # the secant Jacobian has stopped helping: differences again
+            J = None
     with torch.no_grad():
         taus = model.decode(z).double().numpy()
     F = task.features(taus)

@@ -68,6 +68,15 @@ class GANConfig:
     demonstrators vary in more independent directions than 8 (``benchmarks/ablate_latent.py``:
     the best 8-dimensional affine fit reproduces 47 % of the chair demonstrations within 10 mm, a
     12-dimensional one 100 %), so a wider latent is the first thing to try for coverage.
+    w_tcp: weight of a reconstruction in task space (an addition; needs w_rec > 0): the mean
+    squared distance [cm^2] between the TCP waypoints of G(z_i) and of demonstration i. The joint
+    space loss weighs every joint alike; this one weighs them by what they move the tool.
+    w_task: weight of the task's invariants on generated movements (an addition):
+    the mean Huber loss (r^2 for |r| <= 1, 2|r| - 1 beyond: samples far off do not dominate) of
+    :meth:`Task.invariant_residual_torch` of G(z) for random z (r in units of the success check's
+    tolerance), for tasks that have them (rectangle: the drawing plane and the
+    pen's orientation); demonstrations keep them, so the target distribution is unchanged.
+    Both 0 by default (the paper's losses and the codes alone).
     """
 
     depth: int = 2
@@ -88,6 +97,8 @@ class GANConfig:
     w_prior: float = 1.0
     lr_codes: float = 1e-2
     latent: int = LATENT
+    w_tcp: float = 0.0
+    w_task: float = 0.0
 
     def __post_init__(self):
         for f in ("depth", "heads", "width", "batch", "latent"):
@@ -99,7 +110,7 @@ class GANConfig:
         if not 0.0 < self.alpha < 1.0:
             raise InvalidInputError("config.alpha", "a number in (0, 1)", self.alpha)
         for f in ("w_adv", "w_teacher", "w_kl", "lr_g", "lr_d", "lr_t", "r1", "d_noise", "w_rec", "w_prior",
-                  "lr_codes"):
+                  "lr_codes", "w_tcp", "w_task"):
             v = getattr(self, f)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise InvalidInputError(f"config.{f}", "a finite number >= 0", v)

@@ -35,15 +35,17 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from safety import InvalidInputError
+from safety import InvalidInputError, tcp_positions_torch
 from safety.scene import TASK_NAMES
 
+from .coverage import tcp_of_task
 from .gan import Discriminator, GANConfig, Generator, Normalizer, Teacher, kl_loss
 from .model import EditMPModel, ModelFileError, model_payload, read_file, save_file
+from .tasks import get_task
 
 __all__ = ["train", "TrainResult", "LOG_FIELDS"]
 
-LOG_FIELDS = ("step", "seconds", "d_loss", "t_loss", "g_adv", "g_teacher", "g_kl", "g_rec")
+LOG_FIELDS = ("step", "seconds", "d_loss", "t_loss", "g_adv", "g_teacher", "g_kl", "g_rec", "g_tcp", "g_task")
 
 
 @dataclass
@@ -136,6 +138,14 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
     X = torch.tensor(norm.encode(joints), dtype=torch.float32)
     G, D, T = Generator(cfg), Discriminator(cfg), Teacher(cfg)
     G_ema = copy.deepcopy(G)
+    tcp = tcp_of_task(task)
+    if cfg.w_tcp > 0:
+        if cfg.w_rec <= 0:
+            raise InvalidInputError("config.w_tcp", "0 unless w_rec > 0 (it reconstructs the latent codes)", cfg.w_tcp)
+        P_demo = tcp_positions_torch(torch.tensor(joints, dtype=torch.float32), tcp)  # (N, 8, 3) [m]
+    task_obj = get_task(task)
+    if cfg.w_task > 0 and task_obj.invariant_residual_torch(torch.tensor(joints[:1], dtype=torch.float32)) is None:
+        raise InvalidInputError("config.w_task", f"0 for task {task!r} (it has no invariants)", cfg.w_task)
     opt_g = torch.optim.Adam(G.parameters(), cfg.lr_g, betas=(0.5, 0.999))
     opt_d = torch.optim.Adam(D.parameters(), cfg.lr_d, betas=(0.5, 0.999))
     opt_t = torch.optim.Adam(T.parameters(), cfg.lr_t, betas=(0.5, 0.999))
@@ -280,8 +290,17 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
         g_kl = kl_loss(d_real, d_fake)
         g_loss = cfg.w_adv * g_adv + cfg.w_teacher * g_teacher + cfg.w_kl * g_kl
         g_rec = torch.zeros(())
+        g_tcp, g_task = torch.zeros(()), torch.zeros(())
+        if cfg.w_task > 0:  # the task's invariants on generated movements (GANConfig.w_task)
+            r_inv = task_obj.invariant_residual_torch(norm.decode(fake))
+            g_task = 2 * F.huber_loss(r_inv, torch.zeros_like(r_inv), delta=1.0)  # r^2 within, 2|r| - 1 beyond
+            g_loss = g_loss + cfg.w_task * g_task
         if use_codes:  # latent codes per demonstration (see GANConfig.w_rec)
             g_rec = F.mse_loss(g_out[B:], real)
+            if cfg.w_tcp > 0:  # the same in task space [cm^2] (GANConfig.w_tcp)
+                P = tcp_positions_torch(norm.decode(g_out[B:]), tcp)
+                g_tcp = (P - P_demo[idx]).pow(2).sum(-1).mean() * 1e4
+                g_loss = g_loss + cfg.w_tcp * g_tcp
             mu = codes.mean(0)
             cov = torch.cov(codes.T)
             prior = mu.pow(2).sum() + (cov - torch.eye(cfg.latent)).pow(2).sum()
@@ -305,7 +324,8 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
         _ema_update(G_ema, G, ema if step > 1 else 0.0)
         if step % 10 == 0 or step == 1:
             losses = {"d_loss": d_loss.item(), "t_loss": t_loss.item(), "g_adv": g_adv.item(),
-                      "g_teacher": g_teacher.item(), "g_kl": g_kl.item(), "g_rec": g_rec.item()}
+                      "g_teacher": g_teacher.item(), "g_kl": g_kl.item(), "g_rec": g_rec.item(),
+                      "g_tcp": g_tcp.item(), "g_task": g_task.item()}
             log_rows.append({"step": step, "seconds": round(elapsed_before + time.perf_counter() - t0, 3),
                              **{k: f"{v:.6g}" for k, v in losses.items()}})
             if bar is not None:

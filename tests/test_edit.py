@@ -22,7 +22,7 @@ def test_shipped_models_carry_directions(models):
         d = m.directions
         assert isinstance(d, LatentDirections)
         assert d.names == get_task(name).vm_names
-        assert d.paper.shape == (len(d.names), 8)
+        assert d.paper.shape == (len(d.names), m.latent)
         assert np.allclose(np.linalg.norm(d.paper, axis=1), 1.0)
 
 
@@ -63,7 +63,7 @@ def test_paper_and_fast_reach_eta_on_easy_scene(models, task):
         assert r.success, (mode, r)
         err = t.edit_error(r.waypoints, sc)
         assert np.allclose(err, r.error) and np.all(np.abs(err) <= ETA)
-        assert r.waypoints.shape == (8, 6) and r.z.shape == (8,) and r.mode == mode
+        assert r.waypoints.shape == (8, 6) and r.z.shape == (models[task].latent,) and r.mode == mode
 
 
 @pytest.mark.parametrize("task", ["rectangle", "avoid", "chair"])

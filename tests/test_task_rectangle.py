@@ -85,3 +85,23 @@ def test_bad_input(rng):
     avoid_like = Scene.from_dict(dict(s.to_dict(), task="avoid"))
     with pytest.raises(InvalidInputError, match="scene.task"):
         task.ve(avoid_like)
+
+
+def test_invariant_residual_agrees_with_success(rng):
+    """|r| <= 1 on every demonstration; a movement whose plane or orientation check fails has |r| > 1
+    at that waypoint; the residual has a gradient."""
+    for _ in range(4):
+        s = task.sample_scene("high", rng)
+        tau = task.demonstrate(s, rng)
+        r = task.invariant_residual_torch(torch.tensor(tau))
+        assert r.shape == (16,) and r.abs().max() <= 1.0
+        bad = tau + rng.normal(0, 0.01, tau.shape)
+        t = torch.tensor(bad, requires_grad=True)
+        r = task.invariant_residual_torch(t)
+        rep = task.precheck(bad, s)
+        assert bool(r[:8].abs().max() > 1) == (not rep.checks["plane"])
+        # the residual's rotation measure is the angle to within 1e-3 relative (small angles)
+        assert bool(r[8:].abs().max() > 1) == (rep.figures["orientation_dev_deg"] > 2.0) or \
+            abs(rep.figures["orientation_dev_deg"] - 2.0) < 0.01
+        r.pow(2).sum().backward()
+        assert torch.isfinite(t.grad).all() and t.grad.abs().sum() > 0

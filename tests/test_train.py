@@ -108,6 +108,29 @@ def test_bad_arguments(toy):
         train(toy, "avoid", steps=1, resume=True, checkpoint="/nonexistent/ck.pt")
 
 
+def test_task_space_losses_train_and_are_logged(tmp_path):
+    """w_tcp and w_task enter the generator loss: a short run logs both and lowers the invariants'
+    loss of the generated rectangles; invalid combinations are refused with the field named."""
+    from editmp.demos import generate_demos
+
+    demos, _ = generate_demos("rectangle", 24, "high", seed=3)
+    cfg = GANConfig(depth=1, width=32, batch=16, w_tcp=1.0, w_task=1.0)
+    log = tmp_path / "log.csv"
+    r = train(demos.joints, "rectangle", None, cfg, steps=60, seed=0, threads=1, log=log)
+    import csv
+
+    rows = list(csv.DictReader(open(log)))
+    assert {"g_tcp", "g_task"} <= set(rows[0])
+    first, last = float(rows[0]["g_task"]), np.mean([float(x["g_task"]) for x in rows[-3:]])
+    assert np.isfinite(first) and last < first
+    assert float(rows[-1]["g_tcp"]) > 0
+    assert r.model.generator.cfg.w_task == 1.0
+    with pytest.raises(InvalidInputError, match="config.w_task"):
+        train(demos.joints, "chair", None, GANConfig(depth=1, width=32, batch=16, w_task=1.0), steps=1)
+    with pytest.raises(InvalidInputError, match="config.w_tcp"):
+        train(demos.joints, "rectangle", None, GANConfig(depth=1, width=32, batch=16, w_tcp=1.0, w_rec=0.0), steps=1)
+
+
 def test_time_budget_stops(toy):
     r = train(toy, "avoid", None, SMALL, minutes=0.02, seed=0, threads=1)
     assert 1 <= r.steps and r.seconds < 30

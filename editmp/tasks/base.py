@@ -189,6 +189,16 @@ class Task(ABC):
         """
         return None
 
+    def invariant_residual_torch(self, tau):
+        """Residuals (..., k) of what every movement of this task keeps whatever the scene (a plane,
+        a tool orientation), in units of the raw success check's tolerance, of a tensor tau
+        (..., 8, 6) [rad]; differentiable. None (the default): the task has none.
+
+        Training can hold generated movements to them (:attr:`editmp.gan.GANConfig.w_task`); every
+        demonstration keeps them (|r| <= 1).
+        """
+        return None
+
     def score_lower_bound(self, F: np.ndarray, ve, target: float) -> np.ndarray | None:
         """A cheap lower bound (N,) of max_i |editing error_i| / target over features F (N, ...), or
         None (the default): fast editing then scores its whole latent bank."""

@@ -147,6 +147,20 @@ class RectangleTask(Task):
         r = (F - ideal) / tol
         return r.reshape(r.shape[:-2] + (-1,))
 
+    def invariant_residual_torch(self, tau):
+        """Every waypoint's tip height above the drawing plane in units of 2 mm and the pen's
+        rotation away from its orientation (Frobenius norm of R - R_pen over sqrt(2), about the
+        angle) in units of 2 degrees: (..., 16)."""
+        import torch
+
+        from safety import fk_torch
+
+        T = fk_torch(tau)
+        plane = (T[..., :3, 3][..., 2] - PLANE_Z) / 0.002
+        Rt = torch.as_tensor(np.array(_pen_rotation()), dtype=tau.dtype, device=tau.device)
+        rot = (T[..., :3, :3] - Rt).pow(2).sum((-1, -2)).add(1e-12).sqrt() / (np.sqrt(2) * np.radians(2.0))
+        return torch.cat([plane, rot], -1)
+
     # ------------------------------------------------------------------ success
     def success(self, tau, scene: Scene, checker: CollisionChecker | None = None) -> SuccessReport:
         self._check_scene(scene)
