@@ -1,6 +1,6 @@
 """Regenerate the demonstrations and retrain the shipped generators from scratch.
 
-    python benchmarks/train_shipped.py [--tasks rectangle avoid chair] [--steps 9000] [--chunk 1500]
+    python benchmarks/train_shipped.py [--tasks rectangle avoid chair] [--steps N] [--chunk 1500]
 
 For each task: 512 high-variance demonstrations (``generate_demos(task, 512, "high", seed=0)``),
 then training with seed 0 for ``--steps`` steps in chunks of ``--chunk`` (each chunk resumes the
@@ -54,10 +54,14 @@ SHIPPED_LATENT = {"rectangle": 8, "avoid": 16, "chair": 32}
 # needs every waypoint within 2 mm of the drawing plane, which joint-space losses alone miss (12 %
 # of the samples; with these, 98.5 %).
 SHIPPED_LOSSES = {"rectangle": {"w_tcp": 3.0, "w_task": 1.0}}
+# Tasks trained for a fixed number of steps, without the coverage stop: the rectangle's plane and
+# orientation keep improving after its coverage reaches the target (fast editing's raw success on
+# 100 scenes, benchmarks/compare_edit_models.py: 93 % with the 4500-step model, 98 % at 6000).
+SHIPPED_STEPS = {"rectangle": 6000}
 
 
 def run(task: str, joints, out: Path, steps: int, chunk: int, seed: int, threads: int, label: str,
-        log: Path | None = None, latent: int = 8, losses: dict | None = None) -> dict:
+        log: Path | None = None, latent: int = 8, losses: dict | None = None, early_stop: bool = True) -> dict:
     cfg = GANConfig(latent=latent, **(losses or {}))
     curve = []
     best, best_file = None, out.with_name(f".{out.name}.best")
@@ -83,7 +87,7 @@ def run(task: str, joints, out: Path, steps: int, chunk: int, seed: int, threads
         if best is None or (cov.shares[0], cov.shares[1]) > (best["cov10"], best["cov5"]):
             best = point
             shutil.copyfile(out, best_file)
-        if cov.shares[0] >= 0.996 and cov.shares[1] >= 0.90:
+        if early_stop and cov.shares[0] >= 0.996 and cov.shares[1] >= 0.90:
             break
     ck.unlink(missing_ok=True)
     os.replace(best_file, out)  # keep the chunk with the best coverage (training can get worse late)
@@ -100,8 +104,10 @@ def run(task: str, joints, out: Path, steps: int, chunk: int, seed: int, threads
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", nargs="+", default=["rectangle", "avoid", "chair"])
-    ap.add_argument("--steps", type=int, default=9000)
-    ap.add_argument("--chunk", type=int, default=3000)
+    ap.add_argument("--steps", type=int, default=None,
+                    help="at most this many steps (default 9000, stopping at the coverage target; "
+                         "SHIPPED_STEPS tasks: their steps, no stop)")
+    ap.add_argument("--chunk", type=int, default=1500)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--demos", help="train on this file instead of regenerated demonstrations")
@@ -120,8 +126,10 @@ def main(argv=None) -> int:
             joints, label = demos.joints, f"generate_demos({task!r}, 512, 'high', seed={args.seed})"
         out = Path(args.out_dir) / (f"{task}.pt" if not args.demos else f"{task}_{Path(args.demos).stem}.pt")
         log = res_path.parent / f"train_log_{out.stem}.csv"  # beside the results file
-        entry = run(task, joints, out, args.steps, args.chunk, args.seed, args.threads, label, log=log,
-                    latent=args.latent or SHIPPED_LATENT.get(task, 8), losses=SHIPPED_LOSSES.get(task))
+        fixed = SHIPPED_STEPS.get(task) if args.steps is None else None
+        entry = run(task, joints, out, args.steps or fixed or 9000, args.chunk, args.seed, args.threads, label,
+                    log=log, latent=args.latent or SHIPPED_LATENT.get(task, 8), losses=SHIPPED_LOSSES.get(task),
+                    early_stop=fixed is None)
         entry["wall_s"] = round(time.perf_counter() - t0, 1)
         merge_result(res_path, f"{task}" if not args.demos else f"{task}:{label}", entry)
     print(f"wrote {res_path}")

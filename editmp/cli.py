@@ -53,7 +53,8 @@ def _cmd_train(args) -> int:
     from .train import train
 
     demos, task = _demos_and_task(args.demos, args.task)
-    over = {k: v for k, v in (("batch", args.batch), ("latent", args.latent)) if v is not None}
+    over = {k: v for k, v in (("batch", args.batch), ("latent", args.latent), ("w_tcp", args.w_tcp),
+                              ("w_task", args.w_task)) if v is not None}
     cfg = GANConfig(**over)
     r = train(demos.joints, task, out=args.out, config=cfg, steps=args.steps, minutes=args.minutes, seed=args.seed,
               threads=args.threads, checkpoint=args.checkpoint, checkpoint_every=args.checkpoint_every,
@@ -178,6 +179,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     t.add_argument("--batch", type=int, help="batch size per process")
     t.add_argument("--latent", type=int, help="latent dimension (default: the paper's 8)")
+    t.add_argument("--w-tcp", type=float, help="weight of the task-space reconstruction loss (default 0)")
+    t.add_argument("--w-task", type=float, help="weight of the task's invariants on samples (default 0; rectangle)")
     t.add_argument("--checkpoint", help="checkpoint file (default: <out>.ckpt)")
     t.add_argument("--checkpoint-every", type=int, default=500, help="steps between checkpoints")
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint")

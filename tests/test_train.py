@@ -145,3 +145,8 @@ def test_cli_train_and_coverage(tmp_path, capsys):
     assert (tmp_path / "r.pt.csv").is_file()
     assert main(["coverage", str(out), str(demos), "--restarts", "1", "--steps", "5"]) == 0
     assert "coverage at 10 mm" in capsys.readouterr().out
+    out2 = tmp_path / "r2.pt"
+    assert main(["train", str(demos), "-o", str(out2), "--steps", "3", "--batch", "8", "--threads", "1", "-q",
+                 "--latent", "10", "--w-tcp", "2", "--w-task", "0.5"]) == 0
+    cfg = load_model(out2).config
+    assert (cfg.latent, cfg.w_tcp, cfg.w_task) == (10, 2.0, 0.5)
