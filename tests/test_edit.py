@@ -79,6 +79,23 @@ def test_fast_edit_seeded_scenes_consistent(models, task):
         assert np.allclose(r.ve, t.ve(sc)) and r.seconds > 0
 
 
+@pytest.mark.parametrize("task", ["avoid", "chair"])
+def test_broyden_jacobian_reaches_eta(models, task):
+    """EditConfig(jacobian="broyden") reaches eta on seeded high-variance scenes where the forward
+    differences do, with the same error reported as the task's."""
+    t = get_task(task)
+    cfg = EditConfig(jacobian="broyden", retries=0)
+    for seed in range(3):
+        sc = t.sample_scene("high", 700 + seed)
+        ref = edit(models[task], sc, config=EditConfig(retries=0))
+        r = edit(models[task], sc, config=cfg)
+        assert np.allclose(t.edit_error(r.waypoints, sc), r.error, atol=1e-9)
+        if ref.success:
+            assert r.success, (seed, r)
+    with pytest.raises(InvalidInputError, match="config.jacobian"):
+        EditConfig(jacobian="exact")
+
+
 def test_unreachable_ve_is_a_result_not_an_exception(models):
     t = get_task("rectangle")
     sc = t.sample_scene("low", 0)
