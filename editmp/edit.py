@@ -16,8 +16,9 @@ so that it starts as the identity and the directions' initialisation is kept.
    candidates whose editing error for this ve is smallest start the search (a learned
    nearest-neighbour initialiser vm -> z).
 2. Levenberg-Marquardt on all candidates at once: the Jacobian of the errors with respect to z
-   by forward differences, in one batched decode of (1 + 8) codes per candidate; a small prior
-   term keeps z where the generator was trained.
+   by forward differences, in one batched decode of (1 + latent) codes per candidate, computed
+   only where another step follows (a step's trial point costs one decode per candidate); a small
+   prior term keeps z where the generator was trained.
 3. Early stop as soon as a candidate reaches every |e_i| <= eta (checked in float64 on the
    decoded waypoints, the same check as ``success``); among the candidates that reach it, the one
    with the most clearance from the scene's obstacles (sphere-cover lower bound along the joint
@@ -357,18 +358,18 @@ def _edit_fast(model, task, scene, ve, config, checker):
         H = J.transpose(1, 2) @ J + mu * I8
         dz = -torch.linalg.solve(H + lam[:, None, None] * I8, g)[..., 0]
         z_try = z + dz
-        if broyden:  # the residuals at z_try alone; the Jacobian takes Broyden's secant update
-            r_try = _res_z(model, task, z_try, ve, target, w)
-            f_try = (r_try ** 2).sum(1) + mu * (z_try ** 2).sum(1)
+        # the residuals at z_try alone (one decode per candidate); the Jacobian at an accepted point
+        # is computed at the next step's start, so none is wasted on the step that reaches eta
+        r_try = _res_z(model, task, z_try, ve, target, w)
+        f_try = (r_try ** 2).sum(1) + mu * (z_try ** 2).sum(1)
+        better = f_try < f
+        if broyden:  # Broyden's secant update, valid whether or not the step is taken
             dd = (dz ** 2).sum(1).clamp_min(1e-12)
             J = J + ((r_try - r) - (J @ dz[..., None])[..., 0])[..., None] * (dz / dd[:, None])[:, None, :]
-            J_try = J
-        else:
-            r_try, J_try, f_try = evaluate(z_try)
-        better = f_try < f
+        elif bool(better.any()):
+            J = None
         z = torch.where(better[:, None], z_try, z)
         r = torch.where(better[:, None], r_try, r)
-        J = torch.where(better[:, None, None], J_try, J)
         f = torch.where(better, f_try, f)
         lam = torch.where(better, lam * 0.3, lam * 10).clamp(1e-6, 1e6)
         stall = stall + 1 if float(f.min()) > 0.98 * best_f else 0
