@@ -2,13 +2,15 @@
 
     python benchmarks/bench_training.py [--minutes 15] [--skip-curves]
 
-1. Steps per second of the default configuration and of the paper's losses alone (``w_rec = 0``),
-   200 steps each on the same 512 avoid demonstrations, measured side by side in this run.
+1. Steps per second of the default configuration, of the paper's losses alone (``w_rec = 0``) and
+   of the shipped avoid generator's latent 16, 200 steps each on the same 512 avoid
+   demonstrations, and of the rectangle's task-space losses on 512 rectangles, side by side in
+   this run.
 2. Coverage curves (share of demonstrations regenerated below 10 mm and 5 mm against training
    time, inversion time not counted) on ``../shared/data/upstream/ractangles_8.npy`` (1024
-   published demonstrations) with the same procedure as the shipped models
-   (``benchmarks/train_shipped.py``), whose avoid curve is read from
-   ``benchmarks/results/shipped.json``.
+   published demonstrations) with the same procedure and configuration as the shipped rectangle
+   model (``benchmarks/train_shipped.py``; stopping at the coverage target), whose curves are read
+   from ``benchmarks/results/shipped.json``.
 3. Sample quality of each shipped model: the share of 200 samples G(z) that pass the raw success
    check in their best-suited scene among the 512 training demonstrations' scenes.
 Writes ``benchmarks/results/training.json``.
@@ -25,7 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.train_shipped import run  # noqa: E402
+from benchmarks.train_shipped import SHIPPED_LATENT, SHIPPED_LOSSES, run  # noqa: E402
 from editmp.coverage import sample_quality  # noqa: E402
 from editmp.demos import generate_demos, load_demos  # noqa: E402
 from editmp.model import load_model, shipped_model_path  # noqa: E402
@@ -48,21 +50,28 @@ def main(argv=None) -> int:
     results = json.loads(out.read_text()) if out.is_file() else {}
     demos, _ = generate_demos("avoid", 512, "high", seed=0)
     rates = {}
-    for name, cfg in (("default", GANConfig()), ("paper_losses_only", replace(GANConfig(), w_rec=0.0))):
-        train(demos.joints, "avoid", None, cfg, steps=20, seed=0, threads=args.threads)  # warm-up
+    rect, _ = generate_demos("rectangle", 512, "high", seed=0)
+    variants = (("default", "avoid", demos, GANConfig()),
+                ("paper_losses_only", "avoid", demos, replace(GANConfig(), w_rec=0.0)),
+                ("avoid_latent16", "avoid", demos, GANConfig(latent=SHIPPED_LATENT["avoid"])),
+                ("rectangle_task_losses", "rectangle", rect, GANConfig(**SHIPPED_LOSSES["rectangle"])))
+    for name, task, d, cfg in variants:
+        train(d.joints, task, None, cfg, steps=20, seed=0, threads=args.threads)  # warm-up
         t0 = time.perf_counter()
-        r = train(demos.joints, "avoid", None, cfg, steps=200, seed=0, threads=args.threads)
+        r = train(d.joints, task, None, cfg, steps=200, seed=0, threads=args.threads)
         rates[name] = round(200 / (time.perf_counter() - t0), 2)
         print(name, rates[name], "steps/s", r.losses)
     results["steps_per_s"] = rates
     results["threads"] = args.threads
     if not args.skip_curves and (UPSTREAM / "ractangles_8.npy").is_file():
         joints = load_demos(UPSTREAM / "ractangles_8.npy").joints
-        probe = train(joints, "rectangle", None, GANConfig(), steps=50, seed=0, threads=args.threads)
+        cfg = dict(latent=SHIPPED_LATENT["rectangle"], losses=SHIPPED_LOSSES.get("rectangle"))
+        probe = train(joints, "rectangle", None, GANConfig(latent=cfg["latent"], **(cfg["losses"] or {})), steps=50,
+                      seed=0, threads=args.threads)
         steps = int(probe.steps_per_second * args.minutes * 60)
         steps -= steps % args.chunk
         results["ractangles_8"] = run("rectangle", joints, ROOT / "out" / "models" / "rectangle_ractangles_8.pt",
-                                      max(steps, args.chunk), args.chunk, 0, args.threads, "ractangles_8.npy")
+                                      max(steps, args.chunk), args.chunk, 0, args.threads, "ractangles_8.npy", **cfg)
     quality = {}
     for task in ("rectangle", "avoid", "chair"):
         if shipped_model_path(task).is_file():
