@@ -119,10 +119,11 @@ def coverage(model: EditMPModel, joints, thresholds=(0.010, 0.005), **invert_kw)
 def sample_quality(model: EditMPModel, scenes, n: int = 200, seed: int = 0, candidates: int = 8) -> float:
     """Share of n samples G(z) that pass the raw success check in their best-suited scene.
 
-    For each sample, the ``candidates`` scenes (among ``scenes``) whose target is nearest to the
-    sample's last TCP waypoint are compared by their editing error norm; the sample counts if
-    ``task.success`` holds in the best of them. An honest, if optimistic, measure of how many
-    generated movements are usable as they come.
+    For each sample, the scene the task builds from the movement itself (:meth:`Task.scene_of`:
+    the rectangle its corners draw), where it can; otherwise the ``candidates`` scenes (among
+    ``scenes``) whose target is nearest to the sample's last TCP waypoint are compared by their
+    editing error norm. The sample counts if ``task.success`` holds in that scene. An honest, if
+    optimistic, measure of how many generated movements are usable as they come.
     """
     from safety import fk_batch
 
@@ -133,6 +134,10 @@ def sample_quality(model: EditMPModel, scenes, n: int = 200, seed: int = 0, cand
     ends = fk_batch(samples[:, -1], tcp_of_task(model.task))[:, :3, 3]
     ok = 0
     for tau, end in zip(samples, ends):
+        own = task.scene_of(tau)
+        if own is not None:
+            ok += task.success(tau, own).ok
+            continue
         near = np.argsort(np.linalg.norm(targets - end, axis=1))[:candidates]
         errs = [np.linalg.norm(task.edit_error(tau, scenes[i])) for i in near]
         ok += task.success(tau, scenes[int(near[int(np.argmin(errs))])]).ok

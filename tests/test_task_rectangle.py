@@ -105,3 +105,19 @@ def test_invariant_residual_agrees_with_success(rng):
             abs(rep.figures["orientation_dev_deg"] - 2.0) < 0.01
         r.pow(2).sum().backward()
         assert torch.isfinite(t.grad).all() and t.grad.abs().sum() > 0
+
+
+def test_scene_of_a_movement(rng):
+    """A demonstration's own scene is (to the demonstrator's 1 mm jitter) the scene it was made for
+    and it passes there; a movement drawing outside the workspace has none."""
+    for _ in range(3):
+        s = task.sample_scene("high", rng)
+        tau = task.demonstrate(s, rng)
+        own = task.scene_of(tau)
+        assert own is not None and own.task == "rectangle"
+        assert np.abs(task.ve(own) - task.ve(s)).max() < 0.002
+        assert task.success(tau, own).ok
+    s = task.make_scene(0.1, 0.1, -0.45, -0.05)
+    tau = task.demonstrate(s, rng).copy()
+    tau[:, 0] += 0.6  # the whole drawing swung 34 degrees about the base: out of the workspace
+    assert task.scene_of(tau) is None

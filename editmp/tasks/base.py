@@ -199,6 +199,12 @@ class Task(ABC):
         """
         return None
 
+    def scene_of(self, tau) -> Scene | None:
+        """The scene that the movement tau (8, 6) fits best, where the task can build it from the
+        movement alone (rectangle: the rectangle its corners draw); None (the default) where a scene
+        holds more than a movement tells (obstacles). Used by :func:`editmp.coverage.sample_quality`."""
+        return None
+
     def score_lower_bound(self, F: np.ndarray, ve, target: float) -> np.ndarray | None:
         """A cheap lower bound (N,) of max_i |editing error_i| / target over features F (N, ...), or
         None (the default): fast editing then scores its whole latent bank."""

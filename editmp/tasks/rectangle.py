@@ -147,6 +147,15 @@ class RectangleTask(Task):
         r = (F - ideal) / tol
         return r.reshape(r.shape[:-2] + (-1,))
 
+    def scene_of(self, tau) -> Scene | None:
+        """The rectangle (w, h, x0, y0) = vm(tau) as a scene; None if it leaves the workspace or is
+        not a rectangle (w or h <= 0) or its first corner is out of reach."""
+        w, h, x0, y0 = self.vm(check_tau(tau))
+        try:
+            return self.make_scene(float(w), float(h), float(x0), float(y0))
+        except (InvalidInputError, UnreachableError):
+            return None
+
     def invariant_residual_torch(self, tau):
         """Every waypoint's tip height above the drawing plane in units of 2 mm and the pen's
         rotation away from its orientation (Frobenius norm of R - R_pen over sqrt(2), about the
