@@ -4,7 +4,7 @@
 
 1. Steps per second of the default configuration, of the paper's losses alone (``w_rec = 0``) and
    of the shipped avoid generator's latent 16, 200 steps each on the same 512 avoid
-   demonstrations, and of the rectangle's task-space losses on 512 rectangles, side by side in
+   demonstrations, and of the rectangle's task-space losses on 512 rectangles, one after another in
    this run.
 2. Coverage curves (share of demonstrations regenerated below 10 mm and 5 mm against training
    time, inversion time not counted) on ``../shared/data/upstream/ractangles_8.npy`` (1024
@@ -12,7 +12,8 @@
    model (``benchmarks/train_shipped.py``; stopping at the coverage target), whose curves are read
    from ``benchmarks/results/shipped.json``.
 3. Sample quality of each shipped model: the share of 200 samples G(z) that pass the raw success
-   check in their best-suited scene among the 512 training demonstrations' scenes.
+   check in their best-suited scene (:func:`editmp.coverage.sample_quality`: the rectangle's own
+   scene, ``Task.scene_of``; for the others the best of the 512 training scenes nearest to it).
 Writes ``benchmarks/results/training.json``.
 """
 
@@ -54,7 +55,8 @@ def main(argv=None) -> int:
     variants = (("default", "avoid", demos, GANConfig()),
                 ("paper_losses_only", "avoid", demos, replace(GANConfig(), w_rec=0.0)),
                 ("avoid_latent16", "avoid", demos, GANConfig(latent=SHIPPED_LATENT["avoid"])),
-                ("rectangle_task_losses", "rectangle", rect, GANConfig(**SHIPPED_LOSSES["rectangle"])))
+                ("rectangle_task_losses", "rectangle", rect,
+                 GANConfig(latent=SHIPPED_LATENT["rectangle"], **SHIPPED_LOSSES["rectangle"])))
     for name, task, d, cfg in variants:
         train(d.joints, task, None, cfg, steps=20, seed=0, threads=args.threads)  # warm-up
         t0 = time.perf_counter()
@@ -66,16 +68,17 @@ def main(argv=None) -> int:
     if not args.skip_curves and (UPSTREAM / "ractangles_8.npy").is_file():
         joints = load_demos(UPSTREAM / "ractangles_8.npy").joints
         cfg = dict(latent=SHIPPED_LATENT["rectangle"], losses=SHIPPED_LOSSES.get("rectangle"))
-        probe = train(joints, "rectangle", None, GANConfig(latent=cfg["latent"], **(cfg["losses"] or {})), steps=50,
-                      seed=0, threads=args.threads)
+        probe = train(joints, "rectangle", None, variants[-1][3], steps=50, seed=0, threads=args.threads)
         steps = int(probe.steps_per_second * args.minutes * 60)
         steps -= steps % args.chunk
         results["ractangles_8"] = run("rectangle", joints, ROOT / "out" / "models" / "rectangle_ractangles_8.pt",
-                                      max(steps, args.chunk), args.chunk, 0, args.threads, "ractangles_8.npy", **cfg)
+                                      max(steps, args.chunk), args.chunk, 0, args.threads, "ractangles_8.npy",
+                                      early_stop=True, **cfg)  # how fast coverage reaches the target
     quality = {}
     for task in ("rectangle", "avoid", "chair"):
         if shipped_model_path(task).is_file():
-            scenes = demos.scenes if task == "avoid" else generate_demos(task, 512, "high", seed=0)[0].scenes
+            scenes = {"avoid": demos, "rectangle": rect}.get(task) or generate_demos(task, 512, "high", seed=0)[0]
+            scenes = scenes.scenes
             quality[task] = sample_quality(load_model(task), scenes, n=200, seed=1)
             print(task, "sample quality", quality[task])
     results["sample_quality_200"] = quality

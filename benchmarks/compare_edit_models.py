@@ -10,7 +10,7 @@ that one model can be compared with itself under two settings.
 For ``--n`` unseen high-variance scenes (``sample_scene(task, "high", seed=100000 + i)``, as
 ``bench_editing.py``), both models edit every scene with ``mode="fast"`` (default
 :class:`~editmp.edit.EditConfig`), one after the other, so that they see the same machine load.
-Reported per model: edit success, raw success (``task.success`` of the edited waypoints), median
+Reported per model (``base_result``, ``other``): edit success, raw success (``task.success`` of the edited waypoints), median
 and p95 wall time. One thread; the latent banks are built before timing. Used for the latent
 dimension comparison of ``benchmarks/ablate_latent.py`` (its models are not committed: train them
 with ``ablate_latent.py --save-models DIR``). Writes ``benchmarks/results/compare_edit_models.json``
@@ -52,6 +52,7 @@ def main(argv=None) -> int:
 
     from editmp.edit import EditConfig, edit, latent_bank
     from editmp.model import load_model
+    from safety import InvalidInputError
 
     torch.set_num_threads(1)
     task = editmp.get_task(args.task)
@@ -69,9 +70,15 @@ def main(argv=None) -> int:
         if k not in types:
             raise SystemExit(f"--set {kv}: EditConfig has no field {k!r} (fields: {sorted(types)})")
         t = types[k]
-        changes[k] = v if t in ("str", str) else (float(v) if t in ("float", float) else int(v))
-    configs = {"shipped": EditConfig(), "other": EditConfig(**changes)}
-    models = {"shipped": get(args.base), "other": get(args.model)}
+        try:
+            changes[k] = v if t in ("str", str) else (float(v) if t in ("float", float) else int(v))
+        except ValueError:
+            raise SystemExit(f"--set {kv}: EditConfig.{k} takes a {t}, got {v!r}") from None
+    try:
+        configs = {"base": EditConfig(), "other": EditConfig(**changes)}
+    except InvalidInputError as e:
+        raise SystemExit(f"--set: {e}") from None
+    models = {"base": get(args.base), "other": get(args.model)}
     for m in models.values():
         latent_bank(m)
     rows = {k: [] for k in models}
@@ -85,11 +92,12 @@ def main(argv=None) -> int:
     out = {"n": args.n, "model": str(args.model), "base": str(args.base), "set": changes, "threads": 1}
     for k, v in rows.items():
         a = np.array(v, float)
-        out[k] = {"latent": models[k].latent, "success": float(a[:, 1].mean()), "raw_success": float(a[:, 2].mean()),
+        out[k if k == "other" else "base_result"] = {"latent": models[k].latent, "success": float(a[:, 1].mean()), "raw_success": float(a[:, 2].mean()),
                   "median_ms": round(float(np.median(a[:, 0]) * 1e3), 1),
                   "p95_ms": round(float(np.percentile(a[:, 0], 95) * 1e3), 1)}
-        print(f"{args.task} {k} (latent {models[k].latent}): raw {out[k]['raw_success'] * 100:.1f} %, "
-              f"median {out[k]['median_ms']} ms, p95 {out[k]['p95_ms']} ms", flush=True)
+        o = out[k if k == "other" else "base_result"]
+        print(f"{args.task} {k} (latent {models[k].latent}): raw {o['raw_success'] * 100:.1f} %, "
+              f"median {o['median_ms']} ms, p95 {o['p95_ms']} ms", flush=True)
     merge_result(OUT, f"{args.task}/{args.label or Path(args.model).stem}", out)
     return 0
 

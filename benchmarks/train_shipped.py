@@ -1,24 +1,33 @@
 """Regenerate the demonstrations and retrain the shipped generators from scratch.
 
     python benchmarks/train_shipped.py [--tasks rectangle avoid chair] [--steps N] [--chunk 1500]
+                                       [--stop auto|target|none]
 
 For each task: 512 high-variance demonstrations (``generate_demos(task, 512, "high", seed=0)``),
-then training with seed 0 for ``--steps`` steps in chunks of ``--chunk`` (each chunk resumes the
-last checkpoint: the result equals one unbroken run, see tests/test_train.py), with the coverage
-of the 512 demonstrations measured after every chunk (inversion time not counted as training).
-Stops early once coverage reaches 99.6 % at 10 mm and 90 % at 5 mm; the chunk with the best
-coverage is the one kept (measured: avoid fell from 95.9 % to 82.8 % at 10 mm between 6000 and
-9000 steps in one run). Deterministic in the seed
-(a fixed step count, not a time budget). The latent directions (10000 samples, the same seed)
-are computed on the kept model and stored in it. Writes ``editmp/data/<task>.pt`` and
-``benchmarks/results/shipped.json`` (the coverage curve per task). Other demonstration sets:
-``--demos FILE`` (e.g. ../shared/data/upstream/ractangles_8.npy with ``--tasks rectangle
---out-dir out/models``) measures how fast coverage rises on them without touching the shipped files.
-The latent dimension is chosen per task (``SHIPPED_LATENT``: the paper's 8 for rectangle, 16 for
-avoid, 32 for chair; why: docs/design_notes.md and benchmarks/results/ablation_latent.json), and
-so are the task-space losses (``SHIPPED_LOSSES``: the rectangle's TCP reconstruction and plane);
-``--latent N`` trains every task with N instead (give ``--out-dir`` and ``--results`` elsewhere
-to leave the shipped files alone).
+then training with seed 0 in chunks of ``--chunk`` steps (each chunk resumes the last checkpoint:
+the result equals one unbroken run, see tests/test_train.py), with the coverage of the 512
+demonstrations measured after every chunk (inversion time not counted as training).
+
+When to stop (``--stop``; ``auto``, the default, is ``none`` for the tasks of ``SHIPPED_STEPS``
+when training the shipped models, ``target`` otherwise):
+
+- ``target``: at most ``--steps`` (default 9000), stopping once coverage reaches 99.6 % at 10 mm
+  and 90 % at 5 mm; the chunk with the best coverage is kept (measured: avoid fell from 95.9 % to
+  82.8 % at 10 mm between 6000 and 9000 steps in one run).
+- ``none``: exactly ``--steps`` (default: the task's ``SHIPPED_STEPS``, else 9000), and the last
+  chunk is kept (the rectangle's plane and orientation keep improving after its coverage is met).
+
+Deterministic in the seed (a fixed step count, not a time budget). The latent directions (10000
+samples, the same seed) are computed on the kept model and stored in it. Writes
+``editmp/data/<task>.pt`` and ``benchmarks/results/shipped.json`` (the coverage curve per task).
+Other demonstration sets: ``--demos FILE`` (e.g. ../shared/data/upstream/ractangles_8.npy with
+``--tasks rectangle --out-dir out/models``) measures how fast coverage rises on them without
+touching the shipped files (``--stop auto`` is ``target`` there, as in
+``benchmarks/bench_training.py``). The latent dimension is chosen per task (``SHIPPED_LATENT``: the
+paper's 8 for rectangle, 16 for avoid, 32 for chair; why: docs/design_notes.md and
+benchmarks/results/ablation_latent.json), and so are the task-space losses (``SHIPPED_LOSSES``:
+the rectangle's TCP reconstruction and plane); ``--latent N`` trains every task with N instead
+(give ``--out-dir`` and ``--results`` elsewhere to leave the shipped files alone).
 """
 
 from __future__ import annotations
@@ -52,11 +61,12 @@ ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_LATENT = {"rectangle": 8, "avoid": 16, "chair": 32}
 # Task-space losses of each shipped generator (GANConfig.w_tcp, w_task). The rectangle's raw success
 # needs every waypoint within 2 mm of the drawing plane, which joint-space losses alone miss (12 %
-# of the samples; with these, 98.5 %).
+# of 1000 samples kept it; with these, 98.5 %; a one-off measurement).
 SHIPPED_LOSSES = {"rectangle": {"w_tcp": 3.0, "w_task": 1.0}}
-# Tasks trained for a fixed number of steps, without the coverage stop: the rectangle's plane and
-# orientation keep improving after its coverage reaches the target (fast editing's raw success on
-# 100 scenes, benchmarks/compare_edit_models.py: 93 % with the 4500-step model, 98 % at 6000).
+# Tasks trained for a fixed number of steps, without the coverage stop (the last chunk is kept):
+# the rectangle's plane and orientation keep improving after its coverage reaches the target
+# (fast editing's raw success on 100 scenes, one-off runs of benchmarks/compare_edit_models.py not
+# committed: 93 % with the model of the 4500-step chunk where coverage was first met, 98 % at 6000).
 SHIPPED_STEPS = {"rectangle": 6000}
 
 
@@ -84,13 +94,13 @@ def run(task: str, joints, out: Path, steps: int, chunk: int, seed: int, threads
                  "inversion_s": round(cov.seconds, 1)}
         curve.append(point)
         print(task, label, json.dumps(point), flush=True)
-        if best is None or (cov.shares[0], cov.shares[1]) > (best["cov10"], best["cov5"]):
-            best = point
+        if not early_stop or best is None or (cov.shares[0], cov.shares[1]) > (best["cov10"], best["cov5"]):
+            best = point  # the best coverage so far; without the stop, the last chunk
             shutil.copyfile(out, best_file)
         if early_stop and cov.shares[0] >= 0.996 and cov.shares[1] >= 0.90:
             break
     ck.unlink(missing_ok=True)
-    os.replace(best_file, out)  # keep the chunk with the best coverage (training can get worse late)
+    os.replace(best_file, out)  # keep the chosen chunk (with the stop: the best coverage; it can get worse late)
     model = load_model(out)
     model.directions = latent_directions(model, n=10000, seed=seed)  # stored with the model
     model.save(out)
@@ -101,17 +111,27 @@ def run(task: str, joints, out: Path, steps: int, chunk: int, seed: int, threads
             "model": str(out)}
 
 
+def _positive(text: str) -> int:
+    v = int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return v
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", nargs="+", default=["rectangle", "avoid", "chair"])
-    ap.add_argument("--steps", type=int, default=None,
-                    help="at most this many steps (default 9000, stopping at the coverage target; "
-                         "SHIPPED_STEPS tasks: their steps, no stop)")
-    ap.add_argument("--chunk", type=int, default=1500)
+    ap.add_argument("--steps", type=_positive, default=None,
+                    help="steps at most (--stop target) or exactly (--stop none); default: the task's "
+                         "SHIPPED_STEPS, else 9000")
+    ap.add_argument("--stop", choices=["auto", "target", "none"], default="auto",
+                    help="stop at the coverage target, or not (auto: none for SHIPPED_STEPS tasks when "
+                         "training the shipped models, else target)")
+    ap.add_argument("--chunk", type=_positive, default=1500)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--demos", help="train on this file instead of regenerated demonstrations")
-    ap.add_argument("--latent", type=int, default=None,
+    ap.add_argument("--latent", type=_positive, default=None,
                     help="latent dimension for every task (default: SHIPPED_LATENT, per task)")
     ap.add_argument("--out-dir", default=str(ROOT / "editmp" / "data"))
     ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results" / "shipped.json"))
@@ -126,10 +146,12 @@ def main(argv=None) -> int:
             joints, label = demos.joints, f"generate_demos({task!r}, 512, 'high', seed={args.seed})"
         out = Path(args.out_dir) / (f"{task}.pt" if not args.demos else f"{task}_{Path(args.demos).stem}.pt")
         log = res_path.parent / f"train_log_{out.stem}.csv"  # beside the results file
-        fixed = SHIPPED_STEPS.get(task) if args.steps is None else None
-        entry = run(task, joints, out, args.steps or fixed or 9000, args.chunk, args.seed, args.threads, label,
-                    log=log, latent=args.latent or SHIPPED_LATENT.get(task, 8), losses=SHIPPED_LOSSES.get(task),
-                    early_stop=fixed is None)
+        stop = args.stop if args.stop != "auto" else ("none" if task in SHIPPED_STEPS and not args.demos else "target")
+        steps = args.steps if args.steps is not None else SHIPPED_STEPS.get(task, 9000)
+        latent = args.latent if args.latent is not None else SHIPPED_LATENT.get(task, 8)
+        entry = run(task, joints, out, steps, args.chunk, args.seed, args.threads, label, log=log, latent=latent,
+                    losses=SHIPPED_LOSSES.get(task), early_stop=stop == "target")
+        entry["stop"] = stop
         entry["wall_s"] = round(time.perf_counter() - t0, 1)
         merge_result(res_path, f"{task}" if not args.demos else f"{task}:{label}", entry)
     print(f"wrote {res_path}")

@@ -32,7 +32,7 @@ def tcp_of_task(task: str) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Inversion:
-    """z: (N, 8) best latent codes; distance: (N,) mean per-waypoint TCP distance [m]; seconds."""
+    """z: (N, latent) best latent codes; distance: (N,) mean per-waypoint TCP distance [m]; seconds."""
 
     z: np.ndarray
     distance: np.ndarray

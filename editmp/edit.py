@@ -85,8 +85,8 @@ class EditConfig:
     retries: int = 2
     shape_weight: float = 1.0
     accept: str = "success"
-    jacobian: str = "fd"
     seed: int = 0
+    jacobian: str = "fd"
 
     def __post_init__(self):
         for name in ("eta", "lr", "fd_step"):
@@ -165,7 +165,7 @@ _BANKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 @dataclass(frozen=True)
 class _Bank:
-    z: np.ndarray  # (N, 8)
+    z: np.ndarray  # (N, latent)
     features: np.ndarray  # (N, k, 3)
 
 
@@ -326,7 +326,7 @@ def _edit_fast(model, task, scene, ve, config, checker):
     h = config.fd_step
     nz = model.latent
     eye = torch.eye(nz) * h
-    I8 = torch.eye(nz)
+    eye_z = torch.eye(nz)
     lam = torch.full((K,), 1e-2)
     mu = config.prior
 
@@ -351,21 +351,25 @@ def _edit_fast(model, task, scene, ve, config, checker):
         if done >= want or (edit_done and stall >= 2):
             it -= 1
             break
+        secant = J is not None and broyden  # this step's Jacobian is a secant estimate
         if J is None:
             r, J, f = evaluate(z)
             best_f = float(f.min())
-        g = J.transpose(1, 2) @ r[..., None] + mu * z[..., None]  # (K, 8, 1)
-        H = J.transpose(1, 2) @ J + mu * I8
-        dz = -torch.linalg.solve(H + lam[:, None, None] * I8, g)[..., 0]
+        g = J.transpose(1, 2) @ r[..., None] + mu * z[..., None]  # (K, latent, 1)
+        H = J.transpose(1, 2) @ J + mu * eye_z
+        dz = -torch.linalg.solve(H + lam[:, None, None] * eye_z, g)[..., 0]
         z_try = z + dz
         # the residuals at z_try alone (one decode per candidate); the Jacobian at an accepted point
         # is computed at the next step's start, so none is wasted on the step that reaches eta
         r_try = _res_z(model, task, z_try, ve, target, w)
         f_try = (r_try ** 2).sum(1) + mu * (z_try ** 2).sum(1)
         better = f_try < f
-        if broyden:  # Broyden's secant update, valid whether or not the step is taken
-            dd = (dz ** 2).sum(1).clamp_min(1e-12)
-            J = J + ((r_try - r) - (J @ dz[..., None])[..., 0])[..., None] * (dz / dd[:, None])[:, None, :]
+        if broyden:  # Broyden's secant update, valid whether or not the step is taken; none for steps
+            # far below the difference step, where float32 rounding of r would dominate the secant
+            dd = (dz ** 2).sum(1)
+            upd = (dd > (0.1 * h) ** 2).to(J.dtype)[:, None, None]
+            J = J + upd * ((r_try - r) - (J @ dz[..., None])[..., 0])[..., None] * (
+                dz / dd.clamp_min(1e-12)[:, None])[:, None, :]
         elif bool(better.any()):
             J = None
         z = torch.where(better[:, None], z_try, z)
@@ -374,7 +378,7 @@ def _edit_fast(model, task, scene, ve, config, checker):
         lam = torch.where(better, lam * 0.3, lam * 10).clamp(1e-6, 1e6)
         stall = stall + 1 if float(f.min()) > 0.98 * best_f else 0
         best_f = min(best_f, float(f.min()))
-        if broyden and stall == 1:  # the secant Jacobian has stopped helping: differences again
+        if secant and stall >= 1:  # the secant Jacobian has stopped helping: differences again
             J = None
     with torch.no_grad():
         taus = model.decode(z).double().numpy()

@@ -6,7 +6,7 @@ import torch
 
 import editmp
 from editmp.directions import LatentDirections, latent_directions
-from editmp.edit import EditConfig, edit
+from editmp.edit import EditConfig, edit, latent_bank
 from editmp.model import ModelFileError, load_model, model_payload, save_file
 from editmp.tasks import ETA, get_task
 from safety import InvalidInputError
@@ -79,19 +79,37 @@ def test_fast_edit_seeded_scenes_consistent(models, task):
         assert np.allclose(r.ve, t.ve(sc)) and r.seconds > 0
 
 
-@pytest.mark.parametrize("task", ["avoid", "chair"])
-def test_broyden_jacobian_reaches_eta(models, task):
+@pytest.mark.parametrize("task", ["rectangle", "avoid", "chair"])
+def test_broyden_jacobian_reaches_eta_with_fewer_decodes(models, task):
     """EditConfig(jacobian="broyden") reaches eta on seeded high-variance scenes where the forward
-    differences do, with the same error reported as the task's."""
+    differences do, and decodes fewer latent codes over scenes that need more than one step."""
     t = get_task(task)
-    cfg = EditConfig(jacobian="broyden", retries=0)
-    for seed in range(3):
+    m = models[task]
+    decoded = {"n": 0}
+    plain = type(m).decode
+
+    def counting(self, z):
+        decoded["n"] += len(z)
+        return plain(self, z)
+
+    latent_bank(m)  # built before counting (its 4096 decodes are not the search's)
+    counts = {"fd": 0, "broyden": 0}
+    for seed in range(4):
         sc = t.sample_scene("high", 700 + seed)
-        ref = edit(models[task], sc, config=EditConfig(retries=0))
-        r = edit(models[task], sc, config=cfg)
-        assert np.allclose(t.edit_error(r.waypoints, sc), r.error, atol=1e-9)
-        if ref.success:
-            assert r.success, (seed, r)
+        res = {}
+        for jac in ("fd", "broyden"):
+            decoded["n"] = 0
+            m.decode = counting.__get__(m)
+            try:
+                res[jac] = edit(m, sc, config=EditConfig(jacobian=jac, retries=0, accept="eta"))
+            finally:
+                del m.decode
+            if res["fd"].iterations > 1:
+                counts[jac] += decoded["n"]
+        if res["fd"].success:
+            assert res["broyden"].success, (seed, res["broyden"])
+    assert counts["fd"] > 0, "no scene needed more than one step"
+    assert counts["broyden"] < counts["fd"], counts
     with pytest.raises(InvalidInputError, match="config.jacobian"):
         EditConfig(jacobian="exact")
 

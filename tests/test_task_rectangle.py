@@ -121,3 +121,17 @@ def test_scene_of_a_movement(rng):
     tau = task.demonstrate(s, rng).copy()
     tau[:, 0] += 0.6  # the whole drawing swung 34 degrees about the base: out of the workspace
     assert task.scene_of(tau) is None
+
+
+@pytest.mark.parametrize("dz, inside", [(0.0019, True), (0.0021, False), (-0.0019, True), (-0.0021, False)])
+def test_invariant_residual_at_the_plane_tolerance(rng, dz, inside):
+    """One waypoint lifted 1.9 mm (inside the 2 mm tolerance) or 2.1 mm (outside) off the plane:
+    the residual crosses 1 exactly where the success check's plane criterion flips."""
+    s = task.sample_scene("high", rng)
+    tau = task.demonstrate(s, rng).copy()
+    p = rectangle_points(*task.ve(s))[3] + np.array([0.0, 0.0, dz])
+    tau[3] = task._ik(p, tau[3])
+    r = task.invariant_residual_torch(torch.tensor(tau))
+    assert (float(r[:8].abs().max()) <= 1.0) == inside
+    assert abs(float(r[3]) - dz / 0.002) < 1e-6
+    assert task.precheck(tau, s).checks["plane"] == inside

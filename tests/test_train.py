@@ -109,22 +109,24 @@ def test_bad_arguments(toy):
 
 
 def test_task_space_losses_train_and_are_logged(tmp_path):
-    """w_tcp and w_task enter the generator loss: a short run logs both and lowers the invariants'
-    loss of the generated rectangles; invalid combinations are refused with the field named."""
+    """w_tcp and w_task enter the generator loss and are logged; the same short run with w_task
+    holds the generated rectangles far closer to the plane and the pen's orientation (the logged
+    invariants' loss) than with a negligible weight; invalid combinations are refused with the field
+    named."""
+    import csv
+
     from editmp.demos import generate_demos
 
     demos, _ = generate_demos("rectangle", 24, "high", seed=3)
-    cfg = GANConfig(depth=1, width=32, batch=16, w_tcp=1.0, w_task=1.0)
-    log = tmp_path / "log.csv"
-    r = train(demos.joints, "rectangle", None, cfg, steps=60, seed=0, threads=1, log=log)
-    import csv
-
-    rows = list(csv.DictReader(open(log)))
-    assert {"g_tcp", "g_task"} <= set(rows[0])
-    first, last = float(rows[0]["g_task"]), np.mean([float(x["g_task"]) for x in rows[-3:]])
-    assert np.isfinite(first) and last < first
-    assert float(rows[-1]["g_tcp"]) > 0
-    assert r.model.generator.cfg.w_task == 1.0
+    inv = {}
+    for w_task in (1e-9, 1.0):  # 1e-9: the invariants' loss is computed and logged, but has no weight
+        cfg = GANConfig(depth=1, width=32, batch=16, w_tcp=1.0, w_task=w_task)
+        log = tmp_path / f"log{w_task}.csv"
+        train(demos.joints, "rectangle", None, cfg, steps=60, seed=0, threads=1, log=log)
+        rows = list(csv.DictReader(open(log)))
+        assert {"g_tcp", "g_task"} <= set(rows[0]) and float(rows[-1]["g_tcp"]) > 0
+        inv[w_task] = np.mean([float(x["g_task"]) for x in rows[-3:]])
+    assert inv[1.0] < 0.5 * inv[1e-9], inv
     with pytest.raises(InvalidInputError, match="config.w_task"):
         train(demos.joints, "chair", None, GANConfig(depth=1, width=32, batch=16, w_task=1.0), steps=1)
     with pytest.raises(InvalidInputError, match="config.w_tcp"):

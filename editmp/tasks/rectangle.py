@@ -150,7 +150,10 @@ class RectangleTask(Task):
     def scene_of(self, tau) -> Scene | None:
         """The rectangle (w, h, x0, y0) = vm(tau) as a scene; None if it leaves the workspace or is
         not a rectangle (w or h <= 0) or its first corner is out of reach."""
-        w, h, x0, y0 = self.vm(check_tau(tau))
+        tau = check_tau(tau)
+        if tau.shape != (8, 6):
+            raise InvalidInputError("tau", "one movement of shape (8, 6)", f"shape {tau.shape}")
+        w, h, x0, y0 = self.vm(tau)
         try:
             return self.make_scene(float(w), float(h), float(x0), float(y0))
         except (InvalidInputError, UnreachableError):
