@@ -65,9 +65,10 @@ SHIPPED_LATENT = {"rectangle": 8, "avoid": 16, "chair": 32}
 SHIPPED_LOSSES = {"rectangle": {"w_tcp": 3.0, "w_task": 1.0}}
 # Tasks trained for a fixed number of steps, without the coverage stop (the last chunk is kept):
 # the rectangle's plane and orientation keep improving after its coverage reaches the target
-# (fast editing's raw success on 100 scenes, one-off runs of benchmarks/compare_edit_models.py not
-# committed: 93 % with the model of the 4500-step chunk where coverage was first met, 98 % at 6000).
-SHIPPED_STEPS = {"rectangle": 6000}
+# (fast editing's raw success, one-off runs of benchmarks/compare_edit_models.py not committed:
+# 93 % with the model of the 4500-step chunk where coverage was first met and 98 % at 6000 on 100
+# scenes; 95 % at 6000 and 97 % at 9000 on 200 scenes).
+SHIPPED_STEPS = {"rectangle": 9000}
 
 
 def run(task: str, joints, out: Path, steps: int, chunk: int, seed: int, threads: int, label: str,
