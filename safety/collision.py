@@ -350,8 +350,16 @@ class CollisionChecker:
         self._box_cR = np.einsum("bj,bjk->bk", self._box_c, self._box_R)
         self._data = self.robot.model.createData()
         self._path_cache: dict = {}
-        self._box_Rflat = np.ascontiguousarray(self._box_R.transpose(1, 0, 2).reshape(3, -1))
+        # the same, columns grouped by axis (all boxes' x, then y, then z): C @ _box_Rg - _box_cRg
+        # gives every sphere's centre in every box frame, each axis a contiguous block
+        self._box_Rg = np.ascontiguousarray(self._box_R.transpose(1, 2, 0).reshape(3, -1))
+        self._box_cRg = self._box_cR.T.ravel()
+        self._box_hg = self._box_h.T.ravel()
         self._init_table()
+        # the columns of the boxes that lower_bounds bounds with spheres (all but the table)
+        cols = np.concatenate([np.arange(self._sph_nbox) + a * len(self.boxes) for a in range(3)]).astype(int)
+        self._sph_boxRg = np.ascontiguousarray(self._box_Rg[:, cols])
+        self._sph_boxcRg, self._sph_boxhg = self._box_cRg[cols], self._box_hg[cols]
 
     def _init_table(self) -> None:
         """Exact distances to the table for free: the table is a box 4 x 4 m whose top face is the
@@ -463,10 +471,16 @@ class CollisionChecker:
         nbox = self._sph_nbox
         env = np.empty(C.shape[:-2] + (self.n_env,))
         if nbox:
-            loc = np.abs((C @ self._box_Rflat[:, : 3 * nbox]).reshape(C.shape[:-1] + (nbox, 3))
-                         - self._box_cR[:nbox]) - self._box_h[:nbox]
-            pos = np.maximum(loc, 0)
-            sb = np.sqrt(np.einsum("...k,...k->...", pos, pos)) + np.minimum(loc.max(-1), 0) - self._sph_r[:, None]
+            L = C @ self._sph_boxRg  # (..., S, 3 nbox): x in every box frame, then y, then z
+            L -= self._sph_boxcRg
+            np.abs(L, out=L)
+            L -= self._sph_boxhg  # |local| - half size
+            lx, ly, lz = L[..., :nbox], L[..., nbox:2 * nbox], L[..., 2 * nbox:]
+            P2 = np.maximum(L, 0.0)
+            P2 *= P2
+            sb = np.sqrt(P2[..., :nbox] + P2[..., nbox:2 * nbox] + P2[..., 2 * nbox:])  # outside part
+            sb += np.minimum(np.maximum(np.maximum(lx, ly), lz), 0.0)  # inside part
+            sb -= self._sph_r[:, None]
             body_box = np.minimum.reduceat(sb, self._sph_starts, axis=-2)
             env[..., self._sph_cols] = body_box[..., self._env_b[self._sph_cols], self._env_k[self._sph_cols]]
         if len(self._tab_cols):
