@@ -57,12 +57,17 @@ class EditConfig:
     """Settings of :func:`edit`.
 
     eta: tolerance on every editing error [m]. Paper mode: epochs, lr (Adam on z and the Edit net).
-    Fast mode: bank (latent samples kept per model), candidates (optimised together), iterations
-    (Levenberg-Marquardt steps at most), fd_step (finite-difference step in z), prior (weight of
+    Fast mode: bank (latent samples kept per model), candidates (optimised together; None: the
+    task's :attr:`~editmp.tasks.Task.edit_candidates`, 8 for rectangle, 4 for avoid and chair),
+    iterations (Levenberg-Marquardt steps at most, rejected steps included), lam0 (the
+    Levenberg-Marquardt damping every candidate starts with, in units of the residuals' squares
+    per unit z squared: 10 keeps the first steps from overshooting where the generator is far from
+    linear), fd_step (finite-difference step in z), prior (weight of
     |z|^2 against the errors in units of eta), select ("clearance" or "error"), want (stop once
     this many candidates reach the goal, then choose among them), retries (when no candidate
     reaches eta, search again with 4x the candidates, 2x the iterations and a fifth of the shape
-    weight, this many times), shape_weight (weight of the task's shape residuals against the
+    weight, this many times; when one reaches eta but fails a raw check that the task retries for,
+    the same with twice the shape weight), shape_weight (weight of the task's shape residuals against the
     editing errors), accept ("success": among the candidates that reach eta, the one chosen must
     also pass the task's raw success check in the scene (collision-free joint path, plane, ...),
     tried in order of clearance; if none does, the retry runs when a failed check is one of the
@@ -76,7 +81,7 @@ class EditConfig:
     epochs: int = 1000
     lr: float = 1e-2
     bank: int = 4096
-    candidates: int = 8
+    candidates: int | None = None
     iterations: int = 12
     fd_step: float = 1e-3
     prior: float = 1e-3
@@ -87,6 +92,7 @@ class EditConfig:
     accept: str = "success"
     seed: int = 0
     jacobian: str = "fd"
+    lam0: float = 10.0
 
     def __post_init__(self):
         for name in ("eta", "lr", "fd_step"):
@@ -97,6 +103,8 @@ class EditConfig:
             raise InvalidInputError("config.retries", "an integer >= 0", self.retries)
         for name in ("epochs", "bank", "candidates", "iterations", "want"):
             v = getattr(self, name)
+            if name == "candidates" and v is None:
+                continue
             if not (isinstance(v, (int, np.integer)) and v >= 1):
                 raise InvalidInputError(f"config.{name}", "an integer >= 1", v)
         if not (np.isfinite(self.shape_weight) and self.shape_weight >= 0):
@@ -107,6 +115,8 @@ class EditConfig:
             raise InvalidInputError("config.select", "'clearance' or 'error'", self.select)
         if self.jacobian not in ("fd", "broyden"):
             raise InvalidInputError("config.jacobian", "'fd' or 'broyden'", self.jacobian)
+        if not (np.isfinite(self.lam0) and self.lam0 > 0):
+            raise InvalidInputError("config.lam0", "a positive number", self.lam0)
         if self.accept not in ("success", "eta"):
             raise InvalidInputError("config.accept", "'success' or 'eta'", self.accept)
 
@@ -215,6 +225,8 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
         raise InvalidInputError("model", "an EditMPModel (editmp.load_model)", type(model).__name__)
     config = config or EditConfig()
     task = get_task(model.task)
+    if config.candidates is None:
+        config = replace(config, candidates=task.edit_candidates)
     if not isinstance(scene, Scene):
         raise InvalidInputError("scene", "a Scene", type(scene).__name__)
     if scene.task != model.task:
@@ -240,8 +252,10 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
 
     raw_ok = raw_fine(info)
     if mode == "fast" and (not ok or not raw_ok) and config.retries > 0:
+        # eta missed: the shape residuals may hold it back, so they weigh less; eta reached but a raw
+        # check failed: the shape is what the check asks, so it weighs more
         wider = replace(config, candidates=4 * config.candidates, iterations=2 * config.iterations,
-                        retries=config.retries - 1, shape_weight=0.2 * config.shape_weight)
+                        retries=config.retries - 1, shape_weight=(2.0 if ok else 0.2) * config.shape_weight)
         r2 = edit(model, scene, "fast", wider, ve=ve, checker=checker)
         r2_raw = raw_fine(r2.info)
         if (r2.success and (r2_raw or not ok)) or (not ok and np.abs(r2.error).max() < np.abs(err).max()):
@@ -327,7 +341,7 @@ def _edit_fast(model, task, scene, ve, config, checker):
     nz = model.latent
     eye = torch.eye(nz) * h
     eye_z = torch.eye(nz)
-    lam = torch.full((K,), 1e-2)
+    lam = torch.full((K,), float(config.lam0))
     mu = config.prior
 
     def evaluate(zc):  # residuals at zc and their forward-difference Jacobian, one batched decode

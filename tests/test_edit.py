@@ -142,6 +142,51 @@ def test_bad_input(models):
         edit(m, get_task("chair").sample_scene("low", 0))
     with pytest.raises(InvalidInputError, match="config.candidates"):
         EditConfig(candidates=0)
+    for bad in (0.0, -1.0, np.nan):
+        with pytest.raises(InvalidInputError, match="config.lam0"):
+            EditConfig(lam0=bad)
+
+
+@pytest.mark.parametrize("task", ["rectangle", "avoid", "chair"])
+def test_default_candidates_are_the_tasks(models, task):
+    """EditConfig(candidates=None), the default, edits exactly as the task's edit_candidates does."""
+    t = get_task(task)
+    assert EditConfig().candidates is None
+    sc = t.sample_scene("high", 900)
+    a = edit(models[task], sc, config=EditConfig(retries=0))
+    b = edit(models[task], sc, config=EditConfig(retries=0, candidates=t.edit_candidates))
+    assert np.array_equal(a.z, b.z) and a.iterations == b.iterations
+    assert {"rectangle": 8, "avoid": 4, "chair": 4}[task] == t.edit_candidates
+
+
+def test_initial_damping_saves_steps(models):
+    """The default initial damping (lam0 10) takes fewer Levenberg-Marquardt steps over seeded
+    rectangle scenes than a nearly undamped first step (lam0 0.01), which overshoots where G is far
+    from linear, and reaches eta as often."""
+    m, t = models["rectangle"], get_task("rectangle")
+    steps = {10.0: 0, 0.01: 0}
+    reached = {10.0: 0, 0.01: 0}
+    for seed in range(12):
+        sc = t.sample_scene("high", 1000 + seed)
+        for lam0 in steps:
+            r = edit(m, sc, config=EditConfig(lam0=lam0, retries=0, accept="eta"))
+            steps[lam0] += r.iterations
+            reached[lam0] += r.success
+    assert steps[10.0] < steps[0.01], steps
+    assert reached[10.0] >= reached[0.01], reached
+
+
+def test_mean_error_retry_mends_a_thin_rectangle(models):
+    """A thin rectangle (h 3.1 cm at the workspace's far edge; unseen scene 100076 of the editing
+    benchmark) whose first search reaches eta but misses the 5 mm mean error is mended by the retry
+    with more candidates at twice the shape weight; without retries it stays failed."""
+    m, t = models["rectangle"], get_task("rectangle")
+    sc = t.sample_scene("high", 100076)
+    first = edit(m, sc, config=EditConfig(retries=0))
+    assert first.success and first.info.get("raw_failed") == ("mean_error",), first.info
+    assert not t.success(first.waypoints, sc).ok
+    r = edit(m, sc)
+    assert r.success and t.success(r.waypoints, sc).ok, r.info
 
 
 def test_preselection_by_lower_bound_is_exact(models):

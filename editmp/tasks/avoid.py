@@ -225,6 +225,7 @@ class AvoidTask(Task):
     """Planar obstacle avoidance with the gripper and cube (see the module docstring)."""
 
     name = "avoid"
+    edit_candidates = 4  # as many raw successes as 8 at a lower cost (docs/design_notes.md)
     tool = "gripper_cube"
     ve_names = ("W", "L", "gap", "x_G", "y_G")
     vm_names = ("x7", "y7", "L_clear", "L_reach")

@@ -126,6 +126,9 @@ class Task(ABC):
     err_names: tuple[str, ...]
     #: raw success checks whose failure makes fast editing retry with more candidates (None: any)
     edit_retry_checks: tuple[str, ...] | None = None
+    #: fast editing's candidates when EditConfig.candidates is None (measured per task: see
+    #: docs/design_notes.md, "Fast editing's settings")
+    edit_candidates: int = 8
 
     # ------------------------------------------------------------------ scenes
     @abstractmethod

@@ -326,6 +326,7 @@ class ChairTask(Task):
     """Fitting a chair leg: over a leg and down to its screw point (see the module docstring)."""
 
     name = "chair"
+    edit_candidates = 4  # as many raw successes as 8 at a lower cost (docs/design_notes.md)
     tool = "screwdriver"
     ve_names = ("x_t", "y_t", "z_apex", "x_leg", "y_leg")
     vm_names = ("x7", "y7", "z4", "x4", "y4")

@@ -65,10 +65,12 @@ class RectangleTask(Task):
     ve_names = ("w", "h", "x0", "y0")
     vm_names = ("w", "h", "x0", "y0")
     err_names = ("w", "h", "x0", "y0")
-    # Retrying for the 2 mm plane and 5 mm shape checks (the generator's accuracy) lifted raw success
-    # to ~50 % but the median edit to ~650 ms (bench_editing at commit 2cff8f5, stopped after 80
-    # scenes; 39 % and 63 ms without, benchmarks/results/editing.json): not worth it.
-    edit_retry_checks = ("collision_free", "limits")
+    # Retrying for the 2 mm plane and 5 mm shape checks lifted raw success to ~50 % but the median
+    # edit to ~650 ms with the 8-dimensional joint-space generator of commit 2cff8f5 (39 % and 63 ms
+    # without), when most edits failed them. With the shipped generator 2 % of edits fail the 5 mm
+    # mean error, every one of them after reaching eta; a retry with more candidates at twice the
+    # shape weight mends most of them (docs/design_notes.md, "Fast editing's settings").
+    edit_retry_checks = ("collision_free", "limits", "mean_error")
 
     # ------------------------------------------------------------------ scenes
     def make_scene(self, w: float, h: float, x0: float, y0: float) -> Scene:
