@@ -352,7 +352,7 @@ def _edit_fast(model, task, scene, ve, config, checker):
 
     def n_done(r):
         edit_ok = r[:, :n_err].abs().amax(1) <= 1.0
-        shape_ok = (r[:, n_err:].abs() <= w).all(1)
+        shape_ok = task.shape_ok(r[:, n_err:] / w) if (w > 0 and r.shape[1] > n_err) else torch.ones_like(edit_ok)
         return int((edit_ok & shape_ok).sum()), int(edit_ok.sum())
 
     broyden = config.jacobian == "broyden"
@@ -400,7 +400,7 @@ def _edit_fast(model, task, scene, ve, config, checker):
     err = task.error_from_features(F, ve)
     shape = task.shape_residual(F, ve)
     ok = np.all(np.abs(err) <= eta, axis=1)
-    good = ok & (np.all(np.abs(shape) <= 1.0, axis=1) if shape is not None else True)
+    good = ok & (task.shape_ok(shape) if shape is not None else True)
     pool = good if good.any() else ok
     info: dict = {"reached": int(ok.sum()), "shape_ok": int(good.sum())}
     if pool.sum() > 1 and config.select == "clearance":

@@ -135,3 +135,24 @@ def test_invariant_residual_at_the_plane_tolerance(rng, dz, inside):
     assert (float(r[:8].abs().max()) <= 1.0) == inside
     assert abs(float(r[3]) - dz / 0.002) < 1e-6
     assert task.precheck(tau, s).checks["plane"] == inside
+
+
+def test_shape_ok_is_the_success_checks_mean_error_and_plane(rng):
+    """RectangleTask.shape_ok on shape residuals says what the raw success check's mean waypoint
+    error (<= 5 mm) and plane (<= 2 mm) say of the same tip waypoints, at 95 % of each tolerance;
+    numpy and torch agree; it passes every deviation that a per-coordinate |s| <= 1 passes, and more."""
+    t = RectangleTask()
+    ve = np.array([0.12, 0.08, -0.50, -0.04])
+    ideal = rectangle_points(*ve)
+    n = 400
+    scale = rng.uniform(0.0005, 0.006, (n, 1, 1))
+    F = ideal + rng.normal(size=(n, 8, 3)) * scale * np.array([1.0, 1.0, 0.3])
+    s = t.shape_residual(F, ve)
+    got = t.shape_ok(s)
+    d = F - ideal
+    want = (np.linalg.norm(d, axis=-1).mean(-1) <= 0.95 * ETA) & (np.abs(d[..., 2]).max(-1) <= 0.95 * 0.002)
+    assert np.array_equal(got, want)
+    assert 0.1 < got.mean() < 0.9  # both outcomes drawn
+    assert np.array_equal(t.shape_ok(torch.as_tensor(s)).numpy(), got)
+    per_coord = np.all(np.abs(s) <= 1.0, axis=-1)
+    assert np.any(got & ~per_coord) and not np.any(per_coord & ~got)  # per coordinate: at most 4.5 mm

@@ -192,6 +192,12 @@ class Task(ABC):
         """
         return None
 
+    def shape_ok(self, s):
+        """Whether shape residuals s (..., k) (numpy or torch, :meth:`shape_residual`'s units) are
+        within what raw success asks: (...,) booleans. Fast editing stops on it and prefers the
+        candidates that pass it. Default: every |s_j| <= 1."""
+        return (s.abs() <= 1.0).all(-1) if not isinstance(s, np.ndarray) else np.all(np.abs(s) <= 1.0, axis=-1)
+
     def invariant_residual_torch(self, tau):
         """Residuals (..., k) of what every movement of this task keeps whatever the scene (a plane,
         a tool orientation), in units of the raw success check's tolerance, of a tensor tau

@@ -149,6 +149,17 @@ class RectangleTask(Task):
         r = (F - ideal) / tol
         return r.reshape(r.shape[:-2] + (-1,))
 
+    def shape_ok(self, s):
+        """The success check's mean waypoint error (5 mm) and plane (2 mm) on the waypoint deviations
+        that s holds, each at 95 % of its tolerance (a per-coordinate |s_j| <= 1 asks more than
+        success does, and costs Levenberg-Marquardt steps)."""
+        xp = np if isinstance(s, np.ndarray) else _torch()
+        tol = np.array([0.003, 0.003, 0.0015])
+        d = s.reshape(s.shape[:-1] + (8, 3)) * (tol if xp is np else xp.as_tensor(tol, dtype=s.dtype, device=s.device))
+        mean = xp.sqrt((d * d).sum(-1)).mean(-1)
+        plane = xp.abs(d[..., 2]).max(-1) if xp is np else d[..., 2].abs().amax(-1)
+        return (mean <= 0.95 * ETA) & (plane <= 0.95 * 0.002)
+
     def scene_of(self, tau) -> Scene | None:
         """The rectangle (w, h, x0, y0) = vm(tau) as a scene; None if it leaves the workspace or is
         not a rectangle (w or h <= 0) or its first corner is out of reach."""
