@@ -11,7 +11,7 @@ For ``--n`` unseen high-variance scenes (``sample_scene(task, "high", seed=10000
 ``bench_editing.py``), both models edit every scene with ``mode="fast"`` (default
 :class:`~editmp.edit.EditConfig`), one after the other, so that they see the same machine load.
 Reported per model (``base_result``, ``other``): edit success, raw success (``task.success`` of the edited waypoints), median
-and p95 wall time. One thread; the latent banks are built before timing. Used for the latent
+and p95 wall time, mean Levenberg-Marquardt steps (retries included). One thread; the latent banks are built before timing. Used for the latent
 dimension comparison of ``benchmarks/ablate_latent.py`` (its models are not committed: train them
 with ``ablate_latent.py --save-models DIR``). Writes ``benchmarks/results/compare_edit_models.json``
 under the key ``TASK/LABEL``.
@@ -70,6 +70,7 @@ def main(argv=None) -> int:
         if k not in types:
             raise SystemExit(f"--set {kv}: EditConfig has no field {k!r} (fields: {sorted(types)})")
         t = types[k]
+        t = t.replace(" | None", "") if isinstance(t, str) else t  # optional fields take a value here
         try:
             changes[k] = v if t in ("str", str) else (float(v) if t in ("float", float) else int(v))
         except ValueError:
@@ -88,16 +89,17 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             r = edit(m, scene, config=configs[k])
             dt = time.perf_counter() - t0
-            rows[k].append((dt, r.success, task.success(r.waypoints, scene).ok))
+            rows[k].append((dt, r.success, task.success(r.waypoints, scene).ok, r.iterations))
     out = {"n": args.n, "model": str(args.model), "base": str(args.base), "set": changes, "threads": 1}
     for k, v in rows.items():
         a = np.array(v, float)
         out[k if k == "other" else "base_result"] = {"latent": models[k].latent, "success": float(a[:, 1].mean()), "raw_success": float(a[:, 2].mean()),
                   "median_ms": round(float(np.median(a[:, 0]) * 1e3), 1),
-                  "p95_ms": round(float(np.percentile(a[:, 0], 95) * 1e3), 1)}
+                  "p95_ms": round(float(np.percentile(a[:, 0], 95) * 1e3), 1),
+                  "mean_iterations": round(float(a[:, 3].mean()), 2)}
         o = out[k if k == "other" else "base_result"]
         print(f"{args.task} {k} (latent {models[k].latent}): raw {o['raw_success'] * 100:.1f} %, "
-              f"median {o['median_ms']} ms, p95 {o['p95_ms']} ms", flush=True)
+              f"median {o['median_ms']} ms, p95 {o['p95_ms']} ms, {o['mean_iterations']} steps", flush=True)
     merge_result(OUT, f"{args.task}/{args.label or Path(args.model).stem}", out)
     return 0
 

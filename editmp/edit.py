@@ -61,13 +61,13 @@ class EditConfig:
     task's :attr:`~editmp.tasks.Task.edit_candidates`, 8 for rectangle, 4 for avoid and chair),
     iterations (Levenberg-Marquardt steps at most, rejected steps included), lam0 (the
     Levenberg-Marquardt damping every candidate starts with, in units of the residuals' squares
-    per unit z squared: 10 keeps the first steps from overshooting where the generator is far from
-    linear), fd_step (finite-difference step in z), prior (weight of
+    per unit z squared; None: the task's :attr:`~editmp.tasks.Task.edit_lam0`, 10 for rectangle
+    and avoid, where it keeps the first steps from overshooting, 0.1 for chair), fd_step (finite-difference step in z), prior (weight of
     |z|^2 against the errors in units of eta), select ("clearance" or "error"), want (stop once
     this many candidates reach the goal, then choose among them), retries (when no candidate
     reaches eta, search again with 4x the candidates, 2x the iterations and a fifth of the shape
-    weight, this many times; when one reaches eta but fails a raw check that the task retries for,
-    the same with twice the shape weight), shape_weight (weight of the task's shape residuals against the
+    weight, this many times; when the raw check that failed is one of the task's
+    :attr:`~editmp.tasks.Task.edit_shape_checks`, with twice the shape weight), shape_weight (weight of the task's shape residuals against the
     editing errors), accept ("success": among the candidates that reach eta, the one chosen must
     also pass the task's raw success check in the scene (collision-free joint path, plane, ...),
     tried in order of clearance; if none does, the retry runs when a failed check is one of the
@@ -92,7 +92,7 @@ class EditConfig:
     accept: str = "success"
     seed: int = 0
     jacobian: str = "fd"
-    lam0: float = 10.0
+    lam0: float | None = None
 
     def __post_init__(self):
         for name in ("eta", "lr", "fd_step"):
@@ -115,7 +115,7 @@ class EditConfig:
             raise InvalidInputError("config.select", "'clearance' or 'error'", self.select)
         if self.jacobian not in ("fd", "broyden"):
             raise InvalidInputError("config.jacobian", "'fd' or 'broyden'", self.jacobian)
-        if not (np.isfinite(self.lam0) and self.lam0 > 0):
+        if self.lam0 is not None and not (np.isfinite(self.lam0) and self.lam0 > 0):
             raise InvalidInputError("config.lam0", "a positive number", self.lam0)
         if self.accept not in ("success", "eta"):
             raise InvalidInputError("config.accept", "'success' or 'eta'", self.accept)
@@ -225,8 +225,9 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
         raise InvalidInputError("model", "an EditMPModel (editmp.load_model)", type(model).__name__)
     config = config or EditConfig()
     task = get_task(model.task)
-    if config.candidates is None:
-        config = replace(config, candidates=task.edit_candidates)
+    if config.candidates is None or config.lam0 is None:
+        config = replace(config, candidates=config.candidates or task.edit_candidates,
+                         lam0=config.lam0 or task.edit_lam0)
     if not isinstance(scene, Scene):
         raise InvalidInputError("scene", "a Scene", type(scene).__name__)
     if scene.task != model.task:
@@ -252,10 +253,11 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
 
     raw_ok = raw_fine(info)
     if mode == "fast" and (not ok or not raw_ok) and config.retries > 0:
-        # eta missed: the shape residuals may hold it back, so they weigh less; eta reached but a raw
-        # check failed: the shape is what the check asks, so it weighs more
+        # the shape weighs more where a check of the shape failed (Task.edit_shape_checks: the shape
+        # residuals are what it asks); else less, so that the shape does not hold eta or clearance back
+        shape_failed = ok and bool(set(info.get("raw_failed", ())) & set(task.edit_shape_checks))
         wider = replace(config, candidates=4 * config.candidates, iterations=2 * config.iterations,
-                        retries=config.retries - 1, shape_weight=(2.0 if ok else 0.2) * config.shape_weight)
+                        retries=config.retries - 1, shape_weight=(2.0 if shape_failed else 0.2) * config.shape_weight)
         r2 = edit(model, scene, "fast", wider, ve=ve, checker=checker)
         r2_raw = raw_fine(r2.info)
         if (r2.success and (r2_raw or not ok)) or (not ok and np.abs(r2.error).max() < np.abs(err).max()):

@@ -94,7 +94,7 @@ def test_broyden_jacobian_reaches_eta_with_fewer_decodes(models, task):
 
     latent_bank(m)  # built before counting (its 4096 decodes are not the search's)
     counts = {"fd": 0, "broyden": 0}
-    for seed in range(4):
+    for seed in range(12):
         sc = t.sample_scene("high", 700 + seed)
         res = {}
         for jac in ("fd", "broyden"):
@@ -149,14 +149,18 @@ def test_bad_input(models):
 
 @pytest.mark.parametrize("task", ["rectangle", "avoid", "chair"])
 def test_default_candidates_are_the_tasks(models, task):
-    """EditConfig(candidates=None), the default, edits exactly as the task's edit_candidates does."""
+    """EditConfig(candidates=None, lam0=None), the default, edits exactly as the task's
+    edit_candidates and edit_lam0 do."""
     t = get_task(task)
     assert EditConfig().candidates is None
     sc = t.sample_scene("high", 900)
     a = edit(models[task], sc, config=EditConfig(retries=0))
     b = edit(models[task], sc, config=EditConfig(retries=0, candidates=t.edit_candidates))
     assert np.array_equal(a.z, b.z) and a.iterations == b.iterations
+    c = edit(models[task], sc, config=EditConfig(retries=0, candidates=t.edit_candidates, lam0=t.edit_lam0))
+    assert np.array_equal(a.z, c.z) and a.iterations == c.iterations
     assert {"rectangle": 8, "avoid": 4, "chair": 4}[task] == t.edit_candidates
+    assert {"rectangle": 10.0, "avoid": 10.0, "chair": 0.1}[task] == t.edit_lam0
 
 
 def test_initial_damping_saves_steps(models):

@@ -126,9 +126,14 @@ class Task(ABC):
     err_names: tuple[str, ...]
     #: raw success checks whose failure makes fast editing retry with more candidates (None: any)
     edit_retry_checks: tuple[str, ...] | None = None
+    #: raw success checks that the shape residuals stand for: a retry for one of them weighs the
+    #: shape twice as much, a retry for any other check a fifth
+    edit_shape_checks: tuple[str, ...] = ()
     #: fast editing's candidates when EditConfig.candidates is None (measured per task: see
     #: docs/design_notes.md, "Fast editing's settings")
     edit_candidates: int = 8
+    #: fast editing's initial Levenberg-Marquardt damping when EditConfig.lam0 is None (the same notes)
+    edit_lam0: float = 10.0
 
     # ------------------------------------------------------------------ scenes
     @abstractmethod

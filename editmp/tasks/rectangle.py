@@ -71,6 +71,7 @@ class RectangleTask(Task):
     # mean error, every one of them after reaching eta; a retry with more candidates at twice the
     # shape weight mends most of them (docs/design_notes.md, "Fast editing's settings").
     edit_retry_checks = ("collision_free", "limits", "mean_error")
+    edit_shape_checks = ("mean_error",)
 
     # ------------------------------------------------------------------ scenes
     def make_scene(self, w: float, h: float, x0: float, y0: float) -> Scene:
