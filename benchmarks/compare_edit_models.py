@@ -10,11 +10,13 @@ that one model can be compared with itself under two settings.
 For ``--n`` unseen high-variance scenes (``sample_scene(task, "high", seed=100000 + i)``, as
 ``bench_editing.py``), both models edit every scene with ``mode="fast"`` (default
 :class:`~editmp.edit.EditConfig`), one after the other, so that they see the same machine load.
-Reported per model (``base_result``, ``other``): edit success, raw success (``task.success`` of the edited waypoints), median
-and p95 wall time, mean Levenberg-Marquardt steps (retries included). One thread; the latent banks are built before timing. Used for the latent
-dimension comparison of ``benchmarks/ablate_latent.py`` (its models are not committed: train them
-with ``ablate_latent.py --save-models DIR``). Writes ``benchmarks/results/compare_edit_models.json``
-under the key ``TASK/LABEL``.
+Reported per model (``base_result``, ``other``): edit success, raw success (``task.success`` of
+the edited waypoints), median and p95 wall time (the scene's checker is built inside each edit),
+mean Levenberg-Marquardt steps (retries included). One thread; the latent banks are built before
+timing. Used for the latent dimension comparison of ``benchmarks/ablate_latent.py`` (its models
+are not committed: train them with ``ablate_latent.py --save-models DIR``) and for the A/Bs of
+fast editing's settings (docs/design_notes.md). Writes
+``benchmarks/results/compare_edit_models.json`` under the key ``TASK/LABEL``.
 """
 
 from __future__ import annotations

@@ -7,7 +7,9 @@
   the width and the height (the paper directions stored in the model); each panel gives the
   measured w and h.
 - ``benchmarks/results/fig9_avoid_edits.png``: fast edits of the shipped avoid model in three
-  scenes (short, middle, long obstacle A), TCP path and footprint corridor, top view.
+  scenes (short, middle, long obstacle A), TCP path and footprint corridor, top view; each title
+  gives the edit's wall time (after one warm-up edit, the scene's checker built beforehand, as
+  ``bench_editing.py`` times them).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from editmp.edit import edit, latent_bank  # noqa: E402
 from editmp.model import load_model  # noqa: E402
 from editmp.plotting import _draw_boxes, save_figure  # noqa: E402
 from editmp.tasks import dense_path, get_task  # noqa: E402
-from safety import fk_batch, get_tool  # noqa: E402
+from safety import CollisionChecker, fk_batch, get_tool  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
@@ -72,12 +74,14 @@ def fig9(out: Path) -> Path:
     task = get_task("avoid")
     tcp = get_tool("gripper_cube").tcp
     latent_bank(model)  # the one-off bank, not part of an edit's time
+    edit(model, task.sample_scene("high", 0))  # the process's first edit loads the robot geometry: not timed
     scenes = [task.make_scene(0.03, 0.02, 0.10, -0.30, 0.08), task.make_scene(0.05, 0.09, 0.09, -0.29, 0.07),
               task.make_scene(0.07, 0.16, 0.11, -0.31, 0.09)]
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.6))
     for ax, sc in zip(axes, scenes):
-        r = edit(model, sc)
-        ok = task.success(r.waypoints, sc).ok
+        checker = CollisionChecker(sc)  # built once per scene, as plan() does (not part of the edit's time)
+        r = edit(model, sc, checker=checker)
+        ok = task.success(r.waypoints, sc, checker).ok
         P = fk_batch(dense_path(r.waypoints, 12), tcp)[:, :3, 3]
         W = fk_batch(r.waypoints, tcp)[:, :3, 3]
         _draw_boxes(ax, sc)

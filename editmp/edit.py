@@ -60,21 +60,22 @@ class EditConfig:
     Fast mode: bank (latent samples kept per model), candidates (optimised together; None: the
     task's :attr:`~editmp.tasks.Task.edit_candidates`, 8 for rectangle, 4 for avoid and chair),
     iterations (Levenberg-Marquardt steps at most, rejected steps included), lam0 (the
-    Levenberg-Marquardt damping every candidate starts with, in units of the residuals' squares
-    per unit z squared; None: the task's :attr:`~editmp.tasks.Task.edit_lam0`, 10 for rectangle
-    and avoid, where it keeps the first steps from overshooting, 0.1 for chair), fd_step (finite-difference step in z), prior (weight of
-    |z|^2 against the errors in units of eta), select ("clearance" or "error"), want (stop once
-    this many candidates reach the goal, then choose among them), retries (when no candidate
-    reaches eta, search again with 4x the candidates, 2x the iterations and a fifth of the shape
-    weight, this many times; when the raw check that failed is one of the task's
-    :attr:`~editmp.tasks.Task.edit_shape_checks`, with twice the shape weight), shape_weight (weight of the task's shape residuals against the
-    editing errors), accept ("success": among the candidates that reach eta, the one chosen must
-    also pass the task's raw success check in the scene (collision-free joint path, plane, ...),
-    tried in order of clearance; if none does, the retry runs when a failed check is one of the
-    task's :attr:`~editmp.tasks.Task.edit_retry_checks`; "eta": the editing errors alone),
-    jacobian ("fd": forward differences at every Levenberg-Marquardt step, 1 + latent decodes per
-    candidate; "broyden": forward differences once, then Broyden's secant update from each step's
-    one decode, differences again when the search stalls).
+    Levenberg-Marquardt damping every candidate starts with, in units of the residuals' squares per
+    unit z squared; None: the task's :attr:`~editmp.tasks.Task.edit_lam0`, 10 for rectangle and
+    avoid, where it keeps the first steps from overshooting, 0.1 for chair), fd_step
+    (finite-difference step in z), prior (weight of |z|^2 against the errors in units of eta),
+    select ("clearance" or "error"), want (stop once this many candidates reach the goal, then
+    choose among them), retries (when no candidate reaches eta, search again with 4x the candidates,
+    2x the iterations and a fifth of the shape weight, this many times; when the raw check that
+    failed is one of the task's :attr:`~editmp.tasks.Task.edit_shape_checks`, with twice the shape
+    weight), shape_weight (weight of the task's shape residuals against the editing errors), accept
+    ("success": among the candidates that reach eta, the one chosen must also pass the task's raw
+    success check in the scene (collision-free joint path, plane, ...), tried in order of clearance;
+    if none does, the retry runs when a failed check is one of the task's
+    :attr:`~editmp.tasks.Task.edit_retry_checks`; "eta": the editing errors alone), jacobian ("fd":
+    forward differences at every Levenberg-Marquardt step, 1 + latent decodes per candidate;
+    "broyden": forward differences once, then Broyden's secant update from each step's one decode,
+    differences again when the search stalls).
     """
 
     eta: float = ETA
