@@ -350,16 +350,14 @@ class CollisionChecker:
         self._box_cR = np.einsum("bj,bjk->bk", self._box_c, self._box_R)
         self._data = self.robot.model.createData()
         self._path_cache: dict = {}
-        # the same, columns grouped by axis (all boxes' x, then y, then z): C @ _box_Rg - _box_cRg
-        # gives every sphere's centre in every box frame, each axis a contiguous block
-        self._box_Rg = np.ascontiguousarray(self._box_R.transpose(1, 2, 0).reshape(3, -1))
-        self._box_cRg = self._box_cR.T.ravel()
-        self._box_hg = self._box_h.T.ravel()
         self._init_table()
-        # the columns of the boxes that lower_bounds bounds with spheres (all but the table)
-        cols = np.concatenate([np.arange(self._sph_nbox) + a * len(self.boxes) for a in range(3)]).astype(int)
-        self._sph_boxRg = np.ascontiguousarray(self._box_Rg[:, cols])
-        self._sph_boxcRg, self._sph_boxhg = self._box_cRg[cols], self._box_hg[cols]
+        # for lower_bounds, the boxes bounded with spheres (all but the table), columns grouped by
+        # axis (every box's x, then y, then z): C @ _sph_boxRg - _sph_boxcRg is every sphere centre
+        # in every box frame, each axis a contiguous block
+        nb = self._sph_nbox
+        self._sph_boxRg = np.ascontiguousarray(self._box_R[:nb].transpose(1, 2, 0).reshape(3, -1))
+        self._sph_boxcRg = self._box_cR[:nb].T.ravel()
+        self._sph_boxhg = self._box_h[:nb].T.ravel()
 
     def _init_table(self) -> None:
         """Exact distances to the table for free: the table is a box 4 x 4 m whose top face is the

@@ -327,7 +327,7 @@ class ChairTask(Task):
 
     name = "chair"
     edit_candidates = 4  # as many raw successes as 8 at a lower cost (docs/design_notes.md)
-    edit_lam0 = 0.1  # 10 cost about a point of raw success on 800 scenes (docs/design_notes.md)
+    edit_lam0 = 0.1  # 10 cost 1.5 points of raw success on 600 selection scenes (docs/design_notes.md)
     tool = "screwdriver"
     ve_names = ("x_t", "y_t", "z_apex", "x_leg", "y_leg")
     vm_names = ("x7", "y7", "z4", "x4", "y4")

@@ -38,6 +38,8 @@ PLANE_Z = 0.109
 WORKSPACE = {"x": (-0.580, -0.280), "y": (-0.125, 0.125)}
 HIGH = {"w": (0.02, 0.29), "h": (0.02, 0.22)}
 NOMINAL = {"w": 0.15, "h": 0.10, "x0": -0.50, "y0": -0.05}
+SHAPE_TOL = np.array([0.003, 0.003, 0.0015])  # units [m] of the shape residuals' x, y, z
+SHAPE_TOL.setflags(write=False)
 # Branch seed: the median configuration of the published rectangle demonstrations
 # (../shared/data/upstream/ractangles_8.npy), branch (shoulder, elbow, wrist) = (+1, +1, +1).
 SEED = np.array([-0.439, -1.455, 2.357, -0.893, 1.303, -0.010])
@@ -144,7 +146,7 @@ class RectangleTask(Task):
     def shape_residual(self, F, ve):
         """Tip waypoints against the ideal rectangle of ve: x, y in units of 3 mm, z of 1.5 mm (24,)."""
         ideal = rectangle_points(*self.check_ve(ve))
-        tol = np.array([0.003, 0.003, 0.0015])
+        tol = np.array(SHAPE_TOL)
         if not isinstance(F, np.ndarray):
             ideal, tol = (_torch().as_tensor(a, dtype=F.dtype, device=F.device) for a in (ideal, tol))
         r = (F - ideal) / tol
@@ -155,8 +157,8 @@ class RectangleTask(Task):
         that s holds, each at 95 % of its tolerance (a per-coordinate |s_j| <= 1 asks more than
         success does, and costs Levenberg-Marquardt steps)."""
         xp = np if isinstance(s, np.ndarray) else _torch()
-        tol = np.array([0.003, 0.003, 0.0015])
-        d = s.reshape(s.shape[:-1] + (8, 3)) * (tol if xp is np else xp.as_tensor(tol, dtype=s.dtype, device=s.device))
+        tol = SHAPE_TOL if xp is np else xp.as_tensor(np.array(SHAPE_TOL), dtype=s.dtype, device=s.device)
+        d = s.reshape(s.shape[:-1] + (8, 3)) * tol  # (..., 8, 3) [m]
         mean = xp.sqrt((d * d).sum(-1)).mean(-1)
         plane = xp.abs(d[..., 2]).max(-1) if xp is np else d[..., 2].abs().amax(-1)
         return (mean <= 0.95 * ETA) & (plane <= 0.95 * 0.002)
