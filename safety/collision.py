@@ -18,8 +18,9 @@ Two levels of query:
 the pairs whose bound could be the minimum). :meth:`CollisionChecker.check_path` certifies a
 joint-space polyline between its samples: no point of body b moves more than
 ``delta_b = sum_j |dq_j| R_jb`` along a segment, where ``R_jb`` bounds the distance of b's points
-from joint j's origin for every configuration; a pair with end clearances d_a, d_b is clear over
-the whole segment by at least ``(d_a + d_b - delta) / 2``. Segments that cannot be certified are
+from joint j's origin for every configuration (for a self pair, the sum runs over the joints between
+its two bodies only: in the frame of the body nearer the base, only those move the other); a pair
+with end clearances d_a, d_b is clear over the whole segment by at least ``(d_a + d_b - delta) / 2``. Segments that cannot be certified are
 bisected.
 """
 
@@ -305,9 +306,18 @@ class CollisionChecker:
             (g.bodies[a].name, self.boxes[b].name) if k == 0 else (g.bodies[a].name, g.bodies[b].name)
             for k, a, b in self.pairs)
         # motion bound per pair and unit joint step: (P, 6)
+        # A box pair's distance changes by at most how far its body's points move. A self pair's
+        # distance is that of one body in the other's frame, where only the joints between them move
+        # anything: the body further down the chain, by the joints after the nearer one's joint.
         R = g.motion_radii
-        self._pair_radii = np.where(self.pairs[:, :1] == 0, R[self.pairs[:, 1]],
-                                    R[self.pairs[:, 1]] + R[np.minimum(self.pairs[:, 2], nb - 1)])
+        self._pair_radii = np.zeros((len(self.pairs), 6))
+        for p, (kind, a, b) in enumerate(self.pairs):
+            if kind == 0:
+                self._pair_radii[p] = R[a]
+                continue
+            near, far = sorted((a, b), key=lambda i: g.bodies[i].joint)
+            j0, j1 = g.bodies[near].joint, g.bodies[far].joint
+            self._pair_radii[p, j0:j1] = R[far, j0:j1]  # columns: joints j0 + 1 .. j1
         self._pair_radii.setflags(write=False)
         # sphere tables
         sph, owner = [], []
@@ -421,8 +431,10 @@ class CollisionChecker:
 
     @property
     def pair_radii(self) -> np.ndarray:
-        """Motion bound (P, 6) [m per rad] of each pair: no point of it moves more than
-        ``sum_j |dq_j| pair_radii[p, j]`` for a joint change dq (both bodies of a self pair move)."""
+        """Motion bound (P, 6) [m per rad] of each pair: along a joint change dq, the pair's distance
+        changes by at most ``sum_j |dq_j| pair_radii[p, j]``. For a box pair, no point of the body moves
+        more than that; for a self pair, no point of the body further down the chain moves more than
+        that in the frame of the other (only the joints between the two move one against the other)."""
         return self._pair_radii
 
     @classmethod

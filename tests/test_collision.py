@@ -167,3 +167,49 @@ def test_table_second_order_bound_holds_on_dense_segments(rng):
         d = cc.lower_bounds(qa + s * (qb - qa))[:, cols]
         bound = np.minimum(d[0], d[-1]) - np.abs(qb - qa).sum() ** 2 * rmax / 8
         assert np.all(d.min(axis=0) >= bound - 1e-12)
+
+
+def test_pair_motion_bounds_hold_for_self_pairs(rng):
+    """A pair's distance changes along a joint step by at most |dq| @ pair_radii[p]; for a self pair
+    only the joints between its two bodies count. Checked with exact (fcl) distances on seeded
+    random steps, and the self pairs' rows are zero outside those joints."""
+    cc = CollisionChecker.from_boxes([Box("b", [-0.45, 0.0, 0.2], [0.1, 0.1, 0.1])], tool="screwdriver")
+    g = cc.geometry
+    R = cc.pair_radii
+    for p, (kind, a, b) in enumerate(cc.pairs):
+        if kind == 1:
+            j0, j1 = sorted((g.bodies[a].joint, g.bodies[b].joint))
+            assert np.all(R[p, :j0] == 0) and np.all(R[p, j1:] == 0) and np.all(R[p, j0:j1] > 0)
+    lim = load_ur5().limits
+    worst = 0.0
+    for _ in range(40):
+        q = rng.uniform(lim.lower, lim.upper)
+        dq = rng.normal(scale=0.05, size=6)
+        d0, d1 = cc.distances(q), cc.distances(q + dq)
+        pos = (d0 > 0) & (d1 > 0)
+        bound = np.abs(dq) @ R.T
+        assert np.all(np.abs(d1 - d0)[pos] <= bound[pos] + 1e-6)
+        moved = pos & (bound > 0)
+        worst = max(worst, float((np.abs(d1 - d0)[moved] / bound[moved]).max()))
+    assert worst > 0.2  # the bound is not vacuous: some pair moves at a fifth of it or more
+
+
+def test_self_collision_paths_pass_dense_recheck(rng):
+    """Seeded random segments near a folded configuration, self pairs only: whatever check_path
+    certifies is clear densely, and some segments (through a self collision) are refused."""
+    cc = CollisionChecker.from_boxes([], tool="screwdriver", table=False)
+    fold = np.array([0.0, -2.0, 2.7, -2.3, -1.57, 0.0])
+    certified = refused = 0
+    for _ in range(25):
+        qa = fold + rng.normal(scale=0.3, size=6)
+        qb = qa + rng.normal(scale=0.4, size=6)
+        res = cc.check_path(np.array([qa, qb]))
+        s = np.linspace(0, 1, 300)[:, None]
+        dense = cc.min_clearance_batch(qa + s * (qb - qa))
+        if res.ok:
+            certified += 1
+            assert dense.min() >= res.clearance_bound - 1e-9 and dense.min() > 0
+        else:
+            refused += 1
+            assert dense.min() < 0.01 or "bisections" in res.reason
+    assert certified >= 5 and refused >= 3
