@@ -141,7 +141,16 @@ class _TokenNorm(nn.Module):
         self.bn = nn.BatchNorm1d(dim)
 
     def forward(self, x):  # (B, n, d)
-        return self.bn(x.transpose(1, 2)).transpose(1, 2)
+        bn = self.bn
+        if self.training or bn.running_mean is None:
+            return bn(x.transpose(1, 2)).transpose(1, 2)
+        # eval: the same affine map from the running statistics, without BatchNorm1d's two transposes
+        # and copies
+        scale = torch.rsqrt(bn.running_var + bn.eps)
+        shift = -bn.running_mean * scale
+        if bn.affine:
+            scale, shift = scale * bn.weight, shift * bn.weight + bn.bias
+        return x * scale + shift
 
 
 class Attention(nn.Module):
@@ -158,7 +167,10 @@ class Attention(nn.Module):
         att = q @ k.transpose(-1, -2)
         if self.scaled:
             att = att / math.sqrt(d // h)
-        y = att.softmax(-1) @ v  # (B, h, n, d/h)
+        # softmax over the keys, written out: torch 2.13's CPU kernel for a last dimension of 8 took
+        # 330 us on a (132, 2, 8, 8) batch against 100 us for these four operations (one-off measurement)
+        e = (att - att.amax(-1, keepdim=True)).exp()
+        y = (e / e.sum(-1, keepdim=True)) @ v  # (B, h, n, d/h)
         return self.out(y.transpose(1, 2).reshape(B, n, d))
 
 
