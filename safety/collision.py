@@ -9,9 +9,10 @@ and ``wrist_2_link``, which holds the flange.
 
 Two levels of query:
 
-- **bounds**: each body is also covered by spheres (built from a capsule that contains the body's
-  hull, so the union of spheres contains the body). Sphere distances give lower bounds on every
-  pair's distance, vectorised over many configurations (:meth:`CollisionChecker.lower_bounds`).
+- **bounds**: each body is contained in a capsule fitted to its hull, and covered by spheres
+  along that capsule. Sphere-box distances bound every body-box pair, capsule-capsule distances
+  (segment distance less both radii) every self pair; vectorised over many configurations
+  (:meth:`CollisionChecker.lower_bounds`).
 - **exact**: python-fcl signed distance (GJK/EPA) per pair (:meth:`CollisionChecker.distance`).
 
 :meth:`CollisionChecker.min_clearance` combines both (branch and bound: exact distances only for
@@ -116,13 +117,63 @@ def capsule_spheres(a: np.ndarray, b: np.ndarray, r: float, spacing: float = 0.5
     return np.concatenate([a + s * (b - a), np.full((k, 1), R)], axis=1)
 
 
+def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Dot products of component-first vectors (3, ...)."""
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+
+
+def segment_distance_bound(p1, q1, p2, q2) -> np.ndarray:
+    """A lower bound (...,) [m] on the distance between the segments p1-q1 and p2-q2 (..., 3), at most
+    1e-6 (|p1 - q1| + |p2 - q2|) below it (exact, up to rounding, unless the segments are within
+    1e-6 rad of parallel).
+
+    The smallest distance is either between two interior points, where it is the distance of the
+    two lines (no segment points are nearer), or has an end point on one side, where it is that
+    point's distance to the other segment (a clamped projection). The line distance is taken wherever
+    the lines' nearest points fall inside both segments (1e-6 tolerance), the end points' always.
+    Near-parallel segments use the end points only, less ``sin(angle) (|d1| + |d2|)``, which bounds
+    how much nearer an interior pair can be.
+    """
+    # component-first contiguous arrays: every operation below is on flat arrays
+    p1, q1, p2, q2 = (np.ascontiguousarray(np.moveaxis(np.asarray(x, float), -1, 0)) for x in (p1, q1, p2, q2))
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e, b = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2)
+    c, f = _dot(d1, r), _dot(d2, r)
+
+    def to_segment(w, d, dd, wd):  # distance of the points start + w to the segment (start, start + d)
+        t = np.clip(wd / np.maximum(dd, 1e-300), 0.0, 1.0)
+        v = w - t * d
+        return np.sqrt(_dot(v, v))
+
+    w1, w2 = q1 - p2, q2 - p1
+    ends = np.minimum(np.minimum(to_segment(r, d2, e, f), to_segment(w1, d2, e, _dot(w1, d2))),
+                      np.minimum(to_segment(-r, d1, a, -c), to_segment(w2, d1, a, _dot(w2, d1))))
+    n0 = d1[1] * d2[2] - d1[2] * d2[1]
+    n1 = d1[2] * d2[0] - d1[0] * d2[2]
+    n2 = d1[0] * d2[1] - d1[1] * d2[0]
+    nn = n0 * n0 + n1 * n1 + n2 * n2
+    ae = a * e
+    par = nn <= 1e-12 * ae  # within 1e-6 rad of parallel, or a segment of length 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (b * f - c * e) / nn  # the lines' nearest points, as fractions of the segments
+        t = (a * f - b * c) / nn
+        line = np.abs(r[0] * n0 + r[1] * n1 + r[2] * n2) / np.sqrt(nn)
+        sin = np.sqrt(np.where(ae > 0, nn / ae, 0.0))
+    tol = 1e-6
+    inside = ~par & (np.abs(s - 0.5) <= 0.5 + tol) & (np.abs(t - 0.5) <= 0.5 + tol)
+    out = np.where(inside, np.minimum(line, ends), ends)
+    return np.where(par, ends - sin * (np.sqrt(a) + np.sqrt(e)), out) - 1e-12
+
+
 @dataclass(frozen=True)
 class Body:
     """A rigid collision body of the robot.
 
     joint: 0 for a body fixed to the world (``base_link``), i in 1..6 for a body moved by joint i.
     placement: 4x4 pose of the body's frame in joint i's frame (in ``base`` for joint 0).
-    points: hull vertices (n, 3) in the body frame; spheres: (k, 4) cover in the body frame.
+    points: hull vertices (n, 3) in the body frame; spheres: (k, 4) cover in the body frame;
+    capsule: (7,) the capsule (segment end a, end b, radius) that contains the hull, in the body
+    frame (the spheres cover it).
     """
 
     name: str
@@ -132,6 +183,7 @@ class Body:
     points: np.ndarray = field(repr=False)
     spheres: np.ndarray = field(repr=False)
     is_tool: bool = False
+    capsule: np.ndarray = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -186,7 +238,8 @@ def robot_geometry(tool_name: str = "none") -> RobotGeometry:
         else:  # pragma: no cover
             raise RuntimeError(f"unsupported collision geometry {g.name}")
         a, b, r = fit_capsule(pts)
-        bodies.append(Body(name, int(g.parentJoint), P, geom, pts, capsule_spheres(a, b, r)))
+        bodies.append(Body(name, int(g.parentJoint), P, geom, pts, capsule_spheres(a, b, r),
+                           capsule=np.array([*a, *b, r])))
     flange = robot.chain.flange
     for sh in tool.shapes:
         P = flange @ sh.placement
@@ -197,7 +250,8 @@ def robot_geometry(tool_name: str = "none") -> RobotGeometry:
         local = np.linalg.inv(sh.placement)
         pts = sh.surface_points() @ local[:3, :3].T + local[:3, 3]
         a, b, r = fit_capsule(pts)
-        bodies.append(Body(sh.name, 6, P, geom, pts, capsule_spheres(a, b, r), is_tool=True))
+        bodies.append(Body(sh.name, 6, P, geom, pts, capsule_spheres(a, b, r), is_tool=True,
+                           capsule=np.array([*a, *b, r])))
 
     pairs = []
     for i in range(len(bodies)):
@@ -227,7 +281,7 @@ def robot_geometry(tool_name: str = "none") -> RobotGeometry:
         for j in range(1, b.joint + 1):  # joint j (1-based) moves body b
             radii[bi, j - 1] = link_len[j:b.joint].sum() + rho
     for b in bodies:
-        for arr in (b.placement, b.points, b.spheres):
+        for arr in (b.placement, b.points, b.spheres, b.capsule):
             arr.setflags(write=False)
     return RobotGeometry(tool, tuple(bodies), np.array(pairs, dtype=int).reshape(-1, 2), radii)
 
@@ -334,18 +388,15 @@ class CollisionChecker:
         # env pair lower bound: min over spheres of the body; group spheres by body
         self._env_b = self.pairs[: self.n_env, 1]
         self._env_k = self.pairs[: self.n_env, 2]
-        si, sj, sp = [], [], []
-        for p, (kind, a, b) in enumerate(self.pairs[self.n_env:]):
-            ia = np.nonzero(self._owner == a)[0]
-            ib = np.nonzero(self._owner == b)[0]
-            A, B = np.meshgrid(ia, ib, indexing="ij")
-            si.append(A.ravel()); sj.append(B.ravel()); sp.append(np.full(A.size, p))
-        self._ss_i = np.concatenate(si) if si else np.zeros(0, int)
-        self._ss_j = np.concatenate(sj) if sj else np.zeros(0, int)
-        sp = np.concatenate(sp) if sp else np.zeros(0, int)
-        self._ss_start = np.searchsorted(sp, np.arange(len(self.pairs) - self.n_env)) if len(sp) else np.zeros(0, int)
+        # self pairs: bounded by the bodies' capsules (segment distance less both radii), in joint frames
+        self._self_a = self.pairs[self.n_env:, 1].copy()
+        self._self_b = self.pairs[self.n_env:, 2].copy()
+        cap = np.array([b.capsule for b in g.bodies])
+        Pl = np.array([b.placement for b in g.bodies])
+        self._cap_p = np.einsum("bij,bj->bi", Pl[:, :3, :3], cap[:, 0:3]) + Pl[:, :3, 3]
+        self._cap_q = np.einsum("bij,bj->bi", Pl[:, :3, :3], cap[:, 3:6]) + Pl[:, :3, 3]
+        self._cap_rr = cap[self._self_a, 6] + cap[self._self_b, 6]
         self._req = fcl.DistanceRequest(enable_signed_distance=True)
-        self._ss_r = self._sph[self._ss_i, 3] + self._sph[self._ss_j, 3]
         self._sph_r = self._sph[:, 3].copy()
         self._sph_joint = self._joint_of[self._owner]
         self._sph_local = np.einsum("sij,sj->si", self._placements[self._owner, :3, :3], self._sph[:, :3]) \
@@ -473,7 +524,8 @@ class CollisionChecker:
 
     # ------------------------------------------------------------------ bounds
     def lower_bounds(self, q, frames=None) -> np.ndarray:
-        """Lower bounds (..., P) on every pair's signed distance [m], from the sphere covers."""
+        """Lower bounds (..., P) on every pair's signed distance [m]: a body-box pair from the body's
+        sphere cover, a self pair from the two bodies' capsules (the table's pairs exactly)."""
         F = self.frames(q) if frames is None else frames
         C = self.sphere_centers(q, F)
         # spheres vs boxes (the table apart: its pairs are exact, _table_distances): signed point-box
@@ -495,19 +547,14 @@ class CollisionChecker:
             env[..., self._sph_cols] = body_box[..., self._env_b[self._sph_cols], self._env_k[self._sph_cols]]
         if len(self._tab_cols):
             env[..., self._tab_cols] = self._table_distances(F)
-        if len(self._ss_i):
-            if C.ndim == 2:  # one configuration: the differences directly
-                diff = C[self._ss_i] - C[self._ss_j]
-                dd = np.sqrt(np.einsum("pk,pk->p", diff, diff)) - self._ss_r - 1e-7
-            else:
-                # centre distances from the Gram matrix (one product instead of a gather per sphere
-                # pair); its rounding (|c|^2 ~ 1 m^2) is below 1e-7 m, taken off to stay a lower
-                # bound (and off the single-configuration value too, so that both agree)
-                G = C @ np.swapaxes(C, -1, -2)
-                n2 = np.einsum("...sk,...sk->...s", C, C)
-                d2 = n2[..., self._ss_i] + n2[..., self._ss_j] - 2.0 * G[..., self._ss_i, self._ss_j]
-                dd = np.sqrt(np.maximum(d2, 0.0)) - self._ss_r - 1e-7
-            selfd = np.minimum.reduceat(dd, self._ss_start, axis=-1)
+        if len(self._self_a):
+            # self pairs: the capsules' distance (every hull lies in its capsule); 19 segment pairs per
+            # configuration instead of hundreds of sphere pairs, and tighter than the spheres
+            T = F[..., self._joint_of, :3, :]  # (..., nb, 3, 4)
+            Pw = np.einsum("...bij,bj->...bi", T[..., :3], self._cap_p) + T[..., 3]
+            Qw = np.einsum("...bij,bj->...bi", T[..., :3], self._cap_q) + T[..., 3]
+            sa, sb = self._self_a, self._self_b
+            selfd = segment_distance_bound(Pw[..., sa, :], Qw[..., sa, :], Pw[..., sb, :], Qw[..., sb, :]) - self._cap_rr
             return np.concatenate([env, selfd], axis=-1)
         return env
 
@@ -638,9 +685,10 @@ class CollisionChecker:
         nexact = 0
         report = 0.01  # [m]
         cfg = [np.asarray(Q, float)]  # configurations, grown level by level
-        LB = [self.lower_bounds(Q)]  # bounds, replaced by exact distances where computed
+        F0 = self.frames(Q)
+        LB = [self.lower_bounds(Q, F0)]  # bounds, replaced by exact distances where computed
         EX = [np.broadcast_to(self.exact_pairs, (len(Q), P)).copy()]  # which entries are exact
-        BP = [self.body_poses(Q)]
+        BP = [F0[..., self._joint_of, :, :] @ self._placements]
         min_sample = np.inf
 
         def label_point(i):
@@ -733,9 +781,10 @@ class CollisionChecker:
                 break
             # 3. midpoints of the intervals that still fail, all at once
             qm = (Qall[ia[rows]] + Qall[ib[rows]]) / 2
-            Lm = self.lower_bounds(qm)
+            Fm = self.frames(qm)
+            Lm = self.lower_bounds(qm, Fm)
             Em = np.broadcast_to(self.exact_pairs, Lm.shape).copy()
-            Tm = self.body_poses(qm)
+            Tm = Fm[..., self._joint_of, :, :] @ self._placements
             r, c = np.nonzero(fail[rows] & (Lm < margin))
             if len(r):
                 make_exact(qm, Lm, Em, Tm, r, c)

@@ -213,3 +213,69 @@ def test_self_collision_paths_pass_dense_recheck(rng):
             refused += 1
             assert dense.min() < 0.01 or "bisections" in res.reason
     assert certified >= 5 and refused >= 3
+
+
+def _segment_distance_reference(p1, q1, p2, q2):
+    """Closest points of two segments by the textbook clamped solution (Ericson, Real-Time Collision
+    Detection, 5.1.9), evaluated independently of segment_distance_bound."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e, f = d1 @ d1, d2 @ d2, d2 @ r
+    if a <= 1e-18 and e <= 1e-18:
+        return float(np.linalg.norm(r))
+    if a <= 1e-18:
+        s, t = 0.0, float(np.clip(f / e, 0, 1))
+    else:
+        c = d1 @ r
+        if e <= 1e-18:
+            s, t = float(np.clip(-c / a, 0, 1)), 0.0
+        else:
+            b = d1 @ d2
+            den = a * e - b * b
+            s = float(np.clip((b * f - c * e) / den, 0, 1)) if den > 0 else 0.0
+            t = (b * s + f) / e
+            if t < 0:
+                s, t = float(np.clip(-c / a, 0, 1)), 0.0
+            elif t > 1:
+                s, t = float(np.clip((b - c) / a, 0, 1)), 1.0
+    return float(np.linalg.norm(p1 + s * d1 - p2 - t * d2))
+
+
+def test_segment_distance_bound_against_the_textbook_solution(rng):
+    """Random, crossing, parallel, near-parallel and zero-length segments: the bound is never above
+    the closest-point distance and at most 1e-6 (|d1| + |d2|) below it; batched equals one by one."""
+    from safety.collision import segment_distance_bound
+
+    n = 600
+    P1, Q1, P2, Q2 = (rng.normal(scale=0.3, size=(n, 3)) for _ in range(4))
+    k = n // 6
+    d = rng.normal(size=(k, 3))
+    Q1[:k] = P1[:k] + d
+    Q2[:k] = P2[:k] + d * rng.uniform(-2, 2, (k, 1))  # parallel, overlapping or not
+    Q2[k:2 * k] = P2[k:2 * k] + (Q1[k:2 * k] - P1[k:2 * k]) + rng.normal(scale=1e-7, size=(k, 3))  # near-parallel
+    Q2[2 * k:2 * k + 20] = P2[2 * k:2 * k + 20]  # a point
+    Q1[2 * k + 10:2 * k + 30] = P1[2 * k + 10:2 * k + 30]
+    mid = (P1[3 * k:4 * k] + Q1[3 * k:4 * k]) / 2  # crossing: the second segment through the first's middle
+    Q2[3 * k:4 * k] = 2 * mid - P2[3 * k:4 * k]
+    lb = segment_distance_bound(P1, Q1, P2, Q2)
+    for i in range(n):
+        ref = _segment_distance_reference(P1[i], Q1[i], P2[i], Q2[i])
+        slack = 1e-6 * (np.linalg.norm(Q1[i] - P1[i]) + np.linalg.norm(Q2[i] - P2[i])) + 1e-9
+        assert ref - slack <= lb[i] <= ref + 1e-12, (i, lb[i], ref)
+        assert segment_distance_bound(P1[i], Q1[i], P2[i], Q2[i]) == pytest.approx(lb[i], abs=1e-12)
+    assert np.all(np.abs(lb[3 * k:4 * k]) < 1e-9)
+
+
+def test_self_pair_bounds_below_exact_near_self_collision(rng):
+    """Near folded configurations (self pairs within centimetres), the capsule bounds of the self
+    pairs stay below python-fcl's distances, and at or below zero where the bodies touch."""
+    cc = CollisionChecker.from_boxes([], tool="screwdriver", table=False)
+    fold = np.array([0.0, -2.0, 2.7, -2.3, -1.57, 0.0])
+    Q = fold + rng.normal(scale=0.3, size=(80, 6))
+    LB = cc.lower_bounds(Q)
+    near = 0
+    for q, lb in zip(Q, LB):
+        ex = cc.distances(q)
+        pos = ex > 0
+        assert np.all(lb[pos] <= ex[pos] + 1e-9) and np.all(lb[~pos] <= 1e-9)
+        near += int(np.any(ex[cc.n_env:] < 0.03))
+    assert near >= 10
