@@ -178,6 +178,7 @@ _BANKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 class _Bank:
     z: np.ndarray  # (N, latent)
     features: np.ndarray  # (N, k, 3)
+    tau: np.ndarray  # (N, 8, 6) float32, the generator's output (a search starts from these)
 
 
 def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
@@ -187,12 +188,13 @@ def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
     if key not in per:
         task = get_task(model.task)
         z = np.random.default_rng(seed).standard_normal((n, model.latent))
-        feats = []
+        feats, taus = [], []
         with torch.no_grad():
             for i in range(0, n, 1024):
-                tau = model.decode(torch.tensor(z[i:i + 1024], dtype=torch.float32)).double().numpy()
-                feats.append(task.features(tau))
-        per[key] = _Bank(z, np.concatenate(feats))
+                tau = model.decode(torch.tensor(z[i:i + 1024], dtype=torch.float32)).numpy()
+                taus.append(tau)
+                feats.append(task.features(tau.astype(np.float64)))
+        per[key] = _Bank(z, np.concatenate(feats), np.concatenate(taus))
     return per[key]
 
 
@@ -301,9 +303,11 @@ def _residuals(task, F, ve, target: float, w: float = 1.0):
     return torch.cat([e, w * r], -1) if isinstance(e, torch.Tensor) else np.concatenate([e, w * r], -1)
 
 
-def _res_z(model, task, z: torch.Tensor, ve, target: float, w: float = 1.0) -> torch.Tensor:
+def _res_z(model, task, z: torch.Tensor, ve, target: float, w: float = 1.0):
+    """Residuals (B, n) at codes z (B, latent) and the decoded movements (B, 8, 6)."""
     with torch.no_grad():
-        return _residuals(task, task.features_torch(model.decode(z)), ve, target, w).float()
+        tau = model.decode(z)
+        return _residuals(task, task.features_torch(tau), ve, target, w).float(), tau
 
 
 def _score(task, F, ve, target, w, n_err):
@@ -349,9 +353,11 @@ def _edit_fast(model, task, scene, ve, config, checker):
 
     def evaluate(zc):  # residuals at zc and their forward-difference Jacobian, one batched decode
         zz = torch.cat([zc[:, None, :], zc[:, None, :] + eye[None]], 1).reshape(-1, nz)
-        ee = _res_z(model, task, zz, ve, target, w).reshape(K, 1 + nz, -1)
+        ee, tt = _res_z(model, task, zz, ve, target, w)
+        ee = ee.reshape(K, 1 + nz, -1)
         r = ee[:, 0]
-        return r, (ee[:, 1:] - r[:, None]).transpose(1, 2) / h, (r ** 2).sum(1) + mu * (zc ** 2).sum(1)
+        return (r, (ee[:, 1:] - r[:, None]).transpose(1, 2) / h, (r ** 2).sum(1) + mu * (zc ** 2).sum(1),
+                tt.reshape(K, 1 + nz, *tt.shape[1:])[:, 0])
 
     def n_done(r):
         edit_ok = r[:, :n_err].abs().amax(1) <= 1.0
@@ -360,7 +366,9 @@ def _edit_fast(model, task, scene, ve, config, checker):
 
     broyden = config.jacobian == "broyden"
     want = min(config.want, K) if config.select == "clearance" else 1
-    r = _res_z(model, task, z, ve, target, w)
+    # the bank's own movements and features: no decode before the first step
+    tau = torch.from_numpy(bank.tau[idx])
+    r = torch.as_tensor(_residuals(task, bank.features[idx], ve, target, w), dtype=torch.float32)
     J = None
     it, best_f, stall = 0, float("inf"), 0
     for it in range(1, config.iterations + 1):
@@ -370,7 +378,7 @@ def _edit_fast(model, task, scene, ve, config, checker):
             break
         secant = J is not None and broyden  # this step's Jacobian is a secant estimate
         if J is None:
-            r, J, f = evaluate(z)
+            r, J, f, tau = evaluate(z)
             best_f = float(f.min())
         g = J.transpose(1, 2) @ r[..., None] + mu * z[..., None]  # (K, latent, 1)
         H = J.transpose(1, 2) @ J + mu * eye_z
@@ -378,7 +386,7 @@ def _edit_fast(model, task, scene, ve, config, checker):
         z_try = z + dz
         # the residuals at z_try alone (one decode per candidate); the Jacobian at an accepted point
         # is computed at the next step's start, so none is wasted on the step that reaches eta
-        r_try = _res_z(model, task, z_try, ve, target, w)
+        r_try, tau_try = _res_z(model, task, z_try, ve, target, w)
         f_try = (r_try ** 2).sum(1) + mu * (z_try ** 2).sum(1)
         better = f_try < f
         if broyden:  # Broyden's secant update, valid whether or not the step is taken; none for steps
@@ -391,14 +399,14 @@ def _edit_fast(model, task, scene, ve, config, checker):
             J = None
         z = torch.where(better[:, None], z_try, z)
         r = torch.where(better[:, None], r_try, r)
+        tau = torch.where(better[:, None, None], tau_try, tau)
         f = torch.where(better, f_try, f)
         lam = torch.where(better, lam * 0.3, lam * 10).clamp(1e-6, 1e6)
         stall = stall + 1 if float(f.min()) > 0.98 * best_f else 0
         best_f = min(best_f, float(f.min()))
         if secant and stall >= 1:  # the secant Jacobian has stopped helping: differences again
             J = None
-    with torch.no_grad():
-        taus = model.decode(z).double().numpy()
+    taus = tau.double().numpy()  # the movements decoded at the final codes (no decode again)
     F = task.features(taus)
     err = task.error_from_features(F, ve)
     shape = task.shape_residual(F, ve)

@@ -397,6 +397,7 @@ class CollisionChecker:
         self._cap_q = np.einsum("bij,bj->bi", Pl[:, :3, :3], cap[:, 3:6]) + Pl[:, :3, 3]
         self._cap_rr = cap[self._self_a, 6] + cap[self._self_b, 6]
         self._req = fcl.DistanceRequest(enable_signed_distance=True)
+        self._pairs_list = [tuple(int(v) for v in row) for row in self.pairs]
         self._sph_r = self._sph[:, 3].copy()
         self._sph_joint = self._joint_of[self._owner]
         self._sph_local = np.einsum("sij,sj->si", self._placements[self._owner, :3, :3], self._sph[:, :3]) \
@@ -566,6 +567,26 @@ class CollisionChecker:
             T = T_bodies[bi]
             self._body_objs[bi].setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
 
+    def _exact_entries(self, T: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Exact distances of pairs cols[k] at body poses T[rows[k]] (rows sorted): one python loop,
+        each body posed once per row."""
+        import fcl
+
+        out = np.empty(len(rows))
+        objs, boxes, pl, req = self._body_objs, self._box_objs, self._pairs_list, self._req
+        last, posed = -1, set()
+        for k, (r, p) in enumerate(zip(rows.tolist(), cols.tolist())):
+            if r != last:
+                last, posed, Tr = r, set(), T[r]
+            kind, a, b = pl[p]
+            for bi in ((a,) if kind == 0 else (a, b)):
+                if bi not in posed:
+                    Tb = Tr[bi]
+                    objs[bi].setTransform(fcl.Transform(Tb[:3, :3], Tb[:3, 3]))
+                    posed.add(bi)
+            out[k] = fcl.distance(objs[a], boxes[b] if kind == 0 else objs[b], req, fcl.DistanceResult())
+        return out
+
     def _pair_distance(self, p: int) -> float:
         import fcl
 
@@ -701,13 +722,12 @@ class CollisionChecker:
             """Exact distances for entries (rows[k], cols[k]) not yet exact, in place."""
             nonlocal nexact
             todo = ~Ea[rows, cols]
-            rows, cols = rows[todo], cols[todo]
-            for r in np.unique(rows):
-                ps = cols[rows == r]
-                d = self._exact_pairs(Ta[r], ps, set())
-                La[r, ps] = d
-                Ea[r, ps] = True
-                nexact += len(ps)
+            key = np.unique(rows[todo] * P + cols[todo])  # sorted by row, each entry once
+            if len(key):
+                rows, cols = np.divmod(key, P)
+                La[rows, cols] = self._exact_entries(Ta, rows, cols)
+                Ea[rows, cols] = True
+                nexact += len(key)
 
         # 1. every sample keeps the margin
         Q0, L0, E0, T0 = cfg[0], LB[0], EX[0], BP[0]
