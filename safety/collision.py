@@ -396,6 +396,16 @@ class CollisionChecker:
         self._cap_p = np.einsum("bij,bj->bi", Pl[:, :3, :3], cap[:, 0:3]) + Pl[:, :3, 3]
         self._cap_q = np.einsum("bij,bj->bi", Pl[:, :3, :3], cap[:, 3:6]) + Pl[:, :3, 3]
         self._cap_rr = cap[self._self_a, 6] + cap[self._self_b, 6]
+        # ... and, for one configuration (min_clearance's branch and bound), by their sphere pairs: the
+        # capsules' few hundred numpy calls per query cost more there than the spheres' few
+        si, sj, sp = [], [], []
+        for p, (kind, a, b) in enumerate(self.pairs[self.n_env:]):
+            A, B = np.meshgrid(np.nonzero(self._owner == a)[0], np.nonzero(self._owner == b)[0], indexing="ij")
+            si.append(A.ravel()); sj.append(B.ravel()); sp.append(np.full(A.size, p))
+        self._ss_i = np.concatenate(si) if si else np.zeros(0, int)
+        self._ss_j = np.concatenate(sj) if sj else np.zeros(0, int)
+        self._ss_r = self._sph[self._ss_i, 3] + self._sph[self._ss_j, 3]
+        self._ss_start = np.searchsorted(np.concatenate(sp), np.arange(len(sp))) if sp else np.zeros(0, int)
         self._req = fcl.DistanceRequest(enable_signed_distance=True)
         self._pairs_list = [tuple(int(v) for v in row) for row in self.pairs]
         self._sph_r = self._sph[:, 3].copy()
@@ -528,7 +538,31 @@ class CollisionChecker:
         """Lower bounds (..., P) on every pair's signed distance [m]: a body-box pair from the body's
         sphere cover, a self pair from the two bodies' capsules (the table's pairs exactly)."""
         F = self.frames(q) if frames is None else frames
-        C = self.sphere_centers(q, F)
+        env = self._env_bounds(self.sphere_centers(q, F), F)
+        if len(self._self_a):
+            # self pairs: the capsules' distance (every hull lies in its capsule); 19 segment pairs per
+            # configuration instead of hundreds of sphere pairs, and tighter than the spheres
+            T = F[..., self._joint_of, :3, :]  # (..., nb, 3, 4)
+            Pw = np.einsum("...bij,bj->...bi", T[..., :3], self._cap_p) + T[..., 3]
+            Qw = np.einsum("...bij,bj->...bi", T[..., :3], self._cap_q) + T[..., 3]
+            sa, sb = self._self_a, self._self_b
+            selfd = segment_distance_bound(Pw[..., sa, :], Qw[..., sa, :], Pw[..., sb, :], Qw[..., sb, :]) - self._cap_rr
+            return np.concatenate([env, selfd], axis=-1)
+        return env
+
+    def _bounds_one(self, F: np.ndarray) -> np.ndarray:
+        """Lower bounds (P,) at one configuration's frames (7, 4, 4), self pairs from their sphere
+        pairs (looser than lower_bounds' capsules, and cheaper for a single configuration)."""
+        C = self.sphere_centers(None, F)
+        env = self._env_bounds(C, F)
+        if not len(self._ss_i):
+            return env
+        diff = C[self._ss_i] - C[self._ss_j]
+        dd = np.sqrt(np.einsum("pk,pk->p", diff, diff)) - self._ss_r - 1e-9
+        return np.concatenate([env, np.minimum.reduceat(dd, self._ss_start)])
+
+    def _env_bounds(self, C: np.ndarray, F: np.ndarray) -> np.ndarray:
+        """Body-box lower bounds (..., n_env) from sphere centres C (..., S, 3) and frames F."""
         # spheres vs boxes (the table apart: its pairs are exact, _table_distances): signed point-box
         # distance in each box's frame
         nbox = self._sph_nbox
@@ -548,15 +582,6 @@ class CollisionChecker:
             env[..., self._sph_cols] = body_box[..., self._env_b[self._sph_cols], self._env_k[self._sph_cols]]
         if len(self._tab_cols):
             env[..., self._tab_cols] = self._table_distances(F)
-        if len(self._self_a):
-            # self pairs: the capsules' distance (every hull lies in its capsule); 19 segment pairs per
-            # configuration instead of hundreds of sphere pairs, and tighter than the spheres
-            T = F[..., self._joint_of, :3, :]  # (..., nb, 3, 4)
-            Pw = np.einsum("...bij,bj->...bi", T[..., :3], self._cap_p) + T[..., 3]
-            Qw = np.einsum("...bij,bj->...bi", T[..., :3], self._cap_q) + T[..., 3]
-            sa, sb = self._self_a, self._self_b
-            selfd = segment_distance_bound(Pw[..., sa, :], Qw[..., sa, :], Pw[..., sb, :], Qw[..., sb, :]) - self._cap_rr
-            return np.concatenate([env, selfd], axis=-1)
         return env
 
     # ------------------------------------------------------------------ exact
@@ -623,14 +648,15 @@ class CollisionChecker:
         """Smallest signed distance over all pairs at q (6,) [m], with the pair where it occurs.
 
         Branch and bound: pairs are evaluated exactly (fcl) in the order of their sphere bounds
-        until the next bound exceeds the best distance found. With a finite ``cap`` the search
+        (self pairs too: for one configuration they are cheaper than the capsules of
+        :meth:`lower_bounds`) until the next bound exceeds the best distance found. With a finite ``cap`` the search
         stops at the cap: a clearance above it is reported as ``cap`` (cheaper yes/no queries).
         """
         q = np.asarray(q, float)
         if q.shape != (6,):
             raise InvalidInputError("q", "a configuration of shape (6,)", f"shape {q.shape}")
         F = self.frames(q)
-        lb = self.lower_bounds(q, F)
+        lb = self._bounds_one(F)
         order = np.argsort(lb)
         T = _LazyBodyPoses(F, self._joint_of, self._placements)
         posed: set = set()

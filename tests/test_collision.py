@@ -267,7 +267,8 @@ def test_segment_distance_bound_against_the_textbook_solution(rng):
 
 def test_self_pair_bounds_below_exact_near_self_collision(rng):
     """Near folded configurations (self pairs within centimetres), the capsule bounds of the self
-    pairs stay below python-fcl's distances, and at or below zero where the bodies touch."""
+    pairs (and min_clearance's sphere bounds for one configuration) stay below python-fcl's
+    distances, and at or below zero where the bodies touch; min_clearance finds the exact minimum."""
     cc = CollisionChecker.from_boxes([], tool="screwdriver", table=False)
     fold = np.array([0.0, -2.0, 2.7, -2.3, -1.57, 0.0])
     Q = fold + rng.normal(scale=0.3, size=(80, 6))
@@ -277,5 +278,8 @@ def test_self_pair_bounds_below_exact_near_self_collision(rng):
         ex = cc.distances(q)
         pos = ex > 0
         assert np.all(lb[pos] <= ex[pos] + 1e-9) and np.all(lb[~pos] <= 1e-9)
+        one = cc._bounds_one(cc.frames(q))
+        assert np.all(one[pos] <= ex[pos] + 1e-9) and np.all(one[~pos] <= 1e-9)
+        assert cc.min_clearance(q).distance == pytest.approx(ex.min(), abs=1e-9)
         near += int(np.any(ex[cc.n_env:] < 0.03))
     assert near >= 10
