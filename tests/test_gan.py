@@ -64,3 +64,35 @@ def test_few_steps_lower_the_teacher_loss(tmp_path):
     train(joints, "rectangle", steps=60, seed=0, threads=1, config=SMALL, log=log)
     rows = np.genfromtxt(log, delimiter=",", names=True)
     assert rows["t_loss"][-1] < 0.5 * rows["t_loss"][0]
+
+
+def test_eval_token_norm_and_attention_match_torch_reference():
+    """The eval-mode token norm (its affine map) equals BatchNorm1d's own eval output, and the
+    attention's written-out softmax equals torch.softmax, on seeded random weights and inputs; in
+    training mode the token norm still uses the batch's statistics."""
+    from editmp.gan import Attention, _TokenNorm
+
+    g = torch.Generator().manual_seed(0)
+    tn = _TokenNorm(14)
+    with torch.no_grad():
+        tn.bn.running_mean.copy_(torch.randn(14, generator=g))
+        tn.bn.running_var.copy_(torch.rand(14, generator=g) + 0.1)
+        tn.bn.weight.copy_(torch.randn(14, generator=g))
+        tn.bn.bias.copy_(torch.randn(14, generator=g))
+    x = torch.randn(32, 8, 14, generator=g)
+    tn.eval()
+    ref = tn.bn(x.transpose(1, 2)).transpose(1, 2)
+    assert torch.allclose(tn(x), ref, atol=1e-5, rtol=1e-5)
+    tn.train()
+    y = tn(x)
+    assert torch.allclose(y.mean(dim=(0, 1)), tn.bn.bias, atol=1e-4)  # batch statistics, not running ones
+    att = Attention(14, 2, scaled=False)
+    B, n, d = x.shape
+    q, k, v = att.qkv(x).reshape(B, n, 3, 2, d // 2).permute(2, 0, 3, 1, 4)
+    ref = att.out((torch.softmax(q @ k.transpose(-1, -2), -1) @ v).transpose(1, 2).reshape(B, n, d))
+    assert torch.allclose(att(x), ref, atol=1e-5, rtol=1e-5)
+    big = Attention(14, 2, scaled=False)
+    with torch.no_grad():
+        big.qkv.weight.mul_(100.0)  # logits in the thousands: the written-out softmax must not overflow
+    out = big(x)
+    assert torch.isfinite(out).all()
