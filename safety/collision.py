@@ -21,8 +21,8 @@ joint-space polyline between its samples: no point of body b moves more than
 ``delta_b = sum_j |dq_j| R_jb`` along a segment, where ``R_jb`` bounds the distance of b's points
 from joint j's origin for every configuration (for a self pair, the sum runs over the joints between
 its two bodies only: in the frame of the body nearer the base, only those move the other); a pair
-with end clearances d_a, d_b is clear over the whole segment by at least ``(d_a + d_b - delta) / 2``. Segments that cannot be certified are
-bisected.
+with end clearances d_a, d_b is clear over the whole segment by at least ``(d_a + d_b - delta) / 2``.
+Segments that cannot be certified are bisected.
 """
 
 from __future__ import annotations
@@ -401,7 +401,9 @@ class CollisionChecker:
         si, sj, sp = [], [], []
         for p, (kind, a, b) in enumerate(self.pairs[self.n_env:]):
             A, B = np.meshgrid(np.nonzero(self._owner == a)[0], np.nonzero(self._owner == b)[0], indexing="ij")
-            si.append(A.ravel()); sj.append(B.ravel()); sp.append(np.full(A.size, p))
+            si.append(A.ravel())
+            sj.append(B.ravel())
+            sp.append(np.full(A.size, p))
         self._ss_i = np.concatenate(si) if si else np.zeros(0, int)
         self._ss_j = np.concatenate(sj) if sj else np.zeros(0, int)
         self._ss_r = self._sph[self._ss_i, 3] + self._sph[self._ss_j, 3]
@@ -546,8 +548,8 @@ class CollisionChecker:
             Pw = np.einsum("...bij,bj->...bi", T[..., :3], self._cap_p) + T[..., 3]
             Qw = np.einsum("...bij,bj->...bi", T[..., :3], self._cap_q) + T[..., 3]
             sa, sb = self._self_a, self._self_b
-            selfd = segment_distance_bound(Pw[..., sa, :], Qw[..., sa, :], Pw[..., sb, :], Qw[..., sb, :]) - self._cap_rr
-            return np.concatenate([env, selfd], axis=-1)
+            selfd = segment_distance_bound(Pw[..., sa, :], Qw[..., sa, :], Pw[..., sb, :], Qw[..., sb, :])
+            return np.concatenate([env, selfd - self._cap_rr], axis=-1)
         return env
 
     def _bounds_one(self, F: np.ndarray) -> np.ndarray:
@@ -649,8 +651,9 @@ class CollisionChecker:
 
         Branch and bound: pairs are evaluated exactly (fcl) in the order of their sphere bounds
         (self pairs too: for one configuration they are cheaper than the capsules of
-        :meth:`lower_bounds`) until the next bound exceeds the best distance found. With a finite ``cap`` the search
-        stops at the cap: a clearance above it is reported as ``cap`` (cheaper yes/no queries).
+        :meth:`lower_bounds`) until the next bound exceeds the best distance found. With a finite
+        ``cap`` the search stops at the cap: a clearance above it is reported as ``cap`` (cheaper
+        yes/no queries).
         """
         q = np.asarray(q, float)
         if q.shape != (6,):
