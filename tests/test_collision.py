@@ -265,11 +265,12 @@ def test_segment_distance_bound_against_the_textbook_solution(rng):
     assert np.all(np.abs(lb[3 * k:4 * k]) < 1e-9)
 
 
-def test_self_pair_bounds_below_exact_near_self_collision(rng):
+@pytest.mark.parametrize("tool", ["none", "pen", "gripper_cube", "screwdriver"])
+def test_self_pair_bounds_below_exact_near_self_collision(tool, rng):
     """Near folded configurations (self pairs within centimetres), the capsule bounds of the self
     pairs (and min_clearance's sphere bounds for one configuration) stay below python-fcl's
     distances, and at or below zero where the bodies touch; min_clearance finds the exact minimum."""
-    cc = CollisionChecker.from_boxes([], tool="screwdriver", table=False)
+    cc = CollisionChecker.from_boxes([], tool=tool, table=False)
     fold = np.array([0.0, -2.0, 2.7, -2.3, -1.57, 0.0])
     Q = fold + rng.normal(scale=0.3, size=(80, 6))
     LB = cc.lower_bounds(Q)
