@@ -68,7 +68,9 @@ def test_paper_and_fast_reach_eta_on_easy_scene(models, task):
 
 @pytest.mark.parametrize("task", ["rectangle", "avoid", "chair"])
 def test_fast_edit_seeded_scenes_consistent(models, task):
-    """On seeded high-variance scenes, the reported error is the task's, success iff all <= eta."""
+    """On seeded high-variance scenes, the reported error is the task's, success iff all <= eta, and
+    the waypoints are the generator's at the reported code (the search keeps the movements it decoded
+    instead of decoding the final codes again: equal to float32 rounding)."""
     t = get_task(task)
     for seed in range(4):
         sc = t.sample_scene("high", 500 + seed)
@@ -77,6 +79,9 @@ def test_fast_edit_seeded_scenes_consistent(models, task):
         assert np.allclose(err, r.error, atol=1e-9)
         assert r.success == bool(np.all(np.abs(err) <= ETA))
         assert np.allclose(r.ve, t.ve(sc)) and r.seconds > 0
+        with torch.no_grad():
+            again = models[task].decode(torch.tensor(r.z[None], dtype=torch.float32)).double().numpy()[0]
+        assert np.abs(again - r.waypoints).max() < 1e-5
 
 
 @pytest.mark.parametrize("task", ["rectangle", "avoid", "chair"])
