@@ -12,9 +12,9 @@ so that it starts as the identity and the directions' initialisation is kept.
 
 ``mode="fast"`` (the default): the same goal reached with less.
 
-1. A bank of latent samples (4096, seeded, computed once per model) with their TCP features; the
-   candidates whose editing error for this ve is smallest start the search (a learned
-   nearest-neighbour initialiser vm -> z).
+1. A bank of latent samples (4096, seeded, computed once per model) with their movements and TCP
+   features; the candidates whose editing error for this ve is smallest start the search (a learned
+   nearest-neighbour initialiser vm -> z), from the bank's movements (no decode).
 2. Levenberg-Marquardt on all candidates at once: the Jacobian of the errors with respect to z
    by forward differences, in one batched decode of (1 + latent) codes per candidate, computed
    only where another step follows (a step's trial point costs one decode per candidate); a small
@@ -182,7 +182,8 @@ class _Bank:
 
 
 def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
-    """n seeded latent samples of ``model`` with their task features (cached per model object)."""
+    """n seeded latent samples of ``model`` with their decoded movements and task features (cached
+    per model object); fast editing starts from these without decoding them again."""
     per = _BANKS.setdefault(model.generator, {})
     key = (n, seed)
     if key not in per:
