@@ -13,12 +13,21 @@ Stages (DESIGN.md), each timed in :attr:`Plan.timings` [s]:
    The edited waypoint 0 is replaced by the scene's start (the generator reproduces it to a few mm,
    the robot is exactly there), and the goal is checked reachable by IK at the edited movement's last
    orientation (:class:`~safety.UnreachableError`).
-3. ``nudge``: the clearance NLP (:func:`postproc.nlp.nudge`) with the task's :meth:`nudge_spec`
-   (goal, plane, margin); it keeps the knots, so the path it certifies is the one timed.
-4. ``time_law``: TOPPRA and jerk limiting along that path (:func:`postproc.time_law`).
+3. ``nudge``: the task's path law (:meth:`Task.path_law`). The waypoints are first put exactly on
+   the task's geometry (:meth:`Task.law_waypoints`: the rectangle's ideal corners, the cube's
+   carrying plane, chair's approach point and goal; the goal is always reached exactly). Then they
+   are nudged for clearance the way the task's :attr:`~Task.path_kind` says: not at all ("fixed":
+   the request fixes the path), the TCP polyline in its plane (:func:`postproc.planar.nudge_polyline`,
+   "planar"), or the transit's joint waypoints by the clearance NLP (:func:`postproc.nlp.nudge`,
+   "joint"), always within the trust region (:attr:`PlanConfig.trust_tcp`, :attr:`~PlanConfig.trust_joint`).
+   Last, the law is realised as a dense joint path (:func:`postproc.taskpath.realise`: IK along
+   the task-space path, stops as breaks).
+4. ``time_law``: TOPPRA and jerk limiting along that path (:func:`postproc.time_law`); the motion
+   rests at every stop.
 5. ``certify``: :func:`safety.certify` on the final samples: limits as the controller sees them,
    rest at both ends, clearance >= the margin between samples, the start, the goal configuration,
-   the samples on the path; and the TCP at the scene's target within the task's tolerance.
+   the samples on the path, and the path law's task checks on every sample (plane, edges, tool
+   orientation, descent line, end at the target).
 
 Any stage that fails raises :class:`PlanningError` (a subclass of :class:`~safety.EditMPError`)
 naming the stage and the reason, with the partial results in ``.partial``; ``plan`` never returns a
@@ -42,11 +51,9 @@ from safety import (
     Scene,
     UnreachableError,
     certify,
-    fk,
     get_tool,
-    ik,
     load_ur5,
-    pose,
+    tcp_positions,
 )
 
 __all__ = ["Plan", "PlanConfig", "PlanningError", "plan", "postprocess"]
@@ -57,10 +64,12 @@ STAGES = ("check", "edit", "nudge", "time_law", "certify")
 class PlanningError(EditMPError):
     """A stage of :func:`plan` failed. ``stage``: one of :data:`STAGES`; ``reason``: in words;
     ``partial``: dict of what the stages before produced (edit result, nudge result, trajectory,
-    certificate) for inspection."""
+    certificate) for inspection; ``figures``: the numbers that broke (dict, may be empty), such as
+    ``{"tcp_move": 0.071, "trust_tcp": 0.05}``."""
 
-    def __init__(self, stage: str, reason: str, partial: dict | None = None):
+    def __init__(self, stage: str, reason: str, partial: dict | None = None, figures: dict | None = None):
         self.stage, self.reason, self.partial = stage, reason, dict(partial or {})
+        self.figures = dict(figures or {})
         super().__init__(f"plan failed at stage {stage!r}: {reason}")
 
 
@@ -70,12 +79,15 @@ class PlanConfig:
 
     mode: editing mode ("fast" or "paper"); edit: an :class:`~editmp.EditConfig` or None (default
     ``EditConfig(accept="eta")``: editing stops at eta without the raw success check, which the
-    NLP and the certificate make redundant and which costs the rectangle a retry in most scenes);
+    nudge and the certificate make redundant and which costs the rectangle a retry in most scenes);
     controller: "cb3" (125 Hz) or "e-series" (500 Hz); speed: fraction of the limits in (0, 1];
-    limits: :class:`~safety.Limits` (default the UR5's); margin: clearance [m] for the NLP and the
+    limits: :class:`~safety.Limits` (default the UR5's); margin: clearance [m] for the nudge and the
     certificate (default: the task's, :meth:`Task.nudge_spec`); time_law: a
     :class:`~postproc.TimeLawConfig` or None; nudge_rounds: NLP solves at most (each from the last
     iterate with its constraints chosen anew; 6 solved chair scenes that 3 left unsolved);
+    trust_tcp: the most [m] the nudge may move any waypoint's TCP (from where the path law put it);
+    trust_joint: the most [rad] it may change any joint of a waypoint; a nudge that would need more
+    fails the attempt (docs/tasks.md, "Path laws", gives the measurement behind the defaults);
     attempts: how many edits (fast mode: each from another latent bank) to try when a later stage
     fails; the last failure is raised.
     """
@@ -88,7 +100,9 @@ class PlanConfig:
     margin: float | None = None
     time_law: object = None
     nudge_rounds: int = 6
-    attempts: int = 2
+    trust_tcp: float = 0.05
+    trust_joint: float = 0.6
+    attempts: int = 3
 
     def __post_init__(self):
         from postproc import controller_period
@@ -106,18 +120,27 @@ class PlanConfig:
             raise InvalidInputError("config.nudge_rounds", "an integer >= 1", self.nudge_rounds)
         if self.margin is not None and not (np.isfinite(self.margin) and self.margin >= 0):
             raise InvalidInputError("config.margin", "a clearance >= 0 [m]", self.margin)
+        for name in ("trust_tcp", "trust_joint"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v > 0):
+                raise InvalidInputError(f"config.{name}", "a number > 0 [m or rad]", v)
 
 
 @dataclass(frozen=True, repr=False)
 class Plan:
     """A certified plan.
 
-    scene; raw_waypoints: (8, 6) the edited waypoints (waypoint 0 set to the start); waypoints:
-    (8, 6) after the NLP; trajectory: :class:`~postproc.Trajectory` (t, q, qd, qdd, ...);
-    certificate: :class:`~safety.Certificate` (``ok`` is True); edit, nudge: the stage results;
-    timings: stage -> wall time [s] (and "total"); margin: the clearance certified [m];
-    attempts: edits tried (see :attr:`PlanConfig.attempts`);
-    goal_error: the TCP's distance [m] to the spec's goal at its waypoint (the path passes through it).
+    scene; raw_waypoints: (8, 6) the edited waypoints (waypoint 0 set to the start);
+    law_waypoints: (8, 6) those put on the task's geometry (:meth:`Task.law_waypoints`);
+    waypoints: (8, 6) after the nudge (the path passes through them, or, at a blended corner,
+    within the blend); path: the realised :class:`~postproc.taskpath.TaskPath` (``path.path`` is
+    the JointPath that was timed); trajectory: :class:`~postproc.Trajectory` (t, q, qd, qdd, ...);
+    certificate: :class:`~safety.Certificate` (``ok`` is True; ``.task`` the path law's checks);
+    edit, nudge: the stage results; timings: stage -> wall time [s] (and "total"); margin: the
+    clearance certified [m]; attempts: edits tried (see :attr:`PlanConfig.attempts`);
+    goal_error: the TCP's distance [m] at the last sample to the task's end point;
+    nudge_move: the largest TCP move [m] of a waypoint by the nudge; law_move: the largest TCP move
+    [m] of a waypoint onto the task's geometry (from the raw waypoints).
     """
 
     scene: Scene
@@ -133,20 +156,26 @@ class Plan:
     config: PlanConfig = field(default_factory=PlanConfig)
     spec: object = None
     attempts: int = 1
+    path: object = None
+    law_waypoints: np.ndarray | None = None
+    nudge_move: float = 0.0
+    law_move: float = 0.0
 
     def __repr__(self) -> str:
         tr, c = self.trajectory, self.certificate
         return (f"Plan({self.scene.task}: {tr.controller}, {tr.n_samples} samples, {tr.duration:.2f} s; "
-                f"certified {c.ok}, clearance >= {c.min_clearance * 1e3:.1f} mm; nudge {self.nudge.status}; "
+                f"certified {c.ok}, clearance >= {c.min_clearance * 1e3:.1f} mm; nudge {self.nudge.status} "
+                f"({self.nudge_move * 1e3:.1f} mm); end {self.goal_error * 1e3:.3f} mm; "
                 f"total {self.timings['total'] * 1e3:.0f} ms)")
 
     def header(self) -> dict:
-        """Figures for export headers: limits, certificate, source scene, stage timings."""
+        """Figures for export headers: limits, certificate (with the task checks), source scene, stage timings."""
         lim = self.trajectory.limits
         return {"scene": self.scene.to_dict(), "certificate": self.certificate.figures(),
                 "limits": {k: np.asarray(getattr(lim, k)).round(6).tolist()
                            for k in ("lower", "upper", "velocity", "acceleration", "jerk")},
                 "margin_m": self.margin, "goal_error_m": self.goal_error, "nudge": self.nudge.status,
+                "nudge_move_m": round(self.nudge_move, 6), "law_move_m": round(self.law_move, 6),
                 "timings_ms": {k: round(v * 1e3, 2) for k, v in self.timings.items()}}
 
     def for_controller(self, controller: str) -> Plan:
@@ -154,8 +183,10 @@ class Plan:
         if controller == self.trajectory.controller:
             return self
         cfg = replace(self.config, controller=controller)
-        return _time_and_certify(self.scene, self.raw_waypoints, self.edit, self.nudge, cfg, self.spec,
-                                 CollisionChecker(self.scene), {}, time.perf_counter())
+        ctx = replace(_Stage.of(self.scene, cfg), spec=self.spec)
+        return _time_and_certify(ctx, self.raw_waypoints, self.edit, _Shaped(
+            self.waypoints, self.law_waypoints, self.nudge, self.path, self.nudge_move, self.law_move), {},
+            time.perf_counter())
 
     def to_urscript(self, path, controller: str | None = None, lookahead: float = 0.1, gain: float = 300) -> Path:
         """Write a URScript program (``movej`` to the start, then ``servoj`` at the controller's period).
@@ -189,6 +220,43 @@ def _default_model(task: str):
     return _MODELS[task]
 
 
+@dataclass(frozen=True)
+class _Stage:
+    """What every stage after the check needs: the scene, its task, the settings and the world."""
+
+    scene: Scene
+    task: object
+    config: PlanConfig
+    limits: Limits
+    start: np.ndarray
+    checker: CollisionChecker
+    spec: object
+    nlp: object = None
+
+    @classmethod
+    def of(cls, scene: Scene, config: PlanConfig) -> _Stage:
+        from .tasks import get_task
+
+        task = get_task(scene.task)
+        spec = task.nudge_spec(scene)
+        if config.margin is not None:
+            spec = replace(spec, margin=config.margin)
+        return cls(scene, task, config, config.limits or load_ur5().limits, np.asarray(scene.start, float),
+                   CollisionChecker(scene), spec)
+
+
+@dataclass(frozen=True)
+class _Shaped:
+    """The nudge stage's output: final waypoints, law waypoints, nudge result, realised path, moves."""
+
+    waypoints: np.ndarray
+    law_waypoints: np.ndarray
+    nudge: object
+    path: object
+    nudge_move: float
+    law_move: float
+
+
 def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
     """Plan a certified trajectory for ``scene`` (see the module docstring).
 
@@ -205,17 +273,15 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
         InvalidInputError: not a Scene, a model of another task, bad config.
         CollisionError: the start collides or lies outside the position limits.
         UnreachableError: the target cannot be reached.
-        PlanningError: editing, the NLP, the time law or the certificate failed (``.stage``) in
-            every attempt; the last attempt's failure is raised.
+        PlanningError: editing, the nudge (or the trust region), the time law or the certificate
+            failed (``.stage``) in every attempt; the last attempt's failure is raised.
     """
     from .model import EditMPModel, load_model
-    from .tasks import get_task
 
     t_all = time.perf_counter()
     config = config or PlanConfig()
     if not isinstance(scene, Scene):
         raise InvalidInputError("scene", "a Scene (Scene.from_json, editmp.sample_scene)", type(scene).__name__)
-    task = get_task(scene.task)
     if model is None:
         model = _default_model(scene.task)
     elif not isinstance(model, EditMPModel):
@@ -225,20 +291,19 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
     timings: dict = {}
 
     # 1. check the scene
-    limits, start, checker, spec, nlp = _check_scene(scene, task, config, timings)
+    ctx = _check_scene(scene, config, timings)
     edit_cfg = config.edit
     if edit_cfg is None:
         from .edit import EditConfig
 
-        # the NLP and the certificate judge clearance and shape anyway: editing need not retry for them
+        # the nudge and the certificate judge clearance and shape anyway: editing need not retry for them
         edit_cfg = EditConfig(accept="eta")
     failure = None
     for attempt in range(config.attempts):
         # a later attempt edits from another latent bank (another seed): another movement to nudge
         cfg_a = replace(edit_cfg, seed=edit_cfg.seed + attempt) if config.mode == "fast" else edit_cfg
         try:
-            return _edit_to_plan(scene, model, config, cfg_a, spec, nlp, checker, limits, start, dict(timings),
-                                 t_all, attempt)
+            return _edit_to_plan(ctx, model, cfg_a, dict(timings), t_all, attempt)
         except PlanningError as e:
             if e.stage == "edit" and config.mode == "paper":
                 raise
@@ -246,44 +311,39 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
     raise failure
 
 
-def _check_scene(scene: Scene, task, config: PlanConfig, timings: dict):
-    """Stage ``check``: start within limits and clear, target within reach; the task's NLP spec."""
+def _check_scene(scene: Scene, config: PlanConfig, timings: dict) -> _Stage:
+    """Stage ``check``: start within limits and clear, target within reach; the task's spec (and,
+    for a "joint" task, its NLP)."""
     t0 = time.perf_counter()
-    limits = config.limits or load_ur5().limits
-    start = np.asarray(scene.start, float)
-    if not bool(limits.within(start)):
-        raise CollisionError(f"scene.start {np.round(start, 4).tolist()} is outside the joint position limits")
-    checker = CollisionChecker(scene)
-    c0 = checker.min_clearance(start)
+    ctx = _Stage.of(scene, config)
+    if not bool(ctx.limits.within(ctx.start)):
+        raise CollisionError(f"scene.start {np.round(ctx.start, 4).tolist()} is outside the joint position limits")
+    c0 = ctx.checker.min_clearance(ctx.start)
     if c0.distance < 0:
         raise CollisionError(f"scene.start collides: {c0.pair[0]} - {c0.pair[1]} at {c0.distance * 1e3:.1f} mm")
     _check_reach(scene)
     timings["check"] = time.perf_counter() - t0
+    if ctx.task.path_kind == "joint":
+        from postproc.nlp import build_clearance_nlp
 
-    from postproc.nlp import build_clearance_nlp
-
-    spec = task.nudge_spec(scene)
-    if config.margin is not None:
-        spec = replace(spec, margin=config.margin)
-    nlp = build_clearance_nlp(len(scene.obstacles), scene.tool)
-    return limits, start, checker, spec, nlp
+        ctx = replace(ctx, nlp=build_clearance_nlp(len(scene.obstacles), scene.tool, ctx.spec,
+                                                   n_waypoints=ctx.task.transit_length()))
+    return ctx
 
 
 def postprocess(scene: Scene, waypoints, config: PlanConfig | None = None) -> Plan:
     """Certify any 8 joint waypoints for ``scene``: check -> nudge -> time law -> certify.
 
     The post-processing of :func:`plan` without the editing stage, for waypoints from anywhere (a
-    baseline of the comparison, a user's own movement). Waypoint 0 is replaced by the scene's start
-    (the robot is there); ``Plan.edit`` is None. ``config.mode``, ``edit`` and ``attempts`` are not used.
+    baseline of the comparison, a user's own movement): the same path law, trust region and
+    certificate. Waypoint 0 is replaced by the scene's start (the robot is there); ``Plan.edit`` is
+    None. ``config.mode``, ``edit`` and ``attempts`` are not used.
 
     Raises:
         InvalidInputError: waypoints not (8, 6) finite, not a Scene.
         CollisionError, UnreachableError: as :func:`plan`.
-        PlanningError: the NLP, the time law or the certificate failed (``.stage``).
+        PlanningError: the nudge (or its trust region), the time law or the certificate failed (``.stage``).
     """
-    from postproc.nlp import nudge
-
-    from .tasks import get_task
     from .tasks.base import check_tau
 
     t_all = time.perf_counter()
@@ -293,47 +353,109 @@ def postprocess(scene: Scene, waypoints, config: PlanConfig | None = None) -> Pl
     raw = np.array(check_tau(waypoints, "waypoints"), float)
     if raw.ndim != 2:
         raise InvalidInputError("waypoints", "one movement of shape (8, 6)", f"shape {raw.shape}")
-    task = get_task(scene.task)
     timings: dict = {}
-    limits, start, checker, spec, nlp = _check_scene(scene, task, config, timings)
-    raw[0] = start
-    t0 = time.perf_counter()
-    nres = nudge(nlp, raw, scene, spec, limits=limits, max_rounds=config.nudge_rounds)
-    timings["nudge"] = time.perf_counter() - t0
-    if nres.status not in ("already_clear", "solved"):
-        raise PlanningError("nudge", f"{nres.status} ({nres.return_status or 'no solve'}): {nres.reason}",
-                            {"nudge": nres})
-    return _time_and_certify(scene, raw, None, nres, config, spec, checker, timings, t_all)
+    ctx = _check_scene(scene, config, timings)
+    raw[0] = ctx.start
+    shaped = _nudge(ctx, raw, {}, timings)
+    return _time_and_certify(ctx, raw, None, shaped, timings, t_all)
 
 
-def _edit_to_plan(scene, model, config, edit_cfg, spec, nlp, checker, limits, start, timings, t_all, attempt):
-    from postproc.nlp import nudge
-
+def _edit_to_plan(ctx: _Stage, model, edit_cfg, timings, t_all, attempt) -> Plan:
     from .edit import edit
 
     # 2. edit
     t0 = time.perf_counter()
-    ed = edit(model, scene, mode=config.mode, config=edit_cfg, checker=checker)
+    ed = edit(model, ctx.scene, mode=ctx.config.mode, config=edit_cfg, checker=ctx.checker)
     if not ed.success:
         raise PlanningError("edit", ed.reason, {"edit": ed, "attempt": attempt})
     raw = np.array(ed.waypoints, float)
-    raw[0] = start
+    raw[0] = ctx.start
+    timings["edit"] = time.perf_counter() - t0
+    partial = {"edit": ed, "attempt": attempt}
+    shaped = _nudge(ctx, raw, partial, timings)
+    return replace(_time_and_certify(ctx, raw, ed, shaped, timings, t_all), attempts=attempt + 1)
+
+
+def _nudge(ctx: _Stage, raw: np.ndarray, partial: dict, timings: dict) -> _Shaped:
+    """Stage ``nudge``: law waypoints, the nudge of the task's kind within the trust region, the
+    realised path law (see the module docstring)."""
+    from postproc.taskpath import PathLawError, realise
+
+    t0 = time.perf_counter()
+    scene, task, cfg = ctx.scene, ctx.task, ctx.config
     tcp = get_tool(scene.tool).tcp
     try:
-        ik(pose(fk(raw[-1], tcp)[:3, :3], scene.target), raw[-1], tcp=tcp)
-    except UnreachableError as e:
-        raise UnreachableError(f"scene.target {np.round(scene.target, 4).tolist()} is not reachable "
-                               f"at the movement's end orientation: {e}", scene.target) from None
-    timings["edit"] = time.perf_counter() - t0
+        W_law = task.law_waypoints(scene, raw)
+    except PathLawError as e:
+        raise UnreachableError(f"the task's geometry is out of reach: {e}", scene.target) from None
+    P_raw, P_law = tcp_positions(raw, tcp), tcp_positions(W_law, tcp)
+    law_move = float(np.linalg.norm(P_law[1:] - P_raw[1:], axis=1).max())
+    knots = None
+    try:
+        if task.path_kind == "fixed":
+            W = W_law
+            nres = _nudge_result("already_clear", W_law, W_law, P_law, P_law, t0, reason="the task fixes the path")
+        elif task.path_kind == "planar":
+            W, nres = _nudge_planar(ctx, W_law, P_law, tcp, t0, partial)
+        else:
+            from postproc.nlp import nudge
 
-    # 3. nudge
-    t0 = time.perf_counter()
-    nres = nudge(nlp, raw, scene, spec, limits=limits, max_rounds=config.nudge_rounds)
+            m = task.transit_length()
+            spec = replace(ctx.spec, tcp_tolerance=cfg.trust_tcp, joint_tolerance=cfg.trust_joint)
+            res = nudge(ctx.nlp, W_law[:m], scene, spec, limits=ctx.limits, max_rounds=cfg.nudge_rounds)
+            if not res.ok:
+                raise PlanningError("nudge", f"{res.status} ({res.return_status or 'no solve'}) within the trust "
+                                             f"region ({cfg.trust_tcp * 1e3:.0f} mm, {cfg.trust_joint:.2f} rad): "
+                                             f"{res.reason}", {**partial, "nudge": res},
+                                    {"trust_tcp": cfg.trust_tcp, "trust_joint": cfg.trust_joint})
+            W = task.exact_approach(scene, res.waypoints) if m < len(W_law) else np.array(res.waypoints)
+            knots = res.path.knots
+            nres = res
+        P = tcp_positions(W, tcp)
+        move = float(np.linalg.norm(P[1:] - P_law[1:], axis=1).max())
+        jmove = float(np.abs(W - W_law).max())
+        figs = {"tcp_move": move, "joint_move": jmove, "trust_tcp": cfg.trust_tcp, "trust_joint": cfg.trust_joint}
+        if move > cfg.trust_tcp + 1e-6 or jmove > cfg.trust_joint + 1e-6:
+            raise PlanningError("nudge", f"the nudge moved a waypoint's TCP {move * 1e3:.1f} mm and a joint "
+                                         f"{jmove:.3f} rad (trust region {cfg.trust_tcp * 1e3:.0f} mm, "
+                                         f"{cfg.trust_joint:.2f} rad)", {**partial, "nudge": nres}, figs)
+        tp = realise(task.path_law(scene, W, knots))
+    except PathLawError as e:
+        raise PlanningError("nudge", f"path law: {e}", partial) from None
+    nres = replace(nres, path=tp.path, moved_tcp=move, moved_joint=jmove)
     timings["nudge"] = time.perf_counter() - t0
-    if nres.status not in ("already_clear", "solved"):
-        raise PlanningError("nudge", f"{nres.status} ({nres.return_status or 'no solve'}): {nres.reason}",
-                            {"edit": ed, "nudge": nres, "attempt": attempt})
-    return replace(_time_and_certify(scene, raw, ed, nres, config, spec, checker, timings, t_all), attempts=attempt + 1)
+    return _Shaped(W, W_law, nres, tp, move, law_move)
+
+
+def _nudge_result(status, W_law, W, P_law, P, t0, clearance=(np.nan, np.nan), rounds=0, reason="", ret=""):
+    from postproc import JointPath, NudgeResult
+
+    return NudgeResult(status, ret, np.array(W), JointPath(W), float(np.abs(W - W_law).max()),
+                       float(np.linalg.norm(P[1:] - P_law[1:], axis=1).max()), float(clearance[0]),
+                       float(clearance[1]), status != "failed", 0, rounds, 0.0, time.perf_counter() - t0, 0, reason)
+
+
+def _nudge_planar(ctx: _Stage, W_law, P_law, tcp, t0, partial):
+    """The "planar" nudge: the TCP polyline in the task's plane (postproc.planar), lifted by IK."""
+    from postproc.planar import footprint, nudge_polyline, shadows
+    from postproc.taskpath import ik_points
+
+    scene, task, cfg = ctx.scene, ctx.task, ctx.config
+    R, z = task.planar_frame(scene)
+    F, zr = footprint(get_tool(scene.tool), R)
+    obstacles = shadows(scene.obstacles, (z + zr[0], z + zr[1]))
+    blend = max((p.blend for p in task.path_law(scene, W_law).pieces if hasattr(p, "blend")), default=0.0)
+    pr = nudge_polyline(P_law[:, :2], F, obstacles, ctx.spec.margin + blend, cfg.trust_tcp)
+    if pr.status == "failed":
+        raise PlanningError("nudge", f"planar nudge failed: {pr.reason}", partial,
+                            {"clearance": pr.clearance_after, "trust_tcp": cfg.trust_tcp})
+    W = np.array(W_law)
+    if pr.status == "solved":
+        P = np.concatenate([pr.points, np.full((len(pr.points), 1), z)], axis=1)
+        W[1:-1] = ik_points(R, P[1:-1], W_law[1:-1], tcp, scene.start, "nudged waypoint")
+    P_new = tcp_positions(W, tcp)
+    return W, _nudge_result(pr.status, W_law, W, P_law, P_new, t0, (pr.clearance_before, pr.clearance_after),
+                            pr.rounds, pr.reason)
 
 
 def _check_reach(scene: Scene) -> None:
@@ -352,32 +474,31 @@ def _check_reach(scene: Scene) -> None:
                                f"beyond the arm's reach of {reach:.3f} m with tool {scene.tool!r}", scene.target)
 
 
-def _time_and_certify(scene, raw, ed, nres, config, spec, checker, timings, t_all) -> Plan:
+def _time_and_certify(ctx: _Stage, raw, ed, shaped: _Shaped, timings, t_all) -> Plan:
     from postproc import TimingError, time_law
 
-    margin = spec.margin
-    limits = config.limits or load_ur5().limits
+    cfg = ctx.config
+    tp = shaped.path
+    partial = {"edit": ed, "nudge": shaped.nudge}
     t0 = time.perf_counter()
     try:
-        traj = time_law(nres.path, limits, controller=config.controller, speed=config.speed, config=config.time_law)
+        traj = time_law(tp.path, ctx.limits, controller=cfg.controller, speed=cfg.speed, config=cfg.time_law)
     except TimingError as e:
-        raise PlanningError("time_law", str(e), {"edit": ed, "nudge": nres}) from None
+        raise PlanningError("time_law", str(e), partial) from None
     timings["time_law"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    W = np.asarray(nres.waypoints, float)
+    W = np.asarray(shaped.waypoints, float)
     # the certificate holds the controller to the full limits (the time law aimed at a fraction)
-    cert = certify(traj.t, traj.q, traj.limits, checker, margin=margin, dt=traj.dt,
-                   start=np.asarray(scene.start, float), goal=W[-1], path=nres.path, s=traj.s)
-    # the goal: the TCP at the spec's goal waypoint (the path passes through every waypoint exactly)
-    tcp = get_tool(scene.tool).tcp
-    goal_err = 0.0 if spec.goal is None else float(np.linalg.norm(fk(W[spec.goal_index], tcp)[:3, 3] - spec.goal))
-    tol = spec.goal_tolerance + 1e-5
+    cert = certify(traj.t, traj.q, traj.limits, ctx.checker, margin=ctx.spec.margin, dt=traj.dt,
+                   start=ctx.start, goal=W[-1], path=tp.path, s=traj.s, task_checks=tp.check)
+    ends = [c["value"] for c in cert.task if c["kind"] == "end"]
+    goal_err = float(ends[0]) if ends else float("nan")
     timings["certify"] = time.perf_counter() - t0
-    partial = {"edit": ed, "nudge": nres, "trajectory": traj, "certificate": cert}
+    partial.update(trajectory=traj, certificate=cert)
     if not cert.ok:
         raise PlanningError("certify", "; ".join(cert.reasons), partial)
-    if goal_err > tol:
-        raise PlanningError("certify", f"TCP {goal_err * 1e3:.1f} mm from the target (> {tol * 1e3:.0f} mm)", partial)
     timings["total"] = time.perf_counter() - t_all
-    return Plan(scene, raw, W, traj, cert, ed, nres, timings, float(margin), goal_err, config, spec)
+    return Plan(ctx.scene, raw, W, traj, cert, ed, shaped.nudge, timings, float(ctx.spec.margin), goal_err, cfg,
+                ctx.spec, path=tp, law_waypoints=np.asarray(shaped.law_waypoints), nudge_move=shaped.nudge_move,
+                law_move=shaped.law_move)

@@ -228,6 +228,8 @@ class NudgeSpec:
             ``tcp_reference``); None: free.
         tcp_reference: (m, 3) TCP positions [m] that ``tcp_tolerance`` measures from instead of the
             given waypoints' (for a task whose waypoints have known ideal positions); row 0 is unused.
+        joint_tolerance: each joint of each waypoint stays within this change [rad] of the given
+            one (variable bounds, intersected with the position limits); None: free.
         margin: clearance [m] kept from every obstacle and the table along the whole path.
         samples_per_segment: certification samples per segment before refinement.
         w_stay, w_smooth: objective weights (see the module docstring).
@@ -240,6 +242,7 @@ class NudgeSpec:
     orientation: OrientationHold | None = None
     tcp_tolerance: float | None = None
     tcp_reference: np.ndarray | None = None
+    joint_tolerance: float | None = None
     margin: float = 0.010
     samples_per_segment: int = 16
     w_stay: float = 1.0
@@ -267,6 +270,8 @@ class NudgeSpec:
             ref = ref.copy()
             ref.setflags(write=False)
             object.__setattr__(self, "tcp_reference", ref)
+        if self.joint_tolerance is not None:
+            object.__setattr__(self, "joint_tolerance", _pos("spec.joint_tolerance", self.joint_tolerance))
         object.__setattr__(self, "margin", _pos("spec.margin", self.margin, allow_zero=True))
         n = self.samples_per_segment
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= 256:
@@ -1119,6 +1124,10 @@ def _spec_violation(W: np.ndarray, path: JointPath, spec: NudgeSpec, Ftcp: np.nd
             return f"TCP moved {d * 1e3:.2f} mm (> {spec.tcp_tolerance * 1e3:.2f} mm)"
     if not np.all(limits.within(W, tol=1e-9)):
         return "joint limits"
+    if spec.joint_tolerance is not None:
+        d = float(np.abs(W - W_raw).max())
+        if d > spec.joint_tolerance + 1e-9:
+            return f"a joint moved {d:.3f} rad (> {spec.joint_tolerance:.3f} rad)"
     return ""
 
 
@@ -1345,6 +1354,9 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
         ubg_sqp[rows[name]] -= SQP_INSET
     lbx = np.tile(limits.lower, m - 1)
     ubx = np.tile(limits.upper, m - 1)
+    if spec.joint_tolerance is not None:  # the joint trust region: bounds around the given waypoints
+        lbx = np.maximum(lbx, W_raw[1:].reshape(-1) - spec.joint_tolerance)
+        ubx = np.minimum(ubx, W_raw[1:].reshape(-1) + spec.joint_tolerance)
     gap = 1.0 / ((m - 1) * 4)
     p_base = lay.pack(base)
     dummy = _dummy_slot(m)

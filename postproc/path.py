@@ -5,6 +5,11 @@ along it (s(t), never the geometry), and the certificate checks that the samples
 a cubic spline (scipy ``CubicSpline``, ``not-a-knot`` ends, the same as toppra's
 ``SplineInterpolator``) over fixed knots ``s_0 = 0 < ... < s_{m-1} = 1``.
 
+A path may have *stops* (``breaks``): interior knots where it is only continuous, not smooth (a
+corner of a drawn rectangle, the top of a straight descent). Between stops each piece is its own
+not-a-knot spline; the time law brings the motion to rest at every stop, so the kink is never
+driven through at speed.
+
 For fixed knots the spline is *linear in the waypoints*: ``q(s) = B(s) @ W`` with a basis matrix
 ``B(s)`` of shape (n, m) that depends on the knots only (:meth:`JointPath.basis`). This lets the NLP
 state clearance at intermediate path points with constant matrices, exactly on the path that is
@@ -16,7 +21,7 @@ Shapes: waypoints W (m, 6) [rad]; s in [0, 1].
 from __future__ import annotations
 
 import numpy as np
-from scipy.interpolate import CubicSpline
+from scipy.interpolate import CubicSpline, PPoly
 
 from safety import InvalidInputError
 
@@ -56,12 +61,16 @@ class JointPath:
     Args:
         waypoints: (m, 6) joint angles [rad], m >= 2.
         knots: (m,) strictly increasing from 0 to 1; default :func:`path_knots` of the waypoints.
+        breaks: indices (0 < i < m - 1) of the waypoints where the path stops: the pieces between
+            them are separate not-a-knot splines (each needs >= 2 waypoints), joined with
+            continuous position only.
 
     Raises:
-        InvalidInputError: on a bad shape, NaN, or knots that are not strictly increasing in [0, 1].
+        InvalidInputError: on a bad shape, NaN, knots that are not strictly increasing in [0, 1], or
+            breaks that are not interior indices in increasing order.
     """
 
-    def __init__(self, waypoints, knots=None):
+    def __init__(self, waypoints, knots=None, breaks=()):
         W = _check_waypoints(waypoints)
         k = path_knots(W) if knots is None else np.asarray(knots, dtype=float)
         if k.shape != (len(W),) or not np.all(np.isfinite(k)) or not np.all(np.diff(k) > 0) \
@@ -72,7 +81,17 @@ class JointPath:
         self.knots = k.copy()
         self.waypoints.setflags(write=False)
         self.knots.setflags(write=False)
-        self._spline = CubicSpline(self.knots, self.waypoints, bc_type="not-a-knot")
+        br = tuple(int(i) for i in breaks)
+        if any(not 0 < i < len(W) - 1 for i in br) or any(b >= a for a, b in zip(br[1:], br)):
+            raise InvalidInputError("breaks", f"increasing interior waypoint indices in 1..{len(W) - 2}", list(breaks))
+        self.breaks = br
+        if not br:
+            self._spline = CubicSpline(self.knots, self.waypoints, bc_type="not-a-knot")
+        else:  # one piecewise polynomial: each piece's spline, its intervals concatenated
+            edges = (0, *br, len(W) - 1)
+            cs = [CubicSpline(self.knots[a:b + 1], self.waypoints[a:b + 1], bc_type="not-a-knot")
+                  for a, b in zip(edges[:-1], edges[1:])]
+            self._spline = PPoly(np.concatenate([c.c for c in cs], axis=1), self.knots)
         self._derivs = [self._spline] + [self._spline.derivative(i) for i in (1, 2, 3)]
 
     def __call__(self, s, order: int = 0) -> np.ndarray:
@@ -82,22 +101,56 @@ class JointPath:
         s = np.clip(np.asarray(s, dtype=float), 0.0, 1.0)
         return self._derivs[order](s)
 
+    @property
+    def stops(self) -> np.ndarray:
+        """Path parameters (k,) of the stops (the knots at ``breaks``)."""
+        return self.knots[list(self.breaks)] if self.breaks else np.zeros(0)
+
     def basis(self, s, order: int = 0) -> np.ndarray:
-        """B (n, m) with ``path(s, order) == B @ waypoints`` for the knots of this path."""
+        """B (n, m) with ``path(s, order) == B @ waypoints`` for the knots of this path (no breaks)."""
+        if self.breaks:
+            raise InvalidInputError("path", "a path without breaks (one spline)", f"breaks {list(self.breaks)}")
         return spline_basis(self.knots, s, order)
 
     def with_waypoints(self, waypoints) -> JointPath:
-        """The same knots through other waypoints (what the NLP returns)."""
-        return JointPath(waypoints, self.knots)
+        """The same knots (and breaks) through other waypoints (what the NLP returns)."""
+        return JointPath(waypoints, self.knots, self.breaks)
 
-    def toppra_path(self):
-        """The same spline as a ``toppra.SplineInterpolator``."""
+    def toppra_path(self, interval=None):
+        """The same path for toppra: a ``toppra.SplineInterpolator`` (no breaks, whole path) or an
+        adapter that evaluates this path on ``interval`` (s0, s1) (default (0, 1))."""
         import toppra
 
-        return toppra.SplineInterpolator(self.knots, self.waypoints, bc_type="not-a-knot")
+        if not self.breaks and interval is None:
+            return toppra.SplineInterpolator(self.knots, self.waypoints, bc_type="not-a-knot")
+        return _ToppraAdapter(self, (0.0, 1.0) if interval is None else interval)
 
     def __repr__(self) -> str:
-        return f"JointPath(m={len(self.waypoints)}, knots={np.round(self.knots, 4).tolist()})"
+        extra = f", breaks={list(self.breaks)}" if self.breaks else ""
+        if len(self.knots) > 12:
+            return f"JointPath(m={len(self.waypoints)}{extra})"
+        return f"JointPath(m={len(self.waypoints)}, knots={np.round(self.knots, 4).tolist()}{extra})"
+
+
+def _ToppraAdapter(path: JointPath, interval):
+    """A ``toppra`` geometric path that evaluates ``path`` on ``interval`` (for paths with breaks)."""
+    lo, hi = float(interval[0]), float(interval[1])
+    from toppra.interpolator import AbstractGeometricPath
+
+    class _Adapter(AbstractGeometricPath):
+        def __call__(self, ss, order=0):
+            # inside a piece: stay on its side of a stop at the interval's ends
+            return path(np.clip(ss, lo + 1e-12 * (lo > 0), hi - 1e-12 * (hi < 1)), order)
+
+        @property
+        def dof(self):
+            return 6
+
+        @property
+        def path_interval(self):
+            return np.array([lo, hi])
+
+    return _Adapter()
 
 
 def spline_basis(knots, s, order: int = 0) -> np.ndarray:

@@ -271,6 +271,18 @@ def _acceleration_constraint(acc: np.ndarray):
                                                   discretization_scheme=constraint.DiscretizationType.Interpolation)
 
 
+def _toppra_stops(path: JointPath, grid: np.ndarray, cap: np.ndarray, acc_constraint, stop_at) -> np.ndarray:
+    """Path speeds sd (N+1,) at the gridpoints, rest to rest, and at rest at every stop: one TOPPRA
+    run per piece between stops (a zero speed cap inside one run is fragile)."""
+    if not len(stop_at):
+        return _toppra(path.toppra_path(), grid, cap, acc_constraint)
+    edges = [0, *map(int, stop_at), len(grid) - 1]
+    sd = np.zeros(len(grid))
+    for a, b in zip(edges[:-1], edges[1:]):
+        sd[a:b + 1] = _toppra(path.toppra_path((grid[a], grid[b])), grid[a:b + 1], cap[a:b + 1], acc_constraint)
+    return sd
+
+
 def _toppra(tpath, grid: np.ndarray, cap: np.ndarray, acc_constraint) -> np.ndarray:
     """Path speeds sd (N+1,) at the gridpoints, rest to rest; raises TimingError on failure."""
     import toppra.algorithm as algo
@@ -293,17 +305,23 @@ def _toppra(tpath, grid: np.ndarray, cap: np.ndarray, acc_constraint) -> np.ndar
 class _Profile:
     """TOPPRA's ConstAccel time law: s(t) piecewise quadratic, extended by rest before and after."""
 
-    def __init__(self, grid: np.ndarray, sd: np.ndarray):
+    def __init__(self, grid: np.ndarray, sd: np.ndarray, stops=(), dwell: float = 0.0):
         ds = np.diff(grid)
         vsum = sd[1:] + sd[:-1]
         if np.any(vsum <= 0):
             i = int(np.argmin(vsum))
             raise TimingError("toppra", f"path speed is zero on grid interval {i} (s = {grid[i]:.4f})")
-        self.a = (sd[1:] ** 2 - sd[:-1] ** 2) / (2 * ds)
+        a = (sd[1:] ** 2 - sd[:-1] ** 2) / (2 * ds)
         h = 2 * ds / vsum
+        s0, v0 = grid[:-1].copy(), sd[:-1].copy()
+        if len(stops):  # rest for ``dwell`` at each stop gridpoint: an interval with s = grid[g], sd = 0
+            at = np.asarray(stops, int)
+            a, h = np.insert(a, at, 0.0), np.insert(h, at, dwell)
+            s0, v0 = np.insert(s0, at, grid[at]), np.insert(v0, at, 0.0)
+        self.a = a
         self.tau = np.concatenate([[0.0], np.cumsum(h)])
         self.T = float(self.tau[-1])
-        self.s0, self.v0 = grid[:-1].copy(), sd[:-1].copy()
+        self.s0, self.v0 = s0, v0
         self.S0 = np.concatenate([[0.0], np.cumsum(self.s0 * h + self.v0 * h**2 / 2 + self.a * h**3 / 6)])
         self.SS0 = np.concatenate([[0.0], np.cumsum(self.S0[:-1] * h + self.s0 * h**2 / 2 + self.v0 * h**3 / 6
                                                      + self.a * h**4 / 24)])
@@ -461,6 +479,8 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
     timings = {"toppra": 0.0, "filter": 0.0, "verify": 0.0}
 
     W = path.waypoints
+    if path.breaks and cfg.method != "fir":
+        raise InvalidInputError("config.method", "'fir' for a path with stops (breaks)", cfg.method)
     if np.max(np.abs(W - W[0])) <= 1e-12:  # nothing to move: a trajectory that stays at rest
         z = np.zeros((2, 6))
         arrays = _frozen([np.arange(2) * dt, np.array([0.0, 1.0]), path(np.array([0.0, 1.0])), z, z, z])
@@ -468,7 +488,10 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
                            0, {**timings, "total": 1e3 * (time.perf_counter() - t_start)})
         return Trajectory(*arrays, dt=dt, controller=controller, path=path, limits=lim, info=info)
 
-    grid = np.union1d(np.linspace(0.0, 1.0, cfg.n_grid + 1), path.knots)
+    # gridpoints: uniform in s, plus the knots where q_sss jumps (for a dense path, 4 mm apart, only
+    # its stops: its third derivative jumps little at each knot and the verification sees the rest)
+    extra = path.knots if len(path.knots) <= 4 * cfg.n_grid // 10 else np.concatenate([[0.0, 1.0], path.stops])
+    grid = np.union1d(np.linspace(0.0, 1.0, cfg.n_grid + 1), extra)
     q1 = np.abs(path(grid, 1))
     cap_v = np.min(V / np.maximum(q1, 1e-12), axis=1)
     refinements = 0
@@ -478,12 +501,16 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
         cap = np.minimum(cap_v, np.min(np.cbrt(cfg.jerk_share * J / np.maximum(q3, 1e-12)), axis=1))
         w = cfg.filter_factor * float(np.max(A / J))
         w2 = cfg.smooth_factor * w
-        tpath = path.toppra_path()
+        # stops: TOPPRA comes to rest there, then the law dwells for the filters' support (and two
+        # ticks), so that the filtered motion rests at the stop and the kink is never driven through
+        stop_at = np.searchsorted(grid, path.stops) if path.breaks else np.zeros(0, int)
+        dwell = w + w2 + 2 * dt
+        cap[stop_at] = 0.0
         acc_constraint = _acceleration_constraint(A)
         while True:
             t0 = time.perf_counter()
-            sd = _toppra(tpath, grid, cap, acc_constraint)
-            profile = _Profile(grid, sd)
+            sd = _toppra_stops(path, grid, cap, acc_constraint, stop_at)
+            profile = _Profile(grid, sd, stop_at, dwell)
             t1 = time.perf_counter()
             T_f = profile.T + w + w2
             N, kappa, tau, arrays = _sample(path, profile, (w, w2), T_f, dt, 1.0)
@@ -496,6 +523,7 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
             if rho.max() <= 1.0 or refinements >= cfg.max_refinements:
                 break
             cap = _lower_caps(cap, grid, sd, profile, tau, w + w2, dt / kappa, rho)
+            cap[stop_at] = 0.0
             refinements += 1
         toppra_T = profile.T
     else:

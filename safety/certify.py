@@ -16,7 +16,11 @@ controller will play them, one sample per control period ``dt``, and checks:
   samples is certified by :meth:`~safety.CollisionChecker.check_path` (sphere bounds, exact
   distances and a motion bound between configurations);
 - optionally: the first sample equals ``start``, the last equals ``goal``, and the samples lie on
-  a given path (``path(s) == q``).
+  a given path (``path(s) == q``);
+- optionally, **the task's checks on every sample** (``task_checks``: a callable that measures
+  what the task's path law promises, such as the pen's distance to the drawing plane or the
+  descent's distance to its vertical line; each result names its figure, its limit and where the
+  worst sample is). A check over its limit fails the certificate.
 
 Clearance on many samples is made cheap without losing the proof: the samples are *thinned* to
 anchors such that every sample lies within ``eps_j`` (per joint) of the chord between its two
@@ -74,6 +78,9 @@ class Certificate:
         n_samples: Samples checked; dt: control period [s]; duration: t[-1] - t[0] [s].
         n_clearance_configs: Configurations the clearance proof used (anchors and bisection points).
         thin_inflation: delta [m] added to the margin for the thinned anchors (0: not thinned).
+        task: The task's checks on the samples, one dict each: ``name``, ``value`` (the worst
+            sample's figure), ``limit``, ``unit`` ("m" or "deg"), ``where`` (its time [s]), ``ok``
+            (empty when none were asked).
         timings_ms: Wall time [ms] of the limit checks and the clearance proof.
     """
 
@@ -101,6 +108,7 @@ class Certificate:
     duration: float
     n_clearance_configs: int
     thin_inflation: float
+    task: tuple = ()
     timings_ms: dict = field(default_factory=dict, compare=False)
 
     def summary(self) -> str:
@@ -124,6 +132,10 @@ class Certificate:
                                                  ("path error", self.path_error)) if v is not None]
         if extra:
             lines.append("  " + ", ".join(extra))
+        for c in self.task:
+            scale, u = (1e3, "mm") if c["unit"] == "m" else (1.0, "deg")
+            lines.append(f"  task {c['name']}: {c['value'] * scale:.4g} {u} (limit {c['limit'] * scale:.4g} {u}) at "
+                         f"t={c['where']:.3f} s{'' if c['ok'] else '  FAILED'}")
         lines += [f"  - {r}" for r in self.reasons]
         return "\n".join(lines)
 
@@ -134,6 +146,9 @@ class Certificate:
             "clearance_pair": list(self.clearance_where[1]), "velocity_ratio": round(self.velocity_ratio, 4),
             "acceleration_ratio": round(self.acceleration_ratio, 4), "jerk_ratio": round(self.jerk_ratio, 4),
             "position_excess_rad": self.position_excess, "n_samples": self.n_samples, "dt_s": self.dt,
+            "task": {c["name"]: {"value": float(f"{c['value']:.4g}"),
+                                 "limit": c["limit"], "unit": c["unit"], "where_s": round(c["where"], 4),
+                                 "ok": c["ok"]} for c in self.task},
         }
 
     def __repr__(self) -> str:
@@ -211,7 +226,7 @@ def thin_samples(q: np.ndarray, pair_radii: np.ndarray, tol: float, max_stride: 
 
 def certify(t, q, limits: Limits, checker, margin: float = 0.01, dt: float | None = None, start=None,
             goal=None, start_tol: float = 1e-6, goal_tol: float = 1e-6, path=None, s=None,
-            path_tol: float = 1e-9, thin_tol: float = 5e-4) -> Certificate:
+            path_tol: float = 1e-9, thin_tol: float = 5e-4, task_checks=None) -> Certificate:
     """Certify a sampled trajectory: limits, rest, clearance between samples, start and goal.
 
     Args:
@@ -227,6 +242,9 @@ def certify(t, q, limits: Limits, checker, margin: float = 0.01, dt: float | Non
             lie on it within ``path_tol`` [rad].
         thin_tol: Largest workspace deviation [m] accepted when thinning samples for the
             clearance proof (0 disables thinning).
+        task_checks: Optional callable ``task_checks(q, s, t) -> list of dicts`` (keys ``name``,
+            ``value``, ``limit``, ``unit``, ``where``, ``ok``), the task's checks on the samples
+            (``s`` is None when no path was given); any with ``ok`` False fails the certificate.
 
     Returns:
         A :class:`Certificate` (``ok`` False with reasons when a check fails).
@@ -323,6 +341,17 @@ def certify(t, q, limits: Limits, checker, margin: float = 0.01, dt: float | Non
         if path_error > path_tol:
             k = int(np.argmax(np.abs(on - q).max(axis=1)))
             reasons.append(f"samples leave the path by {path_error:.3g} rad (t={t[k]:.3f} s, tolerance {path_tol:.1g})")
+    task = ()
+    if task_checks is not None:
+        if not callable(task_checks):
+            raise InvalidInputError("task_checks", "a callable task_checks(q, s, t) -> list of dicts",
+                                    type(task_checks).__name__)
+        task = tuple(dict(c) for c in task_checks(q, s, t))
+        for c in task:
+            if not c.get("ok", False):
+                scale, u = (1e3, "mm") if c.get("unit") == "m" else (1.0, "deg")
+                reasons.append(f"task check {c['name']}: {c['value'] * scale:.4g} {u} > {c['limit'] * scale:.4g} {u} "
+                               f"at t={c['where']:.3f} s")
     t1 = time.perf_counter()
 
     # clearance, certified between samples
@@ -351,5 +380,5 @@ def certify(t, q, limits: Limits, checker, margin: float = 0.01, dt: float | Non
         position_excess=excess, position_where=position_where, start_speed=start_speed, end_speed=end_speed,
         start_error=start_error, goal_error=goal_error, path_error=path_error, margin=float(margin),
         n_samples=n, dt=dt, duration=float(t[-1] - t[0]), n_clearance_configs=int(pc.n_configs),
-        thin_inflation=float(delta), timings_ms={"limits": 1e3 * (t1 - t0), "clearance": 1e3 * (t2 - t1)},
+        thin_inflation=float(delta), task=task, timings_ms={"limits": 1e3 * (t1 - t0), "clearance": 1e3 * (t2 - t1)},
     )

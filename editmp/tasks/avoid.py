@@ -121,6 +121,9 @@ SEG_MAX = 0.11  # the demonstrator's longest planned segment [m] (joint interpol
 HAND_ATTEMPTS = 8  # hand-built shapes tried before OMPL
 OMPL_ATTEMPTS = 3
 _P_FIELDS = ("W", "L", "gap", "x_G", "y_G", "B_T", "B_W", "B_yc")
+#: the path law: corner blends leave the polyline by at most PATH_BLEND [m]; checks on every sample
+#: of a plan [m] / [deg] (docs/tasks.md, "Path laws")
+PATH_BLEND, PATH_HEIGHT_TOL, PATH_TILT_TOL, PATH_END_TOL = 0.001, 0.001, 2.0, 0.0005
 
 
 @functools.lru_cache(maxsize=1)
@@ -603,13 +606,52 @@ class AvoidTask(Task):
         return resample_keep_corners(pts, 8)
 
     # ------------------------------------------------------------------ post-processing
+    # ------------------------------------------------------------------ the path law
+    path_kind = "planar"  # the cube's TCP polyline is nudged in its plane (postproc.planar)
+
+    def planar_frame(self, scene: Scene):
+        """Tool down (yaw fixed) and the carrying plane z = :data:`PLANE_Z`."""
+        return _down(), PLANE_Z
+
+    def law_waypoints(self, scene: Scene, waypoints) -> np.ndarray:
+        """Waypoints 1..6 at their TCP's (x, y) in the carrying plane, tool down; waypoint 7 exactly
+        at the target; by IK from the given ones, on the start's branch."""
+        from postproc.taskpath import ik_points
+
+        self.layout(scene)
+        W = np.array(check_tau(waypoints, "waypoints"), float)
+        W[0] = scene.start
+        P = tcp_positions(W, _tcp())
+        P[:, 2] = PLANE_Z
+        P[7] = scene.target
+        W[1:] = ik_points(_down(), P[1:], W[1:], _tcp(), scene.start, "avoid waypoint")
+        return W
+
+    def path_law(self, scene: Scene, waypoints, knots=None):
+        """The TCP polyline of the waypoints in the carrying plane, tool down, its corners blended so
+        that the path leaves the polyline by at most :data:`PATH_BLEND` (the planar nudge keeps the
+        margin plus that). Checked on every sample: the carrying height within
+        :data:`PATH_HEIGHT_TOL` of the plane, the tool within :data:`PATH_TILT_TOL` degrees of down,
+        the polyline within the blend, the end within :data:`PATH_END_TOL` of the target."""
+        from postproc.taskpath import Check, Line, PathLaw
+
+        self.layout(scene)
+        W = check_tau(waypoints, "waypoints")
+        P = tcp_positions(W, _tcp())
+        line = Line(P, _down(), W, blend=PATH_BLEND)
+        checks = (Check("carrying_height", "plane", PATH_HEIGHT_TOL, 0, ref=(0.0, 0.0, 1.0, PLANE_Z)),
+                  Check("tilt", "axis", PATH_TILT_TOL, 0),
+                  Check("polyline", "polyline", PATH_BLEND + 1e-4, 0),
+                  Check("end", "end", PATH_END_TOL, ref=scene.target))
+        return PathLaw((line,), _tcp(), checks)
+
     def nudge_spec(self, scene: Scene):
-        """The clearance NLP keeps the end within 8 mm of G (success: 10 mm), the TCP within 4.5 mm of
-        its plane at the waypoints and between them (success: 5 mm), and 3 mm from A, B and the table.
+        """The clearance kept from A, B and the table: 3 mm. (The joint NLP's goal and plane below
+        are for a caller that nudges joint waypoints directly; :func:`editmp.plan` nudges the TCP
+        polyline in its plane instead, :attr:`path_kind`.)
 
         The margin is 3 mm, not the default 10 mm: the cube rides 5 mm above the table by design, and
-        a gap of 0.08 m leaves the 0.06 m footprint 10 mm on each side. The margin, not the plane,
-        keeps the cube off the table (the joint spline of a demonstration dips up to 3.8 mm).
+        a gap of 0.08 m leaves the 0.06 m footprint 10 mm on each side.
         """
         from postproc.nlp import NudgeSpec, Plane
 

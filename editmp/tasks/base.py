@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from safety import CollisionChecker, EditMPError, InvalidInputError, PathCheck, Scene, load_ur5
+from safety import CollisionChecker, EditMPError, InvalidInputError, PathCheck, Scene, get_tool, load_ur5
 
 __all__ = [
     "T_WAYPOINTS",
@@ -285,6 +285,44 @@ class Task(ABC):
 
     def limits_ok(self, tau: np.ndarray) -> bool:
         return bool(np.all(load_ur5().limits.within(tau)))
+
+    # ------------------------------------------------------------------ the path law
+    #: how post-processing keeps this task's path clear (see :func:`editmp.plan`): "fixed" (the
+    #: task's geometry fixes the path: nothing is moved, the certificate judges it), "planar" (the
+    #: tool's TCP polyline is nudged in its plane, :func:`postproc.planar.nudge_polyline`), "joint"
+    #: (the waypoints of a joint-space transit are nudged by the clearance NLP,
+    #: :func:`postproc.nlp.nudge`, on the first :meth:`transit_length` waypoints)
+    path_kind: str = "joint"
+
+    def law_waypoints(self, scene: Scene, waypoints) -> np.ndarray:
+        """The waypoints (8, 6) [rad] put exactly onto the task's geometry, by IK from the given
+        ones (on the start's branch): what the path law passes through and the nudge starts from.
+        Waypoint 0 is the scene's start. Default: unchanged.
+
+        Raises:
+            postproc.taskpath.PathLawError: a waypoint out of reach or on another branch.
+        """
+        W = np.array(check_tau(waypoints, "waypoints"), float)
+        W[0] = scene.start
+        return W
+
+    def path_law(self, scene: Scene, waypoints, knots=None):
+        """The :class:`postproc.taskpath.PathLaw` through law waypoints (8, 6) (from
+        :meth:`law_waypoints`, possibly nudged): its pieces and the checks that the certificate holds
+        every sample of the final trajectory to. ``knots``: of the transit's spline ("joint" tasks:
+        the NLP's, so that the path timed is the one it certified). Default: the joint spline."""
+        from postproc.taskpath import Joint, PathLaw
+
+        self._check_scene(scene)
+        return PathLaw((Joint(waypoints, knots),), get_tool(scene.tool).tcp)
+
+    def transit_length(self) -> int:
+        """How many of the law waypoints (from the start) the joint NLP nudges ("joint" tasks)."""
+        return T_WAYPOINTS
+
+    def planar_frame(self, scene: Scene):
+        """("planar" tasks) the TCP rotation (3, 3) and the plane height z [m] of the polyline."""
+        raise NotImplementedError(f"task {self.name!r} has no planar path law")
 
     # ------------------------------------------------------------------ post-processing
     def nudge_spec(self, scene: Scene):

@@ -166,6 +166,9 @@ HAND_ATTEMPTS = 6  # hand-built shapes tried before OMPL
 OMPL_ATTEMPTS = 3
 SCENE_DRAWS = 500  # chairs drawn before sample_scene gives up
 DRIFT_MAX = 0.5  # wrist_3 drift at the goal, +- [rad]
+APPROACH = 0.05  # the plan's straight vertical descent onto the target [m] (at least 30 mm asked)
+#: the path law's checks on every sample of a plan [m] / [deg] (docs/tasks.md, "Path laws")
+PATH_LINE_TOL, PATH_TILT_TOL, PATH_END_TOL = 0.001, 0.5, 0.0005
 _P_FIELDS = ("W_s", "L_s", "cx", "cy", "h", "k", "cross", "clearance")
 
 
@@ -693,9 +696,68 @@ class ChairTask(Task):
         return tau
 
     # ------------------------------------------------------------------ post-processing
+    # ------------------------------------------------------------------ the path law
+    path_kind = "joint"  # the transit (waypoints 0..6) is nudged by the joint NLP; the descent is fixed
+
+    def transit_length(self) -> int:
+        return 7
+
+    def _yaw(self, q) -> float:
+        R = fk(np.asarray(q, float), _tcp())
+        return math.atan2(R[1, 0], R[0, 0])
+
+    def approach_point(self, scene: Scene) -> np.ndarray:
+        """The top (3,) [m] of the straight descent: :data:`APPROACH` above the target."""
+        return np.asarray(scene.target, float) + (0.0, 0.0, APPROACH)
+
+    def law_waypoints(self, scene: Scene, waypoints) -> np.ndarray:
+        """Waypoints 0..5 as given; 6 exactly :data:`APPROACH` above the target, tool vertical with
+        the yaw of the given waypoint 7; 7 exactly at the target with that rotation (by IK from the
+        given ones, on the start's branch)."""
+        from postproc.taskpath import ik_points
+
+        self.layout(scene)
+        W = np.array(check_tau(waypoints, "waypoints"), float)
+        W[0] = scene.start
+        R = tool_down(self._yaw(W[7]))
+        W[6:] = ik_points(R, [self.approach_point(scene), scene.target], W[6:], _tcp(), scene.start,
+                          "chair waypoint")
+        return W
+
+    def exact_approach(self, scene: Scene, transit) -> np.ndarray:
+        """Law waypoints (8, 6) from a nudged transit (7, 6): its last waypoint put exactly at the
+        approach point (vertical, its own yaw), the goal below it."""
+        from postproc.taskpath import ik_points
+
+        T = np.asarray(transit, float)
+        R = tool_down(self._yaw(T[6]))
+        tail = ik_points(R, [self.approach_point(scene), scene.target], [T[6], T[6]], _tcp(), scene.start,
+                         "chair waypoint")
+        return np.concatenate([T[:6], tail])
+
+    def path_law(self, scene: Scene, waypoints, knots=None):
+        """The transit: the joint spline through waypoints 0..6 (at ``knots``, the NLP's); then, after
+        a stop, the straight vertical descent of :data:`APPROACH` onto the target. Checked on every
+        sample: the descent within :data:`PATH_LINE_TOL` of the vertical line through the target and
+        the tool within :data:`PATH_TILT_TOL` degrees of vertical on it; the end within
+        :data:`PATH_END_TOL` of the target, vertical within :data:`PATH_TILT_TOL` degrees."""
+        from postproc.taskpath import Check, Joint, Line, PathLaw
+
+        self.layout(scene)
+        W = check_tau(waypoints, "waypoints")
+        R = tool_down(self._yaw(W[7]))
+        line = Line([self.approach_point(scene), scene.target], R, W[6:], blend=0.0)
+        down = (0.0, 0.0, -1.0)
+        checks = (Check("approach_line", "polyline", PATH_LINE_TOL, 1),
+                  Check("approach_tilt", "axis", PATH_TILT_TOL, 1, ref=down),
+                  Check("end", "end", PATH_END_TOL, ref=scene.target),
+                  Check("end_tilt", "end_axis", PATH_TILT_TOL, ref=down))
+        return PathLaw((Joint(W[:7], knots), line), _tcp(), checks)
+
     def nudge_spec(self, scene: Scene):
-        """The clearance NLP keeps the tip within 8 mm of the target (success: 10 mm), the tool axis
-        within 4.5 deg of vertical at the end (success: 5 deg), and 4 mm from legs, plate and table.
+        """The clearance NLP on the transit (waypoints 0..6) keeps its end at the approach point (0.1
+        mm, then put there exactly by IK), the tool vertical there (0.1 deg), and 4 mm from legs,
+        plate and table.
 
         The margin is 4 mm, not the default 10 mm: a scene is admitted when its goal configuration
         keeps :data:`GOAL_MARGIN` (5 mm), and at the goal the tool body is 10 mm above the plate by
@@ -704,7 +766,7 @@ class ChairTask(Task):
         from postproc.nlp import NudgeSpec, OrientationHold
 
         self.layout(scene)
-        return NudgeSpec(goal=scene.target, goal_tolerance=END_TOL - 0.002,
-                         orientation=OrientationHold(tool_down(), TILT_TOL - math.radians(0.5), axis=(0.0, 0.0, 1.0),
-                                                     waypoints=(7,)),  # the last of the 8
+        return NudgeSpec(goal=self.approach_point(scene), goal_tolerance=1e-4,
+                         orientation=OrientationHold(tool_down(), math.radians(0.1), axis=(0.0, 0.0, 1.0),
+                                                     waypoints=(6,)),  # the last of the transit's 7
                          margin=0.004)

@@ -38,6 +38,8 @@ PLANE_Z = 0.109
 WORKSPACE = {"x": (-0.580, -0.280), "y": (-0.125, 0.125)}
 HIGH = {"w": (0.02, 0.29), "h": (0.02, 0.22)}
 NOMINAL = {"w": 0.15, "h": 0.10, "x0": -0.50, "y0": -0.05}
+#: the path law's checks on every sample of a plan [m] / [deg] (docs/tasks.md, "Path laws")
+PATH_EDGE_TOL, PATH_PLANE_TOL, PATH_ORIENT_TOL, PATH_END_TOL = 0.001, 0.0005, 1.0, 0.0005
 SHAPE_TOL = np.array([0.003, 0.003, 0.0015])  # units [m] of the shape residuals' x, y, z
 SHAPE_TOL.setflags(write=False)
 # Branch seed: the median configuration of the published rectangle demonstrations
@@ -273,17 +275,44 @@ class RectangleTask(Task):
             raise DemoFailed(f"rectangle demonstration fails its check: {report.reason}")
         return DemoResult(tau, "hand", 1, path, report)
 
+    # ------------------------------------------------------------------ the path law
+    path_kind = "fixed"  # the request (w, h, x0, y0) fixes the drawn path; nothing is nudged
+
+    def law_waypoints(self, scene: Scene, waypoints) -> np.ndarray:
+        """The ideal corners and edge midpoints p0..p7 at the pen's orientation, by IK from the given
+        waypoints (on the start's branch): the edit's few millimetres of shape error are not drawn."""
+        from postproc.taskpath import ik_points
+
+        self._check_scene(scene)
+        W = np.array(check_tau(waypoints, "waypoints"), float)
+        W[0] = scene.start
+        P = rectangle_points(*self.ve(scene))
+        W[1:] = ik_points(_pen_rotation(), P[1:], W[1:], get_tool(self.tool).tcp, scene.start, "rectangle waypoint")
+        return W
+
+    def path_law(self, scene: Scene, waypoints, knots=None):
+        """Straight pen strokes p0 -> p1 -> ... -> p7 in the drawing plane at the pen's orientation,
+        stopping at the corners p2, p4, p6 (the corners are drawn exactly; the edge midpoints are
+        passed straight through). Checked on every sample: the tip's distance to the ideal edges
+        <= :data:`PATH_EDGE_TOL`, to the plane <= :data:`PATH_PLANE_TOL`, the pen's orientation
+        <= :data:`PATH_ORIENT_TOL` degrees, and the end within :data:`PATH_END_TOL` of p7."""
+        from postproc.taskpath import Check, Line, PathLaw
+
+        self._check_scene(scene)
+        P = rectangle_points(*self.ve(scene))
+        line = Line(P, _pen_rotation(), check_tau(waypoints, "waypoints"), blend=0.0, stops=(2, 4, 6))
+        checks = (Check("edge_distance", "polyline", PATH_EDGE_TOL, 0),
+                  Check("plane", "plane", PATH_PLANE_TOL, 0, ref=(0.0, 0.0, 1.0, PLANE_Z)),
+                  Check("pen_orientation", "orientation", PATH_ORIENT_TOL, 0),
+                  Check("end", "end", PATH_END_TOL, ref=P[-1]))
+        return PathLaw((line,), get_tool(self.tool).tcp, checks)
+
     # ------------------------------------------------------------------ post-processing
     def nudge_spec(self, scene: Scene):
-        """The clearance NLP keeps the drawing: each waypoint's tip within 3 mm of its ideal corner or
-        edge midpoint (so the mean error of success, 5 mm, holds) and 2 mm of the plane, the pen within
-        1.8 deg of its orientation at every waypoint, the corner p4 within 5 mm of ``scene.target``,
-        10 mm from the table (the pen never comes near it). The NLP thereby also pulls an edited
-        rectangle that is a few mm off its ideal shape onto it.
-
-        The plane is held at the waypoints only, as the success check does: the joint spline between
-        two waypoints leaves the plane by up to 9 mm over large rectangles (20 demonstrations), which
-        no move of the 8 waypoints within 2 mm can undo.
+        """The clearance the certificate asks of a plan: 10 mm from the table (the pen never comes
+        near it). The path itself is the task's (:meth:`path_law`); the joint NLP is not used, but
+        the spec keeps what it would hold, for a caller that nudges waypoints directly: each tip
+        within 3 mm of its ideal point, 2 mm of the plane, the pen within 1.8 deg of its orientation.
         """
         from postproc.nlp import NudgeSpec, OrientationHold, Plane
 

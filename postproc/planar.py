@@ -1,0 +1,256 @@
+"""The clearance nudge of a TCP polyline in a plane: for tasks whose tool moves at a fixed height
+and orientation (``avoid``: a carried cube), clearance is a planar problem.
+
+Seen from above, the tool is its *footprint* F (a convex polygon around the TCP: the projection of
+the tool's collision bodies at the law's orientation), and an obstacle that reaches into the
+tool's height range is its shadow O (the convex projection of the box). Along a straight segment
+from P_a to P_b the footprint sweeps the convex polygon ``conv((P_a + F) u (P_b + F))``, so:
+
+    for a unit direction u:  u . P_j + min_F u . f - max_O u . o >= m   for j = a and b
+    implies that the whole swept segment keeps a planar distance >= m from O.
+
+:func:`nudge_polyline` keeps every (segment, obstacle) pair that is near (distance below
+``margin + ACTIVE``) apart along its separating direction u (from the exact distance of the two
+convex polygons at the current points: the best of their edge normals and vertex-pair
+directions), which makes the problem a QP in the free points (CasADi ``qpsol`` with qpOASES):
+
+    min  sum_j |P_j - P_j^0|^2 + w_smooth sum_j |second difference of (P - P^0)|^2
+    s.t. the rows above for every near pair, and each free point within ``trust`` of P_j^0
+         (an inscribed octagon: 4 two-sided directions at trust cos(pi/8)).
+
+Each row holds for *every* point of its swept segment, so a solution keeps the margin exactly,
+not only at samples; rounds re-choose the directions (the constraint along a fixed u is
+conservative) until the exact distances hold. Corner blends of the path law leave the polyline by
+at most their ``blend`` deviation: the caller adds it to the margin.
+
+Units: metres. Points are (x, y) in the task frame ``base``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from safety import InvalidInputError
+
+__all__ = ["ACTIVE", "PlanarResult", "footprint", "nudge_polyline", "polygon_distance", "shadows"]
+
+ACTIVE = 0.02  #: [m] pairs closer than margin + ACTIVE get a row
+MAX_ROUNDS = 4
+_OCT = np.array([[1.0, 0.0], [0.0, 1.0], [math.sqrt(0.5), math.sqrt(0.5)], [math.sqrt(0.5), -math.sqrt(0.5)]])
+
+
+def _hull2d(P: np.ndarray) -> np.ndarray:
+    """Convex hull (counter-clockwise vertices) of 2D points (Andrew's monotone chain)."""
+    pts = sorted(set(map(tuple, np.round(np.asarray(P, float), 12))))
+    if len(pts) <= 2:
+        return np.array(pts, float)
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower, upper = [], []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(p)
+    return np.array(lower[:-1] + upper[:-1], float)
+
+
+def footprint(tool, rotation: np.ndarray) -> tuple[np.ndarray, tuple[float, float]]:
+    """The footprint (j, 2) [m] of ``tool`` (a :class:`safety.Tool`) at TCP rotation (3, 3), relative
+    to the TCP, and the z range (lo, hi) [m] of its bodies relative to the TCP."""
+    R = np.asarray(rotation, float)
+    tcp = np.asarray(tool.tcp, float)
+    R0 = R @ tcp[:3, :3].T  # tool0's rotation
+    p0 = -R0 @ tcp[:3, 3]  # tool0's origin relative to the TCP
+    pts = np.concatenate([s.surface_points() for s in tool.shapes]) @ R0.T + p0
+    return _hull2d(pts[:, :2]), (float(pts[:, 2].min()), float(pts[:, 2].max()))
+
+
+def shadows(boxes, z_range: tuple[float, float]) -> list[tuple[str, np.ndarray]]:
+    """(name, shadow (4..8, 2)) of the boxes whose height range meets ``z_range`` [m]."""
+    out = []
+    for b in boxes:
+        h = np.asarray(b.size, float) / 2
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+        C = corners @ b.rotation.T + np.asarray(b.center, float)
+        if C[:, 2].max() < z_range[0] or C[:, 2].min() > z_range[1]:
+            continue
+        out.append((b.name, _hull2d(C[:, :2])))
+    return out
+
+
+def _normals(poly: np.ndarray) -> np.ndarray:
+    if len(poly) < 2:
+        return np.zeros((0, 2))
+    e = np.roll(poly, -1, axis=0) - poly
+    n = np.stack([e[:, 1], -e[:, 0]], 1)
+    L = np.linalg.norm(n, axis=1)
+    return n[L > 1e-15] / L[L > 1e-15, None]
+
+
+def polygon_distance(A: np.ndarray, B: np.ndarray) -> tuple[float, np.ndarray]:
+    """Signed distance of convex point sets A (i, 2) and B (j, 2) (their hulls) and the direction u
+    (2,) from B towards A that attains it: exact when apart, minus the penetration depth when they
+    overlap (the best of the hulls' edge normals and the vertex-pair directions)."""
+    d = (A[:, None, :] - B[None, :, :]).reshape(-1, 2)
+    L = np.linalg.norm(d, axis=1)
+    U = np.concatenate([_normals(_hull2d(A)), _normals(_hull2d(B)), d[L > 1e-12] / L[L > 1e-12, None]])
+    U = np.concatenate([U, -U])
+    gap = (A @ U.T).min(0) - (B @ U.T).max(0)
+    k = int(np.argmax(gap))
+    return float(gap[k]), U[k]
+
+
+def _pair_table(P: np.ndarray, F: np.ndarray, obstacles) -> tuple[np.ndarray, np.ndarray]:
+    """Distances (segments, obstacles) and directions (segments, obstacles, 2)."""
+    S = len(P) - 1
+    D = np.empty((S, len(obstacles)))
+    U = np.empty((S, len(obstacles), 2))
+    for i in range(S):
+        swept = np.concatenate([P[i] + F, P[i + 1] + F])
+        for k, (_, O) in enumerate(obstacles):
+            D[i, k], U[i, k] = polygon_distance(swept, O)
+    return D, U
+
+
+@functools.lru_cache(maxsize=8)
+def _qp(nv: int, nrow: int):
+    import casadi as ca
+
+    return ca.conic("planar", "qpoases", {"h": ca.Sparsity.dense(nv, nv), "a": ca.Sparsity.dense(nrow, nv)},
+                    {"printLevel": "none", "error_on_fail": False})
+
+
+@dataclass(frozen=True)
+class PlanarResult:
+    """Outcome of :func:`nudge_polyline`.
+
+    status: "already_clear", "solved" or "failed"; points: (k, 2) [m] (on failure the last
+    iterate); moved: largest point move [m]; clearance_before, clearance_after: smallest planar
+    distance [m] of a swept segment to an obstacle; pair: (segment, obstacle name) of the latter;
+    rounds: QP solves; wall_time [s]; reason: why not, in words.
+    """
+
+    status: str
+    points: np.ndarray
+    moved: float
+    clearance_before: float
+    clearance_after: float
+    pair: tuple
+    rounds: int
+    wall_time: float
+    reason: str = ""
+
+
+def nudge_polyline(P, F, obstacles, margin: float, trust: float, fixed=(0, -1), w_smooth: float = 1.0) -> PlanarResult:
+    """Move the free points of the polyline P (k, 2) [m] as little as possible so that the footprint
+    F (j, 2) swept along it keeps ``margin`` [m] from every obstacle shadow ((name, (i, 2)) pairs),
+    each free point within ``trust`` [m] of where it was; ``fixed``: indices that stay.
+
+    Raises:
+        InvalidInputError: malformed points, footprint, margin or trust.
+    """
+    t0 = time.perf_counter()
+    P0 = np.array(P, float)
+    if P0.ndim != 2 or P0.shape[1] != 2 or len(P0) < 2 or not np.all(np.isfinite(P0)):
+        raise InvalidInputError("points", "finite (k >= 2, 2) TCP positions", getattr(P0, "shape", P0))
+    F = np.asarray(F, float)
+    if F.ndim != 2 or F.shape[1] != 2 or not len(F):
+        raise InvalidInputError("footprint", "a (j, 2) polygon", getattr(F, "shape", F))
+    for name, v in (("margin", margin), ("trust", trust)):
+        if not (np.isfinite(v) and v >= 0):
+            raise InvalidInputError(name, "a distance >= 0 [m]", v)
+    k = len(P0)
+    fixed_idx = {int(i) % k for i in fixed}
+    free = [i for i in range(k) if i not in fixed_idx]
+
+    def summary(D):
+        if not D.size:
+            return np.inf, ()
+        i, j = np.unravel_index(int(np.argmin(D)), D.shape)
+        return float(D[i, j]), (int(i), obstacles[j][0])
+
+    if not obstacles:
+        return PlanarResult("already_clear", P0, 0.0, np.inf, np.inf, (), 0, time.perf_counter() - t0)
+    D, U = _pair_table(P0, F, obstacles)
+    before, pair0 = summary(D)
+    if D.min() >= margin or not free:
+        st = "already_clear" if D.min() >= margin else "failed"
+        return PlanarResult(st, P0, 0.0, before, before, pair0, 0, time.perf_counter() - t0,
+                            "" if st == "already_clear" else "no free point to move")
+    nv = 2 * len(free)
+    col = {i: 2 * n for n, i in enumerate(free)}
+    # objective: |x - x0|^2 + w_smooth |second differences|^2 (fixed points contribute no change)
+    Dm = np.zeros((max(k - 2, 0), k))
+    for r in range(k - 2):
+        Dm[r, r:r + 3] = (1.0, -2.0, 1.0)
+    Dm = Dm[:, free]
+    H1 = np.eye(len(free)) + w_smooth * Dm.T @ Dm
+    H = 2 * np.kron(H1, np.eye(2))
+    S = k - 1
+    n_pair_rows = 2 * S * len(obstacles)
+    nrow = n_pair_rows + 4 * len(free)
+    solver = _qp(nv, nrow)
+    hF = lambda u: (F @ u).min()  # noqa: E731
+    P = P0.copy()
+    rounds = 0
+    for rounds in range(1, MAX_ROUNDS + 1):
+        A = np.zeros((nrow, nv))
+        lba = np.full(nrow, -np.inf)
+        uba = np.full(nrow, np.inf)
+        r = 0
+        for i in range(S):
+            for kk, (_, O) in enumerate(obstacles):
+                if D[i, kk] >= margin + ACTIVE:
+                    continue
+                u = U[i, kk]
+                rhs = margin + 1e-6 + (O @ u).max() - hF(u)
+                for j in (i, i + 1):
+                    if j in col:
+                        A[r, col[j]:col[j] + 2] = u
+                        lba[r] = rhs - u @ P0[j]  # in the variables dx = P_j - P0_j
+                    elif u @ P0[j] < rhs - 1e-12:  # a fixed point that breaks the row: nothing can mend it
+                        lba[r] = np.inf
+                    r += 1
+        r = n_pair_rows
+        for n, i in enumerate(free):
+            for c in _OCT:
+                A[r, col[i]:col[i] + 2] = c
+                lba[r], uba[r] = -trust * math.cos(math.pi / 8), trust * math.cos(math.pi / 8)
+                r += 1
+        if np.any(np.isinf(lba) & (lba > 0)):
+            seg = int(np.argmin(D.min(1)))
+            return PlanarResult("failed", P, float(np.linalg.norm(P - P0, axis=1).max()), before, float(D.min()),
+                                summary(D)[1], rounds, time.perf_counter() - t0,
+                                f"segment {seg} is blocked at a point that may not move")
+        x0 = (P[free] - P0[free]).reshape(-1)
+        sol = solver(h=H, g=np.zeros(nv), a=A, lba=lba, uba=uba, x0=x0)
+        ok = solver.stats().get("success", False)
+        x = np.asarray(sol["x"]).ravel()
+        if not ok or not np.all(np.isfinite(x)):
+            return PlanarResult("failed", P, float(np.linalg.norm(P - P0, axis=1).max()), before, float(D.min()),
+                                summary(D)[1], rounds, time.perf_counter() - t0,
+                                f"no clear polyline within the trust region of {trust * 1e3:.0f} mm "
+                                f"(QP: {solver.stats().get('return_status', '?')}; nearest pair at "
+                                f"{D.min() * 1e3:.1f} mm, margin {margin * 1e3:.1f} mm)")
+        P = P0.copy()
+        P[free] += x.reshape(-1, 2)
+        D, U = _pair_table(P, F, obstacles)
+        if D.min() >= margin:
+            after, pair = summary(D)
+            return PlanarResult("solved", P, float(np.linalg.norm(P - P0, axis=1).max()), before, after, pair,
+                                rounds, time.perf_counter() - t0)
+    after, pair = summary(D)
+    return PlanarResult("failed", P, float(np.linalg.norm(P - P0, axis=1).max()), before, after, pair, rounds,
+                        time.perf_counter() - t0,
+                        f"clearance {after * 1e3:.2f} mm < margin {margin * 1e3:.1f} mm after {rounds} QP rounds")

@@ -1,0 +1,514 @@
+"""Task path laws: what the motion does *between* the waypoints, realised as a dense joint path.
+
+A task declares its path law (:class:`PathLaw`): a sequence of pieces, each either
+
+- :class:`Line`: the TCP moves on straight segments through given TCP points at a fixed tool
+  orientation (a pen stroke in the drawing plane, a carried cube at its height, a vertical
+  descent). Corners are either *stops* (the motion comes to rest there and the corner is drawn
+  exactly) or *blends*: a circular arc tangent to both segments whose deviation from the corner's
+  polyline is at most :attr:`Line.blend` [m] (the arc's midpoint is the farthest point, at
+  ``r (1 - cos(phi / 2))`` for a turn of phi with radius r); or
+- :class:`Joint`: a joint-space spline through joint waypoints (a transit that may take any shape
+  that is clear).
+
+The motion rests between consecutive pieces. :func:`realise` turns a law into a
+:class:`~postproc.path.JointPath` that the clearance check, the time law and the certificate all
+work on: a Line is sampled densely along its TCP path (at most :data:`STEP` apart, arcs in steps
+of at most 10 degrees) and each sample is lifted by IK (:func:`ik_along`: batched Newton steps on
+the SE(3) error from the joint-space interpolation of the segment's end configurations, then
+checked: the residual below 1e-9 m / 1e-9 rad, the UR5 branch (shoulder, elbow, wrist signs) of
+every sample that of the piece's start, no joint step between neighbouring samples above
+:data:`MAX_STEP`); the cubic spline through those samples (knots by TCP arc length) stays on the
+TCP path to well under a micrometre. Stops become the path's ``breaks``.
+
+:meth:`TaskPath.check` measures what the law promises on any joint samples along the path (the
+final trajectory's): per :class:`Check`, the worst value over the samples and where it occurs. The
+certificate (:func:`safety.certify`, ``task_checks``) holds a plan to them.
+
+Units: metres, radians; the checks report angles in degrees.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from safety import EditMPError, InvalidInputError, joint_poses, load_ur5
+
+from .path import JointPath
+
+__all__ = ["MAX_STEP", "STEP", "Check", "Joint", "Line", "PathLaw", "PathLawError", "TaskPath", "branches",
+           "ik_along", "ik_points", "realise"]
+
+STEP = 0.004  #: largest TCP distance [m] between two samples of a Line
+ARC_STEP = math.radians(10.0)  #: largest turn between two samples of a blend
+MAX_STEP = 0.15  #: largest joint change [rad] between neighbouring samples before IK counts as jumping
+MAX_TURN = math.radians(170.0)  #: sharper turns are stops, never blends
+IK_TOL = 1e-9  #: [m] and [rad]: residual accepted from :func:`ik_along`
+
+
+class PathLawError(EditMPError):
+    """The path law cannot be realised: a point out of reach, IK that jumps branch or jumps
+    between samples, a law that contradicts itself. ``where``: the piece and sample, if known."""
+
+    def __init__(self, message: str, where: str = ""):
+        self.where = where
+        super().__init__(message + (f" ({where})" if where else ""))
+
+
+def _points(name: str, value, ncol: int, min_len: int) -> np.ndarray:
+    try:
+        a = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidInputError(name, f"an array of shape (k >= {min_len}, {ncol})", type(value).__name__) from None
+    if a.ndim != 2 or a.shape[1] != ncol or len(a) < min_len:
+        raise InvalidInputError(name, f"an array of shape (k >= {min_len}, {ncol})", f"shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InvalidInputError(name, "finite values", "NaN or inf")
+    a.setflags(write=False)
+    return a
+
+
+def _rotation(name: str, R) -> np.ndarray:
+    R = np.array(R, dtype=float)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not np.allclose(R.T @ R, np.eye(3), atol=1e-6) \
+            or np.linalg.det(R) < 0:
+        raise InvalidInputError(name, "a 3x3 rotation matrix", R.tolist() if R.size < 20 else f"shape {R.shape}")
+    R.setflags(write=False)
+    return R
+
+
+@dataclass(frozen=True)
+class Line:
+    """TCP straight segments through ``points`` (k, 3) [m] at the fixed TCP ``rotation`` (3, 3).
+
+    seeds: (k, 6) joint configurations [rad] at the points, on one IK branch (the first one is
+    where the piece starts: its TCP must be ``points[0]`` at ``rotation``); they seed the IK and
+    name the branch. blend: the largest deviation [m] of a corner's arc from the polyline (0: every
+    corner is a stop). stops: indices (1..k-2) of points where the motion rests (no blend).
+    Collinear points are passed straight through.
+    """
+
+    points: np.ndarray
+    rotation: np.ndarray
+    seeds: np.ndarray
+    blend: float = 0.0
+    stops: tuple[int, ...] = ()
+
+    def __post_init__(self):
+        P = _points("line.points", self.points, 3, 2)
+        object.__setattr__(self, "points", P)
+        object.__setattr__(self, "rotation", _rotation("line.rotation", self.rotation))
+        Q = _points("line.seeds", self.seeds, 6, 2)
+        if len(Q) != len(P):
+            raise InvalidInputError("line.seeds", f"{len(P)} configurations (one per point)", f"{len(Q)}")
+        object.__setattr__(self, "seeds", Q)
+        if not (np.isfinite(self.blend) and self.blend >= 0):
+            raise InvalidInputError("line.blend", "a deviation >= 0 [m]", self.blend)
+        st = tuple(sorted(int(i) for i in self.stops))
+        if any(not 0 < i < len(P) - 1 for i in st):
+            raise InvalidInputError("line.stops", f"interior point indices in 1..{len(P) - 2}", list(self.stops))
+        object.__setattr__(self, "stops", st)
+        if np.any(np.linalg.norm(np.diff(P, axis=0), axis=1) < 1e-6):
+            raise InvalidInputError("line.points", "consecutive points at least 1 um apart", "two equal points")
+
+
+@dataclass(frozen=True)
+class Joint:
+    """A joint-space spline through ``waypoints`` (k, 6) [rad] (not-a-knot, knots ``knots`` or
+    :func:`~postproc.path.path_knots`): the path a clearance NLP certified, kept as it is."""
+
+    waypoints: np.ndarray
+    knots: np.ndarray | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "waypoints", _points("joint.waypoints", self.waypoints, 6, 2))
+        if self.knots is not None:
+            k = np.array(self.knots, float)
+            k.setflags(write=False)
+            object.__setattr__(self, "knots", k)
+
+
+@dataclass(frozen=True)
+class Check:
+    """One promise of a law, measured on samples: ``kind`` on ``piece`` (index), at most ``limit``.
+
+    kinds: ``"polyline"`` (TCP distance [m] to the piece's polyline: its points, or ``ref`` (j, 3)),
+    ``"plane"`` (|n . p - offset| [m], ``ref`` = (nx, ny, nz, offset)), ``"orientation"`` (angle [deg]
+    between the TCP frame and the piece's rotation), ``"axis"`` (angle [deg] between the TCP's z
+    axis and the rotation's), ``"end"`` (TCP distance [m] of the last sample to ``ref`` (3,)),
+    ``"end_axis"`` (``"axis"`` at the last sample). ``piece`` None: every sample.
+    """
+
+    name: str
+    kind: str
+    limit: float
+    piece: int | None = None
+    ref: np.ndarray | None = None
+
+    KINDS = ("polyline", "plane", "orientation", "axis", "end", "end_axis")
+
+    def __post_init__(self):
+        if self.kind not in self.KINDS:
+            raise InvalidInputError("check.kind", f"one of {list(self.KINDS)}", self.kind)
+        if not (np.isfinite(self.limit) and self.limit >= 0):
+            raise InvalidInputError("check.limit", "a number >= 0", self.limit)
+        if self.ref is not None:
+            r = np.array(self.ref, float)
+            r.setflags(write=False)
+            object.__setattr__(self, "ref", r)
+
+    @property
+    def unit(self) -> str:
+        return "deg" if self.kind in ("orientation", "axis", "end_axis") else "m"
+
+
+@dataclass(frozen=True)
+class PathLaw:
+    """A task's path law: ``pieces`` (Line / Joint, consecutive: each starts where the last ends),
+    the tool's ``tcp`` (4, 4) in tool0, and the ``checks`` the certificate holds the motion to."""
+
+    pieces: tuple
+    tcp: np.ndarray
+    checks: tuple[Check, ...] = ()
+
+    def __post_init__(self):
+        pieces = tuple(self.pieces)
+        if not pieces or any(not isinstance(p, (Line, Joint)) for p in pieces):
+            raise InvalidInputError("law.pieces", "one or more Line / Joint pieces",
+                                    [type(p).__name__ for p in pieces])
+        object.__setattr__(self, "pieces", pieces)
+        T = np.array(self.tcp, float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise InvalidInputError("law.tcp", "a 4x4 pose", f"shape {T.shape}")
+        T.setflags(write=False)
+        object.__setattr__(self, "tcp", T)
+        object.__setattr__(self, "checks", tuple(self.checks))
+        for c in self.checks:
+            if c.piece is not None and not 0 <= c.piece < len(pieces):
+                raise InvalidInputError("check.piece", f"a piece index in 0..{len(pieces) - 1}", c.piece)
+
+
+# ----------------------------------------------------------------------------- kinematics
+
+def _log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vectors (..., 3) of rotations R (..., 3, 3) (angles below pi)."""
+    c = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0)
+    ang = np.arccos(c)
+    w = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    s = np.sin(ang)
+    k = np.where(s > 1e-9, ang / (2 * np.maximum(s, 1e-300)), 0.5 + ang**2 / 12)
+    return w * k[..., None]
+
+
+def _tcp_and_jacobian(q: np.ndarray, Ft: np.ndarray):
+    """TCP poses (n, 4, 4) and base-frame geometric Jacobians (n, 6, 6) (rows: v, w) of q (n, 6)."""
+    ch = load_ur5().chain
+    Tj = joint_poses(q)
+    T = Tj[:, 5] @ Ft
+    z = np.einsum("nkij,kj->nki", Tj[:, :, :3, :3], ch.axes)  # joint axes in base (n, 6, 3)
+    o = Tj[:, :, :3, 3]
+    Jv = np.cross(z, T[:, None, :3, 3] - o)
+    return T, np.concatenate([Jv, z], axis=2).transpose(0, 2, 1), Tj
+
+
+def branches(q: np.ndarray) -> np.ndarray:
+    """UR5 IK branch signs (n, 3) (shoulder, elbow, wrist) of q (n, 6); as :func:`safety.ur5_branch`."""
+    ch = load_ur5().chain
+    q = np.atleast_2d(q)
+    J = joint_poses(q)
+    p_wc = np.einsum("nij,nj->ni", np.linalg.inv(J[:, 0]), J[:, 3, :, 3])
+    lift = ch.placements[1, :3, :3] @ ch.axes[1]
+    reach = np.cross(lift, ch.axes[0])
+    sg = lambda v: np.where(v >= 0, 1, -1)  # noqa: E731
+    return np.stack([sg(p_wc[:, :3] @ reach), sg(np.sin(q[:, 2])), sg(np.sin(q[:, 4]))], 1)
+
+
+def ik_along(R, P, seeds, tcp, max_iter: int = 30, tol: float = IK_TOL) -> tuple[np.ndarray, float]:
+    """IK of many TCP poses at once: batched damped Newton steps on the SE(3) error from ``seeds``.
+
+    Args:
+        R: (3, 3) or (n, 3, 3) TCP rotations in ``base``; P: (n, 3) TCP positions [m];
+        seeds: (n, 6) starting configurations [rad] (each converges to the solution near it);
+        tcp: (4, 4) the TCP in tool0.
+
+    Returns:
+        (q (n, 6), residual): the configurations and the largest remaining position [m] or
+        rotation [rad] error (below ``tol`` when converged).
+    """
+    P = np.asarray(P, float)
+    R = np.broadcast_to(np.asarray(R, float), (len(P), 3, 3))
+    q = np.array(seeds, float)
+    Ft = load_ur5().chain.flange @ np.asarray(tcp, float)
+    res = np.inf
+    for _ in range(max_iter):
+        T, J, _ = _tcp_and_jacobian(q, Ft)
+        e = np.concatenate([P - T[:, :3, 3], _log_so3(R @ np.swapaxes(T[:, :3, :3], -1, -2))], axis=1)
+        res = float(np.abs(e).max())
+        if res < tol:
+            break
+        JT = np.swapaxes(J, -1, -2)
+        dq = np.linalg.solve(J @ JT + 1e-10 * np.eye(6), e[..., None])
+        dq = (JT @ dq)[..., 0]
+        step = np.abs(dq).max(1, keepdims=True)
+        q = q + dq * np.minimum(1.0, 0.3 / np.maximum(step, 1e-300))
+    return q, res
+
+
+def ik_points(R, P, seeds, tcp, branch_of=None, what: str = "point") -> np.ndarray:
+    """Exact IK (n, 6) of TCP poses (rotations R (3, 3) or (n, 3, 3), positions P (n, 3)) from
+    ``seeds`` (n, 6), each on the UR5 branch of ``branch_of`` (6,) (default: of its own seed).
+
+    Raises:
+        PathLawError: a pose out of reach (naming it) or a solution on another branch.
+    """
+    P = np.atleast_2d(np.asarray(P, float))
+    seeds = np.atleast_2d(np.asarray(seeds, float))
+    q, res = ik_along(R, P, seeds, tcp)
+    if not res < IK_TOL * 10:  # one by one, more steps: a far seed converges slowly
+        Rb = np.broadcast_to(np.asarray(R, float), (len(P), 3, 3))
+        for j in range(len(P)):
+            qj, rj = ik_along(Rb[j], P[j:j + 1], q[j:j + 1], tcp, max_iter=200)
+            if not rj < IK_TOL * 10:
+                raise PathLawError(f"{what} {j}: TCP {np.round(P[j], 4).tolist()} is out of reach at the task's "
+                                   f"orientation (IK residual {rj:.2g})")
+            q[j] = qj[0]
+    want = branches(seeds if branch_of is None else np.broadcast_to(np.asarray(branch_of, float), q.shape))
+    got = branches(q)
+    bad = np.nonzero(np.any(got != want, axis=1))[0]
+    if len(bad):
+        j = int(bad[0])
+        raise PathLawError(f"{what} {j}: the IK solution at TCP {np.round(P[j], 4).tolist()} lies on branch "
+                           f"{tuple(got[j])}, not {tuple(want[j])}")
+    return q
+
+
+# ----------------------------------------------------------------------------- geometry of a Line
+
+def _line_samples(line: Line):
+    """TCP positions (n, 3) along the blended polyline, the fraction (n,) of each along its
+    segment's chord (for seeding), the segment index (n,), and the sample indices of the stops
+    and of the points passed (dict point index -> sample index, for points not blended away)."""
+    P = line.points
+    k = len(P)
+    d = np.diff(P, axis=0)
+    L = np.linalg.norm(d, axis=1)
+    u = d / L[:, None]
+    t = np.zeros(k)  # tangent distance of each point's blend (0: none)
+    arcs = {}
+    stops = set(line.stops)
+    for i in range(1, k - 1):
+        c = float(np.clip(u[i - 1] @ u[i], -1.0, 1.0))
+        phi = math.acos(c)
+        if phi < 1e-6 or i in stops:
+            continue
+        if phi > MAX_TURN or line.blend <= 0:
+            stops.add(i)
+            continue
+        # deviation of the arc's midpoint: r (1 - cos(phi/2)) with r = t / tan(phi/2)
+        t_max = line.blend * math.tan(phi / 2) / (1 - math.cos(phi / 2))
+        t[i] = min(t_max, 0.45 * L[i - 1], 0.45 * L[i])
+        arcs[i] = phi
+    X, frac, seg = [P[:1]], [np.zeros(1)], [np.zeros(1, int)]
+    at = {0: 0}
+    n = 1
+    stop_samples = []
+    for i in range(k - 1):
+        a, b = t[i], L[i] - t[i + 1]  # the straight part of segment i, along its chord
+        m = max(int(math.ceil((b - a) / STEP)), 1)
+        lam = np.linspace(a, b, m + 1)[1:]  # its start is the last sample already (P[0] or an arc's end)
+        X.append(P[i] + lam[:, None] * u[i])
+        frac.append(lam / L[i])
+        seg.append(np.full(len(lam), i))
+        n += len(lam)
+        if t[i + 1] == 0:
+            at[i + 1] = n - 1
+            if i + 1 in stops:
+                stop_samples.append(n - 1)
+        if i + 1 in arcs:  # the blend at point i + 1: from T1 (on segment i) to T2 (on segment i + 1)
+            phi = arcs[i + 1]
+            r = t[i + 1] / math.tan(phi / 2)
+            T1, T2 = P[i + 1] - t[i + 1] * u[i], P[i + 1] + t[i + 1] * u[i + 1]
+            bis = u[i + 1] - u[i]
+            C = P[i + 1] + bis / np.linalg.norm(bis) * (r / math.cos(phi / 2))
+            va, vb = T1 - C, T2 - C
+            ma = max(int(math.ceil(phi / ARC_STEP)), int(math.ceil(r * phi / STEP)), 4)
+            s = np.linspace(0, 1, ma + 1)[1:]
+            sp = math.sin(phi)
+            arc = C + (np.sin((1 - s) * phi)[:, None] * va + np.sin(s * phi)[:, None] * vb) / sp
+            X.append(arc)
+            # seeds: before the arc's midpoint along segment i's end, after it along i + 1's start
+            frac.append(np.where(s < 0.5, 1.0 - 1e-12, 0.0))
+            seg.append(np.where(s < 0.5, i, i + 1))
+            n += len(s)
+    return np.concatenate(X), np.concatenate(frac), np.concatenate(seg), sorted(stop_samples), at
+
+
+def _realise_line(line: Line, tcp: np.ndarray, where: str):
+    X, frac, seg, stop_samples, at = _line_samples(line)
+    Q = line.seeds
+    seeds = Q[seg] + frac[:, None] * (Q[np.minimum(seg + 1, len(Q) - 1)] - Q[seg])
+    q, res = ik_along(line.rotation, X, seeds, tcp)
+    if not res < 1e-6:  # a point out of reach or a seed too far: lift sample by sample instead
+        q = np.empty_like(seeds)
+        q[0] = Q[0]
+        for j in range(1, len(X)):
+            qj, rj = ik_along(line.rotation, X[j:j + 1], q[j - 1:j], tcp, max_iter=60)
+            if not rj < IK_TOL * 1e3:
+                raise PathLawError(f"IK along the path does not converge at TCP {np.round(X[j], 4).tolist()} "
+                                   f"(residual {rj:.2g})", f"{where}, sample {j}")
+            q[j] = qj[0]
+        q, res = ik_along(line.rotation, X, q, tcp)
+    if not res < IK_TOL * 10:
+        raise PathLawError(f"IK along the path leaves a residual of {res:.2g}", where)
+    start_err = float(np.abs(q[0] - Q[0]).max())
+    if start_err > 1e-6:
+        raise PathLawError(f"the piece's first configuration is not at its first point and rotation "
+                           f"({start_err:.2g} rad off)", where)
+    q[0] = Q[0]
+    br = branches(q)
+    bad = np.nonzero(np.any(br != br[0], axis=1))[0]
+    if len(bad):
+        raise PathLawError(f"the IK branch changes along the path (from {tuple(br[0])} to {tuple(br[bad[0]])})",
+                           f"{where}, sample {bad[0]}")
+    jump = np.abs(np.diff(q, axis=0)).max(1)
+    if jump.max() > MAX_STEP:
+        j = int(np.argmax(jump))
+        raise PathLawError(f"the joints jump {jump[j]:.3f} rad between two samples {STEP * 1e3:.0f} mm apart "
+                           f"(near a singularity)", f"{where}, sample {j}")
+    arclen = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(X, axis=0), axis=1))])
+    return q, X, arclen, stop_samples, at
+
+
+# ----------------------------------------------------------------------------- the realised path
+
+@dataclass(frozen=True, repr=False)
+class TaskPath:
+    """A realised law: ``path`` (:class:`~postproc.path.JointPath`, stops as breaks), the ``law``,
+    ``ranges`` ((s0, s1) of each piece), ``waypoint_s`` (the path parameter of each piece's points
+    or waypoints that the path passes exactly, as a list per piece)."""
+
+    path: JointPath
+    law: PathLaw
+    ranges: tuple
+    waypoint_s: tuple = field(default=())
+
+    def tcp_poses(self, q) -> np.ndarray:
+        """TCP poses (n, 4, 4) of joint samples q (n, 6)."""
+        Ft = load_ur5().chain.flange @ self.law.tcp
+        return joint_poses(np.atleast_2d(np.asarray(q, float)))[:, 5] @ Ft
+
+    def check(self, q, s, t=None) -> list[dict]:
+        """The law's checks on samples q (n, 6) at path parameters s (n,) (times t (n,) for ``where``).
+
+        Returns one dict per :class:`Check`: name, kind, value (the worst over its samples), limit,
+        unit, where (time [s] or sample index of the worst), ok.
+        """
+        q = np.atleast_2d(np.asarray(q, float))
+        s = np.asarray(s, float)
+        t = np.arange(len(q), dtype=float) if t is None else np.asarray(t, float)
+        T = self.tcp_poses(q)
+        p = T[:, :3, 3]
+        out = []
+        for c in self.law.checks:
+            if c.piece is None:
+                mask = np.ones(len(q), bool)
+                piece = None
+            else:
+                lo, hi = self.ranges[c.piece]
+                mask = (s >= lo - 1e-12) & (s <= hi + 1e-12)
+                piece = self.law.pieces[c.piece]
+            idx = np.nonzero(mask)[0]
+            if c.kind in ("end", "end_axis"):
+                idx = np.array([len(q) - 1])
+            if not len(idx):
+                vals = np.zeros(1)
+                idx = np.array([0])
+            elif c.kind == "polyline":
+                ref = c.ref if c.ref is not None else piece.points
+                vals = _polyline_distance(p[idx], ref)
+            elif c.kind == "plane":
+                vals = np.abs(p[idx] @ c.ref[:3] - c.ref[3])
+            elif c.kind == "orientation":
+                Rr = piece.rotation if c.ref is None else c.ref
+                cosang = (np.einsum("nij,ij->n", T[idx, :3, :3], Rr) - 1) / 2
+                vals = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
+            elif c.kind in ("axis", "end_axis"):
+                Rr = c.ref if c.ref is not None else self.law.pieces[-1 if c.piece is None else c.piece].rotation
+                zr = Rr[:, 2] if Rr.shape == (3, 3) else Rr / np.linalg.norm(Rr)
+                vals = np.degrees(np.arccos(np.clip(T[idx, :3, 2] @ zr, -1, 1)))
+            else:  # end
+                vals = np.linalg.norm(p[idx] - c.ref, axis=1)
+            j = int(np.argmax(vals))
+            v = float(vals[j])
+            out.append({"name": c.name, "kind": c.kind, "value": v, "limit": float(c.limit), "unit": c.unit,
+                        "where": float(t[idx[j]]), "ok": bool(v <= c.limit * (1 + 1e-9) + 1e-12)})
+        return out
+
+    def __repr__(self) -> str:
+        kinds = "+".join(type(p).__name__ for p in self.law.pieces)
+        return f"TaskPath({kinds}, {len(self.path.waypoints)} knots, stops at s={np.round(self.path.stops, 3).tolist()})"
+
+
+def _polyline_distance(x: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Distance (n,) of points x (n, 3) to the polyline through P (k, 3)."""
+    a, b = P[:-1], P[1:]
+    d = b - a
+    L2 = np.maximum((d * d).sum(1), 1e-300)
+    lam = np.clip(np.einsum("nkj,kj->nk", x[:, None, :] - a[None], d) / L2, 0.0, 1.0)
+    foot = a[None] + lam[..., None] * d[None]
+    return np.linalg.norm(x[:, None, :] - foot, axis=2).min(1)
+
+
+def realise(law: PathLaw) -> TaskPath:
+    """The dense joint path of ``law`` (see the module docstring).
+
+    Raises:
+        PathLawError: IK along a Line fails, jumps, or changes branch; pieces that do not join.
+        InvalidInputError: a malformed law.
+    """
+    if not isinstance(law, PathLaw):
+        raise InvalidInputError("law", "a PathLaw", type(law).__name__)
+    Qs, lens, breaks_local, passes = [], [], [], []
+    for i, piece in enumerate(law.pieces):
+        where = f"piece {i} ({type(piece).__name__})"
+        if isinstance(piece, Line):
+            q, _, arclen, stop_samples, at = _realise_line(piece, law.tcp, where)
+            u = arclen / arclen[-1]
+            Qs.append((q, u))
+            breaks_local.append(stop_samples)
+            passes.append(at)
+        else:
+            W = piece.waypoints
+            jp = JointPath(W, piece.knots)
+            Qs.append((W, jp.knots))
+            breaks_local.append([])
+            passes.append({j: j for j in range(len(W))})
+        if i:
+            prev = Qs[i - 1][0][-1]
+            gap = float(np.abs(Qs[i][0][0] - prev).max())
+            if gap > 1e-6:
+                raise PathLawError(f"piece {i} starts {gap:.2g} rad from where piece {i - 1} ends", where)
+        chord = float(np.linalg.norm(np.diff(Qs[i][0], axis=0), axis=1).sum())
+        lens.append(max(chord, 1e-9))
+    share = np.concatenate([[0.0], np.cumsum(lens)]) / sum(lens)
+    W_all, k_all, breaks, ranges, wps = [], [], [], [], []
+    offset = 0
+    for i, ((q, u), br, at) in enumerate(zip(Qs, breaks_local, passes)):
+        s0, s1 = share[i], share[i + 1]
+        kn = s0 + (s1 - s0) * u
+        first = 0 if i == 0 else 1  # the joint between pieces is one knot, a stop
+        if i:
+            breaks.append(offset - 1)
+        W_all.append(q[first:])
+        k_all.append(kn[first:])
+        breaks += [offset - first + j for j in br]
+        ranges.append((float(s0), float(s1)))
+        wps.append([float(kn[j]) for _, j in sorted(at.items())])
+        offset += len(q) - first
+    W = np.concatenate(W_all)
+    knots = np.concatenate(k_all)
+    knots[0], knots[-1] = 0.0, 1.0
+    return TaskPath(JointPath(W, knots, tuple(sorted(set(breaks)))), law, tuple(ranges), tuple(wps))
