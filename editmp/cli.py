@@ -129,7 +129,7 @@ def _cmd_plan(args) -> int:
     from safety.scene import atomic_write_text
 
     from .plan import PlanConfig, PlanningError, plan
-    from .plotting import plot_movement, plot_trajectory
+    from .plotting import plot_plan, plot_trajectory
 
     scene = _scene_arg(args.scene)
     out = Path(args.out)
@@ -145,8 +145,7 @@ def _cmd_plan(args) -> int:
     files = [p.to_urscript(out / "program.script", lookahead=args.lookahead, gain=args.gain),
              p.to_csv(out / "trajectory.csv"), p.to_json(out / "trajectory.json"),
              plot_trajectory(p.trajectory, out / "limits.png", title=f"{scene.task}: joint motion against limits"),
-             plot_movement([p.raw_waypoints, p.trajectory.q], scene, out / "path.png",
-                           title=f"{scene.task}: TCP path", labels=["edited waypoints", "certified trajectory"])]
+             plot_plan(p, out / "path.png", title=f"{scene.task}: TCP path")]
     print(p)
     print(p.certificate.summary())
     print("wrote " + ", ".join(str(f) for f in files))

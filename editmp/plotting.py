@@ -10,7 +10,7 @@ from safety import Scene, fk_batch, get_tool
 
 from .tasks import dense_path
 
-__all__ = ["plot_demos", "plot_movement", "plot_trajectory", "save_figure"]
+__all__ = ["plot_demos", "plot_movement", "plot_plan", "plot_trajectory", "save_figure"]
 
 
 def _tcp_paths(joints: np.ndarray, tools: list[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -142,6 +142,76 @@ def plot_movement(movements, scene: Scene, out: str | Path, title: str = "", lab
     b.set_title("side view")
     if labels:
         a.legend(fontsize=7)
+    fig.tight_layout()
+    return save_figure(fig, out)
+
+
+def plot_plan(plan, out: str | Path, title: str = "") -> Path:
+    """What a plan's TCP does, against what the task asks: top view, side view, and the task's
+    checks along the motion.
+
+    Top (x-y) and side (x-z) views: the obstacles, the task's ideal path (the path law's polylines:
+    the rectangle's edges, the cube's polyline, the descent), the target, the executed TCP path
+    (every sample of the certified trajectory), the edited waypoints and the final ones. The side
+    view's z axis spans at least 40 mm, so that a path in a plane is a readable line, not a strip.
+    The third panel draws each check of the path law in millimetres against time, with its limit.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    scene, tr, tp = plan.scene, plan.trajectory, plan.path
+    tcp = get_tool(scene.tool).tcp
+    P = fk_batch(np.asarray(tr.q), tcp)[:, :3, 3]
+    Wr = fk_batch(np.asarray(plan.raw_waypoints), tcp)[:, :3, 3]
+    Wf = fk_batch(np.asarray(plan.waypoints), tcp)[:, :3, 3]
+    fig = plt.figure(figsize=(14, 4.8))
+    gs = fig.add_gridspec(1, 3, width_ratios=[1.1, 1.1, 1.0])
+    a, b, c = (fig.add_subplot(gs[0, i]) for i in range(3))
+    _draw_boxes(a, scene)
+    for ob in scene.obstacles:
+        lo = ob.center - ob.size / 2
+        b.add_patch(Rectangle((lo[0], lo[2]), ob.size[0], ob.size[2], facecolor="tab:red", alpha=0.3, edgecolor="k"))
+    first = True
+    for piece in tp.law.pieces:
+        if hasattr(piece, "points"):
+            Q = np.asarray(piece.points)
+            for ax, (i, j) in ((a, (0, 1)), (b, (0, 2))):
+                ax.plot(Q[:, i], Q[:, j], "--", color="0.45", lw=1.6, label="task path (ideal)" if first and ax is a
+                        else None, zorder=1)
+            first = False
+    for ax, (i, j) in ((a, (0, 1)), (b, (0, 2))):
+        ax.plot(P[:, i], P[:, j], "-", color="tab:blue", lw=1.3, label="executed TCP" if ax is a else None, zorder=3)
+        ax.plot(Wr[:, i], Wr[:, j], "o", ms=4, mfc="none", color="tab:orange", label="edited waypoints" if ax is a
+                else None, zorder=4)
+        ax.plot(Wf[:, i], Wf[:, j], "x", ms=5, color="k", label="final waypoints" if ax is a else None, zorder=5)
+        ax.plot(scene.target[i], scene.target[j], "g*", ms=12, label="target" if ax is a else None, zorder=6)
+        ax.set_xlabel("x [m] (base frame)")
+        ax.grid(alpha=0.3)
+    a.set_ylabel("y [m]")
+    a.set_aspect("equal", adjustable="datalim")
+    b.set_ylabel("z [m]")
+    z = np.concatenate([P[:, 2], Wr[:, 2], [scene.target[2]]])
+    mid, half = (z.max() + z.min()) / 2, max((z.max() - z.min()) / 2 * 1.15, 0.02)
+    b.set_ylim(mid - half, mid + half)
+    b.ticklabel_format(axis="y", useOffset=False)
+    a.set_title(f"{title} (top view)" if title else "top view")
+    b.set_title("side view")
+    a.legend(fontsize=7, loc="best")
+    for chk, idx, vals in tp.values(tr.q, tr.s):
+        if chk.unit != "m" or len(idx) < 2:
+            continue
+        line, = c.plot(tr.t[idx], vals * 1e3, lw=1.1, label=f"{chk.name} (max {vals.max() * 1e3:.3g} mm)")
+        c.axhline(chk.limit * 1e3, color=line.get_color(), ls="--", lw=0.8)
+    for t_stop in tr.t[np.isin(tr.s, tp.path.stops)][::2]:
+        c.axvline(t_stop, color="0.8", lw=0.6, zorder=0)
+    c.set_xlabel("t [s]")
+    c.set_ylabel("deviation [mm] (dashed: limit)")
+    c.set_title("the task's checks on every sample")
+    c.grid(alpha=0.3)
+    c.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     return save_figure(fig, out)
 

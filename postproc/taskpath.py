@@ -400,35 +400,27 @@ class TaskPath:
         Ft = load_ur5().chain.flange @ self.law.tcp
         return joint_poses(np.atleast_2d(np.asarray(q, float)))[:, 5] @ Ft
 
-    def check(self, q, s, t=None) -> list[dict]:
-        """The law's checks on samples q (n, 6) at path parameters s (n,) (times t (n,) for ``where``).
-
-        Returns one dict per :class:`Check`: name, kind, value (the worst over its samples), limit,
-        unit, where (time [s] or sample index of the worst), ok.
-        """
+    def values(self, q, s) -> list[tuple]:
+        """Per-sample figures of the law's checks: one (check, sample indices, values) per
+        :class:`Check`, for samples q (n, 6) at path parameters s (n,) (``"end"`` kinds: the last)."""
         q = np.atleast_2d(np.asarray(q, float))
         s = np.asarray(s, float)
-        t = np.arange(len(q), dtype=float) if t is None else np.asarray(t, float)
         T = self.tcp_poses(q)
         p = T[:, :3, 3]
         out = []
         for c in self.law.checks:
-            if c.piece is None:
-                mask = np.ones(len(q), bool)
-                piece = None
-            else:
-                lo, hi = self.ranges[c.piece]
-                mask = (s >= lo - 1e-12) & (s <= hi + 1e-12)
-                piece = self.law.pieces[c.piece]
-            idx = np.nonzero(mask)[0]
             if c.kind in ("end", "end_axis"):
                 idx = np.array([len(q) - 1])
+            elif c.piece is None:
+                idx = np.arange(len(q))
+            else:
+                lo, hi = self.ranges[c.piece]
+                idx = np.nonzero((s >= lo - 1e-12) & (s <= hi + 1e-12))[0]
+            piece = self.law.pieces[c.piece] if c.piece is not None else None
             if not len(idx):
-                vals = np.zeros(1)
-                idx = np.array([0])
+                vals = np.zeros(0)
             elif c.kind == "polyline":
-                ref = c.ref if c.ref is not None else piece.points
-                vals = _polyline_distance(p[idx], ref)
+                vals = _polyline_distance(p[idx], c.ref if c.ref is not None else piece.points)
             elif c.kind == "plane":
                 vals = np.abs(p[idx] @ c.ref[:3] - c.ref[3])
             elif c.kind == "orientation":
@@ -441,10 +433,24 @@ class TaskPath:
                 vals = np.degrees(np.arccos(np.clip(T[idx, :3, 2] @ zr, -1, 1)))
             else:  # end
                 vals = np.linalg.norm(p[idx] - c.ref, axis=1)
-            j = int(np.argmax(vals))
-            v = float(vals[j])
+            out.append((c, idx, vals))
+        return out
+
+    def check(self, q, s, t=None) -> list[dict]:
+        """The law's checks on samples q (n, 6) at path parameters s (n,) (times t (n,) for ``where``).
+
+        Returns one dict per :class:`Check`: name, kind, value (the worst over its samples), limit,
+        unit, where (time [s] or sample index of the worst), ok.
+        """
+        q = np.atleast_2d(np.asarray(q, float))
+        t = np.arange(len(q), dtype=float) if t is None else np.asarray(t, float)
+        out = []
+        for c, idx, vals in self.values(q, s):
+            j = int(np.argmax(vals)) if len(vals) else 0
+            v = float(vals[j]) if len(vals) else 0.0
+            where = float(t[idx[j]]) if len(idx) else float(t[0])
             out.append({"name": c.name, "kind": c.kind, "value": v, "limit": float(c.limit), "unit": c.unit,
-                        "where": float(t[idx[j]]), "ok": bool(v <= c.limit * (1 + 1e-9) + 1e-12)})
+                        "where": where, "ok": bool(v <= c.limit * (1 + 1e-9) + 1e-12)})
         return out
 
     def __repr__(self) -> str:
