@@ -49,6 +49,10 @@ SEED0 = 300000
 def worker(tree: str, controller: str, threads: int, trust: str = "") -> int:
     """Plan scenes named on stdin ("task seed" per line, "warm task" to warm up), one JSON line out each."""
     sys.path.insert(0, tree)
+    # the answers get their own copy of stdout; whatever a library prints (C level too) goes to stderr
+    answers = os.fdopen(os.dup(1), "w")
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
     import torch
 
     torch.set_num_threads(threads)
@@ -60,7 +64,7 @@ def worker(tree: str, controller: str, threads: int, trust: str = "") -> int:
     if trust:  # "tcp,joint": the trust region [m], [rad] (only for a tree whose PlanConfig has it)
         extra = dict(zip(("trust_tcp", "trust_joint"), map(float, trust.split(","))))
     cfg = PlanConfig(controller=controller, **extra)
-    print(json.dumps({"ready": editmp.__file__}), flush=True)
+    print(json.dumps({"ready": editmp.__file__}), file=answers, flush=True)
     for line in sys.stdin:
         task, seed = line.split()
         scene = editmp.sample_scene(task, "high", int(seed) if seed != "warm" else SEED0 - 1)
@@ -71,16 +75,19 @@ def worker(tree: str, controller: str, threads: int, trust: str = "") -> int:
             out = {"ok": False, "stage": e.stage, "reason": e.reason[:160]}
         except EditMPError as e:
             out = {"ok": False, "stage": type(e).__name__, "reason": str(e)[:160]}
+        except Exception as e:  # a bug, not an expected failure: counted and named, the run goes on
+            out = {"ok": False, "stage": f"error {type(e).__name__}", "reason": str(e)[:160]}
         else:
             wall = time.perf_counter() - t0
             move = getattr(p, "nudge_move", None)
             out = {"ok": True, "wall": wall, "timings": {k: p.timings.get(k) for k in STAGES[:-1]},
                    "q": np.round(p.trajectory.q, 12).tolist(), "duration": p.trajectory.duration,
                    "nudge": p.nudge.status, "nudge_move": float(p.nudge.moved_tcp if move is None else move),
+                   "nudge_joint": float(p.nudge.moved_joint),
                    "attempts": p.attempts, "clearance": p.certificate.min_clearance,
                    "trust": getattr(p.config, "trust_tcp", None)}
         out["scene"] = scene.to_dict()
-        print(json.dumps(out), flush=True)
+        print(json.dumps(out), file=answers, flush=True)
     return 0
 
 
@@ -121,6 +128,7 @@ def summarise(task: str, rows: list[dict]) -> dict:
         v = np.array([f[k] for f in figs])
         path[k] = {"median": float(f"{np.median(v):.4g}"), "max": float(f"{v.max():.4g}")}
     moves = np.array([r["nudge_move"] for r in ok]) * 1e3
+    jmoves = np.array([r.get("nudge_joint", np.nan) for r in ok])
     trust = ok[0]["trust"] if ok and ok[0]["trust"] else None
     out = {
         "n": n, "certified_success": len(ok) / max(n, 1), "target": TARGET[task],
@@ -129,6 +137,8 @@ def summarise(task: str, rows: list[dict]) -> dict:
         "nudge_status": dict(Counter(r["nudge"] for r in ok)),
         "nudge_move_mm": ({"median": round(float(np.median(moves)), 2), "p95": round(float(np.percentile(moves, 95)), 2),
                            "max": round(float(moves.max()), 2)} if len(moves) else {}),
+        "nudge_joint_rad": ({"median": round(float(np.median(jmoves)), 3), "p95": round(float(np.percentile(jmoves, 95)), 3),
+                             "max": round(float(jmoves.max()), 3)} if len(jmoves) else {}),
         "certified_on_a_later_attempt": sum(r["attempts"] > 1 for r in ok),
         "stage_times_ms": {k: _q([r["timings"][k] for r in ok]) for k in STAGES[:-1]},
         "plan_ms": _q([r["wall"] for r in ok]),

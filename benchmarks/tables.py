@@ -5,8 +5,10 @@
 
 What it does, every number produced by the run (none typed in, the paper's beside them):
 
-1. Training sets: ``generate_demos(task, N, variance, seed=0)`` for avoid/high, avoid/low and
-   chair/high (N = 512; the shipped models' training sets are the high-variance ones of seed 0).
+1. Training sets: ``generate_demos(task, N, variance, seed=0)`` for avoid/high, avoid/low,
+   chair/high and rectangle/high (N = 512; the shipped models' training sets are the high-variance
+   ones of seed 0). RRTConnect is not run on the rectangle (it plans to a goal; a rectangle is a
+   shape to draw).
 2. Methods, each fitted on each set (in parallel processes): EditMP (the shipped model for the
    high-variance sets; for avoid/low a generator trained here on the low-variance set for
    ``--minutes-low`` minutes, or the one an earlier run trained so in the work folder
@@ -22,6 +24,9 @@ What it does, every number produced by the run (none typed in, the paper's besid
      law, certificate), then ``task.final_checks`` on the final trajectory (end, plane, tilt: the
      criteria that the certificate's clearance and limits do not cover). A scene counts when the
      certificate holds and the final checks pass. Planning time = generate + post-processing.
+     What the certified motion does on every sample (``benchmarks/executed.py``, DH kinematics and
+     the scene's own numbers: plane, edges, carrying height, descent line, end error), how far the
+     nudge moved the method's waypoints, and the motion's duration are reported beside.
 5. Table III: coverage (GAN inversion, 10 mm and 5 mm) of each shipped model on its N training
    demonstrations. Table IV: editing boundaries for avoid (``benchmarks/edit_boundaries.py``).
 6. Pictures like the paper's Fig. 6: the TCP paths of every method over the same scenes.
@@ -51,8 +56,15 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 ROOT = Path(__file__).resolve().parents[1]
-SETS = {"avoid/high": ("avoid", "high"), "avoid/low": ("avoid", "low"), "chair/high": ("chair", "high")}
+SETS = {"avoid/high": ("avoid", "high"), "avoid/low": ("avoid", "low"), "chair/high": ("chair", "high"),
+        "rectangle/high": ("rectangle", "high")}
 METHODS = ("EditMP", "ProMP", "DMP", "AdaptProMP", "KMP", "GAMP", "RRTConnect")
+#: methods that do not apply to a set (RRTConnect plans to a goal; the rectangle is a shape to draw)
+NOT_FOR = {"rectangle/high": ("RRTConnect",)}
+#: the executed-path figures shown per task (benchmarks/executed.py), in this order
+PATH_FIGURES = {"avoid": ("height_mm", "tilt_deg", "end_mm"),
+                "chair": ("approach_line_mm", "vertical_descent_mm", "end_mm", "end_tilt_deg"),
+                "rectangle": ("plane_mm", "edge_mm", "orientation_deg", "end_mm")}
 SCENE_SEED = 500000  # baselines' defaults were chosen on 300000+ and 400000+ scenes: never these
 # The paper's success rates (TASKS.md), shown beside ours; methods the paper did not run have none.
 PAPER = {
@@ -123,9 +135,12 @@ def evaluate(method, scene, keep_tau: bool = False) -> dict:
     from editmp.tasks import get_task
     from safety import CollisionChecker, EditMPError
 
+    from benchmarks.executed import figures
+
     task = get_task(scene.task)
     rec = {"raw": False, "raw_reason": "", "gen_ms": float("nan"), "certified": False, "cert_stage": "",
-           "cert_reason": "", "plan_ms": float("nan"), "min_clearance_mm": float("nan")}
+           "cert_reason": "", "plan_ms": float("nan"), "min_clearance_mm": float("nan"), "nudge_mm": float("nan"),
+           "duration_s": float("nan")}
     t0 = time.perf_counter()
     try:
         tau = method.generate(scene)
@@ -152,6 +167,9 @@ def evaluate(method, scene, keep_tau: bool = False) -> dict:
         fin = task.final_checks(p.trajectory.q, p.waypoints, scene)
         rec["plan_ms"] = plan_s * 1e3
         rec["min_clearance_mm"] = p.certificate.min_clearance * 1e3
+        rec["nudge_mm"] = p.nudge_move * 1e3
+        rec["duration_s"] = p.trajectory.duration
+        rec.update({f"path_{k}": v for k, v in figures(scene.to_dict(), p.trajectory.q).items()})
         rec["certified"] = bool(fin.ok)
         if not fin.ok:
             rec.update(cert_stage="final_checks", cert_reason=fin.reason[:200])
@@ -191,11 +209,21 @@ def _summary(rows: list[dict]) -> dict:
             raw_fail[k] = raw_fail.get(k, 0) + 1
         if not r["certified"]:
             cert_fail[r["cert_stage"]] = cert_fail.get(r["cert_stage"], 0) + 1
+    ok = [r for r in rows if r["certified"]]
+    path = {}
+    for k in sorted({k for r in ok for k in r if k.startswith("path_")}):
+        v = np.array([r[k] for r in ok if k in r], float)
+        path[k[5:]] = {"median": float(f"{np.median(v):.4g}"), "max": float(f"{v.max():.4g}")}
+    nud = np.array([r["nudge_mm"] for r in ok], float)
     return {"n": n, "raw_success": round(float(np.mean([r["raw"] for r in rows])), 4),
             "certified_success": round(float(np.mean([r["certified"] for r in rows])), 4),
             "median_generate_ms": round(float(np.nanmedian(gen)), 2) if np.isfinite(gen).any() else None,
             "median_certified_plan_ms": round(float(np.median(plan)), 1) if len(plan) else None,
-            "raw_failures": raw_fail, "certified_failures": cert_fail}
+            "raw_failures": raw_fail, "certified_failures": cert_fail,
+            "executed_path": path,
+            "nudge_mm": ({"median": round(float(np.median(nud)), 2), "p95": round(float(np.percentile(nud, 95)), 2)}
+                         if len(nud) else {}),
+            "median_duration_s": round(float(np.median([r["duration_s"] for r in ok])), 2) if ok else None}
 
 
 def _pct(x) -> str:
@@ -242,6 +270,23 @@ def write_markdown(res: dict, path: Path) -> None:
     names = [m for m in METHODS if any(m in res["sets"].get(k, {}) for k in SETS)]
     table("Table I: avoid, high- and low-variance training sets", ["avoid/high", "avoid/low"], names)
     table("Table II: chair", ["chair/high"], names)
+    if "rectangle/high" in res["sets"]:
+        table("Rectangle (the paper's Fig. 8 task; not a table of the paper)", ["rectangle/high"],
+              [m for m in names if m not in NOT_FOR.get("rectangle/high", ())])
+    L.extend(["## What the certified motion does (benchmarks/executed.py: DH kinematics, the scene's numbers)", "",
+              "Worst sample of each certified plan, then median / max over the plans; nudge: the largest TCP move "
+              "of a waypoint by the post-processing's nudge (median / p95); duration: the motion's, median.", ""])
+    for k, per in res["sets"].items():
+        figs = PATH_FIGURES[SETS[k][0]]
+        L.extend([f"### {k}", "", "| method | " + " | ".join(figs) + " | nudge mm | duration s |",
+                  "|---|" + "---|" * (len(figs) + 2)])
+        for m, s in per.items():
+            ep = s.get("executed_path", {})
+            cells = [f"{ep[f]['median']:.3g} / {ep[f]['max']:.3g}" if f in ep else "-" for f in figs]
+            nd = s.get("nudge_mm") or {}
+            L.append(f"| {m} | " + " | ".join(cells) + f" | {nd.get('median', '-')} / {nd.get('p95', '-')} | "
+                     f"{s.get('median_duration_s', '-')} |")
+        L.append("")
     L.extend(["### Why scenes failed (counts)", "", "| set | method | raw failures | certified failures (stage) |",
               "|---|---|---|---|"])
     for k, per in res["sets"].items():
@@ -277,7 +322,8 @@ def _records_csv(records: list[dict], path: Path) -> None:
     from safety.scene import atomic_write
 
     cols = ["set", "method", "seed", "raw", "raw_reason", "gen_ms", "certified", "cert_stage", "cert_reason",
-            "plan_ms", "min_clearance_mm"]
+            "plan_ms", "min_clearance_mm", "nudge_mm", "duration_s"]
+    cols += sorted({k for r in records for k in r if k.startswith("path_")})
     buf = io.StringIO()
     w = csv.DictWriter(buf, cols, extrasaction="ignore")
     w.writeheader()
@@ -397,7 +443,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     order = {"EditMP": 0, "GAMP": 1}
     jobs = sorted([(k, m, demo_files[k], args.quick, minutes_low, str(work), args.retrain)
-                   for k in set_keys for m in names],
+                   for k in set_keys for m in names if m not in NOT_FOR.get(k, ())],
                   key=lambda j: (order.get(j[1], 2), 0 if SETS[j[0]][1] == "low" else 1))
     fitted, fit_seconds, fit_errors = {}, {}, {}
     ctx = get_context("spawn")

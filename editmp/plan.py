@@ -444,8 +444,7 @@ def _nudge_planar(ctx: _Stage, W_law, P_law, tcp, t0, partial):
     R, z = task.planar_frame(scene)
     F, zr = footprint(get_tool(scene.tool), R)
     obstacles = shadows(scene.obstacles, (z + zr[0], z + zr[1]))
-    blend = max((p.blend for p in task.path_law(scene, W_law).pieces if hasattr(p, "blend")), default=0.0)
-    pr = nudge_polyline(P_law[:, :2], F, obstacles, ctx.spec.margin + blend, cfg.trust_tcp)
+    pr = nudge_polyline(P_law[:, :2], F, obstacles, ctx.spec.margin + task.planar_blend(), cfg.trust_tcp)
     if pr.status == "failed":
         raise PlanningError("nudge", f"planar nudge failed: {pr.reason}", partial,
                             {"clearance": pr.clearance_after, "trust_tcp": cfg.trust_tcp})

@@ -12,7 +12,7 @@ from P_a to P_b the footprint sweeps the convex polygon ``conv((P_a + F) u (P_b 
 :func:`nudge_polyline` keeps every (segment, obstacle) pair that is near (distance below
 ``margin + ACTIVE``) apart along its separating direction u (from the exact distance of the two
 convex polygons at the current points: the best of their edge normals and vertex-pair
-directions), which makes the problem a QP in the free points (CasADi ``qpsol`` with qpOASES):
+directions), which makes the problem a QP in the free points (CasADi's ``conic`` interface to DAQP):
 
     min  sum_j |P_j - P_j^0|^2 + w_smooth sum_j |second difference of (P - P^0)|^2
     s.t. the rows above for every near pair, and each free point within ``trust`` of P_j^0
@@ -37,7 +37,8 @@ import numpy as np
 
 from safety import InvalidInputError
 
-__all__ = ["ACTIVE", "PlanarResult", "footprint", "nudge_polyline", "polygon_distance", "shadows"]
+__all__ = ["ACTIVE", "PlanarResult", "footprint", "nudge_polyline", "polygon_distance", "segment_clearances",
+           "shadows"]
 
 ACTIVE = 0.02  #: [m] pairs closer than margin + ACTIVE get a row
 MAX_ROUNDS = 4
@@ -123,12 +124,21 @@ def _pair_table(P: np.ndarray, F: np.ndarray, obstacles) -> tuple[np.ndarray, np
     return D, U
 
 
+def segment_clearances(P, F, obstacles) -> np.ndarray:
+    """Planar distance (k - 1,) [m] of the footprint F swept along each segment of the polyline P
+    (k, 2) to the nearest obstacle shadow (inf without obstacles)."""
+    P = np.asarray(P, float)
+    if not obstacles:
+        return np.full(len(P) - 1, np.inf)
+    return _pair_table(P, np.asarray(F, float), obstacles)[0].min(1)
+
+
 @functools.lru_cache(maxsize=8)
 def _qp(nv: int, nrow: int):
     import casadi as ca
 
-    return ca.conic("planar", "qpoases", {"h": ca.Sparsity.dense(nv, nv), "a": ca.Sparsity.dense(nrow, nv)},
-                    {"printLevel": "none", "error_on_fail": False})
+    return ca.conic("planar", "daqp", {"h": ca.Sparsity.dense(nv, nv), "a": ca.Sparsity.dense(nrow, nv)},
+                    {"error_on_fail": False})
 
 
 @dataclass(frozen=True)

@@ -86,9 +86,10 @@ class Line:
 
     seeds: (k, 6) joint configurations [rad] at the points, on one IK branch (the first one is
     where the piece starts: its TCP must be ``points[0]`` at ``rotation``); they seed the IK and
-    name the branch. blend: the largest deviation [m] of a corner's arc from the polyline (0: every
-    corner is a stop). stops: indices (1..k-2) of points where the motion rests (no blend).
-    Collinear points are passed straight through.
+    name the branch. blend: the largest deviation [m] of a corner's arc from the polyline, one
+    number for every corner or one per point (k,) (entries 0 and k-1 unused); 0: the corner is a
+    stop. stops: indices (1..k-2) of points where the motion rests (no blend). Collinear points
+    are passed straight through.
     """
 
     points: np.ndarray
@@ -105,8 +106,13 @@ class Line:
         if len(Q) != len(P):
             raise InvalidInputError("line.seeds", f"{len(P)} configurations (one per point)", f"{len(Q)}")
         object.__setattr__(self, "seeds", Q)
-        if not (np.isfinite(self.blend) and self.blend >= 0):
-            raise InvalidInputError("line.blend", "a deviation >= 0 [m]", self.blend)
+        b = np.array(self.blend, float)
+        if b.ndim == 0:
+            b = np.full(len(P), float(b))
+        if b.shape != (len(P),) or not np.all(np.isfinite(b)) or np.any(b < 0):
+            raise InvalidInputError("line.blend", f"a deviation >= 0 [m], or {len(P)} of them", self.blend)
+        b.setflags(write=False)
+        object.__setattr__(self, "blend", b)
         st = tuple(sorted(int(i) for i in self.stops))
         if any(not 0 < i < len(P) - 1 for i in st):
             raise InvalidInputError("line.stops", f"interior point indices in 1..{len(P) - 2}", list(self.stops))
@@ -304,11 +310,11 @@ def _line_samples(line: Line):
         phi = math.acos(c)
         if phi < 1e-6 or i in stops:
             continue
-        if phi > MAX_TURN or line.blend <= 0:
+        if phi > MAX_TURN or line.blend[i] <= 0:
             stops.add(i)
             continue
         # deviation of the arc's midpoint: r (1 - cos(phi/2)) with r = t / tan(phi/2)
-        t_max = line.blend * math.tan(phi / 2) / (1 - math.cos(phi / 2))
+        t_max = line.blend[i] * math.tan(phi / 2) / (1 - math.cos(phi / 2))
         t[i] = min(t_max, 0.45 * L[i - 1], 0.45 * L[i])
         arcs[i] = phi
     X, frac, seg = [P[:1]], [np.zeros(1)], [np.zeros(1, int)]

@@ -30,6 +30,12 @@ The geometry is fixed: every sample is ``q[k] = path(s[k])`` exactly, and only t
    resampled and re-verified until every limit holds. A time law that cannot be made to hold
    raises :class:`TimingError`, never returns.
 
+**Stops.** A path with breaks (:attr:`~postproc.path.JointPath.breaks`: a drawn corner, the top
+of a descent) is timed piece by piece: TOPPRA runs rest to rest on each piece between stops, and
+the law dwells at each stop for ``w + w2 + 2 dt`` before it goes on. The filters then see ``s``
+constant over their whole support there, so the filtered motion rests at the stop (velocity,
+acceleration and jerk pass through zero) and never drives through the kink.
+
 Method ``"ruckig"`` is a simple baseline: one rest-to-rest Ruckig profile (1 DOF, on s) with
 constant path limits ``min_j V_j / max|q_s,j|`` (and likewise for acceleration and jerk), followed
 by the same verification and uniform slowdown. It ignores where the path is easy and where it is

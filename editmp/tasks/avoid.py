@@ -123,7 +123,8 @@ OMPL_ATTEMPTS = 3
 _P_FIELDS = ("W", "L", "gap", "x_G", "y_G", "B_T", "B_W", "B_yc")
 #: the path law: corner blends leave the polyline by at most PATH_BLEND [m]; checks on every sample
 #: of a plan [m] / [deg] (docs/tasks.md, "Path laws")
-PATH_BLEND, PATH_HEIGHT_TOL, PATH_TILT_TOL, PATH_END_TOL = 0.001, 0.001, 2.0, 0.0005
+PATH_BLEND, PATH_BLEND_MAX = 0.001, 0.010
+PATH_HEIGHT_TOL, PATH_TILT_TOL, PATH_END_TOL = 0.001, 2.0, 0.0005
 
 
 @functools.lru_cache(maxsize=1)
@@ -627,21 +628,41 @@ class AvoidTask(Task):
         W[1:] = ik_points(_down(), P[1:], W[1:], _tcp(), scene.start, "avoid waypoint")
         return W
 
+    def planar_blend(self) -> float:
+        return PATH_BLEND
+
+    def corner_blends(self, scene: Scene, P: np.ndarray) -> np.ndarray:
+        """Per waypoint (8,) the deviation [m] its corner's blend may take: what the footprint's
+        planar clearance on the two segments beside it leaves above the margin (less 0.2 mm), at
+        least :data:`PATH_BLEND` where the nudge made room for that, at most :data:`PATH_BLEND_MAX`.
+        Every point of a blend lies within its deviation of the polyline and the footprint only
+        translates, so the blended path keeps the margin wherever the polyline kept margin + it."""
+        from postproc.planar import footprint, segment_clearances, shadows
+
+        F, zr = footprint(get_tool(self.tool), _down())
+        obstacles = shadows(scene.obstacles, (PLANE_Z + zr[0], PLANE_Z + zr[1]))
+        D = segment_clearances(P[:, :2], F, obstacles)  # (7,)
+        room = np.minimum(np.concatenate([[np.inf], D]), np.concatenate([D, [np.inf]])) - self.nudge_spec(scene).margin
+        return np.clip(room - 2e-4, 0.0, PATH_BLEND_MAX)
+
     def path_law(self, scene: Scene, waypoints, knots=None):
-        """The TCP polyline of the waypoints in the carrying plane, tool down, its corners blended so
-        that the path leaves the polyline by at most :data:`PATH_BLEND` (the planar nudge keeps the
-        margin plus that). Checked on every sample: the carrying height within
-        :data:`PATH_HEIGHT_TOL` of the plane, the tool within :data:`PATH_TILT_TOL` degrees of down,
-        the polyline within the blend, the end within :data:`PATH_END_TOL` of the target."""
+        """The TCP polyline of the waypoints in the carrying plane, tool down, each corner blended by
+        a circular arc whose deviation from the polyline keeps the clearance (:meth:`corner_blends`:
+        between :data:`PATH_BLEND`, which the planar nudge makes room for, and
+        :data:`PATH_BLEND_MAX`; a corner with less room is a stop). Checked on every sample: the
+        carrying height within :data:`PATH_HEIGHT_TOL` of the plane, the tool within
+        :data:`PATH_TILT_TOL` degrees of down, the polyline within the largest blend, the end within
+        :data:`PATH_END_TOL` of the target."""
         from postproc.taskpath import Check, Line, PathLaw
 
         self.layout(scene)
         W = check_tau(waypoints, "waypoints")
         P = tcp_positions(W, _tcp())
-        line = Line(P, _down(), W, blend=PATH_BLEND)
+        blend = self.corner_blends(scene, P)
+        line = Line(P, _down(), W, blend=blend)
         checks = (Check("carrying_height", "plane", PATH_HEIGHT_TOL, 0, ref=(0.0, 0.0, 1.0, PLANE_Z)),
                   Check("tilt", "axis", PATH_TILT_TOL, 0),
-                  Check("polyline", "polyline", PATH_BLEND + 1e-4, 0),
+                  Check("polyline", "polyline", float(blend[1:-1].max(initial=0.0)) + 1e-4, 0),
                   Check("end", "end", PATH_END_TOL, ref=scene.target))
         return PathLaw((line,), _tcp(), checks)
 

@@ -324,6 +324,11 @@ class Task(ABC):
         """("planar" tasks) the TCP rotation (3, 3) and the plane height z [m] of the polyline."""
         raise NotImplementedError(f"task {self.name!r} has no planar path law")
 
+    def planar_blend(self) -> float:
+        """("planar" tasks) the deviation [m] of a corner's blend that the planar nudge makes room
+        for (it keeps margin + this); the path law may blend more where there is more room."""
+        return 0.0
+
     # ------------------------------------------------------------------ post-processing
     def nudge_spec(self, scene: Scene):
         """What the clearance NLP (:func:`postproc.nlp.nudge`) must keep for this task's scene.
