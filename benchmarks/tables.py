@@ -260,9 +260,9 @@ def write_markdown(res: dict, path: Path) -> None:
                 s = res["sets"].get(k, {}).get(m)
                 if s is None or s.get("n", 0) == 0:
                     err = res.get("fit_errors", {}).get(f"{k}:{m}", "not run")
-                    row += f" {err[:40]} | - | {_pct(PAPER[k].get(m))} | - | - |"
+                    row += f" {err[:40]} | - | {_pct(PAPER.get(k, {}).get(m))} | - | - |"
                     continue
-                row += (f" {_pct(s['raw_success'])} | {_pct(s['certified_success'])} | {_pct(PAPER[k].get(m))} |"
+                row += (f" {_pct(s['raw_success'])} | {_pct(s['certified_success'])} | {_pct(PAPER.get(k, {}).get(m))} |"
                         f" {_ms(s['median_generate_ms'])} | {_ms(s['median_certified_plan_ms'])} |")
             L.append(row)
         L.append("")
