@@ -7,7 +7,9 @@ demonstrations with waypoints 2..5 perturbed by seeded Gaussian joint noise (kin
 per task below), and pushed ones (kind "pushed", :func:`push`: rectangle: waypoint 3 3 mm below the
 plane; avoid: the band-crossing segment moved until the spline passes 5 mm inside B; chair: the
 apex 20 mm lower than the clearance above the crossed leg), each nudged with the task's
-:meth:`nudge_spec`. Reported: how often the waypoints
+:meth:`nudge_spec` (chair: its transit, the law waypoints 0..6 that ``plan()`` nudges; the
+rectangle's and avoid's joint specs are what a caller nudging joint waypoints directly gets:
+``plan()`` does not use the joint NLP for them). Reported: how often the waypoints
 had to move, the statuses, the solvers' time (solves only: median / p95), the whole call's wall
 time, iterations, rounds, slots, the joint and TCP moves, and (unless ``--no-verify``) an
 independent check of every returned path: python-fcl's certified check of the spline sampled at
@@ -84,9 +86,11 @@ def run_task(name: str, n: int, verify: bool, variance: str) -> dict:
         scene = task.sample_scene(variance, seed)
         checker = CollisionChecker(scene)
         tau = task.demonstrate(scene, np.random.default_rng(seed), checker)
+        if name == "chair":  # the joint NLP nudges chair's transit: law waypoints 0..6
+            tau = task.law_waypoints(scene, tau)[:task.transit_length()]
         spec = task.nudge_spec(scene)
         t0 = time.perf_counter()
-        nlp = build_clearance_nlp(len(scene.obstacles), scene.tool, spec)
+        nlp = build_clearance_nlp(len(scene.obstacles), scene.tool, spec, n_waypoints=len(tau))
         if build_time is None:
             build_time = time.perf_counter() - t0
         W_pert = tau.copy()

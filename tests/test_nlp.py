@@ -2,6 +2,7 @@
 keep the goal, honest failures, typed errors on bad input. Seeded; no timing assertions."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -44,6 +45,13 @@ def demos():
             ch = CollisionChecker(sc)
             out[name].append((sc, task.demonstrate(sc, np.random.default_rng(seed), ch), ch))
     return out
+
+
+def _transit(task, sc, tau):
+    """What the task's joint NLP nudges: chair's transit (law waypoints 0..6), the others' waypoints."""
+    if task.name == "chair":
+        return task.law_waypoints(sc, tau)[:task.transit_length()]
+    return tau
 
 
 def _goal_error(res, spec, scene):
@@ -198,6 +206,7 @@ def test_sqp_and_ipopt_alone_both_clear_a_pushed_waypoint(demos, solver, monkeyp
 def test_perturbed_chair_movement_is_nudged_clear(demos):
     sc, tau, ch = demos["chair"][0]
     spec = get_task("chair").nudge_spec(sc)
+    tau = _transit(get_task("chair"), sc, tau)
     rng = np.random.default_rng(5)
     for _ in range(20):  # a seeded perturbation that needs moving
         W = tau.copy()
@@ -211,7 +220,7 @@ def test_perturbed_chair_movement_is_nudged_clear(demos):
     assert ch.check_path(res.path(DENSE), spec.margin - 1e-4).ok
     assert _goal_error(res, spec, sc) <= spec.goal_tolerance + 1e-6
     z = fk(res.waypoints[-1], get_tool(sc.tool).tcp)[:3, 2]
-    assert math.degrees(math.acos(-z[2])) <= 4.5 + 1e-6
+    assert math.degrees(math.acos(-z[2])) <= math.degrees(spec.orientation.tolerance) + 1e-6
 
 
 @pytest.mark.parametrize("name", ["rectangle", "avoid", "chair"])
@@ -219,7 +228,10 @@ def test_real_demonstrations_keep_goal_and_clearance(demos, name):
     task = get_task(name)
     for sc, tau, ch in demos[name]:
         spec = task.nudge_spec(sc)
-        res = nudge(build_clearance_nlp(len(sc.obstacles), sc.tool, spec), tau, sc, spec)
+        if name == "chair":  # as plan() nudges it: within the default trust region
+            spec = replace(spec, tcp_tolerance=0.05, joint_tolerance=0.6)
+        tau = _transit(task, sc, tau)
+        res = nudge(build_clearance_nlp(len(sc.obstacles), sc.tool, spec, n_waypoints=len(tau)), tau, sc, spec)
         assert res.ok and res.certified, res.reason
         if res.status == "already_clear":
             assert np.array_equal(res.waypoints, tau) and res.iterations == 0 and res.moved == (0.0, 0.0)
@@ -285,6 +297,7 @@ def test_start_in_collision_is_infeasible_without_solving(demos):
     tip = fk(sc.start, get_tool(sc.tool).tcp)[:3, 3]
     bad = Scene(sc.task, sc.start, sc.target, sc.obstacles + (Box("block", tip, [0.05, 0.05, 0.05]),), sc.tool,
                 sc.params)
+    tau = _transit(get_task("chair"), sc, tau)
     res = nudge(None, tau, bad, get_task("chair").nudge_spec(bad))
     assert res.status == "infeasible" and "start" in res.reason and res.iterations == 0
     assert np.array_equal(res.waypoints, tau)
