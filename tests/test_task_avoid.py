@@ -177,9 +177,14 @@ def test_bad_input_raises():
                lambda s: TASK.demonstrate(s, np.random.default_rng(0))):
         with pytest.raises(InvalidInputError):
             fn(other)
-    no_params = Scene("avoid", scene.start, scene.target, scene.obstacles, "gripper_cube", {"W": 0.05})
-    with pytest.raises(InvalidInputError):
-        TASK.ve(no_params)
+    no_params = Scene("avoid", scene.start, scene.target, scene.obstacles, "gripper_cube", {})
+    assert np.array_equal(TASK.ve(no_params), TASK.ve(scene))  # the geometry is the scene
+    wrong = Scene("avoid", scene.start, scene.target, scene.obstacles, "gripper_cube",
+                  {"W": scene.params["W"] + 0.002})
+    with pytest.raises(InvalidInputError, match="params.W"):
+        TASK.ve(wrong)
+    with pytest.raises(InvalidInputError, match="'B'"):
+        TASK.ve(Scene("avoid", scene.start, scene.target, scene.obstacles[:1], "gripper_cube", {}))
     with pytest.raises(InvalidInputError):
         TASK.sample_scene("medium", 0)
     with pytest.raises(InvalidInputError):

@@ -18,7 +18,7 @@ from editmp.tasks.chair import (
     home_configuration,
     leg_centers,
 )
-from safety import CollisionChecker, InvalidInputError, Scene, fk, get_tool, ik, ur5_branch
+from safety import CollisionChecker, InvalidInputError, Scene, SceneError, fk, get_tool, ik, ur5_branch
 
 TCP = get_tool("screwdriver").tcp
 
@@ -232,8 +232,9 @@ def test_bad_input(task, scenes):
     with pytest.raises(InvalidInputError):
         task.ve(Scene("avoid", s.start, s.target))
     params = dict(s.params)
-    del params["cross"]
-    with pytest.raises(InvalidInputError):
-        task.ve(Scene("chair", s.start, s.target, s.obstacles, "screwdriver", params))
-    with pytest.raises(InvalidInputError):
-        task.ve(Scene("chair", s.start, s.target, s.obstacles, "screwdriver", {**s.params, "k": 1.5}))
+    del params["cross"]  # derived from the geometry: the same ve without it
+    assert np.array_equal(task.ve(Scene("chair", s.start, s.target, s.obstacles, "screwdriver", params)), task.ve(s))
+    with pytest.raises(SceneError, match="params.k"):  # contradicts the geometry
+        task.ve(Scene("chair", s.start, s.target, s.obstacles, "screwdriver", {**s.params, "k": (s.params["k"] + 1) % 4}))
+    with pytest.raises(SceneError, match="params.widht"):  # not a chair parameter
+        task.ve(Scene("chair", s.start, s.target, s.obstacles, "screwdriver", {**s.params, "widht": 1.0}))

@@ -60,7 +60,7 @@ def test_wrong_rectangle_fails_success(rng):
     s = task.sample_scene("high", rng)
     tau = task.demonstrate(s, rng)
     other = task.make_scene(*(task.ve(s) * [0.5, 0.5, 1, 1]))
-    rep = task.success(tau, Scene.from_dict(dict(s.to_dict(), params=other.params)))
+    rep = task.success(tau, Scene.from_dict(dict(s.to_dict(), params=other.params, target=other.target.tolist())))
     assert not rep.ok and "mean waypoint error" in rep.reason
 
 

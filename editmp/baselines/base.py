@@ -122,8 +122,7 @@ def conditioning(scene: Scene, seed: np.ndarray | None = None) -> Conditioning:
     if scene.task == "rectangle":
         from editmp.tasks.rectangle import rectangle_points
 
-        p = scene.params
-        pts = rectangle_points(p["w"], p["h"], p["x0"], p["y0"])
+        pts = rectangle_points(*task.request(scene))
         goal_xyz = pts[7]
         via = tuple((i / (T - 1), pts[i]) for i in range(1, T - 1))
         goal_q = _ik(R, goal_xyz, seed[-1], tcp, "goal")

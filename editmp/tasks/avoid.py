@@ -121,6 +121,7 @@ SEG_MAX = 0.11  # the demonstrator's longest planned segment [m] (joint interpol
 HAND_ATTEMPTS = 8  # hand-built shapes tried before OMPL
 OMPL_ATTEMPTS = 3
 _P_FIELDS = ("W", "L", "gap", "x_G", "y_G", "B_T", "B_W", "B_yc")
+GEOMETRY_TOL = 0.001  # params that repeat the geometry must agree with it this well [m]
 #: the path law: corner blends leave the polyline by at most PATH_BLEND [m]; checks on every sample
 #: of a plan [m] / [deg] (docs/tasks.md, "Path laws")
 PATH_BLEND, PATH_BLEND_MAX = 0.001, 0.010
@@ -173,12 +174,53 @@ class AvoidLayout:
 
     @classmethod
     def from_scene(cls, scene: Scene) -> "AvoidLayout":
-        vals = {}
+        """The layout from the scene's geometry (:meth:`from_geometry`); ``params``, where given,
+        must agree with it within :data:`GEOMETRY_TOL` (else :class:`~safety.SceneError` names both)."""
+        lay = cls.from_geometry(scene)
         for k in _P_FIELDS:
-            if k not in scene.params:
-                raise SceneError(f"params.{k}", "a number (required by the avoid task)", "nothing")
-            vals[k] = float(scene.params[k])
-        return cls(**vals)
+            if k in scene.params:
+                v, d = float(scene.params[k]), getattr(lay, k)
+                if abs(v - d) > GEOMETRY_TOL:
+                    raise SceneError(f"params.{k}", f"{d:.4f} (what the scene's geometry gives, within "
+                                                    f"{GEOMETRY_TOL * 1e3:.0f} mm) or nothing", v)
+        return lay
+
+    @classmethod
+    def from_geometry(cls, scene: Scene) -> "AvoidLayout":
+        """The layout derived from the scene's boxes ``A`` and ``B`` (by name: the task's own; any
+        other box is an extra obstacle) and its target.
+
+        A must stand axis-aligned with its y-centre on the task's line y = -0.010 (the corridor the
+        generator learned: S and G lie on either side of it); W is its y-size, L how far its far face
+        reaches beyond x = -0.300. B must be axis-aligned behind A: gap = A's far face - B's near
+        face > 0, B_T, B_W, B_yc its x-size, y-size and y-centre. The target must lie in the carrying
+        plane z = 0.025 m (x_G, y_G: its x, y). Tolerance :data:`GEOMETRY_TOL`.
+
+        Raises:
+            SceneError: a missing box, a box turned or off the task's line, B not behind A, a target
+                off the plane (naming the field, what was expected and what came).
+        """
+        boxes = {b.name: b for b in scene.obstacles}
+        for name, what in (("A", "the obstacle between start and goal"), ("B", "the obstacle behind A")):
+            if name not in boxes:
+                raise SceneError("obstacles", f"a box named {name!r} ({what}; the avoid task's own boxes are "
+                                              f"found by name)", [b.name for b in scene.obstacles])
+        A, B = boxes["A"], boxes["B"]
+        for name, b in (("A", A), ("B", B)):
+            if np.abs(b.rpy).max() > 1e-6:
+                raise SceneError(f"obstacles.{name}.rpy", "[0, 0, 0] (the task's boxes are axis-aligned)",
+                                 b.rpy.tolist())
+        if abs(A.center[1] - A_Y) > GEOMETRY_TOL:
+            raise SceneError("obstacles.A.center[1]", f"{A_Y} (A centred on the task's line between S and G)",
+                             float(A.center[1]))
+        xa = float(A.center[0] - A.size[0] / 2)
+        xb = float(B.center[0] + B.size[0] / 2)
+        if not xb < xa:
+            raise SceneError("obstacles.B", f"a box behind A (its near face x < A's far face x = {xa:.4f})", xb)
+        if abs(scene.target[2] - PLANE_Z) > GEOMETRY_TOL:
+            raise SceneError("target[2]", f"{PLANE_Z} (the carrying plane)", float(scene.target[2]))
+        return cls(W=float(A.size[1]), L=EDGE_X - xa, gap=xa - xb, x_G=float(scene.target[0]),
+                   y_G=float(scene.target[1]), B_T=float(B.size[0]), B_W=float(B.size[1]), B_yc=float(B.center[1]))
 
     @property
     def xa(self) -> float:
@@ -234,6 +276,8 @@ class AvoidTask(Task):
     ve_names = ("W", "L", "gap", "x_G", "y_G")
     vm_names = ("x7", "y7", "L_clear", "L_reach")
     err_names = ("x_end", "y_end", "clear_A", "clear_B")
+    #: all derived from the boxes A, B and the target (:meth:`AvoidLayout.from_geometry`); optional
+    scene_params = (*_P_FIELDS, "planner")
 
     # ------------------------------------------------------------------ scenes
     def make_scene(self, W: float, L: float, gap: float, x_G: float, y_G: float, B_T: float = NOMINAL["B_T"],

@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from safety import CollisionChecker, EditMPError, InvalidInputError, PathCheck, Scene, get_tool, load_ur5
+from safety import (CollisionChecker, EditMPError, InvalidInputError, PathCheck, Scene, SceneError, get_tool,
+                    load_ur5)
 
 __all__ = [
     "T_WAYPOINTS",
@@ -134,6 +135,9 @@ class Task(ABC):
     edit_candidates: int = 8
     #: fast editing's initial Levenberg-Marquardt damping when EditConfig.lam0 is None (the same notes)
     edit_lam0: float = 10.0
+    #: the names a scene's ``params`` may hold for this task (any other is refused at load);
+    #: ``planner`` records that OMPL made a demonstration (demonstration files)
+    scene_params: tuple[str, ...] = ("planner",)
 
     # ------------------------------------------------------------------ scenes
     @abstractmethod
@@ -282,6 +286,13 @@ class Task(ABC):
             raise InvalidInputError("scene", "a Scene", type(scene).__name__)
         if scene.task != self.name:
             raise InvalidInputError("scene.task", repr(self.name), scene.task)
+        for k, v in scene.params.items():
+            if k not in self.scene_params:
+                raise SceneError(f"params.{k}", f"one of {list(self.scene_params)} (the {self.name} task's "
+                                                f"parameters) or nothing", v)
+        if "planner" in scene.params and scene.params["planner"] not in (0, 1):
+            raise SceneError("params.planner", "0 (a demonstrator's own movement) or 1 (OMPL's)",
+                             scene.params["planner"])
 
     def limits_ok(self, tau: np.ndarray) -> bool:
         return bool(np.all(load_ur5().limits.within(tau)))

@@ -170,6 +170,7 @@ APPROACH = 0.05  # the plan's straight vertical descent onto the target [m] (at 
 #: the path law's checks on every sample of a plan [m] / [deg] (docs/tasks.md, "Path laws")
 PATH_LINE_TOL, PATH_TILT_TOL, PATH_END_TOL = 0.001, 0.5, 0.0005
 _P_FIELDS = ("W_s", "L_s", "cx", "cy", "h", "k", "cross", "clearance")
+GEOMETRY_TOL = 0.001  # params that repeat the geometry must agree with it this well [m]
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -245,6 +246,29 @@ def home_configuration() -> np.ndarray:
     return q
 
 
+@functools.lru_cache(maxsize=256)
+def default_clearance(W_s: float, L_s: float, cx: float, cy: float, h: float, k: int, cross: int) -> float:
+    """The tip's height [m] above the crossed leg for a scene that does not choose one: the middle
+    of the range the demonstrator draws from (from 0.04 m to the highest the arm reaches above that
+    leg from home, at most 0.12 m: :meth:`ChairTask.sample_scene`), by the same IK and clearance
+    test. Cached per chair."""
+    task = ChairTask()
+    home = home_configuration()
+    scene = task.make_scene(W_s, L_s, cx, cy, h, k, CLEARANCE_RANGE[0], cross)
+    checker = CollisionChecker(scene)
+    lay = ChairLayout.validated(W_s, L_s, cx, cy, h, k, cross, CLEARANCE_RANGE[0])
+    lo, hi = CLEARANCE_RANGE
+    if not task._apex_ok(lay, lo, home, checker):
+        return lo
+    if not task._apex_ok(lay, hi, home, checker):
+        a, b = lo, hi
+        while b - a > 0.01:
+            m = (a + b) / 2
+            a, b = (m, b) if task._apex_ok(lay, m, home, checker) else (a, m)
+        hi = a
+    return round((lo + hi) / 2, 6)
+
+
 # ----------------------------------------------------------------------------- layout of a scene
 @dataclass(frozen=True)
 class ChairLayout:
@@ -261,12 +285,77 @@ class ChairLayout:
 
     @classmethod
     def from_scene(cls, scene: Scene) -> "ChairLayout":
-        vals = {}
-        for name in _P_FIELDS:
-            if name not in scene.params:
-                raise SceneError(f"params.{name}", "a number (required by the chair task)", "nothing")
-            vals[name] = scene.params[name]
-        return cls.validated(**vals)
+        """The layout from the scene's geometry (:meth:`from_geometry`). ``params``, where given, must
+        agree with it (W_s, L_s, cx, cy, h within :data:`GEOMETRY_TOL`, k and cross exactly), else
+        :class:`~safety.SceneError` names both values; ``clearance`` (how high the tip passes above
+        the crossed leg, a choice the geometry does not make) is taken from ``params`` where given,
+        else :func:`default_clearance` of the geometry."""
+        g = cls.from_geometry(scene)
+        p = scene.params
+        for name in ("W_s", "L_s", "cx", "cy", "h"):
+            if name in p and abs(float(p[name]) - getattr(g, name)) > GEOMETRY_TOL:
+                raise SceneError(f"params.{name}", f"{getattr(g, name):.4f} (what the scene's geometry gives, "
+                                                   f"within {GEOMETRY_TOL * 1e3:.0f} mm) or nothing", p[name])
+        for name in ("k", "cross"):
+            if name in p and p[name] != getattr(g, name):
+                raise SceneError(f"params.{name}", f"{getattr(g, name)} (what the scene's geometry gives) or nothing",
+                                 p[name])
+        clearance = p["clearance"] if "clearance" in p else default_clearance(g.W_s, g.L_s, g.cx, g.cy, g.h, g.k,
+                                                                               g.cross)
+        return cls.validated(g.W_s, g.L_s, g.cx, g.cy, g.h, g.k, g.cross, clearance)
+
+    @classmethod
+    def from_geometry(cls, scene: Scene) -> "ChairLayout":
+        """W_s, L_s, cx, cy, h, k and cross from the scene's boxes ``plate`` and ``leg0`` .. ``leg3`` (by
+        name: the task's own; any other box is an extra obstacle), its target and its start
+        (clearance: a placeholder, see :meth:`from_scene`).
+
+        The plate lies on the table (z from 0 to 0.02), the legs stand on it at the plate's corners,
+        0.04 m in from its edges, all of one height h, every box axis-aligned; the target is the screw
+        point of one leg k (on the plate's top, 0.10 m from that leg towards the centre); cross is the
+        leg nearest to the straight line from the start's TCP to the target. Tolerance
+        :data:`GEOMETRY_TOL`.
+
+        Raises:
+            SceneError: a missing or turned box, legs off the plate's corners or of different heights,
+                a target that is no leg's screw point (naming the field, expected and got).
+        """
+        boxes = {b.name: b for b in scene.obstacles}
+        names = ["plate", "leg0", "leg1", "leg2", "leg3"]
+        for n in names:
+            if n not in boxes:
+                raise SceneError("obstacles", f"boxes named {names} (the chair task's own boxes are found by name)",
+                                 [b.name for b in scene.obstacles])
+            if np.abs(boxes[n].rpy).max() > 1e-6:
+                raise SceneError(f"obstacles.{n}.rpy", "[0, 0, 0] (the chair's boxes are axis-aligned)",
+                                 boxes[n].rpy.tolist())
+        pl = boxes["plate"]
+        W_s, L_s, cx, cy = (float(v) for v in (pl.size[0], pl.size[1], pl.center[0], pl.center[1]))
+        if abs(pl.center[2] - pl.size[2] / 2) > GEOMETRY_TOL or abs(pl.size[2] - PLATE_T) > GEOMETRY_TOL:
+            raise SceneError("obstacles.plate", f"a plate {PLATE_T} m thick lying on the table (z from 0)",
+                             {"center_z": float(pl.center[2]), "size_z": float(pl.size[2])})
+        if not 2 * LEG_INSET + LEG_SIDE < min(W_s, L_s):
+            raise SceneError("obstacles.plate.size", f"a plate larger than {2 * LEG_INSET + LEG_SIDE} m", [W_s, L_s])
+        legs = leg_centers(W_s, L_s, cx, cy)
+        h = float(boxes["leg0"].size[2])
+        for i in range(4):
+            b = boxes[f"leg{i}"]
+            if np.abs(b.center[:2] - legs[i]).max() > GEOMETRY_TOL:
+                raise SceneError(f"obstacles.leg{i}.center", f"{np.round(legs[i], 4).tolist()} (the plate's corner "
+                                                             f"{i}, {LEG_INSET} m in from its edges)",
+                                 b.center[:2].tolist())
+            if abs(b.size[2] - h) > GEOMETRY_TOL or abs(b.center[2] - b.size[2] / 2 - PLATE_T) > GEOMETRY_TOL:
+                raise SceneError(f"obstacles.leg{i}", f"a leg {h:.4f} m tall standing on the plate (z from {PLATE_T})",
+                                 {"center_z": float(b.center[2]), "size_z": float(b.size[2])})
+        pts = np.array([screw_point(W_s, L_s, cx, cy, i) for i in range(4)])
+        d = np.linalg.norm(pts - scene.target, axis=1)
+        k = int(np.argmin(d))
+        if d[k] > GEOMETRY_TOL:
+            raise SceneError("target", f"the screw point of one leg ({np.round(pts, 4).tolist()}, within "
+                                       f"{GEOMETRY_TOL * 1e3:.0f} mm)", scene.target.tolist())
+        start_tip = fk(np.asarray(scene.start, float), _tcp())[:3, 3]
+        cross = crossing_leg(W_s, L_s, cx, cy, start_tip, pts[k])
+        return cls(W_s=W_s, L_s=L_s, cx=cx, cy=cy, h=h, k=k, cross=cross, clearance=CLEARANCE_RANGE[0])
 
     @classmethod
     def validated(cls, W_s, L_s, cx, cy, h, k, cross, clearance) -> "ChairLayout":
@@ -335,6 +424,9 @@ class ChairTask(Task):
     ve_names = ("x_t", "y_t", "z_apex", "x_leg", "y_leg")
     vm_names = ("x7", "y7", "z4", "x4", "y4")
     err_names = ("x_end", "y_end", "z_apex", "x_apex", "y_apex")
+    #: all but the clearance derived from the boxes plate, leg0..3, the target and the start
+    #: (:meth:`ChairLayout.from_geometry`); optional
+    scene_params = (*_P_FIELDS, "clearance_max", "planner")
 
     # ------------------------------------------------------------------ scenes
     def make_scene(self, W_s: float, L_s: float, cx: float, cy: float, h: float, k: int, clearance: float,
@@ -362,6 +454,9 @@ class ChairTask(Task):
     def layout(self, scene: Scene) -> ChairLayout:
         """The scene's :class:`ChairLayout` (raises InvalidInputError for a scene of another task)."""
         self._check_scene(scene)
+        cm = scene.params.get("clearance_max")
+        if cm is not None and not 0 < cm <= 0.5:
+            raise SceneError("params.clearance_max", "a clearance in (0, 0.5] m", cm)
         return ChairLayout.from_scene(scene)
 
     def goal_configuration(self, scene: Scene, drift: float = 0.0) -> np.ndarray:

@@ -25,8 +25,8 @@ import functools
 
 import numpy as np
 
-from safety import (CollisionChecker, InvalidInputError, PathCheck, Scene, UnreachableError, fk_batch, get_tool, ik,
-                    tcp_positions, tcp_positions_torch)
+from safety import (CollisionChecker, InvalidInputError, PathCheck, Scene, SceneError, UnreachableError, fk_batch,
+                    get_tool, ik, tcp_positions, tcp_positions_torch)
 from safety.kinematics import pose, rotvec_to_matrix
 
 from .base import DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, _torch, check_tau
@@ -40,6 +40,7 @@ HIGH = {"w": (0.02, 0.29), "h": (0.02, 0.22)}
 NOMINAL = {"w": 0.15, "h": 0.10, "x0": -0.50, "y0": -0.05}
 #: the path law's checks on every sample of a plan [m] / [deg] (docs/tasks.md, "Path laws")
 PATH_EDGE_TOL, PATH_PLANE_TOL, PATH_ORIENT_TOL, PATH_END_TOL = 0.001, 0.0005, 1.0, 0.0005
+GEOMETRY_TOL = 0.001  # the target must agree with the requested rectangle this well [m]
 SHAPE_TOL = np.array([0.003, 0.003, 0.0015])  # units [m] of the shape residuals' x, y, z
 SHAPE_TOL.setflags(write=False)
 # Branch seed: the median configuration of the published rectangle demonstrations
@@ -69,6 +70,8 @@ class RectangleTask(Task):
     ve_names = ("w", "h", "x0", "y0")
     vm_names = ("w", "h", "x0", "y0")
     err_names = ("w", "h", "x0", "y0")
+    #: the request, what geometry cannot say: required (:meth:`request`)
+    scene_params = ("w", "h", "x0", "y0", "planner")
     # Retrying for the 2 mm plane and 5 mm shape checks lifted raw success to ~50 % but the median
     # edit to ~650 ms with the 8-dimensional joint-space generator of commit 2cff8f5 (39 % and 63 ms
     # without), when most edits failed them. With the shipped generator 2 % of edits fail the 5 mm
@@ -108,10 +111,41 @@ class RectangleTask(Task):
             x0, y0 = NOMINAL["x0"] + r * np.cos(a), NOMINAL["y0"] + r * np.sin(a)
         return self.make_scene(w, h, x0, y0)
 
-    def ve(self, scene: Scene) -> np.ndarray:
+    def request(self, scene: Scene) -> tuple[float, float, float, float]:
+        """The rectangle asked for, (w, h, x0, y0) [m] from ``params`` (what geometry cannot say: what
+        to draw), checked: all four present and finite, w and h > 0, the rectangle inside the
+        workspace x in [-0.580, -0.280], y in [-0.125, 0.125], and the scene's target at its corner
+        p4 within :data:`GEOMETRY_TOL`.
+
+        Raises:
+            SceneError: a missing or bad parameter, a rectangle outside the workspace, a target that
+                contradicts it (naming the field, what was expected and what came).
+        """
         self._check_scene(scene)
         p = scene.params
-        return np.array([p["w"], p["h"], p["x0"], p["y0"]])
+        vals = []
+        for name in ("w", "h", "x0", "y0"):
+            if name not in p:
+                raise SceneError(f"params.{name}", "a number [m] (the rectangle to draw: w, h, x0, y0)", "nothing")
+            vals.append(float(p[name]))
+        w, h, x0, y0 = vals
+        for name, v in (("w", w), ("h", h)):
+            if not v > 0:
+                raise SceneError(f"params.{name}", "a size > 0 [m]", v)
+        (xl, xh), (yl, yh) = WORKSPACE["x"], WORKSPACE["y"]
+        tol = 1e-9
+        if x0 < xl - tol or x0 + w > xh + tol:
+            raise SceneError("params.x0/w", f"a rectangle inside x {list(WORKSPACE['x'])} m", [x0, x0 + w])
+        if y0 < yl - tol or y0 + h > yh + tol:
+            raise SceneError("params.y0/h", f"a rectangle inside y {list(WORKSPACE['y'])} m", [y0, y0 + h])
+        p4 = rectangle_points(w, h, x0, y0)[4]
+        if np.abs(scene.target - p4).max() > GEOMETRY_TOL:
+            raise SceneError("target", f"{np.round(p4, 4).tolist()} (corner p4 of the requested rectangle)",
+                             scene.target.tolist())
+        return w, h, x0, y0
+
+    def ve(self, scene: Scene) -> np.ndarray:
+        return np.array(self.request(scene))
 
     # ------------------------------------------------------------------ movement variables
     def vm(self, tau, scene: Scene | None = None) -> np.ndarray:
