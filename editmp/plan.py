@@ -271,7 +271,8 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
 
     Raises:
         InvalidInputError: not a Scene, a model of another task, bad config.
-        CollisionError: the start collides or lies outside the position limits.
+        CollisionError: the start collides or lies outside the position limits, or the goal
+            configuration keeps less than the margin from a box (named).
         UnreachableError: the target cannot be reached.
         PlanningError: editing, the nudge (or the trust region), the time law or the certificate
             failed (``.stage``) in every attempt; the last attempt's failure is raised.
@@ -388,15 +389,21 @@ def _nudge(ctx: _Stage, raw: np.ndarray, partial: dict, timings: dict) -> _Shape
         W_law = task.law_waypoints(scene, raw)
     except PathLawError as e:
         raise UnreachableError(f"the task's geometry is out of reach: {e}", scene.target) from None
+    goal = ctx.checker.min_clearance(W_law[-1])
+    if goal.distance < ctx.spec.margin:  # nothing a nudge may do: the goal is the task's
+        raise CollisionError(f"the goal configuration (TCP at the task's end point) keeps "
+                             f"{goal.distance * 1e3:.1f} mm from {goal.pair[1] if goal.pair[0] != 'table' else 'the table'}"
+                             f" ({goal.pair[0]} - {goal.pair[1]}), less than the margin "
+                             f"{ctx.spec.margin * 1e3:.1f} mm", tuple(goal.pair), goal.distance)
     P_raw, P_law = tcp_positions(raw, tcp), tcp_positions(W_law, tcp)
     law_move = float(np.linalg.norm(P_law[1:] - P_raw[1:], axis=1).max())
-    knots = None
+    knots, via = None, None
     try:
         if task.path_kind == "fixed":
             W = W_law
             nres = _nudge_result("already_clear", W_law, W_law, P_law, P_law, t0, reason="the task fixes the path")
         elif task.path_kind == "planar":
-            W, nres = _nudge_planar(ctx, W_law, P_law, tcp, t0, partial)
+            W, nres, via = _nudge_planar(ctx, W_law, P_law, tcp, t0, partial)
         else:
             from postproc.nlp import nudge
 
@@ -419,7 +426,7 @@ def _nudge(ctx: _Stage, raw: np.ndarray, partial: dict, timings: dict) -> _Shape
             raise PlanningError("nudge", f"the nudge moved a waypoint's TCP {move * 1e3:.1f} mm and a joint "
                                          f"{jmove:.3f} rad (trust region {cfg.trust_tcp * 1e3:.0f} mm, "
                                          f"{cfg.trust_joint:.2f} rad)", {**partial, "nudge": nres}, figs)
-        tp = realise(task.path_law(scene, W, knots))
+        tp = realise(task.path_law(scene, W, knots, via) if via is not None else task.path_law(scene, W, knots))
     except PathLawError as e:
         raise PlanningError("nudge", f"path law: {e}", partial) from None
     nres = replace(nres, path=tp.path, moved_tcp=move, moved_joint=jmove)
@@ -437,24 +444,32 @@ def _nudge_result(status, W_law, W, P_law, P, t0, clearance=(np.nan, np.nan), ro
 
 def _nudge_planar(ctx: _Stage, W_law, P_law, tcp, t0, partial):
     """The "planar" nudge: the TCP polyline in the task's plane (postproc.planar), lifted by IK."""
-    from postproc.planar import footprint, nudge_polyline, shadows
+    from postproc.planar import footprint, nudge_polyline_detour, shadows
     from postproc.taskpath import ik_points
 
     scene, task, cfg = ctx.scene, ctx.task, ctx.config
     R, z = task.planar_frame(scene)
     F, zr = footprint(get_tool(scene.tool), R)
     obstacles = shadows(scene.obstacles, (z + zr[0], z + zr[1]))
-    pr = nudge_polyline(P_law[:, :2], F, obstacles, ctx.spec.margin + task.planar_blend(), cfg.trust_tcp)
+    pr, index = nudge_polyline_detour(P_law[:, :2], F, obstacles, ctx.spec.margin + task.planar_blend(),
+                                      cfg.trust_tcp)
     if pr.status == "failed":
         raise PlanningError("nudge", f"planar nudge failed: {pr.reason}", partial,
                             {"clearance": pr.clearance_after, "trust_tcp": cfg.trust_tcp})
-    W = np.array(W_law)
+    W, via = np.array(W_law), None
     if pr.status == "solved":
         P = np.concatenate([pr.points, np.full((len(pr.points), 1), z)], axis=1)
-        W[1:-1] = ik_points(R, P[1:-1], W_law[1:-1], tcp, scene.start, "nudged waypoint")
+        # seeds: a waypoint's own law configuration; an inserted point's, the waypoint before it
+        seeds = W_law[np.searchsorted(index, np.arange(len(P)), side="right") - 1]
+        Q = np.array(seeds)
+        Q[1:-1] = ik_points(R, P[1:-1], seeds[1:-1], tcp, scene.start, "nudged point")
+        W = Q[index]
+        if len(P) > len(W_law):  # points inserted for a detour: the law's polyline has them too
+            P[-1] = scene.target
+            via = (P, Q)
     P_new = tcp_positions(W, tcp)
     return W, _nudge_result(pr.status, W_law, W, P_law, P_new, t0, (pr.clearance_before, pr.clearance_after),
-                            pr.rounds, pr.reason)
+                            pr.rounds, pr.reason), via
 
 
 def _check_reach(scene: Scene) -> None:

@@ -37,8 +37,8 @@ import numpy as np
 
 from safety import InvalidInputError
 
-__all__ = ["ACTIVE", "PlanarResult", "footprint", "nudge_polyline", "polygon_distance", "segment_clearances",
-           "shadows"]
+__all__ = ["ACTIVE", "PlanarResult", "footprint", "nudge_polyline", "nudge_polyline_detour", "polygon_distance",
+           "segment_clearances", "shadows"]
 
 ACTIVE = 0.02  #: [m] pairs closer than margin + ACTIVE get a row
 MAX_ROUNDS = 4
@@ -73,6 +73,8 @@ def footprint(tool, rotation: np.ndarray) -> tuple[np.ndarray, tuple[float, floa
     tcp = np.asarray(tool.tcp, float)
     R0 = R @ tcp[:3, :3].T  # tool0's rotation
     p0 = -R0 @ tcp[:3, 3]  # tool0's origin relative to the TCP
+    if not tool.shapes:  # no body: the TCP itself
+        return np.zeros((1, 2)), (0.0, 0.0)
     pts = np.concatenate([s.surface_points() for s in tool.shapes]) @ R0.T + p0
     return _hull2d(pts[:, :2]), (float(pts[:, 2].min()), float(pts[:, 2].max()))
 
@@ -112,15 +114,31 @@ def polygon_distance(A: np.ndarray, B: np.ndarray) -> tuple[float, np.ndarray]:
     return float(gap[k]), U[k]
 
 
-def _pair_table(P: np.ndarray, F: np.ndarray, obstacles) -> tuple[np.ndarray, np.ndarray]:
-    """Distances (segments, obstacles) and directions (segments, obstacles, 2)."""
+def _pair_table(P: np.ndarray, F: np.ndarray, obstacles, fixed=()) -> tuple[np.ndarray, np.ndarray]:
+    """Distances (segments, obstacles) and directions (segments, obstacles, 2).
+
+    A segment that overlaps an obstacle is pushed sideways: its direction is the segment's normal
+    on the side away from the obstacle's centre (the least penetration may point along the segment,
+    which no move of its ends can mend without the neighbours running into the obstacle)."""
     S = len(P) - 1
     D = np.empty((S, len(obstacles)))
     U = np.empty((S, len(obstacles), 2))
     for i in range(S):
         swept = np.concatenate([P[i] + F, P[i + 1] + F])
+        d = P[i + 1] - P[i]
+        L = float(np.linalg.norm(d))
         for k, (_, O) in enumerate(obstacles):
             D[i, k], U[i, k] = polygon_distance(swept, O)
+            if D[i, k] < 0 and L > 1e-6:
+                ends = [j for j in (i, i + 1) if j in fixed]
+                if ends:  # a fixed end: the direction that separates its footprint best
+                    dj, uj = polygon_distance(P[ends[0]] + F, O)
+                    if dj > 0:
+                        U[i, k] = uj
+                        continue
+                n = np.array([-d[1], d[0]]) / L
+                side = ((P[i] + P[i + 1]) / 2 - O.mean(0)) @ n
+                U[i, k] = n if side >= 0 else -n
     return D, U
 
 
@@ -192,7 +210,7 @@ def nudge_polyline(P, F, obstacles, margin: float, trust: float, fixed=(0, -1), 
 
     if not obstacles:
         return PlanarResult("already_clear", P0, 0.0, np.inf, np.inf, (), 0, time.perf_counter() - t0)
-    D, U = _pair_table(P0, F, obstacles)
+    D, U = _pair_table(P0, F, obstacles, fixed_idx)
     before, pair0 = summary(D)
     if D.min() >= margin or not free:
         st = "already_clear" if D.min() >= margin else "failed"
@@ -255,7 +273,7 @@ def nudge_polyline(P, F, obstacles, margin: float, trust: float, fixed=(0, -1), 
                                 f"{D.min() * 1e3:.1f} mm, margin {margin * 1e3:.1f} mm)")
         P = P0.copy()
         P[free] += x.reshape(-1, 2)
-        D, U = _pair_table(P, F, obstacles)
+        D, U = _pair_table(P, F, obstacles, fixed_idx)
         if D.min() >= margin:
             after, pair = summary(D)
             return PlanarResult("solved", P, float(np.linalg.norm(P - P0, axis=1).max()), before, after, pair,
@@ -264,3 +282,55 @@ def nudge_polyline(P, F, obstacles, margin: float, trust: float, fixed=(0, -1), 
     return PlanarResult("failed", P, float(np.linalg.norm(P - P0, axis=1).max()), before, after, pair, rounds,
                         time.perf_counter() - t0,
                         f"clearance {after * 1e3:.2f} mm < margin {margin * 1e3:.1f} mm after {rounds} QP rounds")
+
+
+def _blocked_span(a: np.ndarray, b: np.ndarray, F: np.ndarray, O: np.ndarray, reach: float) -> tuple[float, float] | None:
+    """The interval (l0, l1) of the segment a -> b (fractions) where the footprint comes within
+    ``reach`` [m] of the shadow O, or None where it never does (200 samples)."""
+    lam = np.linspace(0.0, 1.0, 201)
+    d = np.array([polygon_distance(a + l * (b - a) + F, O)[0] for l in lam])
+    near = np.nonzero(d < reach)[0]
+    if not len(near):
+        return None
+    return float(lam[near[0]]), float(lam[near[-1]])
+
+
+def nudge_polyline_detour(P, F, obstacles, margin: float, trust: float, w_smooth: float = 1.0,
+                          max_insert: int = 6) -> tuple[PlanarResult, np.ndarray]:
+    """:func:`nudge_polyline`, and where that finds no clear polyline, the same with points inserted
+    into the blocked segments: where a segment's footprint comes within ``margin + 10 mm`` of an
+    obstacle, a point 10 mm before that stretch and one 10 mm after it (within the segment), so
+    that the stretch between them can bend around the obstacle while the waypoints stay within the
+    trust region (the inserted points too, from where they were on their segment).
+
+    Returns:
+        (result, index): ``result.points`` (k', 2) the polyline with any inserted points, and
+        ``index`` (k,) the positions of the given points in it.
+    """
+    P = np.asarray(P, float)
+    res = nudge_polyline(P, F, obstacles, margin, trust, w_smooth=w_smooth)
+    if res.status != "failed" or not obstacles:
+        return res, np.arange(len(P))
+    F = np.asarray(F, float)
+    D, _ = _pair_table(P, F, obstacles)
+    pts, index, inserted = [P[0]], [0], 0
+    for i in range(len(P) - 1):
+        a, b = P[i], P[i + 1]
+        L = float(np.linalg.norm(b - a))
+        spans = [_blocked_span(a, b, F, O, margin + 0.01) for k, (_, O) in enumerate(obstacles) if D[i, k] < margin]
+        spans = [s for s in spans if s is not None]
+        if spans and inserted < max_insert and L > 1e-3:
+            pad = 0.01 / L
+            l0, l1 = max(min(s[0] for s in spans) - pad, 0.0), min(max(s[1] for s in spans) + pad, 1.0)
+            for lam in (l0, l1):
+                if 0.02 < lam < 0.98 and inserted < max_insert:
+                    pts.append(a + lam * (b - a))
+                    inserted += 1
+        pts.append(b)
+        index.append(len(pts) - 1)
+    if not inserted:
+        return res, np.arange(len(P))
+    res2 = nudge_polyline(np.array(pts), F, obstacles, margin, trust, w_smooth=w_smooth)
+    if res2.status == "failed":
+        return res, np.arange(len(P))
+    return res2, np.array(index)

@@ -676,7 +676,7 @@ class AvoidTask(Task):
         return PATH_BLEND
 
     def corner_blends(self, scene: Scene, P: np.ndarray) -> np.ndarray:
-        """Per waypoint (8,) the deviation [m] its corner's blend may take: what the footprint's
+        """Per point (k,) of the polyline P the deviation [m] its corner's blend may take: what the footprint's
         planar clearance on the two segments beside it leaves above the margin (less 0.2 mm), at
         least :data:`PATH_BLEND` where the nudge made room for that, at most :data:`PATH_BLEND_MAX`.
         Every point of a blend lies within its deviation of the polyline and the footprint only
@@ -685,23 +685,27 @@ class AvoidTask(Task):
 
         F, zr = footprint(get_tool(self.tool), _down())
         obstacles = shadows(scene.obstacles, (PLANE_Z + zr[0], PLANE_Z + zr[1]))
-        D = segment_clearances(P[:, :2], F, obstacles)  # (7,)
+        D = segment_clearances(P[:, :2], F, obstacles)  # (k - 1,)
         room = np.minimum(np.concatenate([[np.inf], D]), np.concatenate([D, [np.inf]])) - self.nudge_spec(scene).margin
         return np.clip(room - 2e-4, 0.0, PATH_BLEND_MAX)
 
-    def path_law(self, scene: Scene, waypoints, knots=None):
+    def path_law(self, scene: Scene, waypoints, knots=None, via=None):
         """The TCP polyline of the waypoints in the carrying plane, tool down, each corner blended by
         a circular arc whose deviation from the polyline keeps the clearance (:meth:`corner_blends`:
         between :data:`PATH_BLEND`, which the planar nudge makes room for, and
         :data:`PATH_BLEND_MAX`; a corner with less room is a stop). Checked on every sample: the
         carrying height within :data:`PATH_HEIGHT_TOL` of the plane, the tool within
         :data:`PATH_TILT_TOL` degrees of down, the polyline within the largest blend, the end within
-        :data:`PATH_END_TOL` of the target."""
+        :data:`PATH_END_TOL` of the target. ``via``: (TCP points (k, 3), their configurations (k, 6))
+        of a polyline that holds the waypoints and points the planar nudge inserted for a detour
+        around an obstacle (default: the waypoints' own polyline)."""
         from postproc.taskpath import Check, Line, PathLaw
 
         self.layout(scene)
         W = check_tau(waypoints, "waypoints")
         P = tcp_positions(W, _tcp())
+        if via is not None:
+            P, W = np.asarray(via[0], float), np.asarray(via[1], float)
         blend = self.corner_blends(scene, P)
         line = Line(P, _down(), W, blend=blend)
         checks = (Check("carrying_height", "plane", PATH_HEIGHT_TOL, 0, ref=(0.0, 0.0, 1.0, PLANE_Z)),

@@ -286,6 +286,8 @@ class Task(ABC):
             raise InvalidInputError("scene", "a Scene", type(scene).__name__)
         if scene.task != self.name:
             raise InvalidInputError("scene.task", repr(self.name), scene.task)
+        if scene.tool != self.tool:
+            raise SceneError("tool", f"{self.tool!r} (the {self.name} task's tool)", scene.tool)
         for k, v in scene.params.items():
             if k not in self.scene_params:
                 raise SceneError(f"params.{k}", f"one of {list(self.scene_params)} (the {self.name} task's "
@@ -317,7 +319,7 @@ class Task(ABC):
         W[0] = scene.start
         return W
 
-    def path_law(self, scene: Scene, waypoints, knots=None):
+    def path_law(self, scene: Scene, waypoints, knots=None, via=None):
         """The :class:`postproc.taskpath.PathLaw` through law waypoints (8, 6) (from
         :meth:`law_waypoints`, possibly nudged): its pieces and the checks that the certificate holds
         every sample of the final trajectory to. ``knots``: of the transit's spline ("joint" tasks:

@@ -830,7 +830,7 @@ class ChairTask(Task):
                          "chair waypoint")
         return np.concatenate([T[:6], tail])
 
-    def path_law(self, scene: Scene, waypoints, knots=None):
+    def path_law(self, scene: Scene, waypoints, knots=None, via=None):
         """The transit: the joint spline through waypoints 0..6 (at ``knots``, the NLP's); then, after
         a stop, the straight vertical descent of :data:`APPROACH` onto the target. Checked on every
         sample: the descent within :data:`PATH_LINE_TOL` of the vertical line through the target and

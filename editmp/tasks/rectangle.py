@@ -324,7 +324,7 @@ class RectangleTask(Task):
         W[1:] = ik_points(_pen_rotation(), P[1:], W[1:], get_tool(self.tool).tcp, scene.start, "rectangle waypoint")
         return W
 
-    def path_law(self, scene: Scene, waypoints, knots=None):
+    def path_law(self, scene: Scene, waypoints, knots=None, via=None):
         """Straight pen strokes p0 -> p1 -> ... -> p7 in the drawing plane at the pen's orientation,
         stopping at the corners p2, p4, p6 (the corners are drawn exactly; the edge midpoints are
         passed straight through). Checked on every sample: the tip's distance to the ideal edges
