@@ -230,6 +230,8 @@ class NudgeSpec:
             given waypoints' (for a task whose waypoints have known ideal positions); row 0 is unused.
         joint_tolerance: each joint of each waypoint stays within this change [rad] of the given
             one (variable bounds, intersected with the position limits); None: free.
+        fix_last: the last waypoint stays exactly where it is given (its bounds are its value): for a
+            task whose path goes on from there (chair's descent starts at the transit's end).
         margin: clearance [m] kept from every obstacle and the table along the whole path.
         samples_per_segment: certification samples per segment before refinement.
         w_stay, w_smooth: objective weights (see the module docstring).
@@ -243,6 +245,7 @@ class NudgeSpec:
     tcp_tolerance: float | None = None
     tcp_reference: np.ndarray | None = None
     joint_tolerance: float | None = None
+    fix_last: bool = False
     margin: float = 0.010
     samples_per_segment: int = 16
     w_stay: float = 1.0
@@ -1357,6 +1360,9 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
     if spec.joint_tolerance is not None:  # the joint trust region: bounds around the given waypoints
         lbx = np.maximum(lbx, W_raw[1:].reshape(-1) - spec.joint_tolerance)
         ubx = np.minimum(ubx, W_raw[1:].reshape(-1) + spec.joint_tolerance)
+    if spec.fix_last:
+        lbx[-6:] = ubx[-6:] = W_raw[-1]
+        W0[-1] = W_raw[-1]
     gap = 1.0 / ((m - 1) * 4)
     p_base = lay.pack(base)
     dummy = _dummy_slot(m)

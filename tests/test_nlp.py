@@ -219,8 +219,7 @@ def test_perturbed_chair_movement_is_nudged_clear(demos):
     assert res.status == "solved", res.reason
     assert ch.check_path(res.path(DENSE), spec.margin - 1e-4).ok
     assert _goal_error(res, spec, sc) <= spec.goal_tolerance + 1e-6
-    z = fk(res.waypoints[-1], get_tool(sc.tool).tcp)[:3, 2]
-    assert math.degrees(math.acos(-z[2])) <= math.degrees(spec.orientation.tolerance) + 1e-6
+    assert np.array_equal(res.waypoints[-1], W[-1])  # fix_last: the descent's start stays
 
 
 @pytest.mark.parametrize("name", ["rectangle", "avoid", "chair"])

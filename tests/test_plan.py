@@ -87,6 +87,7 @@ def test_start_in_collision_is_a_typed_error():
 def test_unreachable_goal_is_a_typed_error():
     d = editmp.Scene.from_json(example_scene_path("avoid")).to_dict()
     d["target"] = [-1.6, 0.0, 0.025]
+    d["params"] = {}  # the target's x, y would contradict params x_G, y_G: the geometry is the scene
     scene = editmp.Scene.from_dict(d)
     with pytest.raises(UnreachableError, match="beyond the arm's reach"):
         plan(scene)
@@ -109,11 +110,13 @@ def test_bad_limits_and_nan_scene():
 
 
 def test_failing_stage_is_named():
-    """A margin no path can keep: the NLP says so and plan names the stage."""
+    """A margin no plan can keep: the goal itself (the cube rides 5 mm above the table) says so,
+    naming the table."""
     scene = editmp.Scene.from_json(example_scene_path("avoid"))
-    with pytest.raises(PlanningError) as e:
+    with pytest.raises(CollisionError, match="table") as e:
         plan(scene, config=PlanConfig(margin=0.2))
-    assert e.value.stage == "nudge" and "edit" in e.value.partial
+    assert e.value.pair[1] == "table" and e.value.distance < 0.2
+    # (a trust region no nudge fits in fails at stage "nudge": tests/test_taskpath.py)
 
 
 def test_postprocess_certifies_demonstrations_and_final_checks_hold(seeded_demos):

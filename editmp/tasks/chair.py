@@ -850,19 +850,17 @@ class ChairTask(Task):
         return PathLaw((Joint(W[:7], knots), line), _tcp(), checks)
 
     def nudge_spec(self, scene: Scene):
-        """The clearance NLP on the transit (waypoints 0..6) keeps its end at the approach point (1 mm,
-        then put there exactly by IK: :meth:`exact_approach`), the tool vertical there (0.5 deg), and
-        4 mm from legs, plate and table. (0.1 mm and 0.1 deg cost 25 % more nudge time, median over
-        40 scenes, for no change the certificate sees.)
+        """The clearance NLP on the transit (waypoints 0..6) keeps its end exactly at the approach
+        configuration (``fix_last``: the law waypoint 6, vertical, 50 mm above the target, where the
+        descent starts), and 4 mm from legs, plate and table. (A tolerance on the end, then an exact
+        IK after the NLP, moved the certified transit: a chair demonstration's nudged path then kept
+        3.7 of the 4 mm.)
 
         The margin is 4 mm, not the default 10 mm: a scene is admitted when its goal configuration
         keeps :data:`GOAL_MARGIN` (5 mm), and at the goal the tool body is 10 mm above the plate by
         design.
         """
-        from postproc.nlp import NudgeSpec, OrientationHold
+        from postproc.nlp import NudgeSpec
 
         self.layout(scene)
-        return NudgeSpec(goal=self.approach_point(scene), goal_tolerance=1e-3,
-                         orientation=OrientationHold(tool_down(), math.radians(0.5), axis=(0.0, 0.0, 1.0),
-                                                     waypoints=(6,)),  # the last of the transit's 7
-                         margin=0.004)
+        return NudgeSpec(goal=self.approach_point(scene), goal_tolerance=1e-3, fix_last=True, margin=0.004)
