@@ -1,7 +1,8 @@
 """Scenes from the user's world: the geometry is the scene, params only say what geometry cannot,
 extra boxes are planned around or named, and bad scene files give typed errors only."""
 
-import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +12,9 @@ from editmp import Box, Scene
 from editmp.plan import PlanningError, postprocess
 from editmp.tasks import get_task
 from safety import CollisionError, EditMPError, SceneError, fk_batch, get_tool
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.bench_scenes import extra_boxes, mutations  # noqa: E402
 
 DERIVED = {"avoid": (), "chair": ("clearance",), "rectangle": ("w", "h", "x0", "y0")}  # params kept
 
@@ -106,39 +110,6 @@ def test_an_extra_box_across_the_path_is_gone_around():
     assert ok >= 1
 
 
-def _mutations(d: dict, rng: np.random.Generator):
-    """Seeded mutations of a scene's JSON object (each a JSON text)."""
-    keys = list(d)
-    bad_values = [None, "x", [], {}, float("nan"), float("inf"), -1e300, 1e300, 0, -1, [1, 2], [1, 2, 3, 4, 5, 6, 7]]
-    out = []
-    for _ in range(40):
-        m = json.loads(json.dumps(d))
-        kind = int(rng.integers(8))
-        if kind == 0:
-            m.pop(keys[int(rng.integers(len(keys)))], None)
-        elif kind == 1:
-            m[keys[int(rng.integers(len(keys)))]] = bad_values[int(rng.integers(len(bad_values)))]
-        elif kind == 2 and m.get("obstacles"):
-            ob = m["obstacles"][int(rng.integers(len(m["obstacles"])))]
-            ob[["center", "size", "rpy", "name"][int(rng.integers(4))]] = bad_values[int(rng.integers(len(bad_values)))]
-        elif kind == 3 and m.get("obstacles"):
-            ob = m["obstacles"][int(rng.integers(len(m["obstacles"])))]
-            ob["size"] = [float(rng.choice([0.0, -0.05, 50.0, 1e-9]))] * 3
-        elif kind == 4 and m.get("params"):
-            k = list(m["params"])[int(rng.integers(len(m["params"])))]
-            m["params"][k] = bad_values[int(rng.integers(len(bad_values)))]
-        elif kind == 5:
-            m["start"] = list(rng.uniform(-7, 7, int(rng.integers(4, 8))))
-        elif kind == 6:  # a box over the start's TCP or the target
-            at = m["target"] if rng.uniform() < 0.5 else [-0.3, -0.08, 0.02]
-            m.setdefault("obstacles", []).append({"name": "extra", "center": at, "size": [0.05, 0.05, 0.05]})
-        text = json.dumps(m, allow_nan=True)
-        if kind == 7:  # cut-off text
-            text = text[: int(rng.integers(1, len(text)))]
-        out.append(text)
-    return out
-
-
 def test_fuzzed_scene_files_give_typed_errors_only(rng):
     """A few hundred mutated scene files: reading and validating them raises only the library's
     typed errors; a sample of the accepted ones is planned: certified, or a typed failure."""
@@ -146,7 +117,7 @@ def test_fuzzed_scene_files_give_typed_errors_only(rng):
     for task in ("avoid", "chair", "rectangle"):
         for seed in range(3):
             d = editmp.sample_scene(task, "high", seed=seed).to_dict()
-            for text in _mutations(d, rng):
+            for text in mutations(d, rng, 40):
                 n += 1
                 try:
                     sc = Scene.from_json(text)
@@ -161,6 +132,25 @@ def test_fuzzed_scene_files_give_typed_errors_only(rng):
         except EditMPError:
             continue
         assert p.certificate.ok
+
+
+def test_extra_boxes_that_leave_a_path_are_planned_around():
+    """Seeded extra boxes (any pose) that keep a plan's path clear: plan() certifies against all
+    of them (or says why, typed); a box is never inside the certified motion."""
+    rng = np.random.default_rng(3)
+    planned = 0
+    for task in ("avoid", "chair"):
+        for seed in range(2):
+            sc = editmp.sample_scene(task, "high", seed=950 + seed)
+            sc2 = extra_boxes(sc, editmp.plan(sc), rng, 3)
+            assert len(sc2.obstacles) > len(sc.obstacles)
+            try:
+                p = editmp.plan(sc2)
+            except EditMPError:
+                continue
+            planned += 1
+            assert p.certificate.ok and p.certificate.min_clearance >= p.margin - 1e-9
+    assert planned >= 3
 
 
 def test_postprocess_takes_a_params_free_scene():
