@@ -47,6 +47,7 @@ ARC_STEP = math.radians(10.0)  #: largest turn between two samples of a blend
 MAX_STEP = 0.15  #: largest joint change [rad] between neighbouring samples before IK counts as jumping
 MAX_TURN = math.radians(170.0)  #: sharper turns are stops, never blends
 IK_TOL = 1e-9  #: [m] and [rad]: residual accepted from :func:`ik_along`
+START_TOL = 1e-3  #: [rad] a Line's first configuration may differ this much from the law's pose there
 
 
 class PathLawError(EditMPError):
@@ -370,10 +371,10 @@ def _realise_line(line: Line, tcp: np.ndarray, where: str):
     if not res < IK_TOL * 10:
         raise PathLawError(f"IK along the path leaves a residual of {res:.2g}", where)
     start_err = float(np.abs(q[0] - Q[0]).max())
-    if start_err > 1e-6:
+    if start_err > START_TOL:
         raise PathLawError(f"the piece's first configuration is not at its first point and rotation "
-                           f"({start_err:.2g} rad off)", where)
-    q[0] = Q[0]
+                           f"({start_err:.2g} rad off, more than {START_TOL:g})", where)
+    q[0] = Q[0]  # exactly where the robot is (a start written with a few decimals is a hair off the law)
     br = branches(q)
     bad = np.nonzero(np.any(br != br[0], axis=1))[0]
     if len(bad):

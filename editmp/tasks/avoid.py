@@ -219,6 +219,12 @@ class AvoidLayout:
             raise SceneError("obstacles.B", f"a box behind A (its near face x < A's far face x = {xa:.4f})", xb)
         if abs(scene.target[2] - PLANE_Z) > GEOMETRY_TOL:
             raise SceneError("target[2]", f"{PLANE_Z} (the carrying plane)", float(scene.target[2]))
+        T = fk(np.asarray(scene.start, float), _tcp())
+        tilt = math.degrees(math.acos(float(np.clip(-T[2, 2], -1.0, 1.0))))
+        if abs(T[2, 3] - PLANE_Z) > GEOMETRY_TOL or tilt > PATH_TILT_TOL:
+            raise SceneError("start", f"a configuration with the cube in the carrying plane z = {PLANE_Z} m "
+                                      f"(within {GEOMETRY_TOL * 1e3:.0f} mm) and the tool down (within "
+                                      f"{PATH_TILT_TOL:g} deg)", f"TCP z = {T[2, 3]:.4f} m, tilt {tilt:.2f} deg")
         return cls(W=float(A.size[1]), L=EDGE_X - xa, gap=xa - xb, x_G=float(scene.target[0]),
                    y_G=float(scene.target[1]), B_T=float(B.size[0]), B_W=float(B.size[1]), B_yc=float(B.center[1]))
 
