@@ -72,6 +72,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from safety import TABLE, InvalidInputError, Limits, Scene, get_tool, joint_poses, load_ur5, robot_geometry
+from safety.collision import fcl_signed_distance
 from safety.kinematics import joint_poses_casadi
 
 from .path import JointPath, spline_basis
@@ -444,7 +445,6 @@ class _World:
         self._place = [(w2b @ b.placement) if b.joint == 0 else np.asarray(b.placement) for b in geo.bodies]
         self._objs = [fcl.CollisionObject(b.geometry, fcl.Transform()) for b in geo.bodies]
         self._box_objs = [fcl.CollisionObject(fcl.Box(*bx.size), fcl.Transform(bx.rotation, bx.center)) for bx in boxes]
-        self._req = fcl.DistanceRequest(enable_signed_distance=True)
         self.n_exact = 0
 
     def exact(self, F: np.ndarray, bi: int, k: int) -> tuple[float, np.ndarray]:
@@ -456,8 +456,7 @@ class _World:
         T = F[b.joint] @ self._place[bi]
         obj = self._objs[bi]
         obj.setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
-        res = fcl.DistanceResult()
-        d = float(fcl.distance(obj, self._box_objs[k], self._req, res))
+        d, res = fcl_signed_distance(obj, self._box_objs[k])
         self.n_exact += 1
         p1, p2 = (np.asarray(p, float) for p in res.nearest_points)
         v = (p1 - p2) * (1.0 if d >= 0 else -1.0)

@@ -57,6 +57,29 @@ TABLE = Box("table", [0.0, 0.0, -0.5], [4.0, 4.0, 1.0])
 _FLANGE_LINKS = ("wrist_3_link", "ee_link", "wrist_2_link")
 
 
+_REQUESTS: list = []
+
+
+def fcl_signed_distance(o1, o2) -> tuple[float, object]:
+    """python-fcl's signed distance [m] of two collision objects and its ``DistanceResult``, without
+    libccd's penetration step: the unsigned distance (libccd's GJK) where the bodies are apart, and
+    fcl's own GJK/EPA (``GST_INDEP``) only where they touch or overlap. libccd's EPA can abort the
+    whole process (a C++ ``std::logic_error``, no Python exception) on nearly concentric boxes: a
+    fuzzed scene with a box centred on the carried cube did so."""
+    import fcl
+
+    if not _REQUESTS:
+        _REQUESTS.extend([fcl.DistanceRequest(enable_signed_distance=False),
+                          fcl.DistanceRequest(enable_signed_distance=True,
+                                              gjk_solver_type=fcl.GJKSolverType.GST_INDEP)])
+    res = fcl.DistanceResult()
+    d = float(fcl.distance(o1, o2, _REQUESTS[0], res))
+    if d > 0:
+        return d, res
+    res = fcl.DistanceResult()
+    return float(fcl.distance(o1, o2, _REQUESTS[1], res)), res
+
+
 def read_stl(path) -> np.ndarray:
     """Unique vertices (n, 3) of a binary or ASCII STL file [file units]."""
     raw = open(path, "rb").read()
@@ -408,7 +431,6 @@ class CollisionChecker:
         self._ss_j = np.concatenate(sj) if sj else np.zeros(0, int)
         self._ss_r = self._sph[self._ss_i, 3] + self._sph[self._ss_j, 3]
         self._ss_start = np.searchsorted(np.concatenate(sp), np.arange(len(sp))) if sp else np.zeros(0, int)
-        self._req = fcl.DistanceRequest(enable_signed_distance=True)
         self._pairs_list = [tuple(int(v) for v in row) for row in self.pairs]
         self._sph_r = self._sph[:, 3].copy()
         self._sph_joint = self._joint_of[self._owner]
@@ -600,7 +622,7 @@ class CollisionChecker:
         import fcl
 
         out = np.empty(len(rows))
-        objs, boxes, pl, req = self._body_objs, self._box_objs, self._pairs_list, self._req
+        objs, boxes, pl = self._body_objs, self._box_objs, self._pairs_list
         last, posed = -1, set()
         for k, (r, p) in enumerate(zip(rows.tolist(), cols.tolist())):
             if r != last:
@@ -611,15 +633,13 @@ class CollisionChecker:
                     Tb = Tr[bi]
                     objs[bi].setTransform(fcl.Transform(Tb[:3, :3], Tb[:3, 3]))
                     posed.add(bi)
-            out[k] = fcl.distance(objs[a], boxes[b] if kind == 0 else objs[b], req, fcl.DistanceResult())
+            out[k] = fcl_signed_distance(objs[a], boxes[b] if kind == 0 else objs[b])[0]
         return out
 
     def _pair_distance(self, p: int) -> float:
-        import fcl
-
         kind, a, b = self.pairs[p]
         o2 = self._box_objs[b] if kind == 0 else self._body_objs[b]
-        return float(fcl.distance(self._body_objs[a], o2, self._req, fcl.DistanceResult()))
+        return fcl_signed_distance(self._body_objs[a], o2)[0]
 
     def distance(self, q, pair: int | tuple[str, str]) -> float:
         """Exact signed distance [m] of one pair (index or names) at configuration q (6,)."""

@@ -284,3 +284,24 @@ def test_self_pair_bounds_below_exact_near_self_collision(tool, rng):
         assert cc.min_clearance(q).distance == pytest.approx(ex.min(), abs=1e-9)
         near += int(np.any(ex[cc.n_env:] < 0.03))
     assert near >= 10
+
+
+def test_signed_distance_of_nearly_concentric_boxes(rng):
+    """fcl_signed_distance: apart, python-fcl's distance; overlapping, the penetration depth, also for
+    nearly concentric boxes (libccd's penetration step aborted the process on such a pair, found by
+    fuzzing scene files); no call may bring the process down."""
+    import fcl
+
+    from safety.collision import fcl_signed_distance
+
+    for _ in range(50):
+        off = rng.normal(0, 1e-9, 3)
+        R = np.eye(3) + np.array([[0, -1, 1], [1, 0, -1], [-1, 1, 0]]) * rng.normal(0, 1e-11)
+        a = fcl.CollisionObject(fcl.Box(0.04, 0.04, 0.04), fcl.Transform(R, np.array([-0.28, 0.08, 0.025]) + off))
+        b = fcl.CollisionObject(fcl.Box(0.05, 0.05, 0.05), fcl.Transform(np.eye(3), np.array([-0.28, 0.08, 0.025])))
+        d, _ = fcl_signed_distance(a, b)
+        assert d == pytest.approx(-0.045, abs=1e-6)
+        c = fcl.CollisionObject(fcl.Box(0.04, 0.04, 0.04), fcl.Transform(np.eye(3), np.array([0.2, 0.0, 0.0]) + off))
+        d2, res = fcl_signed_distance(a, c)
+        assert d2 == pytest.approx(fcl.distance(a, c, fcl.DistanceRequest(), fcl.DistanceResult()), abs=1e-12)
+        assert d2 > 0 and len(res.nearest_points) == 2
