@@ -443,8 +443,11 @@ class _World:
         geo = robot_geometry(scene.tool)
         w2b = load_ur5().chain.world_to_base
         self._place = [(w2b @ b.placement) if b.joint == 0 else np.asarray(b.placement) for b in geo.bodies]
+        self._geoms = [b.geometry for b in geo.bodies]
         self._objs = [fcl.CollisionObject(b.geometry, fcl.Transform()) for b in geo.bodies]
-        self._box_objs = [fcl.CollisionObject(fcl.Box(*bx.size), fcl.Transform(bx.rotation, bx.center)) for bx in boxes]
+        self._box_geoms = [fcl.Box(*bx.size) for bx in boxes]
+        self._box_objs = [fcl.CollisionObject(g, fcl.Transform(bx.rotation, bx.center))
+                          for g, bx in zip(self._box_geoms, boxes)]
         self.n_exact = 0
 
     def exact(self, F: np.ndarray, bi: int, k: int) -> tuple[float, np.ndarray]:
@@ -456,7 +459,7 @@ class _World:
         T = F[b.joint] @ self._place[bi]
         obj = self._objs[bi]
         obj.setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
-        d, res = fcl_signed_distance(obj, self._box_objs[k])
+        d, res = fcl_signed_distance(obj, self._box_objs[k], self._geoms[bi], self._box_geoms[k])
         self.n_exact += 1
         p1, p2 = (np.asarray(p, float) for p in res.nearest_points)
         v = (p1 - p2) * (1.0 if d >= 0 else -1.0)

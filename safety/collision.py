@@ -60,22 +60,55 @@ _FLANGE_LINKS = ("wrist_3_link", "ee_link", "wrist_2_link")
 _REQUESTS: list = []
 
 
-def fcl_signed_distance(o1, o2) -> tuple[float, object]:
-    """python-fcl's signed distance [m] of two collision objects and its ``DistanceResult``, without
-    libccd's penetration step: the unsigned distance (libccd's GJK) where the bodies are apart, and
-    fcl's own GJK/EPA (``GST_INDEP``) only where they touch or overlap. libccd's EPA can abort the
-    whole process (a C++ ``std::logic_error``, no Python exception) on nearly concentric boxes: a
-    fuzzed scene with a box centred on the carried cube did so."""
+class _Witness:
+    """A ``DistanceResult``'s ``nearest_points`` for a distance fcl was not asked for."""
+
+    def __init__(self, p1, p2):
+        self.nearest_points = (p1, p2)
+
+
+def _box_box_sat(o1, h1, o2, h2) -> tuple[float, _Witness]:
+    """Signed distance of two overlapping boxes (half-extents h1, h2) by the separating-axis test:
+    minus the penetration depth, with witness points whose difference is along the axis of least
+    overlap (from o2 towards o1)."""
+    R1, R2 = np.asarray(o1.getRotation()), np.asarray(o2.getRotation())
+    c1, c2 = np.asarray(o1.getTranslation()), np.asarray(o2.getTranslation())
+    axes = [R1[:, i] for i in range(3)] + [R2[:, i] for i in range(3)]
+    axes += [np.cross(R1[:, i], R2[:, j]) for i in range(3) for j in range(3)]
+    best, u_best = np.inf, np.array([0.0, 0.0, 1.0])
+    d = c1 - c2
+    for L in axes:
+        n = np.linalg.norm(L)
+        if n < 1e-9:
+            continue
+        L = L / n
+        overlap = np.abs(R1.T @ L) @ h1 + np.abs(R2.T @ L) @ h2 - abs(L @ d)
+        if overlap < best:
+            best, u_best = overlap, (L if L @ d >= 0 else -L)
+    depth = max(float(best), 0.0)
+    return -depth, _Witness(c2 - depth * u_best, c2)
+
+
+def fcl_signed_distance(o1, o2, g1=None, g2=None) -> tuple[float, object]:
+    """python-fcl's signed distance [m] of two collision objects, and its result (``nearest_points``).
+
+    Apart, it is python-fcl's distance. Where the two touch, libccd's penetration step can abort the
+    whole process (a C++ ``std::logic_error``, no Python exception: a fuzzed scene with a box
+    centred on the carried cube did so, with either solver type): two boxes (geometries ``g1``,
+    ``g2`` given as ``fcl.Box``) then get their depth from the separating-axis test instead; other
+    pairs, python-fcl's signed distance.
+    """
     import fcl
 
     if not _REQUESTS:
         _REQUESTS.extend([fcl.DistanceRequest(enable_signed_distance=False),
-                          fcl.DistanceRequest(enable_signed_distance=True,
-                                              gjk_solver_type=fcl.GJKSolverType.GST_INDEP)])
+                          fcl.DistanceRequest(enable_signed_distance=True)])
     res = fcl.DistanceResult()
     d = float(fcl.distance(o1, o2, _REQUESTS[0], res))
     if d > 0:
         return d, res
+    if isinstance(g1, fcl.Box) and isinstance(g2, fcl.Box):
+        return _box_box_sat(o1, np.asarray(g1.side, float) / 2, o2, np.asarray(g2.side, float) / 2)
     res = fcl.DistanceResult()
     return float(fcl.distance(o1, o2, _REQUESTS[1], res)), res
 
@@ -370,9 +403,11 @@ class CollisionChecker:
         self.geometry = g = robot_geometry(tool)
         self.boxes = tuple(boxes)
         nb = len(g.bodies)
+        self._body_geoms = [b.geometry for b in g.bodies]
         self._body_objs = [fcl.CollisionObject(b.geometry, fcl.Transform()) for b in g.bodies]
-        self._box_objs = [fcl.CollisionObject(fcl.Box(*bx.size), fcl.Transform(bx.rotation, bx.center))
-                          for bx in self.boxes]
+        self._box_geoms = [fcl.Box(*bx.size) for bx in self.boxes]
+        self._box_objs = [fcl.CollisionObject(gb, fcl.Transform(bx.rotation, bx.center))
+                          for gb, bx in zip(self._box_geoms, self.boxes)]
         env = [(bi, k) for k, bx in enumerate(self.boxes) for bi, b in enumerate(g.bodies)
                if not (bx is TABLE and b.joint == 0)]
         self.n_env = len(env)
@@ -623,6 +658,7 @@ class CollisionChecker:
 
         out = np.empty(len(rows))
         objs, boxes, pl = self._body_objs, self._box_objs, self._pairs_list
+        geoms, bgeoms = self._body_geoms, self._box_geoms
         last, posed = -1, set()
         for k, (r, p) in enumerate(zip(rows.tolist(), cols.tolist())):
             if r != last:
@@ -633,13 +669,15 @@ class CollisionChecker:
                     Tb = Tr[bi]
                     objs[bi].setTransform(fcl.Transform(Tb[:3, :3], Tb[:3, 3]))
                     posed.add(bi)
-            out[k] = fcl_signed_distance(objs[a], boxes[b] if kind == 0 else objs[b])[0]
+            out[k] = fcl_signed_distance(objs[a], boxes[b] if kind == 0 else objs[b], geoms[a],
+                                         bgeoms[b] if kind == 0 else geoms[b])[0]
         return out
 
     def _pair_distance(self, p: int) -> float:
         kind, a, b = self.pairs[p]
         o2 = self._box_objs[b] if kind == 0 else self._body_objs[b]
-        return fcl_signed_distance(self._body_objs[a], o2)[0]
+        g2 = self._box_geoms[b] if kind == 0 else self._body_geoms[b]
+        return fcl_signed_distance(self._body_objs[a], o2, self._body_geoms[a], g2)[0]
 
     def distance(self, q, pair: int | tuple[str, str]) -> float:
         """Exact signed distance [m] of one pair (index or names) at configuration q (6,)."""

@@ -287,21 +287,34 @@ def test_self_pair_bounds_below_exact_near_self_collision(tool, rng):
 
 
 def test_signed_distance_of_nearly_concentric_boxes(rng):
-    """fcl_signed_distance: apart, python-fcl's distance; overlapping, the penetration depth, also for
-    nearly concentric boxes (libccd's penetration step aborted the process on such a pair, found by
-    fuzzing scene files); no call may bring the process down."""
+    """fcl_signed_distance: apart, python-fcl's distance; two overlapping boxes, the penetration depth
+    by the separating-axis test, also nearly concentric ones (libccd's penetration step aborted the
+    process on such a pair, found by fuzzing scene files); no call may bring the process down."""
     import fcl
 
     from safety.collision import fcl_signed_distance
 
+    g1, g2 = fcl.Box(0.04, 0.04, 0.04), fcl.Box(0.05, 0.05, 0.05)
+    # the pose that aborted the process (as fcl printed it)
+    R = np.array([[1, 2.0615697356018758269e-13, 5.4067343430350366645e-11],
+                  [2.0615697329543935006e-13, -1, -4.3340472239867278514e-11],
+                  [5.4067414508216156328e-11, 4.334048596356625331e-11, -1]])
+    a = fcl.CollisionObject(g1, fcl.Transform(R, np.array([-0.28227775572760765987, 0.080453102076785215635,
+                                                            0.025000000004407663123])))
+    b = fcl.CollisionObject(g2, fcl.Transform(np.eye(3), np.array([-0.2822777557771053436, 0.080453102112574462201,
+                                                                   0.025000000000000001388])))
+    d, res = fcl_signed_distance(a, b, g1, g2)
+    assert d == pytest.approx(-0.045, abs=1e-6)
+    p1, p2 = res.nearest_points
+    assert np.linalg.norm(p1 - p2) == pytest.approx(0.045, abs=1e-6)
     for _ in range(50):
         off = rng.normal(0, 1e-9, 3)
         R = np.eye(3) + np.array([[0, -1, 1], [1, 0, -1], [-1, 1, 0]]) * rng.normal(0, 1e-11)
         a = fcl.CollisionObject(fcl.Box(0.04, 0.04, 0.04), fcl.Transform(R, np.array([-0.28, 0.08, 0.025]) + off))
         b = fcl.CollisionObject(fcl.Box(0.05, 0.05, 0.05), fcl.Transform(np.eye(3), np.array([-0.28, 0.08, 0.025])))
-        d, _ = fcl_signed_distance(a, b)
+        d, _ = fcl_signed_distance(a, b, g1, g2)
         assert d == pytest.approx(-0.045, abs=1e-6)
         c = fcl.CollisionObject(fcl.Box(0.04, 0.04, 0.04), fcl.Transform(np.eye(3), np.array([0.2, 0.0, 0.0]) + off))
-        d2, res = fcl_signed_distance(a, c)
+        d2, res = fcl_signed_distance(a, c, g1, g1)
         assert d2 == pytest.approx(fcl.distance(a, c, fcl.DistanceRequest(), fcl.DistanceResult()), abs=1e-12)
         assert d2 > 0 and len(res.nearest_points) == 2
