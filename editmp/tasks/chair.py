@@ -821,7 +821,8 @@ class ChairTask(Task):
 
     def exact_approach(self, scene: Scene, transit) -> np.ndarray:
         """Law waypoints (8, 6) from a nudged transit (7, 6): its last waypoint put exactly at the
-        approach point (vertical, its own yaw), the goal below it."""
+        approach point (vertical, its own yaw), the goal below it. (The NLP keeps that waypoint fixed,
+        ``NudgeSpec.fix_last``, so it moves by the IK's rounding only.)"""
         from postproc.taskpath import ik_points
 
         T = np.asarray(transit, float)
