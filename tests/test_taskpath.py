@@ -295,3 +295,25 @@ def test_the_chair_nudge_keeps_its_trust_region():
         break
     if not found:
         pytest.skip("no scene among 30 needed a chair nudge of more than 4 mm")
+
+
+def test_sample_by_sample_ik_when_the_batch_does_not_converge(monkeypatch):
+    """Where the batched IK of a Line leaves a residual, each sample is lifted from the one before:
+    the path is the same task path."""
+    import postproc.taskpath as TP
+
+    task = get_task("rectangle")
+    sc = task.sample_scene("high", 3)
+    law = task.path_law(sc, task.law_waypoints(sc, task.demonstrate(sc, np.random.default_rng(0))))
+    orig, calls = TP.ik_along, []
+
+    def first_fails(*a, **kw):
+        q, res = orig(*a, **kw)
+        calls.append(1)
+        return (q, 1.0) if len(calls) == 1 else (q, res)
+
+    monkeypatch.setattr(TP, "ik_along", first_fails)
+    tp = realise(law)
+    assert len(calls) > 2
+    f = figures(sc.to_dict(), tp.path(np.linspace(0, 1, 2001)))
+    assert f["plane_mm"] < 1e-3 and f["edge_mm"] < 1e-3
