@@ -5,7 +5,7 @@
 Each variant trains for ``--minutes`` on one thread on the 512 high-variance avoid
 demonstrations (``generate_demos("avoid", 512, "high", seed=0)``, seed 0), then the coverage of
 those demonstrations at 10 / 5 mm is measured (:func:`editmp.coverage.coverage`). Two variants
-run side by side (one per core), as in the session that chose the defaults. Writes
+run side by side (one per core), as in the runs that chose the defaults. Writes
 ``benchmarks/results/ablation.json``.
 """
 

@@ -1,8 +1,8 @@
 """Demonstration sets: generation by the tasks' expert demonstrators, files, and loading.
 
-File format (DESIGN.md): ``.npz`` with ``joints``, float64 (N, 8, 6) [rad], and ``scenes``, N JSON
+File format (docs/architecture.md): ``.npz`` with ``joints``, float64 (N, 8, 6) [rad], and ``scenes``, N JSON
 strings in the scene format; a bare ``.npy`` of shape (N, 8, 6) is accepted as joints without
-scenes (such as the published ``../shared/data/upstream/*.npy``).
+scenes (such as the published EditMP sets ``ractangles_8.npy``, ``curves_2d.npy``).
 
 Every generated demonstration is checked before it is kept, independently of the demonstrator:
 joint limits, the certified path check with clearance >= ``DEMO_MARGIN``, the task's raw success

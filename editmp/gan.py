@@ -42,7 +42,7 @@ class GANConfig:
 
     Measured on 512 avoid demonstrations, 5 minutes of training on one thread each (two runs side
     by side), coverage at 10 / 5 mm; the variants are those of ``benchmarks/ablate_gan.py`` (these
-    figures come from the session's runs of the same code paths before that script was committed;
+    figures come from earlier runs of the same code paths before that script was committed;
     its results file is not committed yet; the first variant ran 7 minutes). The paper's equal
     weights (adversarial, Teacher, KL = 1, 1, 1, no codes) 2.0 / 0.0 %; with latent codes
     (w_rec 1) 4.3 / 0.0 %; Teacher and KL at 0.1, generator lr 1e-3: 61 / 8.6 %; w_rec 10: 70 / 9.0 %;

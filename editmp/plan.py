@@ -5,7 +5,7 @@
     >>> plan.certificate.ok, plan.trajectory.duration, plan.timings
     >>> plan.to_urscript("move.script", controller="cb3")
 
-Stages (DESIGN.md), each timed in :attr:`Plan.timings` [s]:
+Stages (docs/architecture.md), each timed in :attr:`Plan.timings` [s]:
 
 1. ``check``: the scene is checked: the start within the position limits and clear of the obstacles
    and the table (:class:`~safety.CollisionError` otherwise).

@@ -1,6 +1,6 @@
 """Scenes: a task, a start configuration, a target, box obstacles, a tool and task parameters.
 
-JSON form (DESIGN.md)::
+JSON form::
 
     {"task": "avoid", "start": [6 joint angles], "target": [x, y, z],
      "obstacles": [{"name": "A", "center": [x, y, z], "size": [sx, sy, sz], "rpy": [r, p, y]}],

@@ -1,7 +1,7 @@
 """Tools: collision bodies fixed to ``tool0``, each with its tool centre point (TCP).
 
 Shapes are given in the ``tool0`` frame (z out of the flange). Sizes are those of
-``../shared/TASKS.md``; where TASKS.md leaves a choice, it is written down here.
+``docs/tasks.md``; where the specification leaves a choice, it is written down here.
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ class Tool:
 
 
 TOOLS: dict[str, Tool] = {
-    # The published rectangle data draw with tool0 itself in the plane z = 0.109 m (TASKS.md: the
+    # The published rectangle data draw with tool0 itself in the plane z = 0.109 m (the specification: the
     # pen tip is tool0). The pen's body is its holder, a short cylinder on the flange face.
     "pen": Tool("pen", np.eye(4), (Shape("pen", "cylinder", (0.012, 0.03), _tz(-0.015)),)),
     # Gripper: a box 0.06 (along tool0 x = base x when tool down) x 0.04 x 0.08 m below tool0,

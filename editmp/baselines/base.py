@@ -1,6 +1,6 @@
 """What every baseline shares: the scene information it is given, and the interface it keeps.
 
-Every method of the comparison (``../shared/TASKS.md``, Tables I and II) learns from the same
+Every method of the comparison (the paper's Tables I and II; ``docs/tables.md``) learns from the same
 demonstration file as EditMP (:class:`editmp.demos.Demos`: joints (N, 8, 6) [rad] and the scene of
 each) and is given the same information about a new scene: its start, its goal, its obstacles and
 ve. :func:`conditioning` turns a scene into that information in the form the movement primitives

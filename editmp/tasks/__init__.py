@@ -1,4 +1,4 @@
-"""The three tasks of ``../shared/TASKS.md``: ``rectangle``, ``avoid``, ``chair``."""
+"""The three tasks (``docs/tasks.md``): ``rectangle``, ``avoid``, ``chair``."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Task ``avoid``: carrying a cube around an obstacle, through the gap behind it (TASKS.md section 2).
+"""Task ``avoid``: carrying a cube around an obstacle, through the gap behind it (docs/tasks.md, "The specification").
 
 The gripper holds a 40 mm cube whose centre is the TCP; the tool points down with a fixed yaw
 (rotation vector (pi, 0, 0) in ``base``: tool0's x along base x), the TCP moves in the plane
@@ -50,13 +50,13 @@ certified path check with margin :data:`~editmp.tasks.base.DEMO_MARGIN`; after
 inflated boxes, seeded from the generator) finds a path, which is resampled to 8 waypoints
 (keeping its corners), lifted and verified the same way.
 
-Changes from TASKS.md
+Changes from the specification
 ---------------------
 - gap range [0.08, 0.12] instead of [0.06, 0.12]: the footprint is 0.06 m long in x, so a gap of
   0.06 m leaves no clearance at all, and with the 10 mm clearance target of edit_error on both sides
   (complete at >= 5 mm) a gap of 0.08 m is the smallest with an error-free crossing.
   Nominal (0.05, 0.08, 0.09) unchanged.
-- B's size is not fixed by TASKS.md: nominal thickness 0.04 m and y-extent 0.10 m centred at
+- B's size is not fixed by the specification: nominal thickness 0.04 m and y-extent 0.10 m centred at
   y = -0.010; high variance: thickness in [0.03, 0.08], y-extent W + [0, 0.10], centre shifted so
   that B still covers A's y-extent.
 - The plane check stays dense at 5 mm. Measured: a 0.25 m radial move between two waypoints lifts

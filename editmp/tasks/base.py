@@ -1,4 +1,4 @@
-"""The task interface shared by ``rectangle``, ``avoid`` and ``chair`` (``../shared/TASKS.md``).
+"""The task interface shared by ``rectangle``, ``avoid`` and ``chair`` (``docs/tasks.md``).
 
 A task knows its scene distributions, its environment variables ve(scene), its movement
 variables vm(tau, scene) (numpy and differentiable torch), the editing error that editing
@@ -118,7 +118,7 @@ class DemoResult:
 
 
 class Task(ABC):
-    """One task of TASKS.md. Subclasses are stateless singletons (see :func:`editmp.tasks.get_task`)."""
+    """One task of the specification (docs/tasks.md). Subclasses are stateless singletons (see :func:`editmp.tasks.get_task`)."""
 
     name: str
     tool: str

@@ -1,4 +1,4 @@
-"""Task ``chair``: fitting a chair leg with a screwdriver (TASKS.md section 3).
+"""Task ``chair``: fitting a chair leg with a screwdriver (docs/tasks.md, "The specification").
 
 A chair lies upside down on the table, axis-aligned. Its seat plate (W_s x L_s x 0.02 m, z from 0
 to 0.02) is centred at (cx, cy); four legs 0.04 x 0.04 x h stand on the plate's top face (z from
@@ -64,9 +64,9 @@ the tool (:meth:`ChairTask.straight_path_blocked`) in 56 % and 63 % of two sets 
 scenes (seeds 7 and 2024) and in 50-53 % of low-variance ones (by leg k: about 99 % for k = 1, 58 %
 for k = 0 and 2, 6 % for k = 3).
 
-Changes from TASKS.md
+Changes from the specification
 ---------------------
-- **High-variance scenes are conditioned on a feasible goal.** TASKS.md's ranges are kept, but the
+- **High-variance scenes are conditioned on a feasible goal.** The specification's ranges are kept, but the
   claim that "a collision-free goal configuration exists in every sampled scene" does not hold for
   this UR5 model and tool: over 2000 uniform draws the tool-down goal configuration on the home's
   branch hits a leg in 56 % (forearm over the near leg2: 43 %, wrist_1 on the near leg1: 13 %); the
@@ -149,7 +149,7 @@ LEG_REACH = LEG_SIDE / math.sqrt(2) + TOOL_RADIUS
 
 #: High-variance ranges [m] (k is uniform over the four legs).
 HIGH = {"W_s": (0.30, 0.45), "L_s": (0.30, 0.45), "cx": (-0.60, -0.42), "cy": (-0.15, 0.15), "h": (0.25, 0.35)}
-#: Low-variance chair (see "Changes from TASKS.md").
+#: Low-variance chair (see "Changes from the specification").
 NOMINAL = {"W_s": 0.44, "L_s": 0.44, "cx": -0.45, "cy": 0.0, "h": 0.30}
 CLEARANCE_RANGE = (0.04, 0.12)  # tip above the crossed leg's top [m]; the top is cut to the scene's reach
 

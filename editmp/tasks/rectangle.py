@@ -1,4 +1,4 @@
-"""Task ``rectangle``: drawing an axis-aligned rectangle with a pen (TASKS.md section 1).
+"""Task ``rectangle``: drawing an axis-aligned rectangle with a pen (docs/tasks.md, "The specification").
 
 The pen tip is ``tool0``; it stays in the plane z = 0.109 m with the fixed orientation of the
 published data (rotation vector (1.132, -1.331, -1.341) in ``base``). The 8 waypoints are the
@@ -11,10 +11,10 @@ whose first corner is (x0, y0).
   the opposite corner p4, ``params`` = {w, h, x0, y0}. No obstacles besides the table.
 - Success: mean distance of the 8 tip waypoints to the ideal ones <= 5 mm, each waypoint within
   2 mm of the plane and 2 degrees of the orientation, joint limits held, and (an addition to
-  TASKS.md, since this library hands movements to a real arm) the joint path certified free of
+  the specification, since this library hands movements to a real arm) the joint path certified free of
   self-collision and of the table.
 
-Changes from TASKS.md: none. The demonstrator adds a person's imprecision of at most 1 mm per
+Changes from the specification: none. The demonstrator adds a person's imprecision of at most 1 mm per
 waypoint in the plane (Gaussian, sigma 0.3 mm, clipped), so demonstrations of the same rectangle
 differ; all checks above still hold on every kept demonstration.
 """
@@ -44,7 +44,7 @@ GEOMETRY_TOL = 0.001  # the target must agree with the requested rectangle this 
 SHAPE_TOL = np.array([0.003, 0.003, 0.0015])  # units [m] of the shape residuals' x, y, z
 SHAPE_TOL.setflags(write=False)
 # Branch seed: the median configuration of the published rectangle demonstrations
-# (../shared/data/upstream/ractangles_8.npy), branch (shoulder, elbow, wrist) = (+1, +1, +1).
+# (the published set ractangles_8.npy), branch (shoulder, elbow, wrist) = (+1, +1, +1).
 SEED = np.array([-0.439, -1.455, 2.357, -0.893, 1.303, -0.010])
 
 
@@ -263,7 +263,7 @@ class RectangleTask(Task):
 
     def final_checks(self, q, waypoints, scene: Scene) -> SuccessReport:
         """The rectangle's shape, plane and pen orientation at the ``waypoints`` (8, 6) the path passes
-        through (TASKS.md judges them at the waypoints); ``q`` is not needed beyond them."""
+        through (the specification judges them at the waypoints); ``q`` is not needed beyond them."""
         self._check_scene(scene)
         T = fk_batch(check_tau(waypoints, "waypoints"))
         P = T[:, :3, 3]
