@@ -41,7 +41,7 @@ JOINT_NAMES = (
 #: Default jerk limit [rad/s^3]. UR publishes none. 50 rad/s^3 lets the acceleration limit of
 #: 5 rad/s^2 be built up in 0.1 s, which is about the rise time of the UR's own ``movej`` ramps,
 #: and keeps the jerk far below what the joint drives can produce (they reach 5 rad/s^2 in a
-#: single 8 ms control tick, i.e. 625 rad/s^3). See README "Limits".
+#: single 8 ms control tick, i.e. 625 rad/s^3). See docs/world.md, "Limits".
 DEFAULT_JERK = 50.0
 
 
