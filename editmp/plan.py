@@ -401,7 +401,7 @@ def _nudge(ctx: _Stage, raw: np.ndarray, partial: dict, timings: dict) -> _Shape
     try:
         if task.path_kind == "fixed":
             W = W_law
-            nres = _nudge_result("already_clear", W_law, W_law, P_law, P_law, t0, reason="the task fixes the path")
+            nres = _nudge_result("already_clear", W_law, t0, reason="the task fixes the path")
         elif task.path_kind == "planar":
             W, nres, via = _nudge_planar(ctx, W_law, P_law, tcp, t0, partial)
         else:
@@ -426,7 +426,7 @@ def _nudge(ctx: _Stage, raw: np.ndarray, partial: dict, timings: dict) -> _Shape
             raise PlanningError("nudge", f"the nudge moved a waypoint's TCP {move * 1e3:.1f} mm and a joint "
                                          f"{jmove:.3f} rad (trust region {cfg.trust_tcp * 1e3:.0f} mm, "
                                          f"{cfg.trust_joint:.2f} rad)", {**partial, "nudge": nres}, figs)
-        tp = realise(task.path_law(scene, W, knots, via) if via is not None else task.path_law(scene, W, knots))
+        tp = realise(task.path_law(scene, W, knots, via))
     except PathLawError as e:
         raise PlanningError("nudge", f"path law: {e}", partial) from None
     nres = replace(nres, path=tp.path, moved_tcp=move, moved_joint=jmove)
@@ -434,12 +434,13 @@ def _nudge(ctx: _Stage, raw: np.ndarray, partial: dict, timings: dict) -> _Shape
     return _Shaped(W, W_law, nres, tp, move, law_move)
 
 
-def _nudge_result(status, W_law, W, P_law, P, t0, clearance=(np.nan, np.nan), rounds=0, reason="", ret=""):
-    from postproc import JointPath, NudgeResult
+def _nudge_result(status, W, t0, clearance=(np.nan, np.nan), rounds=0, reason=""):
+    """A :class:`~postproc.NudgeResult` for a nudge that is not the joint NLP's; its path and moves
+    are set by :func:`_nudge` once the law is realised."""
+    from postproc import NudgeResult
 
-    return NudgeResult(status, ret, np.array(W), JointPath(W), float(np.abs(W - W_law).max()),
-                       float(np.linalg.norm(P[1:] - P_law[1:], axis=1).max()), float(clearance[0]),
-                       float(clearance[1]), status != "failed", 0, rounds, 0.0, time.perf_counter() - t0, 0, reason)
+    return NudgeResult(status, "", np.array(W), None, 0.0, 0.0, float(clearance[0]), float(clearance[1]),
+                       status != "failed", 0, rounds, 0.0, time.perf_counter() - t0, 0, reason)
 
 
 def _nudge_planar(ctx: _Stage, W_law, P_law, tcp, t0, partial):
@@ -467,9 +468,7 @@ def _nudge_planar(ctx: _Stage, W_law, P_law, tcp, t0, partial):
         if len(P) > len(W_law):  # points inserted for a detour: the law's polyline has them too
             P[-1] = scene.target
             via = (P, Q)
-    P_new = tcp_positions(W, tcp)
-    return W, _nudge_result(pr.status, W_law, W, P_law, P_new, t0, (pr.clearance_before, pr.clearance_after),
-                            pr.rounds, pr.reason), via
+    return W, _nudge_result(pr.status, W, t0, (pr.clearance_before, pr.clearance_after), pr.rounds, pr.reason), via
 
 
 def _check_reach(scene: Scene) -> None:
