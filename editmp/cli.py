@@ -129,7 +129,6 @@ def _cmd_plan(args) -> int:
     from safety.scene import atomic_write_text
 
     from .plan import PlanConfig, PlanningError, plan
-    from .plotting import plot_plan, plot_trajectory
 
     scene = _scene_arg(args.scene)
     out = Path(args.out)
@@ -143,9 +142,12 @@ def _cmd_plan(args) -> int:
                                                             "scene": scene.to_dict()}, indent=1) + "\n")
         raise
     files = [p.to_urscript(out / "program.script", lookahead=args.lookahead, gain=args.gain),
-             p.to_csv(out / "trajectory.csv"), p.to_json(out / "trajectory.json"),
-             plot_trajectory(p.trajectory, out / "limits.png", title=f"{scene.task}: joint motion against limits"),
-             plot_plan(p, out / "path.png", title=f"{scene.task}: TCP path")]
+             p.to_csv(out / "trajectory.csv"), p.to_json(out / "trajectory.json")]
+    if args.plots:  # matplotlib's import and two pictures: about a second, so only when asked
+        from .plotting import plot_plan, plot_trajectory
+
+        files += [plot_trajectory(p.trajectory, out / "limits.png", title=f"{scene.task}: joint motion against limits"),
+                  plot_plan(p, out / "path.png", title=f"{scene.task}: TCP path")]
     print(p)
     print(p.certificate.summary())
     print("wrote " + ", ".join(str(f) for f in files))
@@ -209,6 +211,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--lookahead", type=float, default=0.1, help="servoj lookahead time [s], 0.03 .. 0.2")
     pl.add_argument("--gain", type=float, default=300, help="servoj gain, 100 .. 2000")
     pl.add_argument("-o", "--out", default="out/plan", help="output folder")
+    pl.add_argument("--plots", action="store_true",
+                    help="also draw limits.png (joint motion against the limits) and path.png (the TCP path)")
     pl.set_defaults(func=_cmd_plan)
     return p
 

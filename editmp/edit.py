@@ -36,14 +36,11 @@ import weakref
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-import torch
-from torch import nn
 
 from safety import CollisionChecker, InvalidInputError, Scene
 
-from .directions import LatentDirections, latent_directions
-from .gan import LATENT
 from .model import EditMPModel
+from .netconfig import LATENT
 from .tasks import ETA, get_task
 from .tasks.base import dense_path
 
@@ -155,19 +152,36 @@ class EditResult:
                 f"iterations={self.iterations}, {self.seconds * 1e3:.1f} ms)")
 
 
-class EditNet(nn.Module):
-    """The paper's Edit net: three fully connected 8 x 8 layers with leaky ReLU, here residual
-    (E(z) = z + MLP(z), last layer zero at the start, so E starts as the identity)."""
+def _editnet_class():
+    import torch
+    from torch import nn
 
-    def __init__(self, latent: int = LATENT):
-        super().__init__()
-        self.mlp = nn.Sequential(nn.Linear(latent, latent), nn.LeakyReLU(0.2), nn.Linear(latent, latent),
-                                 nn.LeakyReLU(0.2), nn.Linear(latent, latent))
-        nn.init.zeros_(self.mlp[-1].weight)
-        nn.init.zeros_(self.mlp[-1].bias)
+    class EditNet(nn.Module):
+        """The paper's Edit net: three fully connected 8 x 8 layers with leaky ReLU, here residual
+        (E(z) = z + MLP(z), last layer zero at the start, so E starts as the identity)."""
 
-    def forward(self, z: torch.Tensor) -> torch.Tensor:
-        return z + self.mlp(z)
+        def __init__(self, latent: int = LATENT):
+            super().__init__()
+            self.mlp = nn.Sequential(nn.Linear(latent, latent), nn.LeakyReLU(0.2), nn.Linear(latent, latent),
+                                     nn.LeakyReLU(0.2), nn.Linear(latent, latent))
+            nn.init.zeros_(self.mlp[-1].weight)
+            nn.init.zeros_(self.mlp[-1].bias)
+
+        def forward(self, z: torch.Tensor) -> torch.Tensor:
+            return z + self.mlp(z)
+
+    return EditNet
+
+
+_LAZY: dict = {}
+
+
+def __getattr__(name):  # EditNet is a torch module: defined when first asked for (paper mode, tests)
+    if name == "EditNet":
+        if name not in _LAZY:
+            _LAZY[name] = _editnet_class()
+        return _LAZY[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # ---------------------------------------------------------------------------------------------- caches
@@ -182,25 +196,58 @@ class _Bank:
 
 
 def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
-    """n seeded latent samples of ``model`` with their decoded movements and task features (cached
-    per model object); fast editing starts from these without decoding them again."""
-    per = _BANKS.setdefault(model.generator, {})
+    """n seeded latent samples of ``model`` with their decoded movements and task features (kept
+    per model object, and for a model read from a file in the on-disk cache, :mod:`safety.cache`);
+    fast editing starts from these without decoding them again."""
+    per = _BANKS.setdefault(model, {})
     key = (n, seed)
     if key not in per:
+        from safety import cache
+
         task = get_task(model.task)
-        z = np.random.default_rng(seed).standard_normal((n, model.latent))
-        feats, taus = [], []
-        with torch.no_grad():
-            for i in range(0, n, 1024):
-                tau = model.decode(torch.tensor(z[i:i + 1024], dtype=torch.float32)).numpy()
-                taus.append(tau)
-                feats.append(task.features(tau.astype(np.float64)))
-        per[key] = _Bank(z, np.concatenate(feats), np.concatenate(taus))
+        ckey = cache.key_of("bank", model=model.digest, n=int(n), seed=int(seed)) if model.digest else None
+
+        def check(a):
+            if a["z"].shape != (n, model.latent) or a["tau"].shape != (n, 8, 6) or len(a["features"]) != n:
+                raise ValueError("arrays of the wrong shape")
+
+        a = cache.load(ckey, check) if ckey else None
+        if a is not None:
+            per[key] = _Bank(a["z"], a["features"], a["tau"])
+        else:
+            z = np.random.default_rng(seed).standard_normal((n, model.latent))
+            feats, taus = [], []
+            with _one_blas_thread():
+                for i in range(0, n, 1024):
+                    tau = model.decode_np(z[i:i + 1024])
+                    taus.append(tau)
+                    feats.append(task.features(tau.astype(np.float64)))
+            per[key] = _Bank(z, np.concatenate(feats), np.concatenate(taus))
+            if ckey:
+                b = per[key]
+                cache.store(ckey, {"z": b.z, "features": b.features, "tau": b.tau})
     return per[key]
 
 
-def ensure_directions(model: EditMPModel, n: int = 10000, seed: int = 0) -> LatentDirections:
-    """The model's latent directions, computed (and kept on the model object) if it has none."""
+_BLAS = None
+
+
+def _one_blas_thread():
+    """A context in which numpy's BLAS runs on one thread: the generator's small products are
+    several times slower when OpenBLAS spreads them over busy cores (measured 10x on 2 cores)."""
+    global _BLAS
+    from threadpoolctl import ThreadpoolController
+
+    if _BLAS is None:
+        _BLAS = ThreadpoolController()
+    return _BLAS.limit(limits=1, user_api="blas")
+
+
+def ensure_directions(model: EditMPModel, n: int = 10000, seed: int = 0):
+    """The model's latent directions (:class:`~editmp.directions.LatentDirections`), computed (and
+    kept on the model object) if it has none."""
+    from .directions import latent_directions
+
     if getattr(model, "directions", None) is None:
         model.directions = latent_directions(model, n=n, seed=seed)
     return model.directions
@@ -272,10 +319,12 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
 
 
 def _edit_paper(model, task, ve, config):
+    import torch
+
     directions = ensure_directions(model)
     z0 = directions.init_paper(task.vm_target(ve))
     torch.manual_seed(config.seed)
-    enet = EditNet(model.latent)
+    enet = __getattr__("EditNet")(model.latent)
     z = torch.tensor(z0[None], dtype=torch.float32, requires_grad=True)
     opt = torch.optim.Adam([z, *enet.parameters()], lr=config.lr)
     eta = config.eta
@@ -301,14 +350,17 @@ def _residuals(task, F, ve, target: float, w: float = 1.0):
     r = task.shape_residual(F, ve)
     if r is None:
         return e
-    return torch.cat([e, w * r], -1) if isinstance(e, torch.Tensor) else np.concatenate([e, w * r], -1)
+    if isinstance(e, np.ndarray):
+        return np.concatenate([e, w * r], -1)
+    import torch
+
+    return torch.cat([e, w * r], -1)
 
 
-def _res_z(model, task, z: torch.Tensor, ve, target: float, w: float = 1.0):
-    """Residuals (B, n) at codes z (B, latent) and the decoded movements (B, 8, 6)."""
-    with torch.no_grad():
-        tau = model.decode(z)
-        return _residuals(task, task.features_torch(tau), ve, target, w).float(), tau
+def _res_z(model, task, z: np.ndarray, ve, target: float, w: float = 1.0):
+    """Residuals (B, n) at codes z (B, latent) and the decoded movements (B, 8, 6), in numpy."""
+    tau = model.decode_np(z)
+    return _residuals(task, task.features(tau.astype(np.float64)), ve, target, w), tau
 
 
 def _score(task, F, ve, target, w, n_err):
@@ -337,6 +389,11 @@ def _preselect(task, F, ve, target, w, n_err, K, first: int = 512):
 
 
 def _edit_fast(model, task, scene, ve, config, checker):
+    with _one_blas_thread():
+        return _edit_fast_1(model, task, scene, ve, config, checker)
+
+
+def _edit_fast_1(model, task, scene, ve, config, checker):
     bank = latent_bank(model, config.bank, config.seed)
     eta = config.eta
     target = 0.9 * eta  # aim a little inside the tolerance: the final check runs in float64
@@ -344,33 +401,34 @@ def _edit_fast(model, task, scene, ve, config, checker):
     n_err = len(task.err_names)
     K = min(config.candidates, len(bank.z))
     idx = _preselect(task, bank.features, ve, target, w, n_err, K)
-    z = torch.tensor(bank.z[idx], dtype=torch.float32)
+    z = np.asarray(bank.z[idx], np.float32).astype(np.float64)
     h = config.fd_step
     nz = model.latent
-    eye = torch.eye(nz) * h
-    eye_z = torch.eye(nz)
-    lam = torch.full((K,), float(config.lam0))
+    eye = np.eye(nz) * h
+    eye_z = np.eye(nz)
+    lam = np.full((K,), float(config.lam0))
     mu = config.prior
 
     def evaluate(zc):  # residuals at zc and their forward-difference Jacobian, one batched decode
-        zz = torch.cat([zc[:, None, :], zc[:, None, :] + eye[None]], 1).reshape(-1, nz)
+        zz = np.concatenate([zc[:, None, :], zc[:, None, :] + eye[None]], 1).reshape(-1, nz)
         ee, tt = _res_z(model, task, zz, ve, target, w)
         ee = ee.reshape(K, 1 + nz, -1)
         r = ee[:, 0]
-        return (r, (ee[:, 1:] - r[:, None]).transpose(1, 2) / h, (r ** 2).sum(1) + mu * (zc ** 2).sum(1),
+        return (r, (ee[:, 1:] - r[:, None]).transpose(0, 2, 1) / h, (r ** 2).sum(1) + mu * (zc ** 2).sum(1),
                 tt.reshape(K, 1 + nz, *tt.shape[1:])[:, 0])
 
     def n_done(r):
-        edit_ok = r[:, :n_err].abs().amax(1) <= 1.0
-        shape_ok = task.shape_ok(r[:, n_err:] / w) if (w > 0 and r.shape[1] > n_err) else torch.ones_like(edit_ok)
+        edit_ok = np.abs(r[:, :n_err]).max(1) <= 1.0
+        shape_ok = task.shape_ok(r[:, n_err:] / w) if (w > 0 and r.shape[1] > n_err) else np.ones_like(edit_ok)
         return int((edit_ok & shape_ok).sum()), int(edit_ok.sum())
 
     broyden = config.jacobian == "broyden"
     want = min(config.want, K) if config.select == "clearance" else 1
     # the bank's own movements and features: no decode before the first step
-    tau = torch.from_numpy(bank.tau[idx])
-    r = torch.as_tensor(_residuals(task, bank.features[idx], ve, target, w), dtype=torch.float32)
+    tau = bank.tau[idx]
+    r = _residuals(task, bank.features[idx], ve, target, w)
     J = None
+    f = None
     it, best_f, stall = 0, float("inf"), 0
     for it in range(1, config.iterations + 1):
         done, edit_done = n_done(r)
@@ -381,9 +439,10 @@ def _edit_fast(model, task, scene, ve, config, checker):
         if J is None:
             r, J, f, tau = evaluate(z)
             best_f = float(f.min())
-        g = J.transpose(1, 2) @ r[..., None] + mu * z[..., None]  # (K, latent, 1)
-        H = J.transpose(1, 2) @ J + mu * eye_z
-        dz = -torch.linalg.solve(H + lam[:, None, None] * eye_z, g)[..., 0]
+        Jt = J.transpose(0, 2, 1)
+        g = Jt @ r[..., None] + mu * z[..., None]  # (K, latent, 1)
+        H = Jt @ J + mu * eye_z
+        dz = -np.linalg.solve(H + lam[:, None, None] * eye_z, g)[..., 0]
         z_try = z + dz
         # the residuals at z_try alone (one decode per candidate); the Jacobian at an accepted point
         # is computed at the next step's start, so none is wasted on the step that reaches eta
@@ -393,21 +452,21 @@ def _edit_fast(model, task, scene, ve, config, checker):
         if broyden:  # Broyden's secant update, valid whether or not the step is taken; none for steps
             # far below the difference step, where float32 rounding of r would dominate the secant
             dd = (dz ** 2).sum(1)
-            upd = (dd > (0.1 * h) ** 2).to(J.dtype)[:, None, None]
+            upd = (dd > (0.1 * h) ** 2).astype(J.dtype)[:, None, None]
             J = J + upd * ((r_try - r) - (J @ dz[..., None])[..., 0])[..., None] * (
-                dz / dd.clamp_min(1e-12)[:, None])[:, None, :]
+                dz / np.maximum(dd, 1e-12)[:, None])[:, None, :]
         elif bool(better.any()):
             J = None
-        z = torch.where(better[:, None], z_try, z)
-        r = torch.where(better[:, None], r_try, r)
-        tau = torch.where(better[:, None, None], tau_try, tau)
-        f = torch.where(better, f_try, f)
-        lam = torch.where(better, lam * 0.3, lam * 10).clamp(1e-6, 1e6)
+        z = np.where(better[:, None], z_try, z)
+        r = np.where(better[:, None], r_try, r)
+        tau = np.where(better[:, None, None], tau_try, tau)
+        f = np.where(better, f_try, f)
+        lam = np.clip(np.where(better, lam * 0.3, lam * 10), 1e-6, 1e6)
         stall = stall + 1 if float(f.min()) > 0.98 * best_f else 0
         best_f = min(best_f, float(f.min()))
         if secant and stall >= 1:  # the secant Jacobian has stopped helping: differences again
             J = None
-    taus = tau.double().numpy()  # the movements decoded at the final codes (no decode again)
+    taus = np.asarray(tau, np.float64)  # the movements decoded at the final codes (no decode again)
     F = task.features(taus)
     err = task.error_from_features(F, ve)
     shape = task.shape_residual(F, ve)
@@ -440,4 +499,4 @@ def _edit_fast(model, task, scene, ve, config, checker):
                 break
             if k == 0:
                 info["raw_failed"] = tuple(n for n, v in rep.checks.items() if not v)
-    return taus[best], z[best].numpy().astype(float), it, info
+    return taus[best], np.asarray(z[best], float), it, info

@@ -16,17 +16,16 @@ file raises :class:`ModelFileError` that says what is wrong.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import json
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from safety import InvalidInputError
 from safety.scene import TASK_NAMES, atomic_write
 
-from .gan import GANConfig, Generator, Normalizer
+from .netconfig import GANConfig, Normalizer
 
 __all__ = ["EditMPModel", "ModelFileError", "load_model", "save_file", "read_file", "FORMAT", "VERSION",
            "shipped_model_path", "example_scene_path"]
@@ -39,37 +38,113 @@ class ModelFileError(InvalidInputError):
     """A model or checkpoint file is missing, truncated, corrupt or of another format/version."""
 
 
-@dataclass
+_UNREAD = object()  # directions not read from the model file yet
+
+
 class EditMPModel:
     """A generator ready to use: ``sample(n)`` and ``decode(z)`` give joint trajectories [rad].
 
-    The generator is kept in eval mode (BatchNorm uses its running statistics), so a trajectory
-    depends on its own z only.
+    ``EditMPModel(task, config, generator, normalizer, info=None, directions=None)``. The generator
+    (a torch :class:`~editmp.gan.Generator`) is kept in eval mode (BatchNorm uses its running
+    statistics), so a trajectory depends on its own z only. A model read by :func:`load_model`
+    holds its weights as numpy arrays and builds the torch module only when something asks for it
+    (``.generator``, ``decode``, ``sample``, training, paper-mode editing): planning and fast
+    editing decode with :meth:`decode_np` and never import torch.
     """
 
-    task: str
-    config: GANConfig
-    generator: Generator
-    normalizer: Normalizer
-    info: dict = field(default_factory=dict)
-    directions: object = None  # LatentDirections (editmp.directions) when computed or stored in the file
+    def __init__(self, task: str, config: GANConfig, generator=None, normalizer: Normalizer | None = None,
+                 info: dict | None = None, directions=None, *, weights: dict | None = None,
+                 source: str | None = None, digest: str | None = None):
+        if generator is None and weights is None:
+            raise InvalidInputError("generator", "a Generator or its weights", "neither")
+        if normalizer is None:
+            raise InvalidInputError("normalizer", "a Normalizer", "nothing")
+        self.task, self.config, self.normalizer = task, config, normalizer
+        self.info = dict(info or {})
+        self._generator = None
+        self._weights = weights
+        self._numpy = None
+        self._directions = directions
+        self.source, self.digest = source, digest  # the model file and its sha256 (None: built in memory)
+        if generator is not None:
+            self._adopt(generator)
 
-    def __post_init__(self):
-        self.generator.eval()
-        for p in self.generator.parameters():
+    def _adopt(self, generator) -> None:
+        generator.eval()
+        for p in generator.parameters():
             p.requires_grad_(False)
+        self._generator = generator
+
+    def __repr__(self) -> str:
+        return f"EditMPModel(task={self.task!r}, latent={self.latent}, source={self.source!r})"
+
+    @property
+    def generator(self):
+        """The torch generator (built from the weights on first use; imports torch)."""
+        if self._generator is None:
+            import torch
+
+            from .gan import Generator
+
+            G = Generator(self.config)
+            try:
+                G.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in self._weights.items()})
+            except (RuntimeError, KeyError) as e:
+                raise ModelFileError(f"{self.source or 'model'}: generator", "weights matching the config",
+                                     str(e)[:200]) from None
+            self._adopt(G)
+        return self._generator
+
+    @property
+    def weights(self) -> dict:
+        """The generator's ``state_dict`` as numpy arrays (name -> array)."""
+        if self._weights is None:
+            self._weights = {k: v.detach().cpu().numpy() for k, v in self._generator.state_dict().items()}
+        return self._weights
+
+    @property
+    def directions(self):
+        """The latent directions stored in the model file (:class:`~editmp.directions.LatentDirections`)
+        or computed for it, None if neither (read from the file on first use)."""
+        if self._directions is _UNREAD:
+            self._directions = _read_directions(read_file(self.source), self.source, self.config)
+        return self._directions
+
+    @directions.setter
+    def directions(self, value) -> None:
+        self._directions = value
 
     @property
     def latent(self) -> int:
         """The latent dimension (the paper's 8 unless the config says otherwise)."""
-        return self.generator.cfg.latent
+        return self.config.latent
 
-    def decode(self, z: torch.Tensor) -> torch.Tensor:
-        """Joint trajectories (B, 8, 6) [rad] of latent codes z (B, latent); differentiable in z."""
+    def numpy_generator(self):
+        """The generator's forward pass in numpy (:class:`~editmp.infer.NumpyGenerator`), built once.
+
+        Built from the weights as they are now: a model trained further in place must be re-read."""
+        if self._numpy is None:
+            from .infer import NumpyGenerator
+
+            c = self.config
+            self._numpy = NumpyGenerator(self.weights, c.depth, c.heads, c.latent, c.scaled_attention)
+        return self._numpy
+
+    def decode_np(self, z) -> np.ndarray:
+        """Joint trajectories (B, 8, 6) [rad], float32, of latent codes z (B, latent), in numpy (no torch)."""
+        x = self.numpy_generator()(z)
+        n = self.normalizer
+        return x * n.std.astype(np.float32) + n.mean.astype(np.float32)
+
+    def decode(self, z):
+        """Joint trajectories (B, 8, 6) [rad] of latent codes z (B, latent) (a torch tensor);
+        differentiable in z."""
         return self.normalizer.decode(self.generator(z))
 
     def sample(self, n: int, seed: int | None = None) -> np.ndarray:
-        """n trajectories (n, 8, 6) [rad] from z ~ N(0, I) (seeded)."""
+        """n trajectories (n, 8, 6) [rad] from z ~ N(0, I) (seeded, torch's generator)."""
+        import torch
+
         g = torch.Generator().manual_seed(seed) if seed is not None else None
         z = torch.randn(n, self.latent, generator=g)
         with torch.no_grad():
@@ -80,6 +155,8 @@ class EditMPModel:
 
 
 def model_payload(m: EditMPModel) -> dict:
+    import torch
+
     return {
         "format": FORMAT,
         "version": VERSION,
@@ -95,11 +172,15 @@ def model_payload(m: EditMPModel) -> dict:
 
 def save_file(payload: dict, path) -> Path:
     """``torch.save`` to ``path`` atomically."""
+    import torch
+
     return atomic_write(path, lambda tmp: torch.save(payload, tmp))
 
 
 def read_file(path) -> dict:
     """Read and check a model or checkpoint file; raises ModelFileError."""
+    import torch
+
     path = Path(path)
     if not path.is_file():
         raise ModelFileError("model", "an existing model file", str(path))
@@ -123,7 +204,21 @@ def read_file(path) -> dict:
     return d
 
 
-def model_from_payload(d: dict, source: str = "model") -> EditMPModel:
+def _read_directions(d: dict, source, cfg: GANConfig):
+    if d.get("directions") is None:
+        return None
+    from .directions import LatentDirections
+    from .tasks import get_task
+
+    try:
+        return LatentDirections.from_payload(d["directions"], len(get_task(d["task"]).vm_names), cfg.latent)
+    except InvalidInputError as e:
+        raise ModelFileError(f"{source}: {e.field}", e.expected, e.got) from None
+
+
+def model_from_payload(d: dict, source: str = "model", digest: str | None = None) -> EditMPModel:
+    from .gan import Generator
+
     try:
         cfg = GANConfig.from_dict(d["config"])
     except InvalidInputError as e:
@@ -134,16 +229,59 @@ def model_from_payload(d: dict, source: str = "model") -> EditMPModel:
     except (RuntimeError, KeyError) as e:
         raise ModelFileError(f"{source}: generator", "weights matching the config", str(e)[:200]) from None
     norm = Normalizer(d["norm_mean"].double().numpy(), d["norm_std"].double().numpy())
-    directions = None
-    if d.get("directions") is not None:
-        from .directions import LatentDirections
-        from .tasks import get_task
+    directions = _read_directions(d, source, cfg)
+    return EditMPModel(d["task"], cfg, G, norm, dict(d.get("info", {})), directions, source=source, digest=digest)
 
-        try:
-            directions = LatentDirections.from_payload(d["directions"], len(get_task(d["task"]).vm_names), cfg.latent)
-        except InvalidInputError as e:
-            raise ModelFileError(f"{source}: {e.field}", e.expected, e.got) from None
-    return EditMPModel(d["task"], cfg, G, norm, dict(d.get("info", {})), directions)
+
+# ------------------------------------------------------------------------------------- the model cache
+def _cache_arrays(m: EditMPModel, has_directions: bool) -> dict | None:
+    """The cache entry of a model read from a file: weights, normaliser, metadata (JSON)."""
+    try:
+        meta = json.dumps({"task": m.task, "config": m.config.to_dict(), "info": m.info,
+                           "directions": bool(has_directions)})
+    except (TypeError, ValueError):  # info that JSON cannot hold: no entry, the file is read each time
+        return None
+    return {"meta": np.array(meta), "norm_mean": m.normalizer.mean, "norm_std": m.normalizer.std,
+            **{"w/" + k: v for k, v in m.weights.items()}}
+
+
+def _from_cache(arrays: dict, source: str, digest: str) -> EditMPModel:
+    meta = json.loads(str(arrays["meta"]))
+    cfg = GANConfig.from_dict(meta["config"])
+    if meta["task"] not in TASK_NAMES:
+        raise ValueError(f"task {meta['task']!r}")
+    weights = {k[2:]: v for k, v in arrays.items() if k.startswith("w/")}
+    mean, std = np.asarray(arrays["norm_mean"], float), np.asarray(arrays["norm_std"], float)
+    if mean.shape != (8, 6) or std.shape != (8, 6) or not (np.isfinite(mean).all() and np.isfinite(std).all()):
+        raise ValueError("normaliser of the wrong shape")
+    m = EditMPModel(meta["task"], cfg, None, Normalizer(mean, std), meta["info"],
+                    _UNREAD if meta["directions"] else None, weights=weights, source=source, digest=digest)
+    out = m.numpy_generator()(np.zeros((2, cfg.latent), np.float32))  # every layer there, of matching sizes
+    if out.shape != (2, 8, 6) or not np.isfinite(out).all():
+        raise ValueError(f"the cached generator decodes to {out.shape}")
+    return m
+
+
+def _load_path(path: Path) -> EditMPModel:
+    from safety import cache
+
+    if not path.is_file():
+        raise ModelFileError("model", "an existing model file", str(path))
+    digest = cache.file_hash(path)
+    key = cache.key_of("model", sha256=digest)
+    box: dict = {}
+
+    def check(arrays):
+        box["model"] = _from_cache(arrays, str(path), digest)
+
+    if cache.load(key, check) is not None:
+        return box["model"]
+    d = read_file(path)
+    m = model_from_payload(d, str(path), digest)
+    arrays = _cache_arrays(m, d.get("directions") is not None)
+    if arrays is not None:
+        cache.store(key, arrays)
+    return m
 
 
 def example_scene_path(task: str) -> Path:
@@ -161,6 +299,10 @@ def shipped_model_path(task: str) -> Path:
 def load_model(name_or_path) -> EditMPModel:
     """A trained model: a task name ("rectangle", "avoid", "chair") for the shipped generator, or a path.
 
+    The first read of a model file on a machine reads it with torch and writes its weights to the
+    cache (:mod:`safety.cache`, keyed by the file's sha256 and the library's version); later reads
+    take them from there without importing torch.
+
     Raises:
         ModelFileError: missing, corrupt or incompatible file; InvalidInputError: unknown name.
     """
@@ -173,4 +315,4 @@ def load_model(name_or_path) -> EditMPModel:
         path = Path(name_or_path)
         if not path.exists() and not str(name_or_path).endswith(".pt"):
             raise InvalidInputError("model", f"a task name {list(TASK_NAMES)} or a model file path", name_or_path)
-    return model_from_payload(read_file(path), str(path))
+    return _load_path(path)

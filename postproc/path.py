@@ -119,8 +119,7 @@ class JointPath:
     def toppra_path(self, interval=None):
         """The same path for toppra: a ``toppra.SplineInterpolator`` (no breaks, whole path) or an
         adapter that evaluates this path on ``interval`` (s0, s1) (default (0, 1))."""
-        import toppra
-
+        toppra = import_toppra()
         if not self.breaks and interval is None:
             return toppra.SplineInterpolator(self.knots, self.waypoints, bc_type="not-a-knot")
         return _ToppraAdapter(self, (0.0, 1.0) if interval is None else interval)
@@ -132,9 +131,47 @@ class JointPath:
         return f"JointPath(m={len(self.waypoints)}, knots={np.round(self.knots, 4).tolist()}{extra})"
 
 
+def import_toppra():
+    """``import toppra``, without the ~0.3 s of ``matplotlib.pyplot`` that toppra imports at load
+    time for plotting functions this project never calls.
+
+    Where matplotlib is not loaded yet, a placeholder module stands in for ``matplotlib.pyplot``
+    while toppra loads and is taken out of ``sys.modules`` right after, so that a later ``import
+    matplotlib.pyplot`` anywhere loads the real one. Only toppra's own plotting helpers (never
+    called here) see the placeholder; using it raises an ImportError that says so.
+    """
+    import sys
+    import types
+
+    if "toppra" in sys.modules:
+        return sys.modules["toppra"]
+    stubs = [m for m in ("matplotlib", "matplotlib.pyplot") if m not in sys.modules]
+    if "matplotlib.pyplot" in stubs:
+        def missing(name):
+            if name.startswith("__"):  # module machinery (repr, pickling, inspect) asks for these
+                raise AttributeError(name)
+            raise ImportError(f"matplotlib.pyplot.{name}: toppra's plotting is not available when toppra was "
+                              "imported by postproc before matplotlib (import matplotlib.pyplot first)")
+
+        for m in stubs:
+            mod = types.ModuleType(m)
+            mod.__getattr__ = missing
+            mod.__path__ = []  # a package, so that the submodule's import finds its parent
+            sys.modules[m] = mod
+        if "matplotlib" in stubs:
+            sys.modules["matplotlib"].pyplot = sys.modules["matplotlib.pyplot"]
+    try:
+        import toppra
+    finally:
+        for m in stubs:
+            sys.modules.pop(m, None)
+    return toppra
+
+
 def _ToppraAdapter(path: JointPath, interval):
     """A ``toppra`` geometric path that evaluates ``path`` on ``interval`` (for paths with breaks)."""
     lo, hi = float(interval[0]), float(interval[1])
+    import_toppra()
     from toppra.interpolator import AbstractGeometricPath
 
     class _Adapter(AbstractGeometricPath):

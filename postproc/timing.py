@@ -56,7 +56,7 @@ import numpy as np
 
 from safety import EditMPError, InvalidInputError, Limits
 
-from .path import JointPath
+from .path import JointPath, import_toppra
 
 __all__ = [
     "CONTROLLER_PERIODS",
@@ -254,6 +254,7 @@ def finite_differences(q, dt: float, pad: int = _PAD) -> tuple[np.ndarray, np.nd
 
 def _speed_cap_constraint(cap: np.ndarray):
     """A toppra constraint ``0 <= sd^2 <= cap^2`` at the gridpoints (cap given on the grid)."""
+    import_toppra()
     from toppra.constraint.linear_constraint import LinearConstraint
 
     class _SpeedCap(LinearConstraint):
@@ -271,6 +272,7 @@ def _speed_cap_constraint(cap: np.ndarray):
 
 def _acceleration_constraint(acc: np.ndarray):
     """toppra's joint acceleration constraint |qdd_j| <= acc_j, interpolation discretisation."""
+    import_toppra()
     from toppra import constraint
 
     return constraint.JointAccelerationConstraint(np.stack([-acc, acc], 1),
@@ -291,6 +293,7 @@ def _toppra_stops(path: JointPath, grid: np.ndarray, cap: np.ndarray, acc_constr
 
 def _toppra(tpath, grid: np.ndarray, cap: np.ndarray, acc_constraint) -> np.ndarray:
     """Path speeds sd (N+1,) at the gridpoints, rest to rest; raises TimingError on failure."""
+    import_toppra()
     import toppra.algorithm as algo
 
     try:

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -262,15 +263,58 @@ class RobotGeometry:
         raise InvalidInputError("body", f"one of {[b.name for b in self.bodies]}", name)
 
 
-def _fcl_convex(points: np.ndarray):
-    import fcl
-    from scipy.spatial import ConvexHull
+def _link_geometry(robot) -> list:
+    """The arm's collision links: (name, joint, placement (4, 4), box half sides (3,) or None,
+    hull vertices (n, 3), hull triangles (f, 3)), from the URDF's collision geometry (pinocchio,
+    the STL meshes, their convex hulls by scipy), kept in the on-disk cache (:mod:`safety.cache`)
+    keyed by the robot files' hashes, so that a later process reads neither meshes nor URDF geometry."""
+    from . import cache
 
-    hull = ConvexHull(points)
-    verts = points[hull.vertices]
-    remap = {v: i for i, v in enumerate(hull.vertices)}
-    faces = np.array([[3, remap[a], remap[b], remap[c]] for a, b, c in hull.simplices]).ravel()
-    return fcl.Convex(verts, len(hull.simplices), faces), verts
+    share = Path(robot.package_dir)
+    meshes = robot.urdf_path.parents[1] / "meshes"
+    stamp = sorted((str(p.relative_to(meshes)), p.stat().st_size, p.stat().st_mtime_ns)
+                   for p in meshes.rglob("*") if p.is_file()) if meshes.is_dir() else []
+    key = cache.key_of("ur5-links", urdf=cache.file_hash(robot.urdf_path), meshes=stamp, share=str(share))
+
+    def unpack(a):
+        n = int(a["n"])
+        out = []
+        for i in range(n):
+            box = a[f"box{i}"]
+            out.append((str(a[f"name{i}"]), int(a[f"joint{i}"]), a[f"placement{i}"], box if box.size else None,
+                        a[f"verts{i}"], a[f"faces{i}"].astype(int)))
+            if out[-1][2].shape != (4, 4) or out[-1][4].ndim != 2 or out[-1][4].shape[1] != 3:
+                raise ValueError(f"link {i}: arrays of the wrong shape")
+        return out
+
+    box_out: dict = {}
+    arrays = cache.load(key, lambda a: box_out.setdefault("links", unpack(a)))
+    if arrays is not None:
+        return box_out["links"]
+    links = []
+    for g in robot.collision_model.geometryObjects:
+        name = g.name.rsplit("_", 1)[0]
+        P = g.placement.homogeneous
+        if g.meshPath and g.meshPath.lower().endswith(".stl"):
+            from scipy.spatial import ConvexHull
+
+            pts = read_stl(g.meshPath) * np.asarray(g.meshScale)
+            hull = ConvexHull(pts)
+            remap = np.full(len(pts), -1)
+            remap[hull.vertices] = np.arange(len(hull.vertices))
+            links.append((name, int(g.parentJoint), P, None, pts[hull.vertices], remap[hull.simplices]))
+        elif type(g.geometry).__name__ == "Box":
+            h = np.asarray(g.geometry.halfSide, float)
+            pts = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+            links.append((name, int(g.parentJoint), P, h, pts, np.zeros((0, 3), int)))
+        else:  # pragma: no cover
+            raise RuntimeError(f"unsupported collision geometry {g.name}")
+    flat = {"n": np.array(len(links))}
+    for i, (name, joint, P, box, verts, faces) in enumerate(links):
+        flat.update({f"name{i}": np.array(name), f"joint{i}": np.array(joint), f"placement{i}": P,
+                     f"box{i}": np.zeros(0) if box is None else box, f"verts{i}": verts, f"faces{i}": faces})
+    cache.store(key, flat)
+    return links
 
 
 @functools.lru_cache(maxsize=8)
@@ -281,21 +325,13 @@ def robot_geometry(tool_name: str = "none") -> RobotGeometry:
     robot = load_ur5()
     tool = get_tool(tool_name)
     bodies: list[Body] = []
-    for g in robot.collision_model.geometryObjects:
-        name = g.name.rsplit("_", 1)[0]
-        P = g.placement.homogeneous
-        if g.meshPath and g.meshPath.lower().endswith(".stl"):
-            pts = read_stl(g.meshPath) * np.asarray(g.meshScale)
-            geom, pts = _fcl_convex(pts)
-        elif type(g.geometry).__name__ == "Box":
-            h = np.asarray(g.geometry.halfSide, float)
-            pts = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
-            geom = fcl.Box(*(2 * h))
-        else:  # pragma: no cover
-            raise RuntimeError(f"unsupported collision geometry {g.name}")
-        a, b, r = fit_capsule(pts)
-        bodies.append(Body(name, int(g.parentJoint), P, geom, pts, capsule_spheres(a, b, r),
-                           capsule=np.array([*a, *b, r])))
+    for name, joint, P, box, verts, faces in _link_geometry(robot):
+        if box is not None:
+            geom = fcl.Box(*(2 * box))
+        else:
+            geom = fcl.Convex(verts, len(faces), np.concatenate([np.full((len(faces), 1), 3), faces], 1).ravel())
+        a, b, r = fit_capsule(verts)
+        bodies.append(Body(name, joint, P, geom, verts, capsule_spheres(a, b, r), capsule=np.array([*a, *b, r])))
     flange = robot.chain.flange
     for sh in tool.shapes:
         P = flange @ sh.placement

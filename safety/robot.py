@@ -133,18 +133,38 @@ class KinematicChain:
 
 @dataclass(frozen=True)
 class Robot:
-    """The UR5: pinocchio model, kinematic chain, limits and the files it came from."""
+    """The UR5: pinocchio model, kinematic chain, limits and the files it came from.
+
+    The collision model (pinocchio's GeometryModel, with its meshes) is read from the URDF the
+    first time ``collision_model`` is asked for; the project's own collision bodies
+    (:func:`safety.collision.robot_geometry`) come from the on-disk cache without it.
+    """
 
     model: object = field(repr=False)  # pinocchio.Model
-    collision_model: object = field(repr=False)  # pinocchio.GeometryModel
     chain: KinematicChain = field(repr=False)
     limits: Limits
     urdf_path: Path
     srdf_path: Path
+    package_dir: Path
     base_frame_id: int
     tool0_frame_id: int
-    link_names: tuple[str, ...]  # names of the collision links, in pinocchio order
     disabled_pairs: frozenset = field(repr=False)  # frozenset of frozenset({link1, link2}) from the SRDF
+    _memo: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def collision_model(self):
+        """pinocchio.GeometryModel of the URDF's collision geometry (read on first use)."""
+        if "collision" not in self._memo:
+            import pinocchio as pin
+
+            self._memo["collision"] = pin.buildGeomFromUrdf(self.model, str(self.urdf_path), pin.GeometryType.COLLISION,
+                                                            package_dirs=[str(self.package_dir)])
+        return self._memo["collision"]
+
+    @property
+    def link_names(self) -> tuple[str, ...]:
+        """Names of the collision links, in pinocchio order."""
+        return tuple(g.name.rsplit("_", 1)[0] for g in self.collision_model.geometryObjects)
 
     @property
     def nq(self) -> int:
@@ -167,7 +187,9 @@ def find_robot_data() -> tuple[Path, Path, Path]:
         candidates.append(Path(env))
     try:
         dist = importlib.metadata.distribution("example-robot-data")
-        for f in dist.files or ():
+        # where its wheels put the data (cmeel's prefix), before a scan of every file it installed
+        candidates.append(Path(dist.locate_file("cmeel.prefix/share")))
+        for f in () if (candidates[-1] / "example-robot-data").is_dir() else (dist.files or ()):
             if str(f).endswith("ur_description/urdf/ur5_robot.urdf"):
                 urdf = Path(dist.locate_file(f)).resolve()
                 candidates.append(urdf.parents[4])  # .../share
@@ -198,7 +220,7 @@ def load_ur5() -> Robot:
     import pinocchio as pin
 
     urdf, srdf, share = find_robot_data()
-    model, cmodel, _ = pin.buildModelsFromUrdf(str(urdf), package_dirs=[str(share)])
+    model = pin.buildModelFromUrdf(str(urdf))
     names = tuple(model.names[1:])
     if names != JOINT_NAMES:
         raise RuntimeError(f"unexpected UR5 joints in {urdf}: {names}")
@@ -227,5 +249,4 @@ def load_ur5() -> Robot:
     for a in (chain.placements, chain.axes, chain.world_to_base, chain.flange):
         a.setflags(write=False)
     limits = Limits.ur5_default(model.lowerPositionLimit, model.upperPositionLimit)
-    links = tuple(g.name.rsplit("_", 1)[0] for g in cmodel.geometryObjects)
-    return Robot(model, cmodel, chain, limits, urdf, srdf, base_id, tool0_id, links, _srdf_disabled(srdf))
+    return Robot(model, chain, limits, urdf, srdf, share, base_id, tool0_id, _srdf_disabled(srdf))

@@ -1,7 +1,13 @@
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+# the suite's own on-disk cache (safety.cache): a run never reads or writes the user's
+os.environ["EDITMP_CACHE_DIR"] = tempfile.mkdtemp(prefix="editmp-test-cache-")
+os.environ.pop("EDITMP_CACHE", None)
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 UPSTREAM = SHARED / "data" / "upstream"

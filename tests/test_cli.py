@@ -68,7 +68,11 @@ def test_plan_command_on_shipped_example(tmp_path, capsys):
 
     out = tmp_path / "plan"
     assert main(["plan", "chair", "-o", str(out)]) == 0
-    for name in ("program.script", "trajectory.csv", "trajectory.json", "limits.png", "path.png"):
+    for name in ("program.script", "trajectory.csv", "trajectory.json"):
         assert (out / name).stat().st_size > 1000, name
+    assert not (out / "limits.png").exists() and not (out / "path.png").exists()  # pictures only when asked
     assert "Certificate: OK" in capsys.readouterr().out
+    assert main(["plan", "chair", "-o", str(out), "--plots"]) == 0
+    for name in ("limits.png", "path.png"):
+        assert (out / name).stat().st_size > 1000, name
     assert main(["plan", "chair", "-o", str(out), "--lookahead", "0.5"]) == 2  # servoj lookahead out of range

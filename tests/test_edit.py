@@ -93,7 +93,7 @@ def test_broyden_jacobian_reaches_eta_with_fewer_decodes(models, task):
     t = get_task(task)
     m = models[task]
     decoded = {"n": 0}
-    plain = type(m).decode
+    plain = type(m).decode_np  # what fast editing decodes with
 
     def counting(self, z):
         decoded["n"] += len(z)
@@ -107,11 +107,11 @@ def test_broyden_jacobian_reaches_eta_with_fewer_decodes(models, task):
         res = {}
         for jac in ("fd", "broyden"):
             decoded["n"] = 0
-            m.decode = counting.__get__(m)
+            m.decode_np = counting.__get__(m)
             try:
                 res[jac] = edit(m, sc, config=EditConfig(jacobian=jac, retries=0, accept="eta"))
             finally:
-                del m.decode
+                del m.decode_np
             if res["fd"].iterations > 1:
                 counts[jac] += decoded["n"]
         if res["fd"].success and not res["broyden"].success:

@@ -91,7 +91,7 @@ def test_failed_write_keeps_the_old_model(toy, tmp_path, monkeypatch):
     def boom(*a, **k):
         raise OSError("disk full")
 
-    monkeypatch.setattr("editmp.model.torch.save", boom)
+    monkeypatch.setattr("torch.save", boom)  # editmp.model imports torch where it writes
     with pytest.raises(OSError):
         train(toy, "avoid", tmp_path / "m.pt", SMALL, steps=3, seed=1, threads=1, checkpoint=tmp_path / "c.pt")
     assert (tmp_path / "m.pt").read_bytes() == before

@@ -1,0 +1,175 @@
+"""The on-disk cache (safety.cache) and what uses it: models, latent banks, the arm's collision links.
+
+A cache written by one process is used by the next; a corrupt or stale entry is rebuilt, never
+trusted; processes writing at once leave it valid; a process that plans from a filled cache
+imports no torch; the numpy generator decodes what the torch one does.
+"""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from safety import cache
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def cdir(tmp_path, monkeypatch):
+    d = tmp_path / "cache"
+    monkeypatch.setenv("EDITMP_CACHE_DIR", str(d))
+    return d
+
+
+def _run(code: str, cdir: Path, *args) -> dict:
+    env = dict(os.environ, EDITMP_CACHE_DIR=str(cdir), PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, env=env, cwd=ROOT,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+LOAD = """
+import json, sys
+import numpy as np
+import editmp
+from editmp.edit import latent_bank
+m = editmp.load_model("avoid")
+b = latent_bank(m, 256, 3)
+z = np.random.default_rng(0).standard_normal((4, m.latent))
+print(json.dumps({"torch": "torch" in sys.modules, "tau": m.decode_np(z).tolist(), "bank": b.tau[:3].tolist()}))
+"""
+
+
+def test_a_cache_written_by_one_process_is_used_by_the_next(cdir):
+    first = _run(LOAD, cdir)
+    assert first["torch"]  # nothing cached yet: the model file is read with torch
+    files = sorted(p.name for p in cdir.iterdir())
+    assert any(f.startswith("model-") for f in files) and any(f.startswith("bank-") for f in files)
+    stamps = {p.name: p.stat().st_mtime_ns for p in cdir.iterdir()}
+    second = _run(LOAD, cdir)
+    assert not second["torch"]  # weights and bank from the cache, no torch in the process
+    assert second["tau"] == first["tau"] and second["bank"] == first["bank"]
+    assert {p.name: p.stat().st_mtime_ns for p in cdir.iterdir()} == stamps  # read, not rewritten
+
+
+def test_cache_off_writes_nothing(cdir, monkeypatch):
+    monkeypatch.setenv("EDITMP_CACHE", "0")
+    key = cache.key_of("test", x=1)
+    assert cache.store(key, {"a": np.arange(3)}) is None and cache.load(key) is None
+    assert not cdir.exists()
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage", "stale", "bad_shape"])
+def test_a_corrupt_or_stale_entry_is_rebuilt_never_trusted(cdir, damage):
+    from editmp.model import load_model
+
+    m0 = load_model("chair")  # reads the file, writes the entry
+    (entry,) = [p for p in cdir.iterdir() if p.name.startswith("model-")]
+    raw = entry.read_bytes()
+    if damage == "truncate":
+        entry.write_bytes(raw[: len(raw) // 2])
+    elif damage == "garbage":
+        entry.write_bytes(b"not an npz" * 100)
+    else:  # a complete npz under this name that is not this entry: another key, or weights of another shape
+        with np.load(entry) as z:
+            arrays = {k: z[k] for k in z.files}
+        if damage == "stale":
+            arrays["__key__"] = np.array(str(arrays["__key__"]).replace('"editmp"', '"editmp-old"'))
+        else:
+            w = [k for k in arrays if k.startswith("w/") and k.endswith("weight")][0]
+            arrays[w] = arrays[w][:, :1]
+        np.savez(entry, **arrays)
+    with pytest.warns(RuntimeWarning, match="not valid"):
+        m1 = load_model("chair")
+    z = np.random.default_rng(1).standard_normal((3, m0.latent))
+    assert np.array_equal(m1.decode_np(z), m0.decode_np(z))  # rebuilt from the model file
+    with np.load(entry) as zf:  # and the entry written anew, valid
+        assert json.loads(str(zf["__key__"]))["kind"] == "model"
+    m2 = load_model("chair")
+    assert np.array_equal(m2.decode_np(z), m0.decode_np(z))
+
+
+def test_stale_key_under_another_version_is_not_read(cdir, monkeypatch):
+    key = cache.key_of("test", x=1)
+    cache.store(key, {"a": np.arange(3)})
+    monkeypatch.setattr(cache, "_VERSION", "99.0")
+    assert cache.load(cache.key_of("test", x=1)) is None  # another version: another entry
+
+
+WRITE = """
+import sys
+import numpy as np
+from safety import cache
+key = cache.key_of("race", x=1)
+a = np.random.default_rng(int(sys.argv[1])).standard_normal((300, 300))
+for _ in range(20):
+    cache.store(key, {"a": a, "seed": np.array(int(sys.argv[1]))})
+print('{"ok": true}')
+"""
+
+
+def test_processes_writing_at_once_leave_it_valid(cdir):
+    env = dict(os.environ, EDITMP_CACHE_DIR=str(cdir), PYTHONPATH=str(ROOT))
+    procs = [subprocess.Popen([sys.executable, "-c", WRITE, str(s)], env=env, cwd=ROOT, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE) for s in range(4)]
+    for p in procs:
+        assert p.wait(timeout=300) == 0, p.stderr.read()[-2000:]
+    got = cache.load(cache.key_of("race", x=1))
+    assert got is not None  # one complete entry, whoever wrote last
+    s = int(got["seed"])
+    assert np.array_equal(got["a"], np.random.default_rng(s).standard_normal((300, 300)))
+    assert [p.name for p in cdir.iterdir() if p.suffix == ".tmp"] == []  # no temporary file left
+
+
+def test_unwritable_cache_costs_speed_only(tmp_path, monkeypatch):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    monkeypatch.setenv("EDITMP_CACHE_DIR", str(blocker / "sub"))  # under a file: cannot be made
+    with pytest.warns(RuntimeWarning, match="could not write"):
+        assert cache.store(cache.key_of("test", x=2), {"a": np.arange(2)}) is None
+
+
+@pytest.mark.parametrize("task", ["rectangle", "avoid", "chair"])
+def test_numpy_generator_decodes_what_torch_does(task):
+    import torch
+
+    from editmp.model import load_model
+
+    m = load_model(task)
+    z = np.random.default_rng(7).standard_normal((257, m.latent)).astype(np.float32)
+    with torch.no_grad():
+        ref = m.decode(torch.from_numpy(z)).numpy()
+    assert np.abs(m.decode_np(z) - ref).max() < 1e-4
+
+
+def test_erf32_against_the_reference():
+    from scipy.special import erf
+
+    from editmp.infer import erf32
+
+    x = np.linspace(-9, 9, 200001).astype(np.float32)
+    assert np.abs(erf32(x) - erf(x.astype(np.float64))).max() < 5e-7
+
+
+def test_link_geometry_from_the_cache_is_the_urdf_s(cdir):
+    code = """
+import json
+import numpy as np
+from safety.collision import robot_geometry
+g = robot_geometry("pen")
+print(json.dumps([[b.name, b.joint, np.asarray(b.points).tolist(), b.spheres.tolist()] for b in g.bodies]))
+"""
+    env = dict(os.environ, EDITMP_CACHE_DIR=str(cdir), PYTHONPATH=str(ROOT))
+    outs = []
+    for _ in range(2):  # the first process builds the entry from the meshes, the second reads it
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
+        assert r.returncode == 0, r.stderr[-2000:]
+        outs.append(r.stdout)
+    assert any(p.name.startswith("ur5-links-") for p in cdir.iterdir())
+    assert outs[0] == outs[1]
