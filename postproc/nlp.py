@@ -858,6 +858,14 @@ class _Rows:
             self.H.append((b[1:], hess))
         self.e.append(e)
 
+    def add_row(self, e, grad, b):
+        """A row already built: its value e and its gradient grad (6) in q at q = W_all b; no curvature."""
+        import casadi as ca
+
+        self.J.append(ca.kron(b[1:].T, grad.T))
+        self.H.append((b[1:], ca.SX(6, 6)))
+        self.e.append(e)
+
     def hessian(self, lam):
         import casadi as ca
 
@@ -877,6 +885,23 @@ class _Rows:
             for j in range(i):
                 blocks[i][j] = ca.SX.zeros(6, 6)
         return ca.blockcat(blocks)
+
+
+@functools.lru_cache(maxsize=4)
+def _slot_row(m: int, N: int):
+    """The Function (q (6), slot parameters but ``bs``) -> (separation bound, its gradient in q) of
+    :func:`_slot_sep`: the same expression for every slot, built once."""
+    import casadi as ca
+
+    blocks = _slot_blocks(m, N)[1:]
+    flat = ca.SX.sym("S", sum(r * c for _, (r, c) in blocks))
+    S, at = {}, 0
+    for n, (r, c) in blocks:
+        S[n] = ca.reshape(flat[at:at + r * c], r, c)
+        at += r * c
+    q = ca.SX.sym("q", 6)
+    e = _slot_sep(q, S)
+    return ca.Function("slot_row", [q, flat], [e, ca.gradient(e, q)])
 
 
 @functools.lru_cache(maxsize=16)
@@ -933,9 +958,14 @@ def _solver(m: int, K: int, pp: int, max_iter: int, shape: tuple):
             R.add(lambda q: (ca.dot(P["pn"], tcp(q)[:3, 3]) - P["poff"]) * P["pinv"], Wall @ b, b,
                   curvature=SLOT_CURVATURE[1])
     section("plane", (m - 1 + nP) if plane else 0)
+    slot = _slot_row(m, N) if not SLOT_CURVATURE[0] else None
     for k in range(K):
         S = {n: lay.sym(p, f"s{k}_{n}") for n, _ in _slot_blocks(m, N)}
-        R.add(lambda q, S=S: _slot_sep(q, S), Wall @ S["bs"], S["bs"], curvature=SLOT_CURVATURE[0])
+        if slot is None:
+            R.add(lambda q, S=S: _slot_sep(q, S), Wall @ S["bs"], S["bs"], curvature=SLOT_CURVATURE[0])
+        else:  # one slot's row and gradient, built once and inlined K times (in C++, not K Python builds)
+            R.add_row(*slot(Wall @ S["bs"], ca.vertcat(*[ca.vec(S[n]) for n, _ in _slot_blocks(m, N)[1:]])),
+                      S["bs"])
     section("slots", K)
     g = ca.vertcat(*R.e)
     J = ca.vertcat(*R.J)
@@ -946,7 +976,13 @@ def _solver(m: int, K: int, pp: int, max_iter: int, shape: tuple):
     hess_l = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [H], ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
     opts = {"print_time": False, "error_on_fail": False, "jac_g": jac_g, "hess_lag": hess_l,
             **{f"ipopt.{k}": v for k, v in IPOPT_OPTIONS.items()}, "ipopt.max_iter": max_iter}
-    solver = ca.nlpsol("clearance_nudge", "ipopt", {"x": x, "p": p, "f": f, "g": g}, opts)
+    made: list = []
+
+    def solver():  # IPOPT, built the first time a round needs it (the SQP succeeds in most)
+        if not made:
+            made.append(ca.nlpsol("clearance_nudge", "ipopt", {"x": x, "p": p, "f": f, "g": g}, opts))
+        return made[0]
+
     # the SQP on the same problem: objective, constraints and their derivatives in one function, the
     # Hessian as a full symmetric matrix
     jac_fg = ca.Function("nlp_jac_fg", [x, p], [f, ca.gradient(f, x), g, J], ["x", "p"],
@@ -954,6 +990,7 @@ def _solver(m: int, K: int, pp: int, max_iter: int, shape: tuple):
     hess_full = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [H + ca.triu(H, False).T],
                             ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
     if not ca.has_conic("daqp"):  # pragma: no cover - a CasADi without DAQP: IPOPT alone
+        solver()
         return solver, None, lay, rows, nP
     sqp = ca.nlpsol("clearance_nudge_sqp", "sqpmethod", {"x": x, "p": p, "f": f, "g": g},
                     {"print_time": False, "error_on_fail": False, "jac_fg": jac_fg, "hess_lag": hess_full,
@@ -981,11 +1018,16 @@ class ClearanceNLP:
     plane_points: int
     max_iter: int
     build_time: float
-    solver: object = field(repr=False, compare=False)
+    ipopt: object = field(repr=False, compare=False)  # () -> the IPOPT nlpsol (built on first call)
     layout: _Layout = field(repr=False, compare=False)
     rows: dict = field(repr=False, compare=False)
     n_plane: int = field(repr=False, compare=False)
     sqp: object = field(default=None, repr=False, compare=False)
+
+    @property
+    def solver(self):
+        """The IPOPT nlpsol (built the first time it is asked for: most rounds need the SQP alone)."""
+        return self.ipopt()
 
 
 def _int_in(name: str, v, lo: int, hi: int) -> int:
@@ -1404,8 +1446,9 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
             if not (st.get("success", False) and np.all(np.isfinite(x))):
                 x = None
         if x is None:
-            sol = nlp.solver(x0=x0, p=p, lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx)
-            st = nlp.solver.stats()
+            ipopt = nlp.solver
+            sol = ipopt(x0=x0, p=p, lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx)
+            st = ipopt.stats()
             iters += int(st.get("iter_count", 0))
             x = np.asarray(sol["x"]).ravel()
         ret = str(st.get("return_status", ""))
