@@ -53,3 +53,25 @@ __all__ = [
 def sample_scene(task: str, variance: str = "high", seed: int | np.random.Generator | None = 0) -> Scene:
     """A scene of ``task`` drawn from its ``variance`` ("high" or "low") distribution."""
     return get_task(task).sample_scene(variance, seed)
+
+
+def _preload() -> None:
+    """Import what every ``plan()`` needs (scipy's splines, toppra, CasADi, python-fcl, pinocchio)
+    with ``import editmp``, so that the first plan of a process costs what a later one does, not a
+    second of imports. torch is not among them: planning decodes in numpy (:mod:`editmp.infer`).
+    ``EDITMP_PRELOAD=0`` leaves them to the first call that needs them."""
+    import os
+
+    if os.environ.get("EDITMP_PRELOAD", "1").strip().lower() in ("0", "off", "no", "false"):
+        return
+    import casadi  # noqa: F401
+    import fcl  # noqa: F401
+    import pinocchio  # noqa: F401
+
+    import postproc  # noqa: F401  (scipy.interpolate)
+    from postproc.path import import_toppra
+
+    import_toppra()
+
+
+_preload()

@@ -327,9 +327,15 @@ def _check_scene(scene: Scene, config: PlanConfig, timings: dict) -> _Stage:
     if ctx.task.path_kind == "joint":
         from postproc.nlp import build_clearance_nlp
 
-        ctx = replace(ctx, nlp=build_clearance_nlp(len(scene.obstacles), scene.tool, ctx.spec,
+        ctx = replace(ctx, nlp=build_clearance_nlp(len(scene.obstacles), scene.tool, _nudge_spec(ctx),
                                                    n_waypoints=ctx.task.transit_length()))
     return ctx
+
+
+def _nudge_spec(ctx: _Stage):
+    """The spec the joint NLP solves: the task's, held within the trust region (the NLP is built for
+    its structure in the check stage, so that the nudge does not build another)."""
+    return replace(ctx.spec, tcp_tolerance=ctx.config.trust_tcp, joint_tolerance=ctx.config.trust_joint)
 
 
 def postprocess(scene: Scene, waypoints, config: PlanConfig | None = None) -> Plan:
@@ -408,8 +414,7 @@ def _nudge(ctx: _Stage, raw: np.ndarray, partial: dict, timings: dict) -> _Shape
             from postproc.nlp import nudge
 
             m = task.transit_length()
-            spec = replace(ctx.spec, tcp_tolerance=cfg.trust_tcp, joint_tolerance=cfg.trust_joint)
-            res = nudge(ctx.nlp, W_law[:m], scene, spec, limits=ctx.limits, max_rounds=cfg.nudge_rounds)
+            res = nudge(ctx.nlp, W_law[:m], scene, _nudge_spec(ctx), limits=ctx.limits, max_rounds=cfg.nudge_rounds)
             if not res.ok:
                 raise PlanningError("nudge", f"{res.status} ({res.return_status or 'no solve'}) within the trust "
                                              f"region ({cfg.trust_tcp * 1e3:.0f} mm, {cfg.trust_joint:.2f} rad): "

@@ -346,8 +346,14 @@ def _dist_to_hull_upper(v: np.ndarray, S: np.ndarray) -> float:
 
 def _hull_subset(V: np.ndarray, n: int) -> tuple[np.ndarray, float]:
     """n of the points V (greedy: the largest support gap first) and eps with conv(V) in conv(S) + ball(eps)."""
+    idx, eps = _hull_subset_index(V, n)
+    return V[idx], eps
+
+
+def _hull_subset_index(V: np.ndarray, n: int) -> tuple[np.ndarray, float]:
+    """The indices of :func:`_hull_subset`'s points in V, and its eps."""
     if len(V) <= n:
-        return V.copy(), 0.0
+        return np.arange(len(V)), 0.0
     U = _fib_sphere(2000)
     hs = (V @ U.T).max(0)
     idx = [int(np.argmax(V @ U[0]))]
@@ -358,7 +364,39 @@ def _hull_subset(V: np.ndarray, n: int) -> tuple[np.ndarray, float]:
             break
         idx.append(j)
     S = V[idx]
-    return S, max(_dist_to_hull_upper(v, S) for v in V) + 1e-7
+    return np.array(idx), max(_dist_to_hull_upper(v, S) for v in V) + 1e-7
+
+
+def _hull_subsets(hulls: list) -> list:
+    """[(indices, eps) for N_FILTER points, (indices, eps) for 8] of each hull (:func:`_hull_subset`),
+    from the on-disk cache (:mod:`safety.cache`) keyed by the hulls' bytes: the greedy choice and
+    its bound (nnls per vertex) take most of a second per tool, the same on every run."""
+    import hashlib
+
+    from safety import cache
+
+    h = hashlib.sha256()
+    for V in hulls:
+        h.update(np.ascontiguousarray(V, np.float64).tobytes())
+    key = cache.key_of("hull-subsets", hulls=h.hexdigest(), n=[N_FILTER, 8])
+
+    def check(a):
+        if int(a["n"]) != len(hulls):
+            raise ValueError("another number of bodies")
+        for i, V in enumerate(hulls):
+            for name in (f"i{i}", f"r{i}"):
+                if a[name].ndim != 1 or (len(a[name]) and (a[name].min() < 0 or a[name].max() >= len(V))):
+                    raise ValueError(f"{name}: indices out of range")
+
+    a = cache.load(key, check)
+    if a is not None:
+        return [((a[f"i{i}"], float(a[f"e{i}"])), (a[f"r{i}"], float(a[f"f{i}"]))) for i in range(len(hulls))]
+    out = [(_hull_subset_index(V, N_FILTER), _hull_subset_index(V, 8)) for V in hulls]
+    flat = {"n": np.array(len(hulls))}
+    for i, ((ii, e), (ri, f)) in enumerate(out):
+        flat.update({f"i{i}": ii, f"e{i}": np.array(e), f"r{i}": ri, f"f{i}": np.array(f)})
+    cache.store(key, flat)
+    return out
 
 
 @functools.lru_cache(maxsize=8)
@@ -368,6 +406,13 @@ def body_models(tool: str = "none") -> tuple[BodyModel, ...]:
     shapes = {sh.name: sh for sh in get_tool(tool).shapes}
     w2b = load_ur5().chain.world_to_base
     out = []
+    hulls = []
+    for b in geo.bodies:
+        P = np.array(b.placement, float)
+        if b.joint == 0:
+            P = w2b @ P
+        hulls.append(np.asarray(b.points, float) @ P[:3, :3].T + P[:3, 3])
+    subsets = _hull_subsets(hulls)
     for bi, b in enumerate(geo.bodies):
         P = np.array(b.placement, float)
         if b.joint == 0:
@@ -377,8 +422,8 @@ def body_models(tool: str = "none") -> tuple[BodyModel, ...]:
         if b.is_tool and shapes[b.name].kind == "cylinder":  # fcl holds a true cylinder; points are 64-gon rims
             hull_eps = shapes[b.name].dims[0] * (1 - math.cos(math.pi / (len(local) // 2))) + 1e-9
         hull = local @ P[:3, :3].T + P[:3, 3]
-        sub, eps = _hull_subset(hull, N_FILTER)
-        rsub, reps = _hull_subset(hull, 8)
+        (i_sub, eps), (i_rsub, reps) = subsets[bi]
+        sub, rsub = hull[i_sub], hull[i_rsub]
         rsub = np.concatenate([rsub, np.repeat(rsub[:1], 8 - len(rsub), 0)])
         arrs = [hull, sub, hull.mean(0), np.array(geo.motion_radii[bi], float), rsub]
         for a in arrs:
@@ -901,7 +946,7 @@ def _slot_row(m: int, N: int):
         at += r * c
     q = ca.SX.sym("q", 6)
     e = _slot_sep(q, S)
-    return ca.Function("slot_row", [q, flat], [e, ca.gradient(e, q)])
+    return ca.Function("slot_row", [q, flat], [e, ca.gradient(e, q)], {"never_inline": True})
 
 
 @functools.lru_cache(maxsize=16)
@@ -959,13 +1004,15 @@ def _solver(m: int, K: int, pp: int, max_iter: int, shape: tuple):
                   curvature=SLOT_CURVATURE[1])
     section("plane", (m - 1 + nP) if plane else 0)
     slot = _slot_row(m, N) if not SLOT_CURVATURE[0] else None
+    size = sum(r * c for _, (r, c) in _slot_blocks(m, N))
     for k in range(K):
-        S = {n: lay.sym(p, f"s{k}_{n}") for n, _ in _slot_blocks(m, N)}
         if slot is None:
+            S = {n: lay.sym(p, f"s{k}_{n}") for n, _ in _slot_blocks(m, N)}
             R.add(lambda q, S=S: _slot_sep(q, S), Wall @ S["bs"], S["bs"], curvature=SLOT_CURVATURE[0])
-        else:  # one slot's row and gradient, built once and inlined K times (in C++, not K Python builds)
-            R.add_row(*slot(Wall @ S["bs"], ca.vertcat(*[ca.vec(S[n]) for n, _ in _slot_blocks(m, N)[1:]])),
-                      S["bs"])
+        else:  # one slot's row and gradient: a call of one Function (its expression is not copied K times)
+            off = lay.blocks[f"s{k}_bs"][0]  # a slot's blocks lie together, bs first
+            bs = p[off:off + m]
+            R.add_row(*slot(Wall @ bs, p[off + m:off + size]), bs)
     section("slots", K)
     g = ca.vertcat(*R.e)
     J = ca.vertcat(*R.J)
