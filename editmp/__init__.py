@@ -71,7 +71,10 @@ def _preload() -> None:
     import postproc  # noqa: F401  (scipy.interpolate)
     from postproc.path import import_toppra
 
+    from .edit import _one_blas_thread
+
     import_toppra()
+    _one_blas_thread()  # threadpoolctl's look at the loaded BLAS libraries (tens of ms), once
 
 
 _preload()

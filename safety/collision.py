@@ -134,7 +134,7 @@ def fit_capsule(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     then shortened at each end as far as the points allow.
     """
     c = points.mean(0)
-    _, _, vt = np.linalg.svd(points - c)
+    _, _, vt = np.linalg.svd(points - c, full_matrices=False)
     axis = vt[0]
     t = (points - c) @ axis
     perp = np.linalg.norm((points - c) - np.outer(t, axis), axis=1)
