@@ -101,13 +101,19 @@ def _normals(poly: np.ndarray) -> np.ndarray:
     return n[L > 1e-15] / L[L > 1e-15, None]
 
 
-def polygon_distance(A: np.ndarray, B: np.ndarray) -> tuple[float, np.ndarray]:
+def polygon_distance(A: np.ndarray, B: np.ndarray, normals: np.ndarray | None = None) -> tuple[float, np.ndarray]:
     """Signed distance of convex point sets A (i, 2) and B (j, 2) (their hulls) and the direction u
     (2,) from B towards A that attains it: exact when apart, minus the penetration depth when they
-    overlap (the best of the hulls' edge normals and the vertex-pair directions)."""
+    overlap (the best of the hulls' edge normals and the vertex-pair directions).
+
+    normals: (n, 2) unit directions that include every edge normal of both hulls (computed from
+    the hulls when None). Extra directions never change the result: the signed distance of convex
+    sets is the largest gap over all directions, and every direction's gap is at most it."""
     d = (A[:, None, :] - B[None, :, :]).reshape(-1, 2)
     L = np.linalg.norm(d, axis=1)
-    U = np.concatenate([_normals(_hull2d(A)), _normals(_hull2d(B)), d[L > 1e-12] / L[L > 1e-12, None]])
+    if normals is None:
+        normals = np.concatenate([_normals(_hull2d(A)), _normals(_hull2d(B))])
+    U = np.concatenate([normals, d[L > 1e-12] / L[L > 1e-12, None]])
     U = np.concatenate([U, -U])
     gap = (A @ U.T).min(0) - (B @ U.T).max(0)
     k = int(np.argmax(gap))
@@ -123,16 +129,21 @@ def _pair_table(P: np.ndarray, F: np.ndarray, obstacles, fixed=()) -> tuple[np.n
     S = len(P) - 1
     D = np.empty((S, len(obstacles)))
     U = np.empty((S, len(obstacles), 2))
+    # edge normals, once: the swept footprint's hull (F's hull plus the segment) has F's edges and two
+    # edges along the segment; an obstacle's are its hull's
+    nF = _normals(_hull2d(F))
+    nO = [_normals(_hull2d(O)) for _, O in obstacles]
     for i in range(S):
         swept = np.concatenate([P[i] + F, P[i + 1] + F])
         d = P[i + 1] - P[i]
         L = float(np.linalg.norm(d))
+        nd = np.array([[-d[1], d[0]]]) / L if L > 1e-15 else np.zeros((0, 2))
         for k, (_, O) in enumerate(obstacles):
-            D[i, k], U[i, k] = polygon_distance(swept, O)
+            D[i, k], U[i, k] = polygon_distance(swept, O, np.concatenate([nF, nd, nO[k]]))
             if D[i, k] < 0 and L > 1e-6:
                 ends = [j for j in (i, i + 1) if j in fixed]
                 if ends:  # a fixed end: the direction that separates its footprint best
-                    dj, uj = polygon_distance(P[ends[0]] + F, O)
+                    dj, uj = polygon_distance(P[ends[0]] + F, O, np.concatenate([nF, nO[k]]))
                     if dj > 0:
                         U[i, k] = uj
                         continue
@@ -288,7 +299,8 @@ def _blocked_span(a: np.ndarray, b: np.ndarray, F: np.ndarray, O: np.ndarray, re
     """The interval (l0, l1) of the segment a -> b (fractions) where the footprint comes within
     ``reach`` [m] of the shadow O, or None where it never does (200 samples)."""
     lam = np.linspace(0.0, 1.0, 201)
-    d = np.array([polygon_distance(a + l * (b - a) + F, O)[0] for l in lam])
+    normals = np.concatenate([_normals(_hull2d(F)), _normals(_hull2d(O))])
+    d = np.array([polygon_distance(a + l * (b - a) + F, O, normals)[0] for l in lam])
     near = np.nonzero(d < reach)[0]
     if not len(near):
         return None
