@@ -417,6 +417,58 @@ class _LazyBodyPoses:
         return self._F[self._j[bi]] @ self._P[bi]
 
 
+@functools.lru_cache(maxsize=16)
+def _geometry_tables(tool: str, self_collision: bool) -> dict:
+    """What a CollisionChecker needs of the arm and ``tool`` alone, whatever the boxes: sphere
+    tables, capsules, the self pairs' sphere pairs and motion bounds (arrays read-only)."""
+    g = robot_geometry(tool)
+    nb = len(g.bodies)
+    selfp = [tuple(int(v) for v in p) for p in g.self_pairs] if self_collision else []
+    R = g.motion_radii
+    self_radii = np.zeros((len(selfp), 6))
+    for p, (a, b) in enumerate(selfp):
+        # a self pair's distance is that of one body in the other's frame, where only the joints
+        # between them move anything: the body further down the chain, by the joints after the nearer one's
+        near, far = sorted((a, b), key=lambda i: g.bodies[i].joint)
+        j0, j1 = g.bodies[near].joint, g.bodies[far].joint
+        self_radii[p, j0:j1] = R[far, j0:j1]  # columns: joints j0 + 1 .. j1
+    sph, owner = [], []
+    for bi, b in enumerate(g.bodies):
+        sph.append(b.spheres)
+        owner += [bi] * len(b.spheres)
+    t = {"self_radii": self_radii, "_sph": np.concatenate(sph), "_owner": np.array(owner),
+         "_joint_of": np.array([b.joint for b in g.bodies]), "_placements": np.array([b.placement for b in g.bodies])}
+    cap = np.array([b.capsule for b in g.bodies])
+    Pl = t["_placements"]
+    t["cap"] = cap
+    t["_cap_p"] = np.einsum("bij,bj->bi", Pl[:, :3, :3], cap[:, 0:3]) + Pl[:, :3, 3]
+    t["_cap_q"] = np.einsum("bij,bj->bi", Pl[:, :3, :3], cap[:, 3:6]) + Pl[:, :3, 3]
+    # for one configuration (min_clearance's branch and bound), self pairs by their sphere pairs: the
+    # capsules' few hundred numpy calls per query cost more there than the spheres' few
+    si, sj, sp = [], [], []
+    for p, (a, b) in enumerate(selfp):
+        A, B = np.meshgrid(np.nonzero(t["_owner"] == a)[0], np.nonzero(t["_owner"] == b)[0], indexing="ij")
+        si.append(A.ravel())
+        sj.append(B.ravel())
+        sp.append(np.full(A.size, p))
+    t["_ss_i"] = np.concatenate(si) if si else np.zeros(0, int)
+    t["_ss_j"] = np.concatenate(sj) if sj else np.zeros(0, int)
+    t["_ss_start"] = np.searchsorted(np.concatenate(sp), np.arange(len(sp))) if sp else np.zeros(0, int)
+    t["_sph_r"] = t["_sph"][:, 3].copy()
+    t["_sph_joint"] = t["_joint_of"][t["_owner"]]
+    o = t["_owner"]
+    t["_sph_local"] = np.einsum("sij,sj->si", Pl[o, :3, :3], t["_sph"][:, :3]) + Pl[o, :3, 3]
+    t["_sph_starts"] = np.searchsorted(o, np.arange(nb))
+    js = t["_sph_joint"]
+    if np.any(np.diff(js) < 0):
+        raise AssertionError("robot_geometry's bodies must come in joint order")  # sphere slices below
+    cut = np.concatenate([[0], np.flatnonzero(np.diff(js)) + 1, [len(js)]])
+    for v in t.values():
+        v.setflags(write=False)
+    t["_sph_jslices"] = [(int(js[a]), slice(int(a), int(b))) for a, b in zip(cut[:-1], cut[1:])]
+    return t
+
+
 class CollisionChecker:
     """Distances between the robot (with its tool) and a scene's boxes plus the table.
 
@@ -453,29 +505,15 @@ class CollisionChecker:
         self.pair_names = tuple(
             (g.bodies[a].name, self.boxes[b].name) if k == 0 else (g.bodies[a].name, g.bodies[b].name)
             for k, a, b in self.pairs)
-        # motion bound per pair and unit joint step: (P, 6)
-        # A box pair's distance changes by at most how far its body's points move. A self pair's
-        # distance is that of one body in the other's frame, where only the joints between them move
-        # anything: the body further down the chain, by the joints after the nearer one's joint.
-        R = g.motion_radii
-        self._pair_radii = np.zeros((len(self.pairs), 6))
-        for p, (kind, a, b) in enumerate(self.pairs):
-            if kind == 0:
-                self._pair_radii[p] = R[a]
-                continue
-            near, far = sorted((a, b), key=lambda i: g.bodies[i].joint)
-            j0, j1 = g.bodies[near].joint, g.bodies[far].joint
-            self._pair_radii[p, j0:j1] = R[far, j0:j1]  # columns: joints j0 + 1 .. j1
+        # motion bound per pair and unit joint step: (P, 6): a box pair's row is its body's (how far
+        # its points move), a self pair's is fixed by the geometry (see _geometry_tables)
+        gt = _geometry_tables(tool, bool(self_collision))
+        self._pair_radii = np.concatenate([g.motion_radii[self.pairs[: self.n_env, 1]], gt["self_radii"]])
         self._pair_radii.setflags(write=False)
-        # sphere tables
-        sph, owner = [], []
-        for bi, b in enumerate(g.bodies):
-            sph.append(b.spheres)
-            owner += [bi] * len(b.spheres)
-        self._sph = np.concatenate(sph)
-        self._owner = np.array(owner)
-        self._joint_of = np.array([b.joint for b in g.bodies])
-        self._placements = np.array([b.placement for b in g.bodies])
+        # sphere tables, capsules and sphere pairs: the tool's (shared by every checker of that tool)
+        for name in ("_sph", "_owner", "_joint_of", "_placements", "_cap_p", "_cap_q", "_ss_i", "_ss_j", "_ss_start",
+                     "_sph_r", "_sph_joint", "_sph_local", "_sph_starts", "_sph_jslices"):
+            setattr(self, name, gt[name])
         self._box_R = np.array([bx.rotation for bx in self.boxes]).reshape(-1, 3, 3)
         self._box_c = np.array([bx.center for bx in self.boxes]).reshape(-1, 3)
         self._box_h = np.array([bx.size / 2 for bx in self.boxes]).reshape(-1, 3)
@@ -485,34 +523,10 @@ class CollisionChecker:
         # self pairs: bounded by the bodies' capsules (segment distance less both radii), in joint frames
         self._self_a = self.pairs[self.n_env:, 1].copy()
         self._self_b = self.pairs[self.n_env:, 2].copy()
-        cap = np.array([b.capsule for b in g.bodies])
-        Pl = np.array([b.placement for b in g.bodies])
-        self._cap_p = np.einsum("bij,bj->bi", Pl[:, :3, :3], cap[:, 0:3]) + Pl[:, :3, 3]
-        self._cap_q = np.einsum("bij,bj->bi", Pl[:, :3, :3], cap[:, 3:6]) + Pl[:, :3, 3]
+        cap = gt["cap"]
         self._cap_rr = cap[self._self_a, 6] + cap[self._self_b, 6]
-        # ... and, for one configuration (min_clearance's branch and bound), by their sphere pairs: the
-        # capsules' few hundred numpy calls per query cost more there than the spheres' few
-        si, sj, sp = [], [], []
-        for p, (kind, a, b) in enumerate(self.pairs[self.n_env:]):
-            A, B = np.meshgrid(np.nonzero(self._owner == a)[0], np.nonzero(self._owner == b)[0], indexing="ij")
-            si.append(A.ravel())
-            sj.append(B.ravel())
-            sp.append(np.full(A.size, p))
-        self._ss_i = np.concatenate(si) if si else np.zeros(0, int)
-        self._ss_j = np.concatenate(sj) if sj else np.zeros(0, int)
         self._ss_r = self._sph[self._ss_i, 3] + self._sph[self._ss_j, 3]
-        self._ss_start = np.searchsorted(np.concatenate(sp), np.arange(len(sp))) if sp else np.zeros(0, int)
         self._pairs_list = [tuple(int(v) for v in row) for row in self.pairs]
-        self._sph_r = self._sph[:, 3].copy()
-        self._sph_joint = self._joint_of[self._owner]
-        self._sph_local = np.einsum("sij,sj->si", self._placements[self._owner, :3, :3], self._sph[:, :3]) \
-            + self._placements[self._owner, :3, 3]
-        self._sph_starts = np.searchsorted(self._owner, np.arange(nb))
-        js = self._sph_joint
-        if np.any(np.diff(js) < 0):
-            raise AssertionError("robot_geometry's bodies must come in joint order")  # sphere slices below
-        cut = np.concatenate([[0], np.flatnonzero(np.diff(js)) + 1, [len(js)]])
-        self._sph_jslices = [(int(js[a]), slice(int(a), int(b))) for a, b in zip(cut[:-1], cut[1:])]
         # box frame: local = R^T (c - t)  ->  C @ R - t @ R
         self._box_cR = np.einsum("bj,bjk->bk", self._box_c, self._box_R)
         self._data = self.robot.model.createData()
