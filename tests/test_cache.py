@@ -173,3 +173,18 @@ print(json.dumps([[b.name, b.joint, np.asarray(b.points).tolist(), b.spheres.tol
         outs.append(r.stdout)
     assert any(p.name.startswith("ur5-links-") for p in cdir.iterdir())
     assert outs[0] == outs[1]
+
+
+def test_import_and_plan_without_torch(cdir):
+    """``import editmp`` and a plan from a filled cache never load torch (its import alone is about
+    a second of a cold start); the CLI's plan as well."""
+    code = """
+import json, sys
+import editmp
+before = "torch" in sys.modules
+p = editmp.plan(editmp.sample_scene("rectangle", "high", 3))
+print(json.dumps({"at_import": before, "after_plan": "torch" in sys.modules, "ok": p.certificate.ok}))
+"""
+    _run(code, cdir)  # fills the cache (the model file is read with torch once)
+    r = _run(code, cdir)
+    assert r == {"at_import": False, "after_plan": False, "ok": True}
