@@ -9,6 +9,10 @@ File format (``torch.save`` of a plain dict, read with ``weights_only=True``)::
      # checkpoints also hold: "discriminator", "teacher", "optimizers", "rng", "step"
     }
 
+Files are device-free: every tensor is written from the CPU and read onto the CPU
+(``map_location="cpu"``), so a model trained on a GPU loads and plans on a machine without one;
+``load_model(..., device="cuda")`` or :meth:`EditMPModel.to` puts it on a device.
+
 Writing is atomic (temporary file, then rename): a failed or interrupted write never replaces a
 good file. Reading checks the format, the version and every field; a wrong, truncated or corrupt
 file raises :class:`ModelFileError` that says what is wrong.
@@ -16,6 +20,8 @@ file raises :class:`ModelFileError` that says what is wrong.
 
 from __future__ import annotations
 
+import copy
+import weakref
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -29,7 +35,7 @@ from safety.scene import TASK_NAMES, atomic_write
 from .gan import GANConfig, Generator, Normalizer
 
 __all__ = ["EditMPModel", "ModelFileError", "load_model", "save_file", "read_file", "FORMAT", "VERSION",
-           "shipped_model_path", "example_scene_path"]
+           "shipped_model_path", "example_scene_path", "cpu_tensors"]
 
 FORMAT = "editmp-model"
 VERSION = 1
@@ -44,7 +50,9 @@ class EditMPModel:
     """A generator ready to use: ``sample(n)`` and ``decode(z)`` give joint trajectories [rad].
 
     The generator is kept in eval mode (BatchNorm uses its running statistics), so a trajectory
-    depends on its own z only.
+    depends on its own z only. A model is treated as immutable: :meth:`to` gives (and keeps) a copy
+    on another device. ``decode`` takes z on the model's :attr:`device`; ``sample`` draws z on the
+    CPU (the same codes on every device) and returns a NumPy array.
     """
 
     task: str
@@ -64,19 +72,68 @@ class EditMPModel:
         """The latent dimension (the paper's 8 unless the config says otherwise)."""
         return self.generator.cfg.latent
 
+    @property
+    def device(self) -> torch.device:
+        """Where the generator's weights are (the CPU unless :meth:`to` or ``load_model(device=...)``)."""
+        return next(self.generator.parameters()).device
+
+    def to(self, device) -> "EditMPModel":
+        """This model on ``device`` ("cpu", "cuda", "cuda:N", "auto" or a torch.device): itself if it is
+        there already, else a copy (kept, so that asking again costs nothing).
+
+        Raises:
+            InvalidInputError: a device that is not there (:func:`editmp.device.resolve_device`).
+        """
+        from .device import resolve_device
+
+        dev = resolve_device(device)
+        if dev.type == "cuda" and dev.index is None:
+            dev = torch.device("cuda", torch.cuda.current_device())
+        if self.device == dev:
+            return self
+        copies = _COPIES.setdefault(self.generator, {})
+        key = str(dev)
+        if key not in copies:
+            copies[key] = EditMPModel(self.task, self.config, copy.deepcopy(self.generator).to(dev), self.normalizer,
+                                      self.info, self.directions)
+        return copies[key]
+
     def decode(self, z: torch.Tensor) -> torch.Tensor:
-        """Joint trajectories (B, 8, 6) [rad] of latent codes z (B, latent); differentiable in z."""
+        """Joint trajectories (B, 8, 6) [rad] of latent codes z (B, latent) on the model's device;
+        differentiable in z."""
         return self.normalizer.decode(self.generator(z))
 
     def sample(self, n: int, seed: int | None = None) -> np.ndarray:
-        """n trajectories (n, 8, 6) [rad] from z ~ N(0, I) (seeded)."""
+        """n trajectories (n, 8, 6) [rad] from z ~ N(0, I) (seeded; z drawn on the CPU)."""
         g = torch.Generator().manual_seed(seed) if seed is not None else None
-        z = torch.randn(n, self.latent, generator=g)
+        z = torch.randn(n, self.latent, generator=g, device="cpu").to(self.device)
         with torch.no_grad():
-            return self.decode(z).double().numpy()
+            return self.decode(z).double().cpu().numpy()
 
     def save(self, path) -> Path:
         return save_file(model_payload(self), path)
+
+
+_COPIES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # generator -> {device: EditMPModel}
+
+
+def cpu_tensors(obj):
+    """``obj`` (tensors in dicts, lists and tuples, such as a state_dict or an optimiser's) with every
+    tensor on the CPU; tensors already there are the same objects (nothing is copied)."""
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu() if obj.device.type != "cpu" else obj
+    if isinstance(obj, dict):
+        moved = {k: cpu_tensors(v) for k, v in obj.items()}
+        if all(moved[k] is v for k, v in obj.items()):
+            return obj  # all on the CPU already: the very object, so that the file is the same
+        out = type(obj)(moved)
+        if hasattr(obj, "_metadata"):  # a state_dict's module versions
+            out._metadata = obj._metadata
+        return out
+    if type(obj) in (list, tuple):
+        moved = [cpu_tensors(v) for v in obj]
+        return obj if all(a is b for a, b in zip(moved, obj)) else type(obj)(moved)
+    return obj
 
 
 def model_payload(m: EditMPModel) -> dict:
@@ -87,7 +144,7 @@ def model_payload(m: EditMPModel) -> dict:
         "config": m.config.to_dict(),
         "norm_mean": torch.tensor(m.normalizer.mean),
         "norm_std": torch.tensor(m.normalizer.std),
-        "generator": m.generator.state_dict(),
+        "generator": cpu_tensors(m.generator.state_dict()),
         "info": dict(m.info),
         **({"directions": m.directions.to_payload()} if m.directions is not None else {}),
     }
@@ -158,12 +215,19 @@ def shipped_model_path(task: str) -> Path:
     return Path(str(resources.files("editmp") / "data" / f"{task}.pt"))
 
 
-def load_model(name_or_path) -> EditMPModel:
+def load_model(name_or_path, device="cpu") -> EditMPModel:
     """A trained model: a task name ("rectangle", "avoid", "chair") for the shipped generator, or a path.
 
+    The file is read onto the CPU whatever device wrote it; ``device`` ("cpu", "auto", "cuda",
+    "cuda:N") is where the returned model's generator is.
+
     Raises:
-        ModelFileError: missing, corrupt or incompatible file; InvalidInputError: unknown name.
+        ModelFileError: missing, corrupt or incompatible file; InvalidInputError: unknown name, a
+        device that is not there.
     """
+    from .device import resolve_device
+
+    dev = resolve_device(device)
     if isinstance(name_or_path, str) and name_or_path in TASK_NAMES:
         path = shipped_model_path(name_or_path)
         if not path.is_file():
@@ -173,4 +237,5 @@ def load_model(name_or_path) -> EditMPModel:
         path = Path(name_or_path)
         if not path.exists() and not str(name_or_path).endswith(".pt"):
             raise InvalidInputError("model", f"a task name {list(TASK_NAMES)} or a model file path", name_or_path)
-    return model_from_payload(read_file(path), str(path))
+    model = model_from_payload(read_file(path), str(path))
+    return model if dev.type == "cpu" else model.to(dev)
