@@ -14,8 +14,16 @@ the optimisers, the EMA, the random generators' states and the step) are written
 every ``checkpoint_every`` steps and at the end; ``resume=True`` continues from the last one and
 gives the same weights as an unbroken run of the same length.
 
+``device`` ("cpu", the default; "auto", "cuda", "cuda:N"; :mod:`editmp.device`) is where the
+networks, the demonstrations and the latent codes live. The random numbers are drawn on the CPU
+from CPU generators and moved, and the networks are built on the CPU and moved, so the random
+streams and the checkpoints' generator states are the same on every device, and on the CPU the
+run is the one it was before devices existed, bit for bit. Checkpoints and model files hold CPU
+tensors only (a run may resume on another device); the returned model is on the CPU.
+
 Under ``torchrun --nproc_per_node N`` (environment ``WORLD_SIZE`` > 1) the three networks are
-wrapped in DistributedDataParallel (gloo backend on CPU): each process draws its own batches,
+wrapped in DistributedDataParallel: on CUDA one GPU per process (``cuda:LOCAL_RANK``) and the NCCL
+backend, on the CPU gloo (:func:`editmp.device.ddp_backend`). Each process draws its own batches,
 gradients are averaged and so are the BatchNorm statistics after each step, so every process
 holds the same weights; only rank 0 writes files. The
 time budget is decided on rank 0 and shared, so all processes stop at the same step.
@@ -39,8 +47,9 @@ from safety import InvalidInputError, tcp_positions_torch
 from safety.scene import TASK_NAMES
 
 from .coverage import tcp_of_task
+from .device import ddp_backend, ddp_device, resolve_device
 from .gan import Discriminator, GANConfig, Generator, Normalizer, Teacher, kl_loss
-from .model import EditMPModel, ModelFileError, model_payload, read_file, save_file
+from .model import EditMPModel, ModelFileError, cpu_tensors, model_payload, read_file, save_file
 from .tasks import get_task
 
 __all__ = ["train", "TrainResult", "LOG_FIELDS"]
@@ -58,21 +67,33 @@ class TrainResult:
     losses: dict = field(default_factory=dict)
     steps_per_second: float = float("nan")
     resumed_from: int = 0
+    device: str = "cpu"
 
 
-def _dist():
+def _dist(device: torch.device):
+    """(dist or None, rank, world size, this process's device); starts the process group under torchrun."""
     ws = int(os.environ.get("WORLD_SIZE", "1"))
     if ws <= 1:
-        return None, 0, 1
+        return None, 0, 1, device
     import torch.distributed as dist
 
+    cuda_count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    device = ddp_device(device, int(os.environ.get("LOCAL_RANK", "0")), ws, cuda_count)
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    backend = ddp_backend(device.type, cuda_count > 0, ws)
     if not dist.is_initialized():
-        dist.init_process_group("gloo")
-    return dist, dist.get_rank(), dist.get_world_size()
+        dist.init_process_group(backend)
+    return dist, dist.get_rank(), dist.get_world_size(), device
+
+
+def _draw(gen: torch.Generator, *shape, device: torch.device) -> torch.Tensor:
+    """Standard normal numbers drawn on the CPU from ``gen``, then moved to ``device``."""
+    return torch.randn(*shape, generator=gen, device="cpu").to(device)
 
 
 def _noisy(x: torch.Tensor, std: float, gen: torch.Generator) -> torch.Tensor:
-    return x + std * torch.randn(x.shape, generator=gen) if std > 0 else x
+    return x + std * _draw(gen, x.shape, device=x.device) if std > 0 else x
 
 
 def _same_config(saved: dict, cfg: GANConfig) -> bool:
@@ -94,7 +115,7 @@ def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> N
 def train(joints, task: str, out=None, config: GANConfig | None = None, steps: int | None = None,
           minutes: float | None = None, seed: int = 0, threads: int | None = None, checkpoint=None,
           checkpoint_every: int = 500, resume: bool = False, log=None, progress: bool = False,
-          ema: float = 0.99, info: dict | None = None) -> TrainResult:
+          ema: float = 0.99, info: dict | None = None, device="cpu") -> TrainResult:
     """Train a generator on demonstrations ``joints`` (N, 8, 6) [rad] of ``task``.
 
     Args:
@@ -106,9 +127,12 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
         log: CSV file of the losses (one row per 10 steps), appended on resume.
         threads: torch intra-op threads (default: torch's).
         ema: decay of the generator's moving average that is saved (0: the raw generator).
+        device: "cpu" (default), "auto", "cuda" or "cuda:N" (under torchrun "cuda" or "auto": each
+            process takes cuda:LOCAL_RANK). The returned model is on the CPU.
 
     Raises:
-        InvalidInputError: bad arguments or demonstrations; ModelFileError: a bad checkpoint.
+        InvalidInputError: bad arguments or demonstrations, a device that is not there;
+        ModelFileError: a bad checkpoint.
     """
     if task not in TASK_NAMES:
         raise InvalidInputError("task", f"one of {list(TASK_NAMES)}", task)
@@ -126,30 +150,33 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
     if not 0.0 <= ema < 1.0:
         raise InvalidInputError("ema", "a decay in [0, 1)", ema)
     cfg = config or GANConfig()
+    dev = resolve_device(device)
     if threads:
         torch.set_num_threads(int(threads))
-    dist, rank, world = _dist()
+    dist, rank, world, dev = _dist(dev)
     checkpoint = Path(checkpoint) if checkpoint else (Path(str(out) + ".ckpt") if out else None)
     if resume and (checkpoint is None or not checkpoint.is_file()):
         raise ModelFileError("checkpoint", "an existing checkpoint to resume from", str(checkpoint))
 
     torch.manual_seed(seed)
     norm = Normalizer.fit(joints)
-    X = torch.tensor(norm.encode(joints), dtype=torch.float32)
-    G, D, T = Generator(cfg), Discriminator(cfg), Teacher(cfg)
+    X = torch.tensor(norm.encode(joints), dtype=torch.float32, device="cpu").to(dev)
+    with torch.device("cpu"):  # built on the CPU from the seeded CPU generator: the same weights on every device
+        G, D, T = Generator(cfg), Discriminator(cfg), Teacher(cfg)
+    G, D, T = G.to(dev), D.to(dev), T.to(dev)
     G_ema = copy.deepcopy(G)
     tcp = tcp_of_task(task)
     if cfg.w_tcp > 0:
         if cfg.w_rec <= 0:
             raise InvalidInputError("config.w_tcp", "0 unless w_rec > 0 (it reconstructs the latent codes)", cfg.w_tcp)
-        P_demo = tcp_positions_torch(torch.tensor(joints, dtype=torch.float32), tcp)  # (N, 8, 3) [m]
+        P_demo = tcp_positions_torch(torch.tensor(joints, dtype=torch.float32, device=dev), tcp)  # (N, 8, 3) [m]
     task_obj = get_task(task)
     if cfg.w_task > 0 and task_obj.invariant_residual_torch(torch.tensor(joints[:1], dtype=torch.float32)) is None:
         raise InvalidInputError("config.w_task", f"0 for task {task!r} (it has no invariants)", cfg.w_task)
     opt_g = torch.optim.Adam(G.parameters(), cfg.lr_g, betas=(0.5, 0.999))
     opt_d = torch.optim.Adam(D.parameters(), cfg.lr_d, betas=(0.5, 0.999))
     opt_t = torch.optim.Adam(T.parameters(), cfg.lr_t, betas=(0.5, 0.999))
-    codes = torch.nn.Parameter(torch.randn(len(X), cfg.latent, generator=torch.Generator().manual_seed(seed + 7)))
+    codes = torch.nn.Parameter(_draw(torch.Generator().manual_seed(seed + 7), len(X), cfg.latent, device=dev))
     opt_c = torch.optim.Adam([codes], cfg.lr_codes)
     g_data = torch.Generator().manual_seed(seed * 1000 + 17 + rank)
     g_z = torch.Generator().manual_seed(seed * 1000 + 29 + rank)
@@ -178,7 +205,8 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
     if dist is not None:
         from torch.nn.parallel import DistributedDataParallel as DDP
 
-        mods = {k: DDP(v) for k, v in mods.items()}
+        ids = [dev.index] if dev.type == "cuda" else None  # one GPU per process
+        mods = {k: DDP(v, device_ids=ids) for k, v in mods.items()}
     Gd, Dd, Td = mods["G"], mods["D"], mods["T"]
 
     log_rows = []
@@ -197,12 +225,13 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
                 csv.DictWriter(f, LOG_FIELDS).writeheader()
 
     def rng_states(gen):
-        st = gen.get_state()
+        st = gen.get_state()  # a CPU tensor: the generators are CPU ones on every device
         if dist is None:
             return [st]
+        st = st.to(dev)  # NCCL gathers device tensors only
         all_st = [torch.empty_like(st) for _ in range(world)]
         dist.all_gather(all_st, st)
-        return all_st
+        return [s.cpu() for s in all_st]
 
     def write_checkpoint():
         rd, rz = rng_states(g_data), rng_states(g_z)
@@ -210,10 +239,10 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
             return
         m = EditMPModel(task, cfg, copy.deepcopy(G_ema), norm, _info())
         p = model_payload(m)
-        p.update({"raw_generator": G.state_dict(), "discriminator": D.state_dict(), "teacher": T.state_dict(),
-                  "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(), "opt_t": opt_t.state_dict(),
-                  "opt_c": opt_c.state_dict(), "codes": codes.detach().clone(),
-                  "rng_data": rd, "rng_z": rz, "step": step})
+        p.update(cpu_tensors({"raw_generator": G.state_dict(), "discriminator": D.state_dict(),
+                              "teacher": T.state_dict(), "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(),
+                              "opt_t": opt_t.state_dict(), "opt_c": opt_c.state_dict(),
+                              "codes": codes.detach().clone(), "rng_data": rd, "rng_z": rz, "step": step}))
         save_file(p, checkpoint)
 
     def flush_log():
@@ -227,7 +256,7 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
     def _info():
         d = dict(info or {})
         d.update({"steps": step, "seed": seed, "seconds": elapsed_before + time.perf_counter() - t0,
-                  "demos": len(joints), "world_size": world, "ema": ema})
+                  "demos": len(joints), "world_size": world, "ema": ema, "device": dev.type})
         return d
 
     bar = None
@@ -236,7 +265,7 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
 
         bar = tqdm(total=steps, initial=step, desc=f"train {task}", unit="step")
     B = cfg.batch
-    ones, zeros = torch.ones(B), torch.zeros(B)
+    ones, zeros = torch.ones(B, device=dev), torch.zeros(B, device=dev)
     losses = {}
     for mod in (G, D, T):
         mod.train()
@@ -245,15 +274,15 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
         if minutes is not None and time.perf_counter() - t0 >= minutes * 60:
             stop = True
         if dist is not None:  # rank 0 decides
-            flag = torch.tensor([1.0 if stop else 0.0])
+            flag = torch.tensor([1.0 if stop else 0.0], device=dev)
             dist.broadcast(flag, 0)
             stop = bool(flag.item())
         if stop:
             break
-        idx = torch.randint(len(X), (B,), generator=g_data)
+        idx = torch.randint(len(X), (B,), generator=g_data, device="cpu").to(dev)
         real = X[idx]
-        z = torch.randn(B, cfg.latent, generator=g_z)
-        z2 = torch.randn(B, cfg.latent, generator=g_z)
+        z = _draw(g_z, B, cfg.latent, device=dev)
+        z2 = _draw(g_z, B, cfg.latent, device=dev)
         # (1) discriminator
         with torch.no_grad():
             fake = G(z)
@@ -289,8 +318,8 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
         g_adv = F.binary_cross_entropy_with_logits(d_fake, ones)
         g_kl = kl_loss(d_real, d_fake)
         g_loss = cfg.w_adv * g_adv + cfg.w_teacher * g_teacher + cfg.w_kl * g_kl
-        g_rec = torch.zeros(())
-        g_tcp, g_task = torch.zeros(()), torch.zeros(())
+        g_rec = torch.zeros((), device=dev)
+        g_tcp, g_task = torch.zeros((), device=dev), torch.zeros((), device=dev)
         if cfg.w_task > 0:  # the task's invariants on generated movements (GANConfig.w_task)
             r_inv = task_obj.invariant_residual_torch(norm.decode(fake))
             g_task = 2 * F.huber_loss(r_inv, torch.zeros_like(r_inv), delta=1.0)  # r^2 within, 2|r| - 1 beyond
@@ -303,7 +332,7 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
                 g_loss = g_loss + cfg.w_tcp * g_tcp
             mu = codes.mean(0)
             cov = torch.cov(codes.T)
-            prior = mu.pow(2).sum() + (cov - torch.eye(cfg.latent)).pow(2).sum()
+            prior = mu.pow(2).sum() + (cov - torch.eye(cfg.latent, device=dev)).pow(2).sum()
             g_loss = g_loss + cfg.w_rec * g_rec + cfg.w_prior * prior
             opt_c.zero_grad(set_to_none=True)
         opt_g.zero_grad(set_to_none=True)
@@ -339,9 +368,12 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
         bar.close()
     flush_log()
     write_checkpoint()
+    if dev.type == "cuda":  # the queued kernels count in the time
+        torch.cuda.synchronize(dev)
     seconds = time.perf_counter() - t0
-    model = EditMPModel(task, cfg, copy.deepcopy(G_ema if ema > 0 else G), norm, _info())
+    model = EditMPModel(task, cfg, copy.deepcopy(G_ema if ema > 0 else G).cpu(), norm, _info())
     if out is not None and rank == 0:
         model.save(out)
     n_new = step - resumed_from
-    return TrainResult(model, step, seconds, losses, n_new / seconds if seconds > 0 else float("nan"), resumed_from)
+    return TrainResult(model, step, seconds, losses, n_new / seconds if seconds > 0 else float("nan"), resumed_from,
+                       str(dev))
