@@ -104,7 +104,8 @@ def _vm_of(model, task, scene, z: np.ndarray, chunk: int = 2048) -> np.ndarray:
     out = []
     with torch.no_grad():
         for i in range(0, len(z), chunk):
-            tau = model.decode(torch.tensor(z[i:i + chunk], dtype=torch.float32)).double().numpy()
+            zc = torch.tensor(z[i:i + chunk], dtype=torch.float32, device="cpu").to(model.device)
+            tau = model.decode(zc).double().cpu().numpy()
             out.append(task.vm(tau, scene))
     return np.concatenate(out)
 

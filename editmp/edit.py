@@ -24,6 +24,12 @@ so that it starts as the identity and the directions' initialisation is kept.
    with the most clearance from the scene's obstacles (sphere-cover lower bound along the joint
    path) is chosen.
 
+Devices: ``device`` ("cpu", "auto", "cuda", "cuda:N") is where paper mode optimises (the generator,
+a copy on that device, the code and the Edit net; the Edit net is initialised on the CPU, so it
+starts the same everywhere); None runs it where the model is. Fast mode, and so ``plan()``, runs
+on the CPU (a CPU copy of a model that is elsewhere): its batches are a few candidates times
+(1 + latent) codes, and no measurement says a GPU pays for them.
+
 The result is an :class:`EditResult`; a ve the model cannot reach ends with ``success=False``
 and the remaining error, never an exception. Bad input (a ve of the wrong length, NaN) raises
 :class:`~safety.InvalidInputError`.
@@ -41,6 +47,7 @@ from torch import nn
 
 from safety import CollisionChecker, InvalidInputError, Scene
 
+from .device import resolve_device
 from .directions import LatentDirections, latent_directions
 from .gan import LATENT
 from .model import EditMPModel
@@ -192,7 +199,8 @@ def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
         feats, taus = [], []
         with torch.no_grad():
             for i in range(0, n, 1024):
-                tau = model.decode(torch.tensor(z[i:i + 1024], dtype=torch.float32)).numpy()
+                zc = torch.tensor(z[i:i + 1024], dtype=torch.float32, device="cpu").to(model.device)
+                tau = model.decode(zc).cpu().numpy()
                 taus.append(tau)
                 feats.append(task.features(tau.astype(np.float64)))
         per[key] = _Bank(z, np.concatenate(feats), np.concatenate(taus))
@@ -208,7 +216,7 @@ def ensure_directions(model: EditMPModel, n: int = 10000, seed: int = 0) -> Late
 
 # ---------------------------------------------------------------------------------------------- edit
 def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfig | None = None, *,
-         ve=None, checker: CollisionChecker | None = None) -> EditResult:
+         ve=None, checker: CollisionChecker | None = None, device=None) -> EditResult:
     """Edit ``model``'s movement to fit ``scene``.
 
     Args:
@@ -216,17 +224,27 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
         mode: "fast" (default) or "paper". config: :class:`EditConfig`.
         ve: environment variables to reach instead of ``task.ve(scene)`` (n_ve,) [m].
         checker: the scene's CollisionChecker, reused for the clearance choice (fast mode).
+        device: where paper mode runs (None: where the model is; see the module docstring). Fast
+            mode runs on the CPU: None, "cpu" or "auto" only.
 
     Returns:
         EditResult; ``success`` says whether every editing error is within eta.
 
     Raises:
-        InvalidInputError: unknown mode, a scene of another task, bad ve (length, NaN), bad config.
+        InvalidInputError: unknown mode, a scene of another task, bad ve (length, NaN), bad config,
+        a device that is not there, a device other than the CPU for fast mode.
     """
     if mode not in MODES:
         raise InvalidInputError("mode", f"one of {list(MODES)}", mode)
     if not isinstance(model, EditMPModel):
         raise InvalidInputError("model", "an EditMPModel (editmp.load_model)", type(model).__name__)
+    if mode == "paper":
+        dev = model.device if device is None else resolve_device(device)
+    else:
+        if device is not None and device != "auto" and resolve_device(device).type != "cpu":
+            raise InvalidInputError("device", "'cpu' or 'auto' for mode 'fast' (fast editing runs on the CPU)",
+                                    str(device))
+        dev = torch.device("cpu")
     config = config or EditConfig()
     task = get_task(model.task)
     if config.candidates is None or config.lam0 is None:
@@ -239,10 +257,10 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
     ve = task.ve(scene) if ve is None else task.check_ve(ve)
     t0 = time.perf_counter()
     if mode == "paper":
-        out = _edit_paper(model, task, ve, config)
+        out = _edit_paper(model, task, ve, config, dev)
     else:
         checker = checker or CollisionChecker(scene)  # one for the choice, the checks and every retry
-        out = _edit_fast(model, task, scene, ve, config, checker)
+        out = _edit_fast(model.to(dev), task, scene, ve, config, checker)
     tau, z, iters, info = out
     err = task.error_from_features(task.features(tau), ve)
     ok = bool(np.all(np.abs(err) <= config.eta))
@@ -271,12 +289,15 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
                       config.eta, float(info.pop("clearance", np.nan)), int(info.pop("reached", int(ok))), reason, info)
 
 
-def _edit_paper(model, task, ve, config):
+def _edit_paper(model, task, ve, config, dev):
     directions = ensure_directions(model)
     z0 = directions.init_paper(task.vm_target(ve))
+    model = model.to(dev)
     torch.manual_seed(config.seed)
-    enet = EditNet(model.latent)
-    z = torch.tensor(z0[None], dtype=torch.float32, requires_grad=True)
+    with torch.device("cpu"):  # initialised from the seeded CPU generator, then moved
+        enet = EditNet(model.latent)
+    enet = enet.to(dev)
+    z = torch.tensor(z0[None], dtype=torch.float32, device=dev, requires_grad=True)
     opt = torch.optim.Adam([z, *enet.parameters()], lr=config.lr)
     eta = config.eta
     it = 0
@@ -291,8 +312,8 @@ def _edit_paper(model, task, ve, config):
         opt.step()
     with torch.no_grad():
         zf = enet(z)
-        tau = model.decode(zf).double().numpy()[0]
-    return tau, zf.numpy()[0].astype(float), it, {}
+        tau = model.decode(zf).double().cpu().numpy()[0]
+    return tau, zf.cpu().numpy()[0].astype(float), it, {}
 
 
 def _residuals(task, F, ve, target: float, w: float = 1.0):

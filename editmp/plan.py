@@ -366,7 +366,9 @@ def _edit_to_plan(ctx: _Stage, model, edit_cfg, timings, t_all, attempt) -> Plan
 
     # 2. edit
     t0 = time.perf_counter()
-    ed = edit(model, ctx.scene, mode=ctx.config.mode, config=edit_cfg, checker=ctx.checker)
+    # on the CPU whatever device the model is on: one scene's batches are tiny (a few candidates x
+    # (1 + latent) codes) and no measurement says a GPU pays for them (docs/learning.md, "Devices")
+    ed = edit(model, ctx.scene, mode=ctx.config.mode, config=edit_cfg, checker=ctx.checker, device="cpu")
     if not ed.success:
         raise PlanningError("edit", ed.reason, {"edit": ed, "attempt": attempt})
     raw = np.array(ed.waypoints, float)
