@@ -48,10 +48,30 @@ def _demos_and_task(path, task):
     return demos, task
 
 
+def _device_arg(spec: str, announce: bool = True, world: int = 1):
+    """The torch device of ``--device`` (a typed error names the flag); says which where ``announce``
+    (under torchrun, ``world`` > 1, one GPU per process)."""
+    from .device import describe_device, resolve_device
+
+    dev = resolve_device(spec, field="--device")
+    if announce:
+        if world > 1:
+            where = "cuda:LOCAL_RANK, one GPU per process, NCCL" if dev.type == "cuda" else "cpu, gloo"
+            where += f", {world} processes"
+        else:
+            where = describe_device(dev)
+        print(f"device: {where}", flush=True)
+    return dev
+
+
 def _cmd_train(args) -> int:
+    import os
+
     from .gan import GANConfig
     from .train import train
 
+    rank0 = int(os.environ.get("RANK", "0")) == 0
+    dev = _device_arg(args.device, announce=rank0, world=int(os.environ.get("WORLD_SIZE", "1")))
     demos, task = _demos_and_task(args.demos, args.task)
     over = {k: v for k, v in (("batch", args.batch), ("latent", args.latent), ("w_tcp", args.w_tcp),
                               ("w_task", args.w_task)) if v is not None}
@@ -59,8 +79,8 @@ def _cmd_train(args) -> int:
     r = train(demos.joints, task, out=args.out, config=cfg, steps=args.steps, minutes=args.minutes, seed=args.seed,
               threads=args.threads, checkpoint=args.checkpoint, checkpoint_every=args.checkpoint_every,
               resume=args.resume, log=args.log or str(args.out) + ".csv", progress=not args.quiet,
-              info={"demos_file": str(args.demos)})
-    if int(__import__("os").environ.get("RANK", "0")) == 0:
+              info={"demos_file": str(args.demos)}, device=dev)
+    if rank0:
         from .directions import latent_directions
 
         r.model.directions = latent_directions(r.model, n=10000, seed=args.seed)
@@ -74,9 +94,11 @@ def _cmd_coverage(args) -> int:
     from .coverage import coverage
     from .model import load_model
 
+    dev = _device_arg(args.device)
     model = load_model(args.model)
     demos, _ = _demos_and_task(args.demos, model.task)
-    res = coverage(model, demos.joints, restarts=args.restarts, steps=args.steps, seed=args.seed)
+    res = coverage(model, demos.joints, restarts=args.restarts, steps=args.steps, seed=args.seed, device=dev,
+                   progress=not args.quiet)
     print(res.summary())
     return 0
 
@@ -93,9 +115,13 @@ def _cmd_edit(args) -> int:
     from .model import load_model
     from .plotting import plot_movement
 
+    dev = _device_arg(args.device, announce=args.mode == "paper")
+    if args.mode == "fast" and dev.type != "cpu" and args.device != "auto":
+        raise InvalidInputError("--device", "'cpu' or 'auto' with --mode fast (fast editing runs on the CPU)",
+                                args.device)
     scene = _scene_arg(args.scene)
     model = load_model(args.model or scene.task)
-    r = edit(model, scene, mode=args.mode)
+    r = edit(model, scene, mode=args.mode, device=dev if args.mode == "paper" else None)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     doc = {"task": scene.task, "mode": r.mode, "success": r.success, "waypoints": r.waypoints.tolist(),
@@ -152,6 +178,9 @@ def _cmd_plan(args) -> int:
     return 0
 
 
+_DEVICE_HELP = "auto (default: a CUDA device where torch sees one, else the CPU), cpu, cuda or cuda:N"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="editmp", description="EditMP: editable movement primitives for the UR5")
     sub = p.add_subparsers(dest="command", required=True)
@@ -184,6 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--checkpoint-every", type=int, default=500, help="steps between checkpoints")
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     t.add_argument("--log", help="loss log CSV (default: <out>.csv)")
+    t.add_argument("--device", default="auto", help=_DEVICE_HELP)
     t.add_argument("-q", "--quiet", action="store_true")
     t.set_defaults(func=_cmd_train)
     c = sub.add_parser("coverage", help="share of demonstrations the generator regenerates (GAN inversion)")
@@ -192,12 +222,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--restarts", type=int, default=4)
     c.add_argument("--steps", type=int, default=300)
     c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--device", default="auto", help=_DEVICE_HELP)
+    c.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=_cmd_coverage)
     e = sub.add_parser("edit", help="adapt the learned movement to a scene (latent editing)")
     e.add_argument("scene", help="scene JSON file")
     e.add_argument("--model", help="model file or task name (default: the shipped model of the scene's task)")
     e.add_argument("--mode", default="fast", choices=["fast", "paper"])
     e.add_argument("-o", "--out", default="out/edit", help="output folder (edit.json, edit.png)")
+    e.add_argument("--device", default="cpu", help="where --mode paper optimises: auto, cpu (default), cuda or "
+                                                   "cuda:N; fast mode runs on the CPU")
     e.set_defaults(func=_cmd_edit)
     pl = sub.add_parser("plan", help="plan a certified UR5 trajectory for a scene and export it (URScript, CSV, JSON)")
     pl.add_argument("scene", help="scene JSON file, or rectangle / avoid / chair for a shipped example scene")
