@@ -18,7 +18,9 @@ that imports the tree it measures (``PYTHONPATH``), runs with one CPU thread and
   shared machine. Each round trains ``--steps / --rounds`` steps from seed 0 and inverts the next
   ``--n / --rounds`` demonstrations. Reported per side: steps/s per round and their median, the
   inversion time of all ``--n`` demonstrations (the sum over the rounds); the ratios this / before
-  (of the medians, and the time of the inversions); and whether both sides trained the same
+  (of the medians, and the time of the inversions), in wall time and in the process's CPU time
+  (``time.process_time``: with one thread, far less moved by other jobs on the host than the wall
+  clock); and whether both sides trained the same
   weights and found the same inversion (SHA-256 of the generator's state and of the distances).
 - ``--device`` (default ``auto``): when it resolves to a CUDA device, this tree on it against this
   tree on one CPU thread: ``--gpu-steps`` steps of training and the inversion of ``--gpu-n``
@@ -93,17 +95,17 @@ def worker(args) -> int:
         job, *nums = line.split()
         if cuda:
             torch.cuda.synchronize()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if job == "train":
             r = train(joints, args.task, None, cfg, steps=int(nums[0]), seed=0, threads=1, **kw)
-            wall = time.perf_counter() - t0
-            out = {"steps": r.steps, "seconds": wall, "steps_per_s": r.steps / wall,
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            out = {"steps": r.steps, "seconds": wall, "steps_per_s": r.steps / wall, "cpu_seconds": cpu,
                    "weights": _digest(v.cpu().numpy() for v in r.model.generator.state_dict().values())}
         else:
             a, b = int(nums[0]), int(nums[1])
             inv = invert(model, joints[a:b], **kw)
-            wall = time.perf_counter() - t0
-            out = {"n": b - a, "seconds": wall, "distances": _digest([inv.distance]),
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            out = {"n": b - a, "seconds": wall, "cpu_seconds": cpu, "distances": _digest([inv.distance]),
                    "distance_m": inv.distance.tolist()}
         print(json.dumps(out), file=answers, flush=True)
     return 0
@@ -158,8 +160,10 @@ def _cpu_ab(sides, args, tqdm) -> dict:
         t, v = rows[name]["train"], rows[name]["invert"]
         return {"train_steps_per_s": [round(r["steps_per_s"], 3) for r in t],
                 "train_steps_per_s_median": round(statistics.median(r["steps_per_s"] for r in t), 3),
+                "train_cpu_s_total": round(sum(r["cpu_seconds"] for r in t), 2),
                 "inversion_s_per_round": [round(r["seconds"], 2) for r in v],
-                "inversion_s_total": round(sum(r["seconds"] for r in v), 2)}
+                "inversion_s_total": round(sum(r["seconds"] for r in v), 2),
+                "inversion_cpu_s_total": round(sum(r["cpu_seconds"] for r in v), 2)}
 
     a, b = side(this.name), side(before.name)
     ta, tb = rows[this.name], rows[before.name]
@@ -172,6 +176,9 @@ def _cpu_ab(sides, args, tqdm) -> dict:
             "train_round_ratios_median": round(statistics.median(
                 x["steps_per_s"] / y["steps_per_s"] for x, y in zip(ta["train"], tb["train"])), 3),
             "inversion_time_ratio_this_over_before": round(a["inversion_s_total"] / b["inversion_s_total"], 3),
+            "train_cpu_time_ratio_this_over_before": round(a["train_cpu_s_total"] / b["train_cpu_s_total"], 3),
+            "inversion_cpu_time_ratio_this_over_before": round(a["inversion_cpu_s_total"]
+                                                               / b["inversion_cpu_s_total"], 3),
             "same_weights": len({r["weights"] for r in ta["train"] + tb["train"]}) == 1,
             "same_inversion": all(x["distances"] == y["distances"] for x, y in zip(ta["invert"], tb["invert"])),
             "inversion_median_mm": round(1e3 * statistics.median(dist), 3)}
@@ -243,7 +250,9 @@ def main(argv=None) -> int:
             merge_result(args.results, "cpu_ab", ab)
             print("cpu this / before: train steps/s", ab["train_steps_per_s_ratio_this_over_before"],
                   "(median of the rounds' ratios", ab["train_round_ratios_median"], "); inversion time",
-                  ab["inversion_time_ratio_this_over_before"], "; same weights", ab["same_weights"],
+                  ab["inversion_time_ratio_this_over_before"], "; CPU time: train",
+                  ab["train_cpu_time_ratio_this_over_before"], "inversion", ab["inversion_cpu_time_ratio_this_over_before"],
+                  "; same weights", ab["same_weights"],
                   "; same inversion", ab["same_inversion"], flush=True)
         if dev.type == "cuda":
             gside = _Side("gpu", ROOT, str(dev), args, demos_path)
