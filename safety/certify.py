@@ -143,7 +143,8 @@ class Certificate:
         """The headline figures as plain numbers (for file headers and logs)."""
         return {
             "ok": self.ok, "margin_m": self.margin, "min_clearance_m": round(self.min_clearance, 6),
-            "clearance_pair": list(self.clearance_where[1]), "velocity_ratio": round(self.velocity_ratio, 4),
+            "clearance_pair": list(self.clearance_where[1]),
+            "clearance_where_s": round(float(self.clearance_where[0]), 4), "velocity_ratio": round(self.velocity_ratio, 4),
             "acceleration_ratio": round(self.acceleration_ratio, 4), "jerk_ratio": round(self.jerk_ratio, 4),
             "position_excess_rad": self.position_excess, "n_samples": self.n_samples, "dt_s": self.dt,
             "task": {c["name"]: {"value": float(f"{c['value']:.4g}"),

@@ -687,6 +687,36 @@ class CollisionChecker:
         self._set_poses(T, [a] if kind == 0 else [a, b])
         return self._pair_distance(p)
 
+    def closest_points(self, q, pair: int | tuple[str, str]) -> tuple[float, np.ndarray]:
+        """Exact signed distance [m] of one pair (index or names) at configuration q (6,), and its
+        witness points (2, 3) in ``base``: the point of the first body, then of the second, nearest
+        to each other (python-fcl's nearest points, which it gives in the world frame). Apart, their
+        distance is the pair's distance; where two boxes overlap, the points are those of
+        :func:`fcl_signed_distance` (their difference along the axis of least overlap).
+
+        Raises:
+            InvalidInputError: q not of shape (6,), or a pair that is not checked here.
+        """
+        q = np.asarray(q, float)
+        if q.shape != (6,):
+            raise InvalidInputError("q", "a configuration of shape (6,)", f"shape {q.shape}")
+        if isinstance(pair, (int, np.integer)):
+            if not 0 <= int(pair) < len(self.pairs):
+                raise InvalidInputError("pair", f"a pair index in [0, {len(self.pairs)})", int(pair))
+            p = int(pair)
+        else:
+            if tuple(pair) not in self.pair_names:
+                raise InvalidInputError("pair", "a checked pair of body names (CollisionChecker.pair_names)",
+                                        tuple(pair))
+            p = self.pair_names.index(tuple(pair))
+        T = self.body_poses(q)
+        kind, a, b = self.pairs[p]
+        self._set_poses(T, [a] if kind == 0 else [a, b])
+        o2 = self._box_objs[b] if kind == 0 else self._body_objs[b]
+        g2 = self._box_geoms[b] if kind == 0 else self._body_geoms[b]
+        d, res = fcl_signed_distance(self._body_objs[a], o2, self._body_geoms[a], g2)
+        return float(d), np.array([np.asarray(x, float) for x in res.nearest_points])
+
     def distances(self, q) -> np.ndarray:
         """Exact signed distances (P,) of every pair at configuration q (6,) [m]."""
         T = self.body_poses(q)

@@ -27,6 +27,8 @@ __all__ = [
     "Robot",
     "load_ur5",
     "find_robot_data",
+    "VisualMesh",
+    "visual_meshes",
 ]
 
 JOINT_NAMES = (
@@ -229,3 +231,53 @@ def load_ur5() -> Robot:
     limits = Limits.ur5_default(model.lowerPositionLimit, model.upperPositionLimit)
     links = tuple(g.name.rsplit("_", 1)[0] for g in cmodel.geometryObjects)
     return Robot(model, cmodel, chain, limits, urdf, srdf, base_id, tool0_id, links, _srdf_disabled(srdf))
+
+
+@dataclass(frozen=True)
+class VisualMesh:
+    """One visual mesh of the UR5 (the URDF's ``<visual>`` geometry, for pictures only).
+
+    name: the link (``shoulder_link``, ...); joint: 0 for ``base_link`` (fixed to pinocchio's world,
+    i.e. ``base_link``), i in 1..6 for the link moved by joint i; placement: 4x4 pose of the mesh in
+    that joint's frame; vertices: (n, 3) [m] in the mesh frame (scale applied); faces: (m, 3)
+    vertex indices of the triangles; color: RGBA in [0, 1] from the URDF.
+    """
+
+    name: str
+    joint: int
+    placement: np.ndarray = field(repr=False)
+    vertices: np.ndarray = field(repr=False)
+    faces: np.ndarray = field(repr=False)
+    color: tuple = (0.9, 0.9, 0.9, 1.0)
+
+
+@functools.lru_cache(maxsize=1)
+def visual_meshes() -> tuple[VisualMesh, ...]:
+    """The UR5's visual meshes (the example-robot-data COLLADA files, loaded by pinocchio; cached).
+
+    Loading takes about half a second (the meshes hold some 48,000 vertices and 96,000 triangles).
+    Arrays are read-only.
+
+    Raises:
+        FileNotFoundError: the robot data are not installed (see :func:`find_robot_data`).
+        RuntimeError: a visual geometry is not a triangle mesh.
+    """
+    import pinocchio as pin
+
+    robot = load_ur5()
+    urdf, _, share = find_robot_data()
+    vmodel = pin.buildGeomFromUrdf(robot.model, str(urdf), pin.GeometryType.VISUAL, package_dirs=[str(share)])
+    out = []
+    for g in vmodel.geometryObjects:
+        G = g.geometry
+        if not hasattr(G, "num_tris"):
+            raise RuntimeError(f"visual geometry {g.name} is a {type(G).__name__}, not a triangle mesh")
+        V = np.asarray(G.vertices(), float) * np.asarray(g.meshScale, float)
+        tri = G.tri_indices
+        F = np.array([[t[0], t[1], t[2]] for t in map(tri, range(G.num_tris))], dtype=np.int64).reshape(-1, 3)
+        P = np.array(g.placement.homogeneous)
+        for a in (V, F, P):
+            a.setflags(write=False)
+        out.append(VisualMesh(g.name.rsplit("_", 1)[0], int(g.parentJoint), P, V, F,
+                              tuple(float(c) for c in np.asarray(g.meshColor).ravel()[:4])))
+    return tuple(out)

@@ -318,3 +318,35 @@ def test_signed_distance_of_nearly_concentric_boxes(rng):
         d2, res = fcl_signed_distance(a, c, g1, g1)
         assert d2 == pytest.approx(fcl.distance(a, c, fcl.DistanceRequest(), fcl.DistanceResult()), abs=1e-12)
         assert d2 > 0 and len(res.nearest_points) == 2
+
+
+def test_closest_points_are_the_witnesses_of_the_distance(rng):
+    """Seeded random configurations among random boxes: for every pair, closest_points gives the
+    pair's distance, two points that far apart, and a point on the box's surface for a box pair."""
+    boxes = [Box(f"b{i}", [rng.uniform(-0.6, -0.2), rng.uniform(-0.3, 0.3), rng.uniform(0.05, 0.3)],
+                 rng.uniform(0.03, 0.12, 3), rng.uniform(-0.5, 0.5, 3)) for i in range(3)]
+    cc = CollisionChecker.from_boxes(boxes, tool="screwdriver")
+    by_name = {b.name: b for b in cc.boxes}
+    checked = 0
+    for _ in range(4):
+        q = tool_down_q([rng.uniform(-0.55, -0.3), rng.uniform(-0.3, 0.3), rng.uniform(0.15, 0.4)]) \
+            + rng.uniform(-0.3, 0.3, 6)
+        for p in rng.choice(len(cc.pairs), 12, replace=False):
+            d, pts = cc.closest_points(q, int(p))
+            assert pts.shape == (2, 3)
+            assert d == pytest.approx(cc.distance(q, int(p)), abs=1e-9)
+            if d <= 0:
+                continue
+            checked += 1
+            assert np.linalg.norm(pts[0] - pts[1]) == pytest.approx(d, abs=1e-6)
+            name = cc.pair_names[int(p)][1]
+            if name in by_name:  # the second point lies on the box's surface
+                b = by_name[name]
+                local = b.rotation.T @ (pts[1] - b.center)
+                assert np.max(np.abs(local) / (b.size / 2)) == pytest.approx(1.0, abs=1e-5)
+    assert checked >= 20
+    assert cc.closest_points(q, cc.pair_names[0])[0] == pytest.approx(cc.distance(q, 0), abs=1e-9)
+    with pytest.raises(InvalidInputError, match="pair"):
+        cc.closest_points(q, ("cube", "nothing"))
+    with pytest.raises(InvalidInputError, match="pair"):
+        cc.closest_points(q, len(cc.pairs))
