@@ -204,9 +204,21 @@ class Plan:
         return to_csv(self.trajectory, path)
 
     def to_json(self, path) -> Path:
+        """Write the samples as JSON (:func:`postproc.to_json`); the header is :meth:`header` and the
+        final joint waypoints (``waypoints``, (8, 6) [rad]), from which :meth:`editmp.view.PlanView.from_json`
+        rebuilds the 3D view."""
         from postproc import to_json
 
-        return to_json(self.trajectory, path, header=self.header())
+        return to_json(self.trajectory, path, header={**self.header(),
+                                                      "waypoints": np.asarray(self.waypoints, float).tolist()})
+
+    def to_html(self, path) -> Path:
+        """Write the 3D view of this plan: one self-contained HTML file (:mod:`editmp.view`) with the
+        UR5 playing the certified trajectory among the scene's boxes, the TCP path, the waypoints,
+        the target, the closest approach and the certificate's figures."""
+        from .view import write_plan_html
+
+        return write_plan_html(self, path)
 
 
 _MODELS: dict = {}
