@@ -1,8 +1,8 @@
 """The ``editmp`` command line (also ``python -m editmp``).
 
-Commands built so far: ``demos`` (make demonstrations), ``show`` (draw them), ``train`` (the
+Commands built so far: ``demos`` (make demonstrations), ``show`` (draw them, or a plan's 3D view), ``train`` (the
 GAN, with its latent directions), ``coverage`` (Table III), ``edit`` (adapt a movement to a
-scene) and ``plan`` (a certified trajectory, URScript program, CSV/JSON and pictures).
+scene) and ``plan`` (a certified trajectory, URScript program, CSV/JSON, pictures and a 3D view).
 """
 
 from __future__ import annotations
@@ -27,12 +27,32 @@ def _cmd_demos(args) -> int:
 
 
 def _cmd_show(args) -> int:
+    from pathlib import Path
+
+    src = Path(args.demos)
+    if src.suffix.lower() == ".json":  # an exported plan: its 3D view
+        from .view import PlanView
+
+        out = Path(args.out) if args.out else src.with_suffix(".html")
+        if out.suffix.lower() != ".html":
+            raise InvalidInputError("--out", "an .html file for a trajectory file (its 3D view)", str(out))
+        view = PlanView.from_json(src)
+        path = view.write_html(out)
+        print(f"drew {view!r} to {path}")
+        return 0
     from .demos import load_demos
+
+    demos = load_demos(src)
+    out = Path(args.out) if args.out else src.with_suffix(".png")
+    title = demos.task or "demonstrations"
+    if out.suffix.lower() == ".html":
+        from .view import write_demos_html
+
+        path = write_demos_html(demos.joints, demos.scenes, out, index=args.index, tool=args.tool)
+        print(f"drew demonstration #{args.index} of {len(demos)} in its scene, with the others' TCP paths, to {path}")
+        return 0
     from .plotting import plot_demos
 
-    demos = load_demos(args.demos)
-    out = args.out or str(args.demos).rsplit(".", 1)[0] + ".png"
-    title = demos.task or "demonstrations"
     path = plot_demos(demos.joints, demos.scenes, out, title=title, tool=args.tool)
     print(f"drew {len(demos)} demonstrations to {path}")
     return 0
@@ -145,7 +165,7 @@ def _cmd_plan(args) -> int:
     files = [p.to_urscript(out / "program.script", lookahead=args.lookahead, gain=args.gain),
              p.to_csv(out / "trajectory.csv"), p.to_json(out / "trajectory.json"),
              plot_trajectory(p.trajectory, out / "limits.png", title=f"{scene.task}: joint motion against limits"),
-             plot_plan(p, out / "path.png", title=f"{scene.task}: TCP path")]
+             plot_plan(p, out / "path.png", title=f"{scene.task}: TCP path"), p.to_html(out / "plan.html")]
     print(p)
     print(p.certificate.summary())
     print("wrote " + ", ".join(str(f) for f in files))
@@ -163,10 +183,14 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("-o", "--out", required=True, help="output .npz file")
     d.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=_cmd_demos)
-    s = sub.add_parser("show", help="draw the TCP paths of a demonstration file (.npz or .npy)")
-    s.add_argument("demos")
-    s.add_argument("-o", "--out", help="output picture (default: beside the file, .png)")
+    s = sub.add_parser("show", help="draw a demonstration file (.npz or .npy: TCP paths, .png or a 3D .html) or "
+                                    "an exported plan (trajectory.json: its 3D view, .html)")
+    s.add_argument("demos", help="demonstration file (.npz, .npy) or trajectory.json written by editmp plan")
+    s.add_argument("-o", "--out", help="output: .png (demonstrations, top view) or .html (3D view; the only output "
+                                       "of a trajectory.json); default beside the file, .png / .html")
     s.add_argument("--tool", default="none", help="tool whose TCP to draw for joints-only .npy files")
+    s.add_argument("--index", type=int, default=0, help="which demonstration the 3D view shows in its scene "
+                                                        "(default 0)")
     s.set_defaults(func=_cmd_show)
     t = sub.add_parser("train", help="train the EditMP GAN on demonstrations (.npz or (N, 8, 6) .npy)")
     t.add_argument("demos")

@@ -19,6 +19,11 @@ def test_demos_and_show(tmp_path, capsys):
     png = tmp_path / "rect.png"
     assert main(["show", str(out), "-o", str(png)]) == 0
     assert png.stat().st_size > 10_000
+    page = tmp_path / "rect.html"  # 3D: demonstration 2 in its scene, the others' TCP paths
+    assert main(["show", str(out), "-o", str(page), "--index", "2"]) == 0
+    assert "demonstration #2 of 4" in page.read_text()
+    assert main(["show", str(out), "-o", str(page), "--index", "4"]) == 2
+    assert "index in [0, 4)" in capsys.readouterr().err
 
 
 def test_same_seed_same_file(tmp_path):
@@ -68,7 +73,13 @@ def test_plan_command_on_shipped_example(tmp_path, capsys):
 
     out = tmp_path / "plan"
     assert main(["plan", "chair", "-o", str(out)]) == 0
-    for name in ("program.script", "trajectory.csv", "trajectory.json", "limits.png", "path.png"):
+    for name in ("program.script", "trajectory.csv", "trajectory.json", "limits.png", "path.png", "plan.html"):
         assert (out / name).stat().st_size > 1000, name
     assert "Certificate: OK" in capsys.readouterr().out
+    # the exported plan's 3D view, rebuilt from trajectory.json: the same page
+    view = tmp_path / "view.html"
+    assert main(["show", str(out / "trajectory.json"), "-o", str(view)]) == 0
+    assert view.read_bytes() == (out / "plan.html").read_bytes()
+    assert main(["show", str(out / "trajectory.json"), "-o", str(tmp_path / "view.png")]) == 2
+    assert "an .html file" in capsys.readouterr().err
     assert main(["plan", "chair", "-o", str(out), "--lookahead", "0.5"]) == 2  # servoj lookahead out of range
