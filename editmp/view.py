@@ -30,6 +30,7 @@ The page reports its own state for tests: the element ``#editmp-status`` carries
 from __future__ import annotations
 
 import base64
+import functools
 import html
 import json
 import math
@@ -48,7 +49,6 @@ __all__ = ["ClosestApproach", "PlanView", "closest_approach", "write_plan_html",
 #: format key of the exported trajectory files this module reads (postproc.export.to_json)
 TRAJECTORY_FORMAT = "editmp.trajectory/1"
 
-_ROBOT_COLOR = 0xC3C8D0
 _TOOL_COLOR = 0x3A3A40
 _PATH_COLOR = 0x1F5FFF
 _WAYPOINT_COLOR = 0xFF8C00
@@ -79,9 +79,10 @@ def closest_approach(checker: CollisionChecker, q, t=None) -> ClosestApproach:
     """The sample of ``q`` (n, 6) with the smallest exact clearance, and its witness points.
 
     Exact over the samples, found by branch and bound: the checker's lower bounds of every pair at
-    every sample (one batched computation), then :meth:`~safety.CollisionChecker.min_clearance` at
-    the samples in the order of their smallest bound, until the next bound is no smaller than the
-    best distance found. Between samples the certificate's bound holds (``Certificate.min_clearance``);
+    every sample (one batched computation), then exact distances (python-fcl; the table's pairs are
+    exact already) of (sample, pair) in the order of their bound, until the next bound is no smaller
+    than the best distance found: the value :meth:`~safety.CollisionChecker.min_clearance` gives at
+    the closest sample. Between samples the certificate's bound holds (``Certificate.min_clearance``);
     this is where the samples come closest. ``t`` (n,): the samples' times (default: their indices).
 
     Raises:
@@ -91,14 +92,18 @@ def closest_approach(checker: CollisionChecker, q, t=None) -> ClosestApproach:
     if q.ndim != 2 or q.shape[1] != 6 or len(q) < 1 or not np.all(np.isfinite(q)):
         raise InvalidInputError("q", "finite joint samples of shape (n, 6), n >= 1", f"shape {q.shape}")
     t = np.arange(len(q), dtype=float) if t is None else np.asarray(t, float)
-    lb = checker.lower_bounds(q).min(axis=1)
-    best, bi, pair = np.inf, 0, ("", "")
-    for i in np.argsort(lb, kind="stable"):
-        if lb[i] >= best:
+    LB = checker.lower_bounds(q)  # (n, P): a lower bound of every pair at every sample
+    P = LB.shape[1]
+    best, bi, bp = np.inf, 0, 0
+    for k in np.argsort(LB, axis=None, kind="stable"):
+        i, p = divmod(int(k), P)
+        if LB[i, p] >= best:
             break
-        c = checker.min_clearance(q[i])
-        if c.distance < best:
-            best, bi, pair = c.distance, int(i), tuple(c.pair)
+        # the table's pairs are exact (apart; in contact, python-fcl's depth, as min_clearance)
+        d = LB[i, p] if checker.exact_pairs[p] and LB[i, p] >= 0 else checker.distance(q[i], p)
+        if d < best:
+            best, bi, bp = float(d), i, p
+    pair = checker.pair_names[bp]
     _, pts = checker.closest_points(q[bi], pair)
     return ClosestApproach(bi, float(t[bi]), float(best), pair, pts)
 
@@ -420,7 +425,7 @@ class _Page:
         from meshcat.path import Path as MPath
 
         self.g, self.c, self.a, self.MPath, self.msgpack = mcg, mcc, mca, MPath, umsgpack
-        self.blobs: list[bytes] = []
+        self.blobs: list[str] = []  # each command: msgpack, base64, as a JSON string literal
         self.clips: dict = {}
         self.bounds: np.ndarray | None = None
 
@@ -433,7 +438,7 @@ class _Page:
         return element
 
     def send(self, cmd) -> None:
-        self.blobs.append(self.msgpack.packb(cmd.lower()))
+        self.blobs.append(_literal(self.msgpack.packb(cmd.lower())))
 
     def mesh(self, name: str, geometry, material, T=None) -> None:
         g = self.g
@@ -481,13 +486,10 @@ class _Page:
 
     def robot(self, checker: CollisionChecker, q: np.ndarray, t: np.ndarray) -> None:
         """The arm's visual meshes on its joint frames, the tool on the flange, animated along q at times t."""
-        from safety.robot import visual_meshes
 
         F = checker.frames(q)  # (n, 7, 4, 4): the world (base_link) and the six joints, in base
         self._grow(F[0, :, :3, 3])
-        for vm in visual_meshes():
-            self.mesh(f"robot/j{vm.joint}/{vm.name}", _IndexedMesh(self.g, vm.vertices, vm.faces),
-                      self.material(_ROBOT_COLOR, shininess=40, flatShading=True), vm.placement)
+        self.blobs.extend(_robot_meshes())
         flange = checker.robot.chain.flange
         for sh in get_tool(self.tool).shapes:
             T = flange @ sh.placement
@@ -512,7 +514,8 @@ class _Page:
             self._uuid(el, f"{name}/{k}")
         self.send(self.c.SetObject(obj, path=self.path(name)))
         # a tube under the line: a 1-pixel line alone is hard to see
-        self.mesh(f"{name}_tube", _tube(self.g, P, 0.0025), self.material(color, 0.9))
+        keep = np.unique(np.linspace(0, len(P) - 1, min(len(P), 400)).round().astype(int))
+        self.mesh(f"{name}_tube", _tube(self.g, np.asarray(P)[keep], 0.0025), self.material(color, 0.9))
 
     def segments(self, name: str, P: np.ndarray, color: int, opacity: float = 1.0) -> None:
         g = self.g
@@ -576,7 +579,7 @@ class _Page:
         js = (Path(meshcat.viewer_assets_path()) / "dist" / "main.min.js").read_text(encoding="utf-8")
         if "</script" in js.lower():  # pragma: no cover - would end the inline script early
             raise RuntimeError("meshcat's main.min.js contains '</script': it cannot be inlined")
-        commands = ",\n".join(json.dumps(base64.b64encode(b).decode("ascii")) for b in self.blobs)
+        commands = ",\n".join(self.blobs)
         duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
         cfg = {"duration": duration, "step": step, "unit": unit, "closest": ca.time,
                "closest_label": f"{ca.distance * 1e3:.2f} mm, {ca.pair[0]} - {ca.pair[1]}"}
@@ -587,6 +590,27 @@ class _Page:
         return _TEMPLATE.format(title=html.escape(title), header=body, legend=legend_html, viewer=js,
                                 commands=commands, config=json.dumps(cfg), pct=f"{pct:.4f}",
                                 closest_at=f"{ca.time:.3f} s" if unit == "s" else f"{unit} {ca.time:.2f}")
+
+
+def _literal(blob: bytes) -> str:
+    return json.dumps(base64.b64encode(blob).decode("ascii"))
+
+
+@functools.lru_cache(maxsize=1)
+def _robot_meshes() -> tuple[str, ...]:
+    """The ``SetObject`` and ``SetTransform`` commands of the arm's visual meshes, one mesh per link
+    and material, under ``robot/j<joint>/<link>/<k>`` (the same in every page: made once per process)."""
+    from safety.robot import visual_meshes
+
+    page = _Page()
+    parts: dict = {}
+    for vm in visual_meshes():
+        k = parts[vm.name] = parts.get(vm.name, -1) + 1
+        rgb = np.clip(np.asarray(vm.color[:3]) * 255, 0, 255).round().astype(int)
+        color = int(rgb[0]) << 16 | int(rgb[1]) << 8 | int(rgb[2])
+        page.mesh(f"robot/j{vm.joint}/{vm.name}/{k}", _IndexedMesh(page.g, vm.vertices, vm.faces, vm.normals),
+                  page.material(color, shininess=40, flatShading=vm.normals is None), vm.placement)
+    return tuple(page.blobs)
 
 
 def _safe(name: str) -> str:
@@ -600,11 +624,12 @@ class _IndexedMesh:
 
     field = "geometries"
 
-    def __init__(self, mcg, vertices, faces):
+    def __init__(self, mcg, vertices, faces, normals=None):
         self.uuid = ""
         self._mcg = mcg
         self.vertices = np.ascontiguousarray(vertices, np.float32)
         self.faces = np.ascontiguousarray(faces)
+        self.normals = None if normals is None else np.asarray(normals, float)
 
     def intrinsic_transform(self):
         return np.eye(4)
@@ -620,8 +645,12 @@ class _IndexedMesh:
         idx = self.faces.astype(np.uint16 if small else np.uint32).ravel()
         index = {"itemSize": 1, "type": "Uint16Array" if small else "Uint32Array",
                  "array": umsgpack.Ext(0x14 if small else 0x16, idx.tobytes()), "normalized": False}
-        return {"uuid": self.uuid, "type": "BufferGeometry",
-                "data": {"attributes": {"position": self._mcg.pack_numpy_array(self.vertices.T)}, "index": index}}
+        attributes = {"position": self._mcg.pack_numpy_array(self.vertices.T)}
+        if self.normals is not None:  # unit normals in 8 bits: three.js reads them back as value / 127
+            n8 = np.clip(np.round(self.normals * 127), -127, 127).astype(np.int8)
+            attributes["normal"] = {"itemSize": 3, "type": "Int8Array", "array": umsgpack.Ext(0x11, n8.tobytes()),
+                                    "normalized": True}
+        return {"uuid": self.uuid, "type": "BufferGeometry", "data": {"attributes": attributes, "index": index}}
 
 
 def _tube(mcg, P: np.ndarray, r: float, sides: int = 6):

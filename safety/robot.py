@@ -235,49 +235,201 @@ def load_ur5() -> Robot:
 
 @dataclass(frozen=True)
 class VisualMesh:
-    """One visual mesh of the UR5 (the URDF's ``<visual>`` geometry, for pictures only).
+    """One visual mesh of the UR5 (a URDF ``<visual>`` geometry, one material of it; for pictures only).
 
     name: the link (``shoulder_link``, ...); joint: 0 for ``base_link`` (fixed to pinocchio's world,
     i.e. ``base_link``), i in 1..6 for the link moved by joint i; placement: 4x4 pose of the mesh in
-    that joint's frame; vertices: (n, 3) [m] in the mesh frame (scale applied); faces: (m, 3)
-    vertex indices of the triangles; color: RGBA in [0, 1] from the URDF.
+    that joint's frame; vertices: (n, 3) [m] in the mesh frame (the file's units and scale applied);
+    normals: (n, 3) unit vertex normals, or None where the file has none; faces: (m, 3) vertex
+    indices of the triangles; color: RGBA in [0, 1], the material's diffuse colour; file: the mesh file.
     """
 
     name: str
     joint: int
     placement: np.ndarray = field(repr=False)
     vertices: np.ndarray = field(repr=False)
+    normals: np.ndarray | None = field(repr=False)
     faces: np.ndarray = field(repr=False)
-    color: tuple = (0.9, 0.9, 0.9, 1.0)
+    color: tuple = (0.8, 0.8, 0.8, 1.0)
+    file: str = ""
+
+
+_DAE = "{http://www.collada.org/2005/11/COLLADASchema}"
+
+
+def _numbers(text: str | None, dtype=float) -> np.ndarray:
+    return np.fromstring(text or "", dtype=dtype, sep=" ")
+
+
+def read_collada(path) -> list[tuple[np.ndarray, np.ndarray | None, np.ndarray, tuple]]:
+    """The triangles of a COLLADA (.dae) file, one part per material.
+
+    Reads what the UR meshes of example-robot-data use: ``<triangles>`` (and ``<polylist>`` of
+    triangles) with a VERTEX input and optionally NORMAL, placed by the visual scene's nodes
+    (nested ``<matrix>`` transforms), in the file's ``<unit>``, turned to z up from a y-up file, and
+    coloured by the diffuse colour of the material bound to each part.
+
+    Returns:
+        [(vertices (n, 3) [m], normals (n, 3) or None, faces (m, 3) int, rgba)]: a vertex per
+        distinct (position, normal) pair of the file.
+
+    Raises:
+        InvalidInputError: a file this reader does not handle (another structure, or not COLLADA).
+    """
+    import xml.etree.ElementTree as ET
+
+    path = Path(path)
+    field_name = f"mesh file {path.name}"
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as e:
+        raise InvalidInputError(field_name, "a COLLADA (.dae) file", str(e)) from None
+    if root.tag != _DAE + "COLLADA":
+        raise InvalidInputError(field_name, "a COLLADA 1.4 document", root.tag)
+    asset = root.find(_DAE + "asset")
+    unit, up = 1.0, "Z_UP"
+    if asset is not None:
+        if asset.find(_DAE + "unit") is not None:
+            unit = float(asset.find(_DAE + "unit").get("meter", 1.0))
+        if asset.find(_DAE + "up_axis") is not None:
+            up = asset.find(_DAE + "up_axis").text.strip()
+    if up not in ("Z_UP", "Y_UP"):
+        raise InvalidInputError(field_name, "up_axis Z_UP or Y_UP", up)
+    ids = {e.get("id"): e for e in root.iter() if e.get("id")}
+
+    def ref(url: str):
+        e = ids.get((url or "").lstrip("#"))
+        if e is None:
+            raise InvalidInputError(field_name, "references to elements of the file", url)
+        return e
+
+    def color(material_url: str) -> tuple:
+        try:
+            eff = ref(ref(material_url).find(_DAE + "instance_effect").get("url"))
+            c = eff.find(f".//{_DAE}diffuse/{_DAE}color")
+            return tuple(float(x) for x in c.text.split()[:4]) if c is not None else (0.8, 0.8, 0.8, 1.0)
+        except (InvalidInputError, AttributeError):
+            return (0.8, 0.8, 0.8, 1.0)
+
+    up_fix = np.eye(4)
+    if up == "Y_UP":  # y up to z up: a quarter turn about x
+        up_fix[1:3, 1:3] = [[0.0, -1.0], [1.0, 0.0]]
+    parts = []
+
+    def walk(node, T):
+        for child in node:
+            tag = child.tag[len(_DAE):]
+            if tag in ("translate", "rotate", "scale", "lookat", "skew"):
+                raise InvalidInputError(field_name, "node transforms given as <matrix>", f"<{tag}>")
+        M = node.find(_DAE + "matrix")
+        if M is not None:
+            T = T @ _numbers(M.text).reshape(4, 4)
+        for ig in node.findall(_DAE + "instance_geometry"):
+            binds = {im.get("symbol"): im.get("target") for im in ig.iter(_DAE + "instance_material")}
+            mesh = ref(ig.get("url")).find(_DAE + "mesh")
+            if mesh is None:
+                raise InvalidInputError(field_name, "geometries that are meshes", ig.get("url"))
+            for prim in mesh:
+                tag = prim.tag[len(_DAE):]
+                if tag in ("lines", "linestrips"):
+                    continue
+                if tag not in ("triangles", "polylist"):
+                    if tag in ("polygons", "tristrips", "trifans"):
+                        raise InvalidInputError(field_name, "<triangles> or <polylist> of triangles", f"<{tag}>")
+                    continue
+                if tag == "polylist" and np.any(_numbers(prim.find(_DAE + "vcount").text, int) != 3):
+                    raise InvalidInputError(field_name, "a <polylist> of triangles", "polygons of other sizes")
+                inputs = prim.findall(_DAE + "input")
+                stride = max(int(i.get("offset", 0)) for i in inputs) + 1
+                idx = _numbers(prim.find(_DAE + "p").text, np.int64).reshape(-1, stride)
+                pos = nrm = None
+                for i in inputs:
+                    sem, off = i.get("semantic"), int(i.get("offset", 0))
+                    if sem == "VERTEX":
+                        src = ref(ref(i.get("source")).find(f"{_DAE}input[@semantic='POSITION']").get("source"))
+                        pos = (_numbers(src.find(_DAE + "float_array").text).reshape(-1, 3), idx[:, off])
+                    elif sem == "NORMAL":
+                        nrm = (_numbers(ref(i.get("source")).find(_DAE + "float_array").text).reshape(-1, 3),
+                               idx[:, off])
+                if pos is None or len(idx) % 3:
+                    raise InvalidInputError(field_name, "triangles with a VERTEX input", f"<{tag}> without")
+                key = pos[1] * (1 << 32) + (nrm[1] if nrm is not None else 0)
+                _, first, faces = np.unique(key, return_index=True, return_inverse=True)
+                A = up_fix @ T
+                V = (pos[0][pos[1][first]] * unit) @ A[:3, :3].T + A[:3, 3] * unit
+                N = None
+                if nrm is not None:
+                    Ninv = np.linalg.inv(A[:3, :3]).T  # normals transform by the inverse transpose
+                    N = nrm[0][nrm[1][first]] @ Ninv.T
+                    N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-12)
+                parts.append((V, N, faces.reshape(-1, 3), color(binds.get(prim.get("material"), ""))))
+        for child in node.findall(_DAE + "node"):
+            walk(child, T)
+
+    scene = root.find(f"{_DAE}scene/{_DAE}instance_visual_scene")
+    if scene is None:
+        raise InvalidInputError(field_name, "a <scene> with a visual scene", "none")
+    for node in ref(scene.get("url")).findall(_DAE + "node"):
+        walk(node, np.eye(4))
+    if not parts:
+        raise InvalidInputError(field_name, "at least one triangle mesh", "none")
+    return parts
+
+
+def _urdf_visuals(urdf: Path, share: Path) -> list[tuple[str, Path, np.ndarray, np.ndarray]]:
+    """(link, mesh file, origin 4x4 in the link frame, scale (3,)) of every mesh ``<visual>`` of the URDF."""
+    import xml.etree.ElementTree as ET
+
+    from .scene import rpy_to_matrix
+
+    out = []
+    for link in ET.parse(urdf).getroot().iter("link"):
+        for vis in link.findall("visual"):
+            mesh = vis.find("geometry/mesh")
+            if mesh is None:
+                continue
+            name = mesh.get("filename", "")
+            f = share / name[len("package://"):] if name.startswith("package://") else Path(name.removeprefix("file://"))
+            T = np.eye(4)
+            org = vis.find("origin")
+            if org is not None:
+                T[:3, :3] = rpy_to_matrix([float(x) for x in org.get("rpy", "0 0 0").split()])
+                T[:3, 3] = [float(x) for x in org.get("xyz", "0 0 0").split()]
+            scale = np.array([float(x) for x in mesh.get("scale", "1 1 1").split()])
+            out.append((link.get("name"), f, T, scale))
+    return out
 
 
 @functools.lru_cache(maxsize=1)
 def visual_meshes() -> tuple[VisualMesh, ...]:
-    """The UR5's visual meshes (the example-robot-data COLLADA files, loaded by pinocchio; cached).
+    """The UR5's visual meshes: the URDF's ``<visual>`` meshes of example-robot-data (cached).
 
-    Loading takes about half a second (the meshes hold some 48,000 vertices and 96,000 triangles).
-    Arrays are read-only.
+    The COLLADA files are read by :func:`read_collada` (the UR5's seven: 95,694 triangles, with
+    their normals and material colours), not by pinocchio's geometry loader:
+    coal's loader (assimp) joins vertices of different sub-meshes into some triangles of these
+    files (docs/world.md). Each link's mesh is placed in its joint's frame as pinocchio places the
+    link. Arrays are read-only.
 
     Raises:
-        FileNotFoundError: the robot data are not installed (see :func:`find_robot_data`).
-        RuntimeError: a visual geometry is not a triangle mesh.
+        FileNotFoundError: the robot data or a mesh file are not installed (see :func:`find_robot_data`).
+        InvalidInputError: a visual mesh that is not a COLLADA file :func:`read_collada` reads.
     """
-    import pinocchio as pin
-
     robot = load_ur5()
     urdf, _, share = find_robot_data()
-    vmodel = pin.buildGeomFromUrdf(robot.model, str(urdf), pin.GeometryType.VISUAL, package_dirs=[str(share)])
     out = []
-    for g in vmodel.geometryObjects:
-        G = g.geometry
-        if not hasattr(G, "num_tris"):
-            raise RuntimeError(f"visual geometry {g.name} is a {type(G).__name__}, not a triangle mesh")
-        V = np.asarray(G.vertices(), float) * np.asarray(g.meshScale, float)
-        tri = G.tri_indices
-        F = np.array([[t[0], t[1], t[2]] for t in map(tri, range(G.num_tris))], dtype=np.int64).reshape(-1, 3)
-        P = np.array(g.placement.homogeneous)
-        for a in (V, F, P):
-            a.setflags(write=False)
-        out.append(VisualMesh(g.name.rsplit("_", 1)[0], int(g.parentJoint), P, V, F,
-                              tuple(float(c) for c in np.asarray(g.meshColor).ravel()[:4])))
+    for link, f, origin, scale in _urdf_visuals(urdf, share):
+        if not f.is_file():
+            raise FileNotFoundError(f"visual mesh of {link} not found: {f}")
+        frame = robot.model.frames[robot.model.getFrameId(link)]
+        P = np.array(frame.placement.homogeneous) @ origin
+        if f.suffix.lower() != ".dae":
+            raise InvalidInputError(f"visual mesh of {link}", "a COLLADA (.dae) file", f.name)
+        for V, N, F, c in read_collada(f):
+            V = V * scale
+            if N is not None and not np.allclose(scale, scale[0]):  # normals of a stretched mesh
+                N = N / scale
+                N /= np.linalg.norm(N, axis=1, keepdims=True)
+            for a in (P, V, F) + ((N,) if N is not None else ()):
+                a.setflags(write=False)
+            out.append(VisualMesh(link, int(frame.parentJoint), P, V, N, F, c, str(f)))
     return tuple(out)

@@ -85,14 +85,21 @@ def test_page_holds_the_meshes_the_scene_and_the_animation(small_plan, page):
     _, text = page
     cmds = commands(text)
     objs, moves = by_path(cmds, "set_object"), by_path(cmds, "set_transform")
-    # every visual mesh, whole: its vertices as float32, its triangles as 16-bit indices
+    # every visual mesh, whole: its vertices as float32, its normals in 8 bits, its triangles as indices
+    parts: dict = {}
     for vm in visual_meshes():
-        geom = objs[f"/meshcat/robot/j{vm.joint}/{vm.name}"]["object"]["geometries"][0]["data"]
+        k = parts[vm.name] = parts.get(vm.name, -1) + 1
+        path = f"/meshcat/robot/j{vm.joint}/{vm.name}/{k}"
+        geom = objs[path]["object"]["geometries"][0]["data"]
         pos = np.frombuffer(geom["attributes"]["position"]["array"].data, np.float32).reshape(-1, 3)
         assert np.allclose(pos, vm.vertices, atol=1e-6)
+        nrm = np.frombuffer(geom["attributes"]["normal"]["array"].data, np.int8).reshape(-1, 3) / 127
+        assert np.allclose(nrm, vm.normals, atol=0.5 / 127 * 1.01)
         idx = np.frombuffer(geom["index"]["array"].data, np.uint16 if geom["index"]["type"] == "Uint16Array"
                             else np.uint32).reshape(-1, 3)
         assert np.array_equal(idx, vm.faces)
+        assert np.allclose(np.asarray(moves[path]["matrix"]).reshape(4, 4).T, vm.placement)
+    assert sum(len(vm.faces) for vm in visual_meshes()) > 90_000  # the UR5's real meshes, not their hulls
     scene = small_plan.scene
     for box in scene.obstacles:
         assert np.allclose(translation(moves[f"/meshcat/scene/{box.name}"]), box.center)
