@@ -7,7 +7,9 @@ high-variance scenes (seeds 9000 on), each planned once; each plan's page is wri
 times in this one process and the median kept ("warm": meshcat imported, the visual meshes
 loaded). The first write of the run, right after the first plan, is reported apart ("first in a
 process": it imports meshcat and loads the UR5's visual meshes, once per process). Sizes in MB
-(10^6 bytes), also per second of motion. Targets: a ~3 s motion's page <= 5 MB, written in <= 1 s
+(10^6 bytes); what the motion adds is the size less that of the same plan's page cut to its first
+two samples, per second of motion; the shipped scene's page is also written for the e-Series
+(500 Hz). Targets: a ~3 s motion's page <= 5 MB, written in <= 1 s
 after the plan (warm).
 """
 
@@ -27,7 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks._results import merge_result  # noqa: E402
+from benchmarks._results import merge_result
 
 SEED0 = 9000
 
@@ -48,6 +50,7 @@ def main(argv=None) -> int:
 
     import editmp
     from editmp.model import example_scene_path
+    from editmp.view import PlanView
 
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
                             text=True).stdout.strip()
@@ -74,17 +77,30 @@ def main(argv=None) -> int:
                         first = {"task": task, "write_s": round(dt, 4)}
                         continue
                     times.append(dt)
-                rows.append({"shipped": k == 0, "duration_s": p.trajectory.duration, "samples": p.trajectory.n_samples,
-                             "size_mb": path.stat().st_size / 1e6, "write_s": float(np.median(times))})
+                row = {"shipped": k == 0, "duration_s": p.trajectory.duration, "samples": p.trajectory.n_samples,
+                       "size_mb": path.stat().st_size / 1e6, "write_s": float(np.median(times))}
+                # what the motion adds: the page of the same plan cut to its first two samples
+                tr = p.trajectory
+                still = PlanView(p.scene, tr.t[:2], tr.q[:2], tr.controller, p.waypoints,
+                                 p.certificate.figures()).write_html(out / "still.html")
+                row["size_mb_without_motion"] = still.stat().st_size / 1e6
+                if k == 0:  # the same path timed for the e-Series (500 Hz: four times the samples)
+                    e = p.for_controller("e-series")
+                    row["e_series"] = {"samples": e.trajectory.n_samples, "duration_s": e.trajectory.duration,
+                                       "size_mb": e.to_html(out / "e.html").stat().st_size / 1e6}
+                rows.append(row)
             if not rows:
                 continue
             size = [r["size_mb"] for r in rows]
             dur = [r["duration_s"] for r in rows]
+            motion = np.array(size) - np.array([r["size_mb_without_motion"] for r in rows])
+            shipped = rows[0] if rows[0]["shipped"] else None
             res = {**head, "n": len(rows), "repeat": args.repeat,
-                   "shipped": {k: round(v, 4) for k, v in rows[0].items() if k != "shipped"} if rows[0]["shipped"]
-                   else None,
+                   "shipped": {k: (round(v, 4) if isinstance(v, float) else v) for k, v in shipped.items()
+                               if k != "shipped"} if shipped else None,
                    "duration_s": _stats(dur), "size_mb": _stats(size),
-                   "size_mb_per_s": _stats(np.array(size) / np.array(dur)),
+                   "size_mb_without_motion": _stats([r["size_mb_without_motion"] for r in rows]),
+                   "motion_mb_per_s": _stats(motion / np.array(dur)),
                    "write_s_warm": _stats([r["write_s"] for r in rows]),
                    "targets": {"size_mb": 5.0, "write_s": 1.0}}
             merge_result(args.results, task, res)
