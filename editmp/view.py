@@ -9,8 +9,8 @@ The page is meshcat's static viewer (three.js), the page that ``meshcat.Visualiz
 returns, built without a meshcat server: the scene is meshcat's own commands (``SetObject``,
 ``SetTransform``, ``SetProperty``, ``SetAnimation``), lowered and packed with msgpack here and
 replayed by the viewer when the page loads. Everything is inside the file: the viewer's script, the
-UR5's visual meshes (example-robot-data, as pinocchio loads them), the animation. Opening it makes no
-request.
+UR5's visual meshes (example-robot-data's COLLADA files, :func:`safety.robot.visual_meshes`), the
+animation. Opening it makes no request.
 
 A plan's page shows the arm (visual meshes) with its tool (the tool's collision bodies), the table
 top, every box, the TCP's executed path (every sample) as a blue line, the waypoints' TCPs as orange
@@ -418,11 +418,15 @@ class _Page:
     """The meshcat commands of one page, lowered to msgpack, and the page around them."""
 
     def __init__(self):
-        import meshcat.animation as mca
-        import meshcat.commands as mcc
-        import meshcat.geometry as mcg
+        import warnings
+
+        with warnings.catch_warnings():  # meshcat's package imports its server's zmq event loop, deprecated
+            warnings.simplefilter("ignore", DeprecationWarning)
+            import meshcat.animation as mca
+            import meshcat.commands as mcc
+            import meshcat.geometry as mcg
+            from meshcat.path import Path as MPath
         import umsgpack
-        from meshcat.path import Path as MPath
 
         self.g, self.c, self.a, self.MPath, self.msgpack = mcg, mcc, mca, MPath, umsgpack
         self.blobs: list[str] = []  # each command: msgpack, base64, as a JSON string literal
@@ -619,8 +623,9 @@ def _safe(name: str) -> str:
 
 
 class _IndexedMesh:
-    """A triangle mesh as a three.js BufferGeometry (float32 positions, 16- or 32-bit indices): what
-    ``meshcat.geometry.TriangularMeshGeometry`` lowers, with 16-bit indices where they fit."""
+    """A triangle mesh as a three.js BufferGeometry: what ``meshcat.geometry.TriangularMeshGeometry``
+    lowers (float32 positions, indices), with 16-bit indices where they fit and, where given, unit
+    normals in 8 bits (without, the viewer computes them)."""
 
     field = "geometries"
 
