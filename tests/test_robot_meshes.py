@@ -10,6 +10,7 @@ from safety import InvalidInputError, load_ur5
 from safety.robot import find_robot_data, read_collada, visual_meshes
 
 
+@pytest.mark.filterwarnings("ignore::PendingDeprecationWarning")  # numpy.matrix inside pycollada
 def test_meshes_are_the_files_triangles_placed_as_pinocchio_places_them():
     """Every triangle, normal and colour as pycollada (an independent COLLADA reader) reads the file,
     each link's mesh where pinocchio's visual model puts it."""
