@@ -19,6 +19,11 @@ def test_demos_and_show(tmp_path, capsys):
     png = tmp_path / "rect.png"
     assert main(["show", str(out), "-o", str(png)]) == 0
     assert png.stat().st_size > 10_000
+    page = tmp_path / "rect.html"  # 3D: demonstration 2 in its scene, the others' TCP paths
+    assert main(["show", str(out), "-o", str(page), "--index", "2"]) == 0
+    assert "demonstration #2 of 4" in page.read_text()
+    assert main(["show", str(out), "-o", str(page), "--index", "4"]) == 2
+    assert "index in [0, 4)" in capsys.readouterr().err
 
 
 def test_same_seed_same_file(tmp_path):
@@ -68,11 +73,17 @@ def test_plan_command_on_shipped_example(tmp_path, capsys):
 
     out = tmp_path / "plan"
     assert main(["plan", "chair", "-o", str(out)]) == 0
-    for name in ("program.script", "trajectory.csv", "trajectory.json"):
+    for name in ("program.script", "trajectory.csv", "trajectory.json", "plan.html"):
         assert (out / name).stat().st_size > 1000, name
     assert not (out / "limits.png").exists() and not (out / "path.png").exists()  # pictures only when asked
     assert "Certificate: OK" in capsys.readouterr().out
     assert main(["plan", "chair", "-o", str(out), "--plots"]) == 0
     for name in ("limits.png", "path.png"):
         assert (out / name).stat().st_size > 1000, name
+    # the exported plan's 3D view, rebuilt from trajectory.json: the same page
+    view = tmp_path / "view.html"
+    assert main(["show", str(out / "trajectory.json"), "-o", str(view)]) == 0
+    assert view.read_bytes() == (out / "plan.html").read_bytes()
+    assert main(["show", str(out / "trajectory.json"), "-o", str(tmp_path / "view.png")]) == 2
+    assert "an .html file" in capsys.readouterr().err
     assert main(["plan", "chair", "-o", str(out), "--lookahead", "0.5"]) == 2  # servoj lookahead out of range
