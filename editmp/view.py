@@ -414,6 +414,40 @@ def _translation(p) -> np.ndarray:
     return T
 
 
+def _meshcat_dir() -> Path:
+    """The meshcat package's folder (found, not imported)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("meshcat")
+    if spec is None or not spec.submodule_search_locations:
+        raise ModuleNotFoundError("meshcat is not installed (pip install meshcat): the 3D view needs its viewer")
+    return Path(list(spec.submodule_search_locations)[0])
+
+
+def _meshcat_modules():
+    """meshcat's animation, commands, geometry and path modules, without its package ``__init__``,
+    which imports the visualizer and with it zmq, PIL and IPython (0.3 s of a cold ``editmp plan``)
+    for a server this page never starts. Where meshcat is not loaded yet, a bare package stands in
+    while the four load and is taken out after, so that a later ``import meshcat`` runs meshcat's
+    own ``__init__`` (and finds these modules loaded)."""
+    import importlib
+    import sys
+    import types
+
+    names = ("animation", "commands", "geometry", "path")
+    if "meshcat" not in sys.modules:
+        pkg = types.ModuleType("meshcat")
+        pkg.__path__ = [str(_meshcat_dir())]
+        sys.modules["meshcat"] = pkg
+        try:
+            mods = [importlib.import_module(f"meshcat.{n}") for n in names]
+        finally:
+            if sys.modules.get("meshcat") is pkg:
+                del sys.modules["meshcat"]
+        return tuple(mods)
+    return tuple(importlib.import_module(f"meshcat.{n}") for n in names)
+
+
 class _Page:
     """The meshcat commands of one page, lowered to msgpack, and the page around them."""
 
@@ -422,10 +456,8 @@ class _Page:
 
         with warnings.catch_warnings():  # meshcat's package imports its server's zmq event loop, deprecated
             warnings.simplefilter("ignore", DeprecationWarning)
-            import meshcat.animation as mca
-            import meshcat.commands as mcc
-            import meshcat.geometry as mcg
-            from meshcat.path import Path as MPath
+            mca, mcc, mcg, mpath = _meshcat_modules()
+        MPath = mpath.Path
         import umsgpack
 
         self.g, self.c, self.a, self.MPath, self.msgpack = mcg, mcc, mca, MPath, umsgpack
@@ -576,11 +608,9 @@ class _Page:
 
     def html(self, title: str, lines: list[str], legend, t: np.ndarray, ca: ClosestApproach, unit: str,
              step: float) -> str:
-        import meshcat
-
         self._camera()
         self._animation()
-        js = (Path(meshcat.viewer_assets_path()) / "dist" / "main.min.js").read_text(encoding="utf-8")
+        js = (_meshcat_dir() / "viewer" / "dist" / "main.min.js").read_text(encoding="utf-8")
         if "</script" in js.lower():  # pragma: no cover - would end the inline script early
             raise RuntimeError("meshcat's main.min.js contains '</script': it cannot be inlined")
         commands = ",\n".join(self.blobs)

@@ -270,11 +270,11 @@ def _link_geometry(robot) -> list:
     keyed by the robot files' hashes, so that a later process reads neither meshes nor URDF geometry."""
     from . import cache
 
+    from .robot import robot_files_stamp
+
     share = Path(robot.package_dir)
-    meshes = robot.urdf_path.parents[1] / "meshes"
-    stamp = sorted((str(p.relative_to(meshes)), p.stat().st_size, p.stat().st_mtime_ns)
-                   for p in meshes.rglob("*") if p.is_file()) if meshes.is_dir() else []
-    key = cache.key_of("ur5-links", urdf=cache.file_hash(robot.urdf_path), meshes=stamp, share=str(share))
+    key = cache.key_of("ur5-links", urdf=cache.file_hash(robot.urdf_path), meshes=robot_files_stamp(robot.urdf_path),
+                       share=str(share))
 
     def unpack(a):
         n = int(a["n"])

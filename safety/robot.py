@@ -435,8 +435,28 @@ def visual_meshes() -> tuple[VisualMesh, ...]:
         FileNotFoundError: the robot data or a mesh file are not installed (see :func:`find_robot_data`).
         InvalidInputError: a visual mesh that is not a COLLADA file :func:`read_collada` reads.
     """
+    from . import cache
+
     robot = load_ur5()
     urdf, _, share = find_robot_data()
+    key = cache.key_of("ur5-visuals", urdf=cache.file_hash(urdf), meshes=robot_files_stamp(urdf), share=str(share))
+    got: dict = {}
+
+    def unpack(a):
+        out = []
+        for i in range(int(a["n"])):
+            N = a[f"N{i}"]
+            mesh = VisualMesh(str(a[f"name{i}"]), int(a[f"joint{i}"]), a[f"P{i}"], a[f"V{i}"], N if N.size else None,
+                              a[f"F{i}"].astype(int), tuple(float(x) for x in a[f"c{i}"]), str(a[f"file{i}"]))
+            if mesh.placement.shape != (4, 4) or mesh.vertices.ndim != 2 or mesh.faces.ndim != 2:
+                raise ValueError(f"mesh {i}: arrays of the wrong shape")
+            for x in (mesh.placement, mesh.vertices, mesh.faces) + ((mesh.normals,) if mesh.normals is not None else ()):
+                x.setflags(write=False)
+            out.append(mesh)
+        got["meshes"] = tuple(out)
+
+    if cache.load(key, unpack) is not None:
+        return got["meshes"]
     out = []
     for link, f, origin, scale in _urdf_visuals(urdf, share):
         if not f.is_file():
@@ -453,4 +473,20 @@ def visual_meshes() -> tuple[VisualMesh, ...]:
             for a in (P, V, F) + ((N,) if N is not None else ()):
                 a.setflags(write=False)
             out.append(VisualMesh(link, int(frame.parentJoint), P, V, N, F, c, str(f)))
+    flat = {"n": np.array(len(out))}
+    for i, m in enumerate(out):
+        flat.update({f"name{i}": np.array(m.name), f"joint{i}": np.array(m.joint), f"P{i}": m.placement,
+                     f"V{i}": m.vertices, f"N{i}": m.normals if m.normals is not None else np.zeros(0),
+                     f"F{i}": m.faces, f"c{i}": np.array(m.color, float), f"file{i}": np.array(m.file)})
+    cache.store(key, flat)
     return tuple(out)
+
+
+def robot_files_stamp(urdf: Path) -> list:
+    """(relative path, size, mtime) of every file under the robot's ``meshes`` folder: part of the
+    cache keys of what is derived from them (:mod:`safety.cache`)."""
+    meshes = Path(urdf).parents[1] / "meshes"
+    if not meshes.is_dir():
+        return []
+    return sorted((str(p.relative_to(meshes)), p.stat().st_size, p.stat().st_mtime_ns)
+                  for p in meshes.rglob("*") if p.is_file())
