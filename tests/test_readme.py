@@ -1,17 +1,11 @@
-"""The README's Python example runs as written (examples are tests)."""
+"""The README's own promises: its test command is the CI's, its hand-written scene plans.
+
+Its Python example runs in tests/test_docs.py with every other doc's."""
 
 import re
 from pathlib import Path
 
 README = Path(__file__).resolve().parents[1] / "README.md"
-
-
-def test_readme_python_example(tmp_path, monkeypatch):
-    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)
-    assert blocks, "README has no python example"
-    monkeypatch.chdir(tmp_path)
-    for code in blocks:
-        exec(compile(code, str(README), "exec"), {"__name__": "readme_example"})
 
 
 def test_readme_commands_match_ci():
