@@ -239,10 +239,13 @@ def benchmark_command_lines(path: Path):
 @pytest.mark.parametrize("path", DOCS, ids=rel)
 def test_benchmark_command_lines_name_real_flags(path):
     for tokens, line in benchmark_command_lines(path):
+        if "<" in tokens[1]:  # a placeholder: `python benchmarks/<script>.py`
+            assert list(ROOT.glob(re.sub(r"<[^>]*>", "*", tokens[1]))), f"{rel(path)}:{line}: {tokens[1]}"
+            continue
         script = ROOT / tokens[1]
         assert script.is_file(), f"{rel(path)}:{line}: {tokens[1]} does not exist"
         flags = declared_flags(script)
-        for t in tokens[2:]:
+        for t in (t.strip("[]") for t in tokens[2:]):  # "[--n 200]": an optional flag in a usage line
             if t.startswith("-") and not re.fullmatch(r"-\d.*", t):
                 assert t.split("=", 1)[0] in flags, f"{rel(path)}:{line}: {tokens[1]} has no option {t}"
 
