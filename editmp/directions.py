@@ -114,9 +114,11 @@ def latent_directions(model, n: int = 10000, seed: int = 0, scene: Scene | None 
     """Find the latent direction of every movement variable of ``model``'s task (see the module).
 
     Args:
-        n: latent samples z ~ N(0, I). seed: their seed. scene: reference scene for vm (default the
-        task's low-variance scene of seed 0). pairs: random pairs drawn for the pair method; keep:
-        share of the best pairs kept per variable (at least 20 pairs).
+        n: latent samples z ~ N(0, I).
+        seed: their seed.
+        scene: reference scene for vm (default the task's low-variance scene of seed 0).
+        pairs: random pairs drawn for the pair method.
+        keep: share of the best pairs kept per variable (at least 20 pairs).
     """
     from .tasks import get_task
 

@@ -75,7 +75,7 @@ class Certificate:
         start_error, goal_error: max |q[0] - start|, max |q[-1] - goal| [rad] (None if not given).
         path_error: max |q - path(s)| [rad] (None if no path was given).
         margin: The clearance margin [m] certified against.
-        n_samples: Samples checked; dt: control period [s]; duration: t[-1] - t[0] [s].
+        n_samples: Samples checked; dt: control period [s]; duration: ``t[-1] - t[0]`` [s].
         n_clearance_configs: Configurations the clearance proof used (anchors and bisection points).
         thin_inflation: delta [m] added to the margin for the thinned anchors (0: not thinned).
         task: The task's checks on the samples, one dict each: ``name``, ``value`` (the worst
@@ -236,8 +236,10 @@ def certify(t, q, limits: Limits, checker, margin: float = 0.01, dt: float | Non
         checker: A :class:`~safety.CollisionChecker` for the scene (obstacles, table, tool).
         margin: Clearance [m] that every body must keep, between samples too; >= 0.
         dt: Control period [s]; default: the spacing of ``t`` (which must be uniform).
-        start, goal: (6,) configurations [rad] the first / last sample must equal (optional).
-        start_tol, goal_tol: Largest joint error [rad] allowed for them.
+        start: (6,) configuration [rad] the first sample must equal (optional).
+        goal: (6,) configuration [rad] the last sample must equal (optional).
+        start_tol: Largest joint error [rad] allowed for the start.
+        goal_tol: Largest joint error [rad] allowed for the goal.
         path: Optional callable ``path(s) -> (n, 6)``; with ``s`` (n,), checks that the samples
             lie on it within ``path_tol`` [rad].
         thin_tol: Largest workspace deviation [m] accepted when thinning samples for the

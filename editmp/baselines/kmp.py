@@ -293,12 +293,16 @@ class KMPBaseline(Baseline):
     """KMP in TCP space with start, goal and via-point adaptation, IK to joints (module docstring).
 
     Args:
-        n_components: GMM components. length_scale: l of exp(-l (t - t')^2) [1/phase^2].
+        n_components: GMM components.
+        length_scale: l of exp(-l (t - t')^2) [1/phase^2].
         lam: lambda, the weight of the covariances in the KMP mean.
-        n_ref: reference points from GMR. n_pred: phases the KMP mean is predicted at.
-        n_phase: dense phases per demonstration for the GMM. dense: "tcp" or "joint" (see
-        :func:`demo_tcp_paths`). via_var: variance [m^2] of each desired point (start, goal, via).
-        n_iter, reg: EM iterations and covariance regulariser [m^2] of :func:`gmm_fit`.
+        n_ref: reference points from GMR.
+        n_pred: phases the KMP mean is predicted at.
+        n_phase: dense phases per demonstration for the GMM.
+        dense: "tcp" or "joint" (see :func:`demo_tcp_paths`).
+        via_var: variance [m^2] of each desired point (start, goal, via).
+        n_iter: EM iterations of :func:`gmm_fit`.
+        reg: covariance regulariser [m^2] of :func:`gmm_fit`.
 
     Fitted attributes: ``gmm_``, ``t_ref_`` (N,), ``mu_ref_`` (N, 3), ``Sigma_ref_`` (N, 3, 3),
     ``mean_demo_`` (8, 6), ``tcp_`` (4, 4), ``rotation_`` (3, 3) the task's TCP orientation, ``fit_seconds_``.
