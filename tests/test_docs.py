@@ -44,7 +44,8 @@ def blocks(path: Path):
     for m in FENCE.finditer(text):
         before = text[: m.start()].rstrip("\n").rsplit("\n", 1)[-1]
         skip = SKIP.search(before)
-        out.append((m.group(1), m.group(2), skip.group(1).strip() if skip else None, text.count("\n", 0, m.start()) + 1))
+        line = text.count("\n", 0, m.start()) + 1
+        out.append((m.group(1), m.group(2), skip.group(1).strip() if skip else None, line))
     return out
 
 
@@ -233,7 +234,8 @@ def benchmark_command_lines(path: Path):
     out = [(t, line) for t, line in command_lines(path)]
     for m in re.finditer(r"`(python3? benchmarks/[^`]+)`", prose(path)):
         out.append((shlex.split(m.group(1)), 0))
-    return [(t, line) for t, line in out if len(t) >= 2 and t[0].startswith("python") and t[1].startswith("benchmarks/")]
+    return [(t, line) for t, line in out
+            if len(t) >= 2 and t[0].startswith("python") and t[1].startswith("benchmarks/")]
 
 
 @pytest.mark.parametrize("path", DOCS, ids=rel)
@@ -253,13 +255,17 @@ def test_benchmark_command_lines_name_real_flags(path):
 def test_the_checks_catch_what_they_look_for(tmp_path):
     """The path and command checks are not vacuous: each finds a made-up name."""
     doc = tmp_path / "x.md"
-    doc.write_text("See `benchmarks/no_such.py` and `editmp frobnicate`.\n\n```\neditmp plan avoid --no-such-flag\n```\n")
+    doc.write_text("See `benchmarks/no_such.py` and `editmp frobnicate`.\n\n"
+                   "```\neditmp plan avoid --no-such-flag\n```\n")
     assert "benchmarks/no_such.py" in named_paths(doc)
     assert not (ROOT / "benchmarks/no_such.py").exists()
     assert re.search(r"`editmp ([a-z][\w-]*)", prose(doc)).group(1) not in subcommands()
     (tokens, _), = command_lines(doc)
     with pytest.raises(SystemExit):
         _parser().parse_args(editmp_argv(tokens))
+    doc.write_text("<!-- doc-test: skip (needs a controller) -->\n```python\nraise SystemExit\n```\n\n"
+                   "```python\nx = 1\n```\n")
+    assert [b[2] for b in python_blocks(doc)] == ["needs a controller", None]
     assert "--n" in declared_flags(ROOT / "benchmarks" / "bench_plan.py")
     assert "--no-such-flag" not in declared_flags(ROOT / "benchmarks" / "bench_plan.py")
 
