@@ -12,10 +12,10 @@ on a shared, noisy machine; the other revision is checked out in a temporary git
    ("first on a machine"), the later ones find it filled ("a later process"). Then, per task, the
    first ``plan()`` in a new interpreter after ``import editmp`` (the scene drawn before the clock
    starts), and the median of 5 warm plans after it in the same process: their ratio.
-2. **Warm** ``plan()``: ``--n`` unseen scenes per task in one worker process per side (those of
+3. **Warm** ``plan()``: ``--n`` unseen scenes per task in one worker process per side (those of
    ``bench_plan.py``), one thread; per stage and in all, median and p95 [ms]; with the certified
    success and the executed path's figures (``benchmarks/executed.py``), which must not change.
-3. ``min_clearance`` of one configuration against 5 boxes and the table (chair demonstrations,
+4. ``min_clearance`` of one configuration against 5 boxes and the table (chair demonstrations,
    as ``bench_world.py`` measures it): median [us].
 
 Writes ``benchmarks/results/speed.json`` (this side, the other, their ratios; commit, date, host).
@@ -52,11 +52,12 @@ scene = editmp.sample_scene(task, "high", 300000)
 t2 = time.perf_counter()
 p = editmp.plan(scene)
 t3 = time.perf_counter()
+for i in range(1, 6):  # other scenes first: what a process has done before its next plan
+    editmp.plan(editmp.sample_scene(task, "high", 300000 + i))
 warm = []
-for i in range(1, 6):
-    s = editmp.sample_scene(task, "high", 300000 + i)
+for _ in range(3):  # the same scene again, warm (plan() is deterministic: the same work)
     a = time.perf_counter()
-    editmp.plan(s)
+    editmp.plan(scene)
     warm.append(time.perf_counter() - a)
 print(json.dumps({"import": t1 - t0, "first": t3 - t2, "warm": float(np.median(warm)),
                   "stages": {k: v for k, v in p.timings.items()}}))
@@ -123,7 +124,7 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=40, help="warm scenes per task")
     ap.add_argument("--cold", type=int, default=5, help="cold-start rounds per side")
     ap.add_argument("--tasks", nargs="+", default=["rectangle", "avoid", "chair"])
-    ap.add_argument("--skip", nargs="*", default=[], choices=["cold", "warm", "clearance"])
+    ap.add_argument("--skip", nargs="*", default=[], choices=["cold", "first", "warm", "clearance"])
     ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results" / "speed.json"))
     args = ap.parse_args(argv)
     from tqdm import tqdm
@@ -151,10 +152,14 @@ def main(argv=None) -> int:
             cold["ratio_before_over_this"] = round(cold["before_s"]["median"] / cold["this_later_process_s"]["median"], 2)
             out["cold_cli_avoid"] = cold
             print("cold editmp plan avoid:", json.dumps(cold), flush=True)
+        if "first" not in args.skip:
             first = {}
             for task in tqdm(args.tasks, desc="first plan()", disable=None):
                 first[task] = {}
                 for name in ("this", "before"):
+                    # a process before fills this side's cache for the task (what a machine has after its
+                    # first use of the task); the measured process is the next one
+                    _json_of([sys.executable, "-c", FIRST_PLAN, task], trees[name], caches / name)
                     r = _json_of([sys.executable, "-c", FIRST_PLAN, task], trees[name], caches / name)
                     first[task][name] = {"import_s": round(r["import"], 3), "first_plan_s": round(r["first"], 3),
                                          "warm_plan_s": round(r["warm"], 4),

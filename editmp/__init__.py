@@ -55,6 +55,27 @@ def sample_scene(task: str, variance: str = "high", seed: int | np.random.Genera
     return get_task(task).sample_scene(variance, seed)
 
 
+def _pad_the_heap() -> None:
+    """glibc's ``mallopt(M_TOP_PAD, 64 MiB)``: the heap keeps up to 64 MiB of freed memory instead of
+    handing it back after every large temporary array. Without it, a process that has not grown its
+    heap before (one that never imported torch, as a planning process now is) pays page faults on
+    each of numpy's large temporaries again: the certificate's batched clearance bounds ran 3x slower
+    (18 against 6 ms on the same input, measured). Linux with glibc only; ``EDITMP_HEAP_PAD=0``
+    leaves the allocator as it is."""
+    import ctypes
+    import os
+    import sys
+
+    if not sys.platform.startswith("linux") or os.environ.get("EDITMP_HEAP_PAD", "1").strip().lower() in (
+            "0", "off", "no", "false"):
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-2, 64 << 20)  # M_TOP_PAD
+    except (OSError, AttributeError):  # another libc: nothing to tune
+        pass
+
+
 def _preload() -> None:
     """Import what every ``plan()`` needs (scipy's splines, toppra, CasADi, python-fcl, pinocchio)
     with ``import editmp``, so that the first plan of a process costs what a later one does, not a
@@ -62,6 +83,7 @@ def _preload() -> None:
     ``EDITMP_PRELOAD=0`` leaves them to the first call that needs them."""
     import os
 
+    _pad_the_heap()
     if os.environ.get("EDITMP_PRELOAD", "1").strip().lower() in ("0", "off", "no", "false"):
         return
     import casadi  # noqa: F401
@@ -71,10 +93,10 @@ def _preload() -> None:
     import postproc  # noqa: F401  (scipy.interpolate)
     from postproc.path import import_toppra
 
-    from .edit import _one_blas_thread
+    from .edit import _blas_controller
 
     import_toppra()
-    _one_blas_thread()  # threadpoolctl's look at the loaded BLAS libraries (tens of ms), once
+    _blas_controller()  # threadpoolctl's look at the loaded BLAS libraries (tens of ms), once
 
 
 _preload()

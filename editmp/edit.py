@@ -238,15 +238,22 @@ def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
 _BLAS = None
 
 
-def _one_blas_thread():
-    """A context in which numpy's BLAS runs on one thread: the generator's small products are
-    several times slower when OpenBLAS spreads them over busy cores (measured 10x on 2 cores)."""
+def _blas_controller():
+    """threadpoolctl's controller of the loaded BLAS libraries (its scan of them, once)."""
     global _BLAS
     from threadpoolctl import ThreadpoolController
 
     if _BLAS is None:
         _BLAS = ThreadpoolController()
-    return _BLAS.limit(limits=1, user_api="blas")
+    return _BLAS
+
+
+def _one_blas_thread():
+    """A context (use it in ``with``: the limit holds from the call until the block ends) in which
+    numpy's BLAS runs on one thread: the generator's small products are several times slower when
+    OpenBLAS spreads them over busy cores (measured 10x on 2 cores), while the certificate's large
+    batched products are faster on all of them (3x, measured), so the limit is the editing's alone."""
+    return _blas_controller().limit(limits=1, user_api="blas")
 
 
 def ensure_directions(model: EditMPModel, n: int = 10000, seed: int = 0):

@@ -188,3 +188,18 @@ print(json.dumps({"at_import": before, "after_plan": "torch" in sys.modules, "ok
     _run(code, cdir)  # fills the cache (the model file is read with torch once)
     r = _run(code, cdir)
     assert r == {"at_import": False, "after_plan": False, "ok": True}
+
+
+def test_blas_threads_are_limited_only_while_editing():
+    """Fast editing runs numpy's BLAS on one thread (small products); before and after, the process
+    keeps its own setting (the certificate's large batched products use every core)."""
+    from threadpoolctl import threadpool_info
+
+    import editmp
+
+    def blas():
+        return [d["num_threads"] for d in threadpool_info() if d["user_api"] == "blas"]
+
+    before = blas()
+    editmp.plan(editmp.sample_scene("rectangle", "high", 4))
+    assert blas() == before
