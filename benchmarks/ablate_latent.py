@@ -1,12 +1,14 @@
 """Coverage against the latent dimension: is the paper's 8-dimensional z enough for our demonstrations?
 
-    python benchmarks/ablate_latent.py [--tasks chair avoid] [--latents 8 16] [--minutes 15]
+    python benchmarks/ablate_latent.py [--tasks chair avoid] [--latents 8 16] [--minutes 15] [--bound-only]
 
-First, the linear bound: PCA of the demonstrations' TCP paths (8 waypoints x 3), the share
+First, the linear bound (:func:`editmp.latent.affine_bound`, the one ``editmp train`` chooses its
+latent dimension from): PCA of the demonstrations' TCP paths (8 waypoints x 3), the share
 of demonstrations that the best k-dimensional affine subspace reproduces within 10 / 5 mm
-(mean per-waypoint TCP distance, as coverage counts it) for k = 4 .. 16. A smooth generator
-with a k-dimensional latent can do better than its affine subspace, but this shows how many
-independent directions the demonstrator's variation has.
+(mean per-waypoint TCP distance, as coverage counts it) for k = 4 .. 16, and the latent that
+:func:`editmp.latent.choose_latent` picks. A smooth generator with a k-dimensional latent can do
+better than its affine subspace, but this shows how many independent directions the
+demonstrator's variation has. ``--bound-only`` stops there (no training).
 
 Then, for each task and latent dimension, training with the shipped defaults otherwise
 (:class:`editmp.gan.GANConfig`, seed 0, one thread, ``--minutes`` of training) on the 512
@@ -38,28 +40,19 @@ OUT = ROOT / "benchmarks" / "results" / "ablation_latent.json"
 def pca_bound(joints: np.ndarray, task: str, ks=(4, 6, 8, 10, 12, 14, 16)) -> dict:
     """Share of demonstrations within 10 / 5 mm of their projection on the best k-dim affine subspace."""
     from editmp.coverage import tcp_of_task
-    from safety import tcp_positions
+    from editmp.latent import affine_bound
 
-    N = len(joints)
-    P = tcp_positions(joints, tcp_of_task(task)).reshape(N, 24)
-    Pm = P - P.mean(0)
-    _, _, Vt = np.linalg.svd(Pm, full_matrices=False)
-    out = {}
-    for k in ks:
-        R = Pm @ Vt[:k].T @ Vt[:k]
-        err = np.linalg.norm((Pm - R).reshape(N, 8, 3), axis=2).mean(1)
-        out[str(k)] = {"cov10": float((err < 0.010).mean()), "cov5": float((err < 0.005).mean()),
-                       "median_mm": float(1000 * np.median(err))}
-    return out
+    return affine_bound(joints, tcp_of_task(task)).to_dict(ks=ks)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tasks", nargs="+", default=["chair", "avoid"], choices=["rectangle", "avoid", "chair"])
+    ap.add_argument("--tasks", nargs="+", default=["chair", "avoid"], choices=["rectangle", "avoid", "chair", "reach"])
     ap.add_argument("--latents", nargs="+", type=int, default=[8, 16])
     ap.add_argument("--minutes", type=float, default=15.0)
     ap.add_argument("--n", type=int, default=512)
     ap.add_argument("--save-models", type=Path, default=None, help="folder for the trained models (not committed)")
+    ap.add_argument("--bound-only", action="store_true", help="the affine bound and the latent choice, no training")
     args = ap.parse_args(argv)
 
     import torch
@@ -78,6 +71,15 @@ def main(argv=None) -> int:
         merge_result(OUT, f"{task}/pca_bound", bound)
         print(task, "PCA bound (k: cov10 / cov5):",
               ", ".join(f"{k}: {v['cov10'] * 100:.0f} / {v['cov5'] * 100:.0f} %" for k, v in bound.items()), flush=True)
+        from editmp.coverage import tcp_of_task
+        from editmp.latent import choose_latent
+
+        choice = choose_latent(demos.joints, tcp_of_task(task))
+        merge_result(OUT, f"{task}/latent_choice", {"latent": choice.latent, "k_bound": choice.k_bound,
+                                                    "headroom": choice.headroom, "multiple": choice.multiple})
+        print(task, choice.summary(), flush=True)
+        if args.bound_only:
+            continue
         for latent in args.latents:
             cfg = replace(GANConfig(), latent=latent)
             out = None if args.save_models is None else args.save_models / f"{task}_latent{latent}.pt"

@@ -17,6 +17,9 @@ demonstration set it regenerates.
 Editing: ``editmp.edit(model, scene, mode="fast")`` adapts the learned movement to a scene
 (:mod:`editmp.edit`; ``mode="paper"`` is the paper's Edit-net editing).
 
+Tasks of your own: ``editmp.register_task("shelf", ShelfTask)`` (``docs/own_task.md``); the general
+``reach`` task needs no code.
+
 Planning: ``editmp.plan(scene)`` edits, nudges the waypoints for clearance (CasADi NLP), times
 them (TOPPRA + jerk limiting) and certifies the samples; ``plan.to_urscript("prog.script")``.
 """
@@ -40,19 +43,25 @@ from .demos import Demos, generate_demos, load_demos, save_demos
 from .edit import EditConfig, EditResult, edit
 from .plan import Plan, PlanConfig, PlanningError, plan, postprocess
 from .model import EditMPModel, ModelFileError, load_model
-from .tasks import ETA, TASKS, Task, get_task
+from .tasks import ETA, TASKS, Task, TaskCapabilityError, TaskRegistrationError, get_task, register_task, task_names
 
 __all__ = [
     "Box", "CollisionChecker", "DemoFileError", "EditMPError", "InvalidInputError", "Scene", "SceneError",
     "UnreachableError", "Demos", "generate_demos", "load_demos", "save_demos", "ETA", "TASKS", "Task",
-    "get_task", "sample_scene", "EditMPModel", "ModelFileError", "load_model", "edit", "EditConfig", "EditResult",
+    "get_task", "register_task", "task_names", "TaskRegistrationError", "TaskCapabilityError", "sample_scene", "EditMPModel", "ModelFileError", "load_model", "edit", "EditConfig", "EditResult",
     "plan", "postprocess", "Plan", "PlanConfig", "PlanningError",
 ]
 
 
-def sample_scene(task: str, variance: str = "high", seed: int | np.random.Generator | None = 0) -> Scene:
-    """A scene of ``task`` drawn from its ``variance`` ("high" or "low") distribution."""
-    return get_task(task).sample_scene(variance, seed)
+def sample_scene(task: str, variance: str = "high", seed: int | np.random.Generator | None = 0,
+                 tool: str | None = None) -> Scene:
+    """A scene of ``task`` drawn from its ``variance`` ("high" or "low") distribution (``tool``: for a
+    task that takes any tool, such as ``reach``).
+
+    Raises:
+        TaskCapabilityError: the task gives no sampler.
+    """
+    return get_task(task, tool).sample_scene(variance, seed)
 
 
 def _preload() -> None:

@@ -3,6 +3,11 @@
 Commands built so far: ``demos`` (make demonstrations), ``show`` (draw them), ``train`` (the
 GAN, with its latent directions), ``coverage`` (Table III), ``edit`` (adapt a movement to a
 scene) and ``plan`` (a certified trajectory, URScript program, CSV/JSON and pictures).
+
+Every ``--task`` takes the names of :func:`editmp.task_names`: the library's tasks, tasks installed
+under the entry-point group ``editmp.tasks``, and those registered by a module or ``.py`` file
+given with ``--task-module`` (imported before the command runs; it calls
+:func:`editmp.register_task`).
 """
 
 from __future__ import annotations
@@ -18,7 +23,8 @@ __all__ = ["main"]
 def _cmd_demos(args) -> int:
     from .demos import generate_demos
 
-    demos, stats = generate_demos(args.task, args.n, args.variance, args.seed, progress=not args.quiet)
+    demos, stats = generate_demos(args.task, args.n, args.variance, args.seed, progress=not args.quiet,
+                                  tool=args.tool)
     path = demos.save(args.out)
     rej = ", ".join(f"{k}: {v}" for k, v in sorted(stats.rejected.items())) or "none"
     print(f"wrote {len(demos)} {args.task} demonstrations ({args.variance} variance, seed {args.seed}) to {path}")
@@ -30,7 +36,7 @@ def _cmd_show(args) -> int:
     from .demos import load_demos
     from .plotting import plot_demos
 
-    demos = load_demos(args.demos)
+    demos = load_demos(args.demos, scenes=args.scenes)
     out = args.out or str(args.demos).rsplit(".", 1)[0] + ".png"
     title = demos.task or "demonstrations"
     path = plot_demos(demos.joints, demos.scenes, out, title=title, tool=args.tool)
@@ -38,35 +44,51 @@ def _cmd_show(args) -> int:
     return 0
 
 
-def _demos_and_task(path, task):
+def _demos_and_task(path, task, scenes=None, tool=None):
+    """The demonstrations, the task to train or measure, and its tool (from the scenes where they say)."""
     from .demos import load_demos
+    from .tasks import get_task
 
-    demos = load_demos(path)
+    demos = load_demos(path, scenes=scenes)
     task = task or demos.task
     if task is None:
         raise InvalidInputError("--task", "a task name for a joints-only file", "nothing")
-    return demos, task
+    t = get_task(task)
+    if tool is None and demos.tool is not None:
+        tool = demos.tool
+    if tool is not None and not t.any_tool and tool != t.tool:
+        raise InvalidInputError("tool", f"{t.tool!r} (the {task} task's tool)", f"{tool!r} (the demonstrations')")
+    return demos, task, (tool if t.any_tool else None)
 
 
 def _cmd_train(args) -> int:
-    from .gan import GANConfig
-    from .train import train
+    from .train import default_config, train
 
-    demos, task = _demos_and_task(args.demos, args.task)
-    over = {k: v for k, v in (("batch", args.batch), ("latent", args.latent), ("w_tcp", args.w_tcp),
-                              ("w_task", args.w_task)) if v is not None}
-    cfg = GANConfig(**over)
+    demos, task, tool = _demos_and_task(args.demos, args.task, args.scenes, args.tool)
+    if demos.task is not None and demos.task != task:
+        print(f"training task {task} on demonstrations whose scenes are of task {demos.task}")
+    cfg, choice = default_config(demos.joints, task, tool, batch=args.batch, latent=args.latent, w_tcp=args.w_tcp,
+                                 w_task=args.w_task)
+    if choice is not None:
+        print(choice.summary() + " (--latent N sets it)")
     r = train(demos.joints, task, out=args.out, config=cfg, steps=args.steps, minutes=args.minutes, seed=args.seed,
               threads=args.threads, checkpoint=args.checkpoint, checkpoint_every=args.checkpoint_every,
               resume=args.resume, log=args.log or str(args.out) + ".csv", progress=not args.quiet,
-              info={"demos_file": str(args.demos)})
+              info={"demos_file": str(args.demos)}, tool=tool)
     if int(__import__("os").environ.get("RANK", "0")) == 0:
         from .directions import latent_directions
 
-        r.model.directions = latent_directions(r.model, n=10000, seed=args.seed)
+        t = r.model.task_object
+        # the directions' reference scene: the task's own, else the first demonstration's
+        ref = None if t.provides("sample_scene") else next((sc for sc in demos.scenes or () if sc.task == task), None)
+        if t.provides("sample_scene") or ref is not None:
+            r.model.directions = latent_directions(r.model, n=10000, seed=args.seed, scene=ref)
+        else:
+            print(f"no latent directions stored: task {task} has no scene sampler and the demonstrations no "
+                  f"{task} scenes (paper-mode editing computes them from the scene it edits for)")
         r.model.save(args.out)
         print(f"trained {task} for {r.steps} steps ({r.steps - r.resumed_from} in this run, {r.seconds:.1f} s, "
-              f"{r.steps_per_second:.1f} steps/s); wrote {args.out}")
+              f"{r.steps_per_second:.1f} steps/s; latent {cfg.latent}); wrote {args.out}")
     return 0
 
 
@@ -75,7 +97,7 @@ def _cmd_coverage(args) -> int:
     from .model import load_model
 
     model = load_model(args.model)
-    demos, _ = _demos_and_task(args.demos, model.task)
+    demos, _, _ = _demos_and_task(args.demos, model.task, args.scenes, model.tool)
     res = coverage(model, demos.joints, restarts=args.restarts, steps=args.steps, seed=args.seed)
     print(res.summary())
     return 0
@@ -116,8 +138,9 @@ def _scene_arg(name: str):
     from safety import Scene
 
     from .model import example_scene_path
+    from .tasks import TASKS
 
-    if not Path(name).exists() and name in ("rectangle", "avoid", "chair"):
+    if not Path(name).exists() and name in TASKS:
         name = example_scene_path(name)
     return Scene.from_json(name)
 
@@ -154,11 +177,51 @@ def _cmd_plan(args) -> int:
     return 0
 
 
+def _import_task_modules(names) -> None:
+    """Import the modules or ``.py`` files of ``--task-module`` (they register their tasks)."""
+    import importlib
+    import importlib.util
+    from pathlib import Path
+
+    for name in names or ():
+        try:
+            if name.endswith(".py") or Path(name).is_file():
+                path = Path(name)
+                if not path.is_file():
+                    raise FileNotFoundError(f"no file {path}")
+                spec = importlib.util.spec_from_file_location(f"editmp_task_module_{path.stem}", path)
+                mod = importlib.util.module_from_spec(spec)
+                sys.modules[spec.name] = mod
+                spec.loader.exec_module(mod)
+            else:
+                importlib.import_module(name)
+        except EditMPError:
+            raise
+        except Exception as e:  # the user's module failed to import
+            raise InvalidInputError("--task-module", "a module or .py file that imports (and registers its tasks)",
+                                    f"{name}: {type(e).__name__}: {e}") from None
+
+
+def _pre_args(argv):
+    pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    pre.add_argument("--task-module", action="append")
+    known, _ = pre.parse_known_args(argv)
+    return known.task_module
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from .tasks import task_names
+
+    names = list(task_names())
     p = argparse.ArgumentParser(prog="editmp", description="EditMP: editable movement primitives for the UR5")
+    p.add_argument("--task-module", action="append", metavar="MODULE_OR_FILE",
+                   help="import this module or .py file first (it registers tasks with editmp.register_task); "
+                        "repeatable")
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demos", help="generate checked expert demonstrations")
-    d.add_argument("--task", required=True, choices=["rectangle", "avoid", "chair"])
+    d.add_argument("--task", required=True, choices=names)
+    d.add_argument("--tool", help="tool to demonstrate with, for a task that takes any tool (reach; default: "
+                                  "the task's default)")
     d.add_argument("--variance", default="high", choices=["high", "low"])
     d.add_argument("-n", type=int, default=512, help="number of demonstrations (default 512)")
     d.add_argument("--seed", type=int, default=0)
@@ -167,21 +230,29 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=_cmd_demos)
     s = sub.add_parser("show", help="draw the TCP paths of a demonstration file (.npz or .npy)")
     s.add_argument("demos")
+    s.add_argument("--scenes", help="the scenes of a joints-only file, as JSON lines (one scene per line)")
     s.add_argument("-o", "--out", help="output picture (default: beside the file, .png)")
     s.add_argument("--tool", default="none", help="tool whose TCP to draw for joints-only .npy files")
     s.set_defaults(func=_cmd_show)
     t = sub.add_parser("train", help="train the EditMP GAN on demonstrations (.npz or (N, 8, 6) .npy)")
     t.add_argument("demos")
     t.add_argument("-o", "--out", required=True, help="model file to write (.pt)")
-    t.add_argument("--task", choices=["rectangle", "avoid", "chair"], help="required for joints-only .npy files")
+    t.add_argument("--task", choices=names, help="the task to learn (default: the scenes'; required for joints-only "
+                                                 "files); any task whose scenes the demonstrations' can be, such as "
+                                                 "reach for any demonstrations with start, target, tool and boxes")
+    t.add_argument("--scenes", help="the scenes of a joints-only file, as JSON lines (one scene per line)")
+    t.add_argument("--tool", help="the tool of joints-only demonstrations, for a task that takes any tool (reach)")
     t.add_argument("--minutes", type=float, help="wall-time budget of this run")
     t.add_argument("--steps", type=int, help="total steps (counting resumed ones)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     t.add_argument("--batch", type=int, help="batch size per process")
-    t.add_argument("--latent", type=int, help="latent dimension (default: the paper's 8)")
-    t.add_argument("--w-tcp", type=float, help="weight of the task-space reconstruction loss (default 0)")
-    t.add_argument("--w-task", type=float, help="weight of the task's invariants on samples (default 0; rectangle)")
+    t.add_argument("--latent", type=int, help="latent dimension (default: chosen from the demonstrations' affine "
+                                              "bound, printed; editmp.latent)")
+    t.add_argument("--w-tcp", type=float, help="weight of the task-space reconstruction loss (default 3 for a task "
+                                               "with invariants, such as rectangle, else 0)")
+    t.add_argument("--w-task", type=float, help="weight of the task's invariants on samples (default 1 for a task "
+                                                "with invariants, else 0)")
     t.add_argument("--checkpoint", help="checkpoint file (default: <out>.ckpt)")
     t.add_argument("--checkpoint-every", type=int, default=500, help="steps between checkpoints")
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
@@ -191,6 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("coverage", help="share of demonstrations the generator regenerates (GAN inversion)")
     c.add_argument("model", help="model file or task name of a shipped model")
     c.add_argument("demos")
+    c.add_argument("--scenes", help="the scenes of a joints-only file, as JSON lines (not needed for coverage)")
     c.add_argument("--restarts", type=int, default=4)
     c.add_argument("--steps", type=int, default=300)
     c.add_argument("--seed", type=int, default=0)
@@ -218,7 +290,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        _import_task_modules(_pre_args(argv))
+        parser = build_parser()
+    except EditMPError as e:
+        print(f"editmp: error: {e}", file=sys.stderr)
+        return 2
+    args = parser.parse_args(argv)
     if args.command == "train" and args.steps is None and args.minutes is None:
         args.minutes = 15.0
     try:

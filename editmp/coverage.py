@@ -26,8 +26,9 @@ from .tasks import get_task
 __all__ = ["invert", "invert_tcp", "coverage", "Inversion", "CoverageResult", "sample_quality", "tcp_of_task"]
 
 
-def tcp_of_task(task: str) -> np.ndarray:
-    return np.array(get_tool(get_task(task).tool).tcp, float)
+def tcp_of_task(task: str, tool: str | None = None) -> np.ndarray:
+    """The TCP (4, 4) in tool0 of ``task``'s tool (``tool``: for a task that takes any tool)."""
+    return np.array(get_tool(get_task(task, tool).tool).tcp, float)
 
 
 @dataclass(frozen=True)
@@ -69,7 +70,7 @@ def invert(model: EditMPModel, joints, restarts: int = 4, steps: int = 300, lr: 
     joints = np.asarray(joints, np.float64)
     if joints.ndim != 3 or joints.shape[1:] != (8, 6):
         raise InvalidInputError("joints", "an array of shape (N, 8, 6)", f"shape {joints.shape}")
-    tcp = tcp_of_task(model.task) if tcp is None else np.asarray(tcp, float)
+    tcp = tcp_of_task(model.task, model.tool) if tcp is None else np.asarray(tcp, float)
     target = tcp_positions_torch(torch.tensor(joints, dtype=torch.float32), tcp)  # (N, 8, 3)
     return invert_tcp(model, target.numpy(), restarts, steps, lr, seed, tcp)
 
@@ -83,7 +84,7 @@ def invert_tcp(model: EditMPModel, target, restarts: int = 4, steps: int = 300, 
     if restarts < 1 or steps < 0:
         raise InvalidInputError("restarts/steps", "restarts >= 1 and steps >= 0", (restarts, steps))
     t0 = time.perf_counter()
-    tcp = tcp_of_task(model.task) if tcp is None else np.asarray(tcp, float)
+    tcp = tcp_of_task(model.task, model.tool) if tcp is None else np.asarray(tcp, float)
     N = len(target)
     target = torch.tensor(target, dtype=torch.float32).repeat(restarts, 1, 1)
     g = torch.Generator().manual_seed(seed)
@@ -127,11 +128,11 @@ def sample_quality(model: EditMPModel, scenes, n: int = 200, seed: int = 0, cand
     """
     from safety import fk_batch
 
-    task = get_task(model.task)
+    task = model.task_object
     scenes = list(scenes)
     targets = np.array([s.target for s in scenes])
     samples = model.sample(n, seed=seed)
-    ends = fk_batch(samples[:, -1], tcp_of_task(model.task))[:, :3, 3]
+    ends = fk_batch(samples[:, -1], tcp_of_task(model.task, model.tool))[:, :3, 3]
     ok = 0
     for tau, end in zip(samples, ends):
         own = task.scene_of(tau)

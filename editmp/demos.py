@@ -1,8 +1,17 @@
 """Demonstration sets: generation by the tasks' expert demonstrators, files, and loading.
 
-File format (docs/architecture.md): ``.npz`` with ``joints``, float64 (N, 8, 6) [rad], and ``scenes``, N JSON
-strings in the scene format; a bare ``.npy`` of shape (N, 8, 6) is accepted as joints without
-scenes (such as the published EditMP sets ``ractangles_8.npy``, ``curves_2d.npy``).
+File formats (``docs/own_task.md``, "Demonstrations from your files"):
+
+- ``.npz`` with ``joints``, float64 (N, 8, 6) [rad], and ``scenes``, N JSON strings in the scene
+  format (what :func:`save_demos` writes);
+- joints (N, 8, 6) in a ``.npy`` (or an ``.npz`` without ``scenes``) plus their scenes as JSON lines
+  (``load_demos("joints.npy", scenes="scenes.jsonl")``: line i is the scene of demonstration i;
+  blank lines are skipped);
+- joints alone (``.npy`` or ``.npz``), such as the published EditMP sets ``ractangles_8.npy``,
+  ``curves_2d.npy``: enough to train, sample and measure coverage; editing needs a scene of the task.
+
+Every set with scenes is checked: as many scenes as demonstrations, one task and one tool in all,
+each demonstration's first waypoint at its scene's start (within :data:`START_TOL`).
 
 Every generated demonstration is checked before it is kept, independently of the demonstrator:
 joint limits, the certified path check with clearance >= ``DEMO_MARGIN``, the task's raw success
@@ -19,13 +28,16 @@ from pathlib import Path
 
 import numpy as np
 
-from safety import CollisionChecker, DemoFileError, InvalidInputError, Scene, load_ur5
+from safety import CollisionChecker, DemoFileError, InvalidInputError, Scene, SceneError, load_ur5
 from safety.scene import atomic_write
 
 from .tasks import T_WAYPOINTS, get_task
 from .tasks.base import DEMO_MARGIN, DemoFailed
 
-__all__ = ["Demos", "load_demos", "save_demos", "generate_demos", "GenerationStats"]
+__all__ = ["Demos", "load_demos", "save_demos", "generate_demos", "GenerationStats", "read_scenes_jsonl",
+           "START_TOL"]
+
+START_TOL = 1e-3  #: [rad] a demonstration's first waypoint may differ this much from its scene's start
 
 
 @dataclass(frozen=True)
@@ -44,9 +56,17 @@ class Demos:
 
     @property
     def task(self) -> str | None:
+        """The scenes' task (joints-only files: the ``task`` their metadata names, else None)."""
         if self.scenes:
             return self.scenes[0].task
         return self.meta.get("task")
+
+    @property
+    def tool(self) -> str | None:
+        """The scenes' tool (joints-only files: the metadata's, else None)."""
+        if self.scenes:
+            return self.scenes[0].tool
+        return self.meta.get("tool")
 
     def save(self, path) -> Path:
         return save_demos(self, path)
@@ -90,38 +110,114 @@ def validate_joints(joints, source: str = "joints") -> np.ndarray:
     return arr
 
 
-def load_demos(path) -> Demos:
-    """Read a demonstration file (``.npz`` with joints and scenes, or a bare ``.npy`` of joints).
+def read_scenes_jsonl(path) -> tuple[Scene, ...]:
+    """Scenes from a JSON-lines file: one scene object per line, blank lines skipped.
+
+    Raises:
+        DemoFileError: a missing or unreadable file, a line that is no JSON object or no valid scene
+            (named by its line number: ``scenes.jsonl:line 3: obstacles[0].size``), no scene at all.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DemoFileError("scenes", "an existing JSON-lines file of scenes", str(path))
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise DemoFileError(path.name, "a readable text file of JSON lines", f"{type(e).__name__}: {e}") from None
+    scenes = []
+    for i, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        where = f"{path.name}:line {i}"
+        try:
+            d = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise DemoFileError(where, "one scene as a JSON object on one line", f"{e.msg} at column {e.colno}") from None
+        try:
+            scenes.append(Scene.from_dict(d))
+        except SceneError as e:
+            raise DemoFileError(f"{where}: {e.field}", e.expected, e.got) from None
+    if not scenes:
+        raise DemoFileError(path.name, "one scene per line", "no scene")
+    return tuple(scenes)
+
+
+def _check_scenes(joints: np.ndarray, scenes, source: str, where) -> None:
+    """Count, one task and tool, first waypoints at the starts; ``where(i)`` names scene i."""
+    if len(scenes) != len(joints):
+        raise DemoFileError(source, f"{len(joints)} scenes (one per demonstration)", f"{len(scenes)} scenes")
+    task, tool = scenes[0].task, scenes[0].tool
+    for i, sc in enumerate(scenes):
+        if sc.task != task or sc.tool != tool:
+            raise DemoFileError(where(i), f"a scene of task {task!r} with tool {tool!r} (as the first one)",
+                                f"task {sc.task!r}, tool {sc.tool!r}")
+        err = float(np.abs(joints[i, 0] - sc.start).max())
+        if err > START_TOL:
+            raise DemoFileError(f"{where(i)}: start", f"the first waypoint of demonstration {i} (within "
+                                                      f"{START_TOL} rad)", f"{err:.4f} rad from it")
+
+
+def load_demos(path, scenes=None) -> Demos:
+    """Read a demonstration file (see the module docstring for the formats).
+
+    Args:
+        path: ``.npz`` (joints, and scenes where it holds them) or ``.npy`` (joints (N, 8, 6)).
+        scenes: a JSON-lines file with the scenes of joints that come without them (None: none).
 
     Raises:
         DemoFileError: missing file, unreadable content, wrong shape, NaN, angles out of range,
-            or a scene count that does not match the joints.
+            a scene count that does not match the joints, a bad scene (its line), scenes of several
+            tasks or tools, a first waypoint away from its scene's start, scenes in both files.
     """
     path = Path(path)
     if not path.is_file():
         raise DemoFileError("path", "an existing .npz or .npy file", str(path))
+    meta: dict = {}
+    scenes_raw = None
     try:
         if path.suffix == ".npy":
             joints = np.load(path, allow_pickle=False)
-            return Demos(validate_joints(joints, f"{path.name}"), None, {"source": str(path)})
-        with np.load(path, allow_pickle=False) as z:
-            if "joints" not in z.files:
-                raise DemoFileError(f"{path.name}", "an .npz with an array 'joints'", f"arrays {z.files}")
-            joints = z["joints"]
-            scenes_raw = z["scenes"] if "scenes" in z.files else None
-            meta = json.loads(str(z["meta"])) if "meta" in z.files else {}
+            source = f"{path.name}"
+        else:
+            with np.load(path, allow_pickle=False) as z:
+                if "joints" not in z.files:
+                    raise DemoFileError(f"{path.name}", "an .npz with an array 'joints'", f"arrays {z.files}")
+                joints = z["joints"]
+                scenes_raw = z["scenes"] if "scenes" in z.files else None
+                meta = json.loads(str(z["meta"])) if "meta" in z.files else {}
+            source = f"{path.name}:joints"
     except DemoFileError:
         raise
     except Exception as e:  # numpy raises ValueError / OSError / zipfile errors for corrupt files
         raise DemoFileError(f"{path.name}", "a readable .npz or .npy file", f"{type(e).__name__}: {e}") from None
-    joints = validate_joints(joints, f"{path.name}:joints")
-    scenes = None
+    joints = validate_joints(joints, source)
+    out = None
     if scenes_raw is not None:
+        if scenes is not None:
+            raise DemoFileError("scenes", f"scenes in one place ({path.name} holds them already)", str(scenes))
         if scenes_raw.shape != (len(joints),):
             raise DemoFileError(f"{path.name}:scenes", f"{len(joints)} scene strings", f"shape {scenes_raw.shape}")
-        scenes = tuple(Scene.from_json(str(s)) for s in scenes_raw)
+        out = []
+        for i, text in enumerate(scenes_raw):
+            try:
+                out.append(Scene.from_json(str(text)))
+            except SceneError as e:
+                raise DemoFileError(f"{path.name}:scenes[{i}]: {e.field}", e.expected, e.got) from None
+        _check_scenes(joints, out, f"{path.name}:scenes", lambda i: f"{path.name}:scenes[{i}]")
+        out = tuple(out)
+    elif scenes is not None:
+        out = read_scenes_jsonl(scenes)
+        name = Path(scenes).name
+        lines = _scene_lines(Path(scenes))
+        _check_scenes(joints, out, name, lambda i: f"{name}:line {lines[i]}")
+        meta["scenes_source"] = str(scenes)
     meta["source"] = str(path)
-    return Demos(joints, scenes, meta)
+    return Demos(joints, out, meta)
+
+
+def _scene_lines(path: Path) -> list[int]:
+    """The line numbers (from 1) of the non-blank lines of a JSON-lines file."""
+    return [i for i, line in enumerate(path.read_text().splitlines(), start=1) if line.strip()]
 
 
 def save_demos(demos: Demos, path) -> Path:
@@ -137,8 +233,11 @@ def save_demos(demos: Demos, path) -> Path:
 
 
 def generate_demos(task: str, n: int, variance: str = "high", seed: int = 0, progress: bool = False,
-                   max_attempts_per_demo: int = 20) -> tuple[Demos, GenerationStats]:
+                   max_attempts_per_demo: int = 20, tool: str | None = None) -> tuple[Demos, GenerationStats]:
     """Make ``n`` checked demonstrations of ``task`` with its expert demonstrator.
+
+    ``tool``: for a task that takes any tool (``reach``), the tool to demonstrate with (default:
+    the task's default tool).
 
     Each scene is drawn from the task's ``variance`` distribution; a scene whose demonstration
     fails (demonstrator gave up, or a check below failed) is re-drawn. Deterministic in ``seed``.
@@ -147,12 +246,20 @@ def generate_demos(task: str, n: int, variance: str = "high", seed: int = 0, pro
         (demos, stats)
 
     Raises:
-        InvalidInputError: bad arguments. RuntimeError: if more than
-            ``max_attempts_per_demo * n`` scenes were needed (the demonstrator is broken).
+        InvalidInputError: bad arguments. TaskCapabilityError: a task without a scene sampler or a
+            demonstrator. RuntimeError: if more than ``max_attempts_per_demo * n`` scenes were needed
+            (the demonstrator is broken).
     """
+    from .tasks import TaskCapabilityError
+
     if not isinstance(n, (int, np.integer)) or n < 1:
         raise InvalidInputError("n", "a positive integer", n)
-    t = get_task(task)
+    t = get_task(task, tool)
+    for part, what in (("sample_scene", "scene sampler (sample_scene)"),
+                       ("demonstrate_info", "demonstrator (demonstrate_info)")):
+        if not t.provides(part):
+            raise TaskCapabilityError(task, what, "generate_demos needs both; load your own demonstrations "
+                                                  "with editmp.load_demos instead")
     rng = np.random.default_rng(seed)
     joints, scenes = [], []
     rejected: dict[str, int] = {}
@@ -194,7 +301,7 @@ def generate_demos(task: str, n: int, variance: str = "high", seed: int = 0, pro
     if bar is not None:
         bar.close()
     seconds = time.perf_counter() - t0
-    meta = {"task": task, "variance": variance, "seed": seed, "n": n, "demo_margin": DEMO_MARGIN}
+    meta = {"task": task, "tool": t.tool, "variance": variance, "seed": seed, "n": n, "demo_margin": DEMO_MARGIN}
     demos = Demos(validate_joints(np.array(joints)), tuple(scenes), meta)
     return demos, GenerationStats(n, attempts, rejected, seconds, planner_made)
 

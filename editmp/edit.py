@@ -41,7 +41,7 @@ from safety import CollisionChecker, InvalidInputError, Scene
 
 from .model import EditMPModel
 from .netconfig import LATENT
-from .tasks import ETA, get_task
+from .tasks import ETA
 from .tasks.base import dense_path
 
 __all__ = ["EditConfig", "EditNet", "EditResult", "edit", "ensure_directions", "latent_bank"]
@@ -204,7 +204,7 @@ def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
     if key not in per:
         from safety import cache
 
-        task = get_task(model.task)
+        task = model.task_object
         ckey = cache.key_of("bank", model=model.digest, n=int(n), seed=int(seed)) if model.digest else None
 
         def check(a):
@@ -275,7 +275,7 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
     if not isinstance(model, EditMPModel):
         raise InvalidInputError("model", "an EditMPModel (editmp.load_model)", type(model).__name__)
     config = config or EditConfig()
-    task = get_task(model.task)
+    task = model.task_object
     if config.candidates is None or config.lam0 is None:
         config = replace(config, candidates=config.candidates or task.edit_candidates,
                          lam0=config.lam0 or task.edit_lam0)

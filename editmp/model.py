@@ -2,10 +2,11 @@
 
 File format (``torch.save`` of a plain dict, read with ``weights_only=True``)::
 
-    {"format": "editmp-model", "version": 1, "task": "avoid", "config": {...GANConfig...},
+    {"format": "editmp-model", "version": 1, "task": "avoid", "tool": "gripper_cube", "config": {...GANConfig...},
      "norm_mean": (8, 6) tensor, "norm_std": (8, 6) tensor, "generator": state_dict,
      "info": {"steps": ..., "seed": ..., "seconds": ..., "demos": ...},
      "directions": {...LatentDirections.to_payload()...}  # optional: latent directions per vm
+     # "tool" is optional (files before it: the task's own tool)
      # checkpoints also hold: "discriminator", "teacher", "optimizers", "rng", "step"
     }
 
@@ -23,7 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from safety import InvalidInputError
-from safety.scene import TASK_NAMES, atomic_write
+from safety import TOOLS
+from safety.scene import atomic_write
 
 from .netconfig import GANConfig, Normalizer
 
@@ -54,12 +56,15 @@ class EditMPModel:
 
     def __init__(self, task: str, config: GANConfig, generator=None, normalizer: Normalizer | None = None,
                  info: dict | None = None, directions=None, *, weights: dict | None = None,
-                 source: str | None = None, digest: str | None = None):
+                 source: str | None = None, digest: str | None = None, tool: str | None = None):
         if generator is None and weights is None:
             raise InvalidInputError("generator", "a Generator or its weights", "neither")
         if normalizer is None:
             raise InvalidInputError("normalizer", "a Normalizer", "nothing")
         self.task, self.config, self.normalizer = task, config, normalizer
+        if tool is not None and tool not in TOOLS:
+            raise InvalidInputError("tool", f"one of {sorted(TOOLS)}", tool)
+        self._tool = tool
         self.info = dict(info or {})
         self._generator = None
         self._weights = weights
@@ -76,7 +81,20 @@ class EditMPModel:
         self._generator = generator
 
     def __repr__(self) -> str:
-        return f"EditMPModel(task={self.task!r}, latent={self.latent}, source={self.source!r})"
+        return f"EditMPModel(task={self.task!r}, tool={self.tool!r}, latent={self.latent}, source={self.source!r})"
+
+    @property
+    def tool(self) -> str:
+        """The tool whose TCP the model was trained with (the task's own, or for a task that takes
+        any tool, such as ``reach``, the demonstrations')."""
+        return self._tool if self._tool is not None else self.task_object.tool
+
+    @property
+    def task_object(self):
+        """The model's :class:`~editmp.tasks.Task`, bound to the model's tool."""
+        from .tasks import get_task
+
+        return get_task(self.task, self._tool)
 
     @property
     def generator(self):
@@ -161,6 +179,7 @@ def model_payload(m: EditMPModel) -> dict:
         "format": FORMAT,
         "version": VERSION,
         "task": m.task,
+        "tool": m.tool,
         "config": m.config.to_dict(),
         "norm_mean": torch.tensor(m.normalizer.mean),
         "norm_std": torch.tensor(m.normalizer.std),
@@ -195,13 +214,24 @@ def read_file(path) -> dict:
     for key in ("task", "config", "norm_mean", "norm_std", "generator"):
         if key not in d:
             raise ModelFileError(f"{path}: {key}", "a value (required field)", "nothing")
-    if d["task"] not in TASK_NAMES:
-        raise ModelFileError(f"{path}: task", f"one of {list(TASK_NAMES)}", d["task"])
+    _check_task(d["task"], f"{path}: task")
+    if d.get("tool") is not None and d["tool"] not in TOOLS:
+        raise ModelFileError(f"{path}: tool", f"one of {sorted(TOOLS)}", d["tool"])
     for key in ("norm_mean", "norm_std"):
         t = d[key]
         if not isinstance(t, torch.Tensor) or tuple(t.shape) != (8, 6) or not torch.isfinite(t).all():
             raise ModelFileError(f"{path}: {key}", "a finite (8, 6) tensor", getattr(t, "shape", type(t).__name__))
     return d
+
+
+def _check_task(task, field: str) -> None:
+    """ModelFileError unless ``task`` is a known task (the library's or a registered one)."""
+    from .tasks import task_names
+
+    names = task_names()
+    if task not in names:
+        raise ModelFileError(field, f"one of {list(names)} (a model of a task of your own loads once the task "
+                                    f"is registered: editmp.register_task)", task)
 
 
 def _read_directions(d: dict, source, cfg: GANConfig):
@@ -230,14 +260,15 @@ def model_from_payload(d: dict, source: str = "model", digest: str | None = None
         raise ModelFileError(f"{source}: generator", "weights matching the config", str(e)[:200]) from None
     norm = Normalizer(d["norm_mean"].double().numpy(), d["norm_std"].double().numpy())
     directions = _read_directions(d, source, cfg)
-    return EditMPModel(d["task"], cfg, G, norm, dict(d.get("info", {})), directions, source=source, digest=digest)
+    return EditMPModel(d["task"], cfg, G, norm, dict(d.get("info", {})), directions, source=source, digest=digest,
+                       tool=d.get("tool"))
 
 
 # ------------------------------------------------------------------------------------- the model cache
 def _cache_arrays(m: EditMPModel, has_directions: bool) -> dict | None:
     """The cache entry of a model read from a file: weights, normaliser, metadata (JSON)."""
     try:
-        meta = json.dumps({"task": m.task, "config": m.config.to_dict(), "info": m.info,
+        meta = json.dumps({"task": m.task, "tool": m._tool, "config": m.config.to_dict(), "info": m.info,
                            "directions": bool(has_directions)})
     except (TypeError, ValueError):  # info that JSON cannot hold: no entry, the file is read each time
         return None
@@ -248,14 +279,16 @@ def _cache_arrays(m: EditMPModel, has_directions: bool) -> dict | None:
 def _from_cache(arrays: dict, source: str, digest: str) -> EditMPModel:
     meta = json.loads(str(arrays["meta"]))
     cfg = GANConfig.from_dict(meta["config"])
-    if meta["task"] not in TASK_NAMES:
-        raise ValueError(f"task {meta['task']!r}")
+    _check_task(meta["task"], f"{source}: task")
+    if meta.get("tool") is not None and meta["tool"] not in TOOLS:
+        raise ValueError(f"tool {meta['tool']!r}")
     weights = {k[2:]: v for k, v in arrays.items() if k.startswith("w/")}
     mean, std = np.asarray(arrays["norm_mean"], float), np.asarray(arrays["norm_std"], float)
     if mean.shape != (8, 6) or std.shape != (8, 6) or not (np.isfinite(mean).all() and np.isfinite(std).all()):
         raise ValueError("normaliser of the wrong shape")
     m = EditMPModel(meta["task"], cfg, None, Normalizer(mean, std), meta["info"],
-                    _UNREAD if meta["directions"] else None, weights=weights, source=source, digest=digest)
+                    _UNREAD if meta["directions"] else None, weights=weights, source=source, digest=digest,
+                    tool=meta.get("tool"))
     out = m.numpy_generator()(np.zeros((2, cfg.latent), np.float32))  # every layer there, of matching sizes
     if out.shape != (2, 8, 6) or not np.isfinite(out).all():
         raise ValueError(f"the cached generator decodes to {out.shape}")
@@ -272,9 +305,14 @@ def _load_path(path: Path) -> EditMPModel:
     box: dict = {}
 
     def check(arrays):
-        box["model"] = _from_cache(arrays, str(path), digest)
+        try:
+            box["model"] = _from_cache(arrays, str(path), digest)
+        except ModelFileError as e:  # a valid entry of a task not registered in this process
+            box["error"] = e
 
     if cache.load(key, check) is not None:
+        if "error" in box:
+            raise box["error"]
         return box["model"]
     d = read_file(path)
     m = model_from_payload(d, str(path), digest)
@@ -285,9 +323,12 @@ def _load_path(path: Path) -> EditMPModel:
 
 
 def example_scene_path(task: str) -> Path:
-    """Path of the example scene shipped for ``task`` (``editmp/data/scenes/<task>.json``)."""
-    if task not in TASK_NAMES:
-        raise InvalidInputError("task", f"one of {list(TASK_NAMES)}", task)
+    """Path of the example scene shipped for ``task`` (``editmp/data/scenes/<task>.json``; the
+    paper's three tasks)."""
+    from .tasks import TASKS
+
+    if task not in TASKS:
+        raise InvalidInputError("task", f"one of {list(TASKS)} (the tasks with a shipped example scene)", task)
     return Path(str(resources.files("editmp") / "data" / "scenes" / f"{task}.json"))
 
 
@@ -299,6 +340,9 @@ def shipped_model_path(task: str) -> Path:
 def load_model(name_or_path) -> EditMPModel:
     """A trained model: a task name ("rectangle", "avoid", "chair") for the shipped generator, or a path.
 
+    A task without a shipped generator (``reach``, a registered one) names no file: train one
+    (``editmp train``) and give its path.
+
     The first read of a model file on a machine reads it with torch and writes its weights to the
     cache (:mod:`safety.cache`, keyed by the file's sha256 and the library's version); later reads
     take them from there without importing torch.
@@ -306,7 +350,13 @@ def load_model(name_or_path) -> EditMPModel:
     Raises:
         ModelFileError: missing, corrupt or incompatible file; InvalidInputError: unknown name.
     """
-    if isinstance(name_or_path, str) and name_or_path in TASK_NAMES:
+    from .tasks import TASKS, task_names
+
+    if isinstance(name_or_path, str) and not Path(name_or_path).exists() and name_or_path in task_names():
+        if name_or_path not in TASKS:
+            raise ModelFileError("model", f"a model file for task {name_or_path!r} (only {list(TASKS)} ship one: "
+                                          f"train it with editmp train --task {name_or_path}, then give its path)",
+                                 name_or_path)
         path = shipped_model_path(name_or_path)
         if not path.is_file():
             raise ModelFileError("model", f"a shipped model for {name_or_path!r} (editmp/data/{name_or_path}.pt)",
@@ -314,5 +364,5 @@ def load_model(name_or_path) -> EditMPModel:
     else:
         path = Path(name_or_path)
         if not path.exists() and not str(name_or_path).endswith(".pt"):
-            raise InvalidInputError("model", f"a task name {list(TASK_NAMES)} or a model file path", name_or_path)
+            raise InvalidInputError("model", f"a task name {list(TASKS)} or a model file path", name_or_path)
     return _load_path(path)

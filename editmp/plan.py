@@ -237,7 +237,8 @@ class _Stage:
     def of(cls, scene: Scene, config: PlanConfig) -> _Stage:
         from .tasks import get_task
 
-        task = get_task(scene.task)
+        task = get_task(scene.task, scene.tool)
+        task.check_scene(scene)
         spec = task.nudge_spec(scene)
         if config.margin is not None:
             spec = replace(spec, margin=config.margin)
@@ -261,9 +262,9 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
     """Plan a certified trajectory for ``scene`` (see the module docstring).
 
     Args:
-        scene: a :class:`~safety.Scene` of one of the tasks.
+        scene: a :class:`~safety.Scene` of one of the tasks (the library's or a registered one).
         model: an :class:`~editmp.EditMPModel` (or a model file path / task name); default the
-            shipped model of the scene's task.
+            shipped model of the scene's task (a task without one, such as ``reach``, needs it).
         config: :class:`PlanConfig`.
 
     Returns:
@@ -289,6 +290,9 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
         model = load_model(model)
     if model.task != scene.task:
         raise InvalidInputError("model", f"a model of task {scene.task!r}", f"a model of task {model.task!r}")
+    if model.task_object.any_tool and model.tool != scene.tool:
+        raise InvalidInputError("model", f"a model of task {scene.task!r} with the scene's tool {scene.tool!r}",
+                                f"a model with tool {model.tool!r}")
     timings: dict = {}
 
     # 1. check the scene
@@ -511,7 +515,10 @@ def _time_and_certify(ctx: _Stage, raw, ed, shaped: _Shaped, timings, t_all) -> 
     cert = certify(traj.t, traj.q, traj.limits, ctx.checker, margin=ctx.spec.margin, dt=traj.dt,
                    start=ctx.start, goal=W[-1], path=tp.path, s=traj.s, task_checks=tp.check)
     ends = [c["value"] for c in cert.task if c["kind"] == "end"]
-    goal_err = float(ends[0]) if ends else float("nan")
+    if ends:
+        goal_err = float(ends[0])
+    else:  # a law without an end check (the default joint spline): the last sample's TCP to the target
+        goal_err = float(np.linalg.norm(tcp_positions(traj.q[-1], get_tool(ctx.scene.tool).tcp) - ctx.scene.target))
     timings["certify"] = time.perf_counter() - t0
     partial.update(trajectory=traj, certificate=cert)
     if not cert.ok:

@@ -35,15 +35,16 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from safety import InvalidInputError, tcp_positions_torch
-from safety.scene import TASK_NAMES
+from safety import InvalidInputError, get_tool, tcp_positions_torch
 
-from .coverage import tcp_of_task
 from .gan import Discriminator, GANConfig, Generator, Normalizer, Teacher, kl_loss
 from .model import EditMPModel, ModelFileError, model_payload, read_file, save_file
-from .tasks import get_task
 
-__all__ = ["train", "TrainResult", "LOG_FIELDS"]
+__all__ = ["train", "TrainResult", "LOG_FIELDS", "default_config", "TASK_LOSSES"]
+
+#: the task-space losses of a task with invariants (:meth:`Task.invariant_residual_torch`): the
+#: shipped rectangle model's (``benchmarks/train_shipped.py``, ``SHIPPED_LOSSES``)
+TASK_LOSSES = {"w_tcp": 3.0, "w_task": 1.0}
 
 LOG_FIELDS = ("step", "seconds", "d_loss", "t_loss", "g_adv", "g_teacher", "g_kl", "g_rec", "g_tcp", "g_task")
 
@@ -58,6 +59,29 @@ class TrainResult:
     losses: dict = field(default_factory=dict)
     steps_per_second: float = float("nan")
     resumed_from: int = 0
+
+
+def default_config(joints, task: str, tool: str | None = None, **over):
+    """The configuration ``editmp train`` uses for demonstrations ``joints`` (N, 8, 6) of ``task``:
+    the defaults of the shipped models (:class:`~editmp.gan.GANConfig`), the latent dimension from
+    the demonstrations (:func:`editmp.latent.choose_latent`, by the TCP of the task's tool) and, for
+    a task with invariants, the task-space losses :data:`TASK_LOSSES`. ``over``: fields to set instead
+    (``latent=16`` skips the choice).
+
+    Returns:
+        (GANConfig, LatentChoice or None when the latent was given).
+    """
+    from .latent import choose_latent
+    from .tasks import get_task
+
+    t = get_task(task, tool)
+    fields = dict(TASK_LOSSES) if t.provides("invariant_residual_torch") else {}
+    choice = None
+    if over.get("latent") is None:
+        choice = choose_latent(joints, np.array(get_tool(t.tool).tcp, float))
+        fields["latent"] = choice.latent
+    fields.update({k: v for k, v in over.items() if v is not None})
+    return GANConfig(**fields), choice
 
 
 def _dist():
@@ -94,10 +118,15 @@ def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> N
 def train(joints, task: str, out=None, config: GANConfig | None = None, steps: int | None = None,
           minutes: float | None = None, seed: int = 0, threads: int | None = None, checkpoint=None,
           checkpoint_every: int = 500, resume: bool = False, log=None, progress: bool = False,
-          ema: float = 0.99, info: dict | None = None) -> TrainResult:
+          ema: float = 0.99, info: dict | None = None, tool: str | None = None) -> TrainResult:
     """Train a generator on demonstrations ``joints`` (N, 8, 6) [rad] of ``task``.
 
     Args:
+        task: a task name (the library's or a registered one, :func:`editmp.register_task`).
+        config: :class:`~editmp.gan.GANConfig` (default ``GANConfig()``; :func:`default_config`
+            gives the one fitted to the demonstrations that ``editmp train`` uses).
+        tool: for a task that takes any tool (``reach``), the demonstrations' tool (default: the
+            task's default tool); recorded in the model. Other tasks: their own tool or None.
         out: model file written at the end (atomically); None: not written.
         steps: stop after this many steps in all (counting resumed ones); minutes: wall-time budget
             of this call. At least one of the two is required.
@@ -110,8 +139,11 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
     Raises:
         InvalidInputError: bad arguments or demonstrations; ModelFileError: a bad checkpoint.
     """
-    if task not in TASK_NAMES:
-        raise InvalidInputError("task", f"one of {list(TASK_NAMES)}", task)
+    from .tasks import get_task
+
+    task_obj = get_task(task, tool)  # InvalidInputError for an unknown task or tool
+    if tool is not None and tool != task_obj.tool:
+        raise InvalidInputError("tool", f"{task_obj.tool!r} (the {task} task's tool)", tool)
     joints = np.asarray(joints, np.float64)
     if joints.ndim != 3 or joints.shape[1:] != (8, 6) or len(joints) < 2:
         raise InvalidInputError("joints", "demonstrations of shape (N, 8, 6), N >= 2", f"shape {joints.shape}")
@@ -138,12 +170,11 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
     X = torch.tensor(norm.encode(joints), dtype=torch.float32)
     G, D, T = Generator(cfg), Discriminator(cfg), Teacher(cfg)
     G_ema = copy.deepcopy(G)
-    tcp = tcp_of_task(task)
+    tcp = np.array(get_tool(task_obj.tool).tcp, float)
     if cfg.w_tcp > 0:
         if cfg.w_rec <= 0:
             raise InvalidInputError("config.w_tcp", "0 unless w_rec > 0 (it reconstructs the latent codes)", cfg.w_tcp)
         P_demo = tcp_positions_torch(torch.tensor(joints, dtype=torch.float32), tcp)  # (N, 8, 3) [m]
-    task_obj = get_task(task)
     if cfg.w_task > 0 and task_obj.invariant_residual_torch(torch.tensor(joints[:1], dtype=torch.float32)) is None:
         raise InvalidInputError("config.w_task", f"0 for task {task!r} (it has no invariants)", cfg.w_task)
     opt_g = torch.optim.Adam(G.parameters(), cfg.lr_g, betas=(0.5, 0.999))
@@ -156,7 +187,8 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
     step, elapsed_before = 0, 0.0
     if resume:
         ck = read_file(checkpoint)
-        if "step" not in ck or ck["task"] != task or not _same_config(ck["config"], cfg):
+        if ("step" not in ck or ck["task"] != task or ck.get("tool", task_obj.tool) != task_obj.tool
+                or not _same_config(ck["config"], cfg)):
             raise ModelFileError(str(checkpoint), f"a checkpoint of this run (task {task!r}, this config)",
                                  f"task {ck['task']!r}, config {ck['config']}")
         if not np.allclose(ck["norm_mean"].numpy(), norm.mean) or not np.allclose(ck["norm_std"].numpy(), norm.std):
@@ -208,7 +240,7 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
         rd, rz = rng_states(g_data), rng_states(g_z)
         if rank != 0 or checkpoint is None:
             return
-        m = EditMPModel(task, cfg, copy.deepcopy(G_ema), norm, _info())
+        m = EditMPModel(task, cfg, copy.deepcopy(G_ema), norm, _info(), tool=task_obj.tool)
         p = model_payload(m)
         p.update({"raw_generator": G.state_dict(), "discriminator": D.state_dict(), "teacher": T.state_dict(),
                   "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(), "opt_t": opt_t.state_dict(),
@@ -340,7 +372,7 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
     flush_log()
     write_checkpoint()
     seconds = time.perf_counter() - t0
-    model = EditMPModel(task, cfg, copy.deepcopy(G_ema if ema > 0 else G), norm, _info())
+    model = EditMPModel(task, cfg, copy.deepcopy(G_ema if ema > 0 else G), norm, _info(), tool=task_obj.tool)
     if out is not None and rank == 0:
         model.save(out)
     n_new = step - resumed_from

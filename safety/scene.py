@@ -26,9 +26,55 @@ import numpy as np
 from .errors import SceneError
 from .tools import TOOLS
 
-__all__ = ["Box", "Scene", "TASK_NAMES", "rpy_to_matrix", "atomic_write", "atomic_write_text", "atomic_replace"]
+__all__ = ["Box", "Scene", "TASK_NAMES", "task_names", "register_task_name", "unregister_task_name",
+           "set_task_resolver", "rpy_to_matrix", "atomic_write", "atomic_write_text", "atomic_replace"]
 
-TASK_NAMES = ("rectangle", "avoid", "chair")
+#: the library's own tasks (the paper's three and the general ``reach``)
+TASK_NAMES = ("rectangle", "avoid", "chair", "reach")
+#: task names registered from outside the library (``editmp.register_task`` fills this; safety
+#: itself knows nothing of what a task is beyond its name)
+_REGISTERED: dict[str, None] = {}
+#: called with a name that is not known yet; returns whether it made it known (``editmp`` sets it to
+#: its entry-point lookup, so that a scene file of an installed task loads before its module is imported)
+_RESOLVER = None
+
+
+def task_names() -> tuple[str, ...]:
+    """The task names a scene may carry: :data:`TASK_NAMES`, then the registered ones, in order."""
+    return TASK_NAMES + tuple(_REGISTERED)
+
+
+def register_task_name(name: str) -> None:
+    """Let scenes name the task ``name`` (a task registered outside the library).
+
+    Raises:
+        InvalidInputError: a name that is not a non-empty string.
+    """
+    from .errors import InvalidInputError
+
+    if not isinstance(name, str) or not name:
+        raise InvalidInputError("task name", "a non-empty string", name)
+    if name not in TASK_NAMES:
+        _REGISTERED[name] = None
+
+
+def unregister_task_name(name: str) -> None:
+    """Forget a registered task name (the library's own stay)."""
+    _REGISTERED.pop(name, None)
+
+
+def set_task_resolver(resolver) -> None:
+    """``resolver(name) -> bool`` is asked about a task name a scene carries that is not known yet."""
+    global _RESOLVER
+    _RESOLVER = resolver
+
+
+def _known_task(name) -> bool:
+    if not isinstance(name, str):
+        return False
+    if name in TASK_NAMES or name in _REGISTERED:
+        return True
+    return bool(_RESOLVER is not None and _RESOLVER(name) and name in _REGISTERED)
 _KNOWN_KEYS = {"task", "start", "target", "obstacles", "tool", "params"}
 
 
@@ -99,7 +145,7 @@ class Scene:
     """A task scene. Arrays are read-only.
 
     Attributes:
-        task: One of :data:`TASK_NAMES`.
+        task: One of :func:`task_names` (the library's :data:`TASK_NAMES` and the registered ones).
         start: Start configuration, shape (6,) [rad].
         target: TCP goal position in ``base``, shape (3,) [m].
         obstacles: Box obstacles besides the table.
@@ -116,8 +162,9 @@ class Scene:
     extra: dict = field(default_factory=dict, compare=False)  # unknown JSON fields, kept on round trip
 
     def __post_init__(self):
-        if self.task not in TASK_NAMES:
-            raise SceneError("task", f"one of {list(TASK_NAMES)}", self.task)
+        if not _known_task(self.task):
+            raise SceneError("task", f"one of {list(task_names())} (a task of your own: register it first, "
+                                     f"editmp.register_task)", self.task)
         object.__setattr__(self, "start", _vector("start", self.start, 6))
         if np.any(np.abs(self.start) > 2 * np.pi + 1e-9):
             raise SceneError("start", "joint angles within [-2 pi, 2 pi] rad", self.start.tolist())

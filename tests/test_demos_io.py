@@ -73,3 +73,96 @@ def test_generated_files_record_the_planner(tmp_path):
     back = load_demos(p)
     assert np.array_equal(back.joints, demos.joints) and back.scenes == demos.scenes
     assert back.meta["task"] == "avoid" and back.meta["seed"] == 2
+
+
+# ------------------------------------------------------------------------- joints and JSON-lines scenes
+@pytest.fixture(scope="module")
+def small_set():
+    from editmp import generate_demos
+
+    demos, _ = generate_demos("reach", 4, "high", seed=7)
+    return demos
+
+
+def _write(tmp_path, joints, lines, name="scenes.jsonl"):
+    np.save(tmp_path / "joints.npy", joints)
+    (tmp_path / name).write_text("\n".join(lines) + "\n")
+    return tmp_path / "joints.npy", tmp_path / name
+
+
+def test_joints_with_json_lines_scenes(tmp_path, small_set):
+    import json
+
+    lines = [json.dumps(s.to_dict()) for s in small_set.scenes]
+    j, s = _write(tmp_path, small_set.joints, [lines[0], "", lines[1], "   ", lines[2], lines[3], ""])
+    d = load_demos(j, scenes=s)
+    assert np.array_equal(d.joints, small_set.joints) and d.scenes == small_set.scenes
+    assert (d.task, d.tool) == ("reach", "gripper_cube")
+    # a joints-only .npz takes them too
+    np.savez(tmp_path / "j.npz", joints=small_set.joints)
+    assert load_demos(tmp_path / "j.npz", scenes=s).scenes == small_set.scenes
+    # an .npz that holds its scenes takes no second set
+    small_set.save(tmp_path / "full.npz")
+    with pytest.raises(DemoFileError, match="one place") as e:
+        load_demos(tmp_path / "full.npz", scenes=s)
+    assert e.value.field == "scenes"
+
+
+def test_json_lines_errors_name_the_line(tmp_path, small_set):
+    import json
+
+    good = [json.dumps(s.to_dict()) for s in small_set.scenes]
+    j, s = _write(tmp_path, small_set.joints, good[:3])
+    with pytest.raises(DemoFileError) as e:
+        load_demos(j, scenes=s)
+    assert e.value.field == "scenes.jsonl" and "4 scenes" in e.value.expected and "3" in str(e.value.got)
+    j, s = _write(tmp_path, small_set.joints, [good[0], "", '{"task": "reach", "start": [0, 0', good[2], good[3]])
+    with pytest.raises(DemoFileError) as e:
+        load_demos(j, scenes=s)
+    assert e.value.field == "scenes.jsonl:line 3"  # the file's own line number, blank lines counted
+    bad = small_set.scenes[1].to_dict()
+    bad["obstacles"][0]["size"] = [0.04, -0.04, 0.4]
+    j, s = _write(tmp_path, small_set.joints, [good[0], json.dumps(bad), good[2], good[3]])
+    with pytest.raises(DemoFileError) as e:
+        load_demos(j, scenes=s)
+    assert e.value.field == "scenes.jsonl:line 2: obstacles[0].size"
+    other = {**small_set.scenes[2].to_dict(), "tool": "screwdriver"}
+    j, s = _write(tmp_path, small_set.joints, [good[0], good[1], json.dumps(other), good[3]])
+    with pytest.raises(DemoFileError, match="tool") as e:
+        load_demos(j, scenes=s)
+    assert e.value.field == "scenes.jsonl:line 3"
+    moved = small_set.joints.copy()
+    moved[3, 0, 1] += 0.01  # the fourth demonstration does not start at its scene's start
+    j, s = _write(tmp_path, moved, good)
+    with pytest.raises(DemoFileError, match="first waypoint") as e:
+        load_demos(j, scenes=s)
+    assert e.value.field == "scenes.jsonl:line 4: start"
+    j, s = _write(tmp_path, small_set.joints, ["", " "])
+    with pytest.raises(DemoFileError, match="one scene per line"):
+        load_demos(j, scenes=s)
+    with pytest.raises(DemoFileError, match="existing"):
+        load_demos(j, scenes=tmp_path / "none.jsonl")
+    j, s = _write(tmp_path, small_set.joints[:, :7], good)
+    with pytest.raises(DemoFileError, match="shape"):
+        load_demos(j, scenes=s)
+
+
+def test_joints_only_files_train_sample_and_measure_coverage(tmp_path, small_set, capsys):
+    """Joints alone, no scenes: training (the task and tool named), sampling, coverage; a tool that is
+    not the task's is a clear error."""
+    from editmp import load_model
+    from editmp.cli import main
+
+    np.save(tmp_path / "j.npy", small_set.joints)
+    m = tmp_path / "m.pt"
+    assert main(["train", str(tmp_path / "j.npy"), "--task", "reach", "--tool", "gripper_cube", "-o", str(m),
+                 "--steps", "3", "--batch", "4", "--threads", "1", "-q"]) == 0
+    model = load_model(m)
+    assert model.tool == "gripper_cube" and model.sample(2, seed=0).shape == (2, 8, 6)
+    assert main(["coverage", str(m), str(tmp_path / "j.npy"), "--restarts", "1", "--steps", "3"]) == 0
+    assert "coverage at 10 mm" in capsys.readouterr().out
+    assert main(["train", str(tmp_path / "j.npy"), "--task", "chair", "--tool", "gripper_cube", "-o", str(m),
+                 "--steps", "1", "-q"]) == 2
+    assert "the chair task's tool" in capsys.readouterr().err
+    assert main(["train", str(tmp_path / "j.npy"), "-o", str(m), "--steps", "1", "-q"]) == 2
+    assert "--task" in capsys.readouterr().err

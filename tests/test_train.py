@@ -143,7 +143,13 @@ def test_cli_train_and_coverage(tmp_path, capsys):
     assert main(["demos", "--task", "rectangle", "-n", "12", "--seed", "1", "-o", str(demos), "-q"]) == 0
     out = tmp_path / "r.pt"
     assert main(["train", str(demos), "-o", str(out), "--steps", "4", "--batch", "8", "--threads", "1", "-q"]) == 0
-    assert "trained rectangle for 4 steps" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "trained rectangle for 4 steps" in printed
+    # the defaults fitted to the data: rectangles vary in 4 directions (w, h, x0, y0), so 2 x 4 -> 8, and
+    # the rectangle's invariants get the shipped model's task-space losses
+    assert "latent dimension 8" in printed and "at k = 4" in printed
+    cfg = load_model(out).config
+    assert (cfg.latent, cfg.w_tcp, cfg.w_task) == (8, 3.0, 1.0)
     assert (tmp_path / "r.pt.csv").is_file()
     assert main(["coverage", str(out), str(demos), "--restarts", "1", "--steps", "5"]) == 0
     assert "coverage at 10 mm" in capsys.readouterr().out

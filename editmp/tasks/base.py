@@ -1,10 +1,57 @@
-"""The task interface shared by ``rectangle``, ``avoid`` and ``chair`` (``docs/tasks.md``).
+"""The task interface: the contract a task keeps with the library (``docs/own_task.md``).
 
-A task knows its scene distributions, its environment variables ve(scene), its movement
-variables vm(tau, scene) (numpy and differentiable torch), the editing error that editing
-drives below eta, its raw success check, and an expert demonstrator.
+A task says what a scene asks for and how a movement is judged in it. The library's tasks
+(``rectangle``, ``avoid``, ``chair``, ``reach``) and a user's own (:func:`editmp.register_task`)
+are subclasses of :class:`Task`; the library never asks a task for more than this contract.
 
-Shapes: a movement ``tau`` is (8, 6) joint angles [rad]; batched (B, 8, 6).
+Shapes: a movement ``tau`` is (8, 6) joint angles [rad]; batched (B, 8, 6). Positions are of the
+tool's TCP in the frame ``base`` [m].
+
+**Must give** (abstract: a subclass without one cannot be instantiated or registered):
+
+==========================================  =====================================================
+``name``, ``tool``                          the task's name (what scenes carry) and its tool (one of
+                                            :data:`safety.TOOLS`; ``any_tool = True``: any, bound
+                                            per scene or model by :meth:`Task.for_tool`)
+``ve_names``, ``vm_names``, ``err_names``   names of ve, vm and of the editing error's entries
+``ve(scene)``                               environment variables (n_ve,) [m]: what the scene asks
+``vm(tau, scene)``, ``vm_torch``            movement variables (..., n_vm): the same measured on a
+                                            movement (numpy; differentiable torch)
+``features(tau)``, ``features_torch``       TCP features (..., k, 3) [m] the editing error needs
+``error_from_features(F, ve)``              the editing error (..., n_err) [m] from features and ve
+                                            (numpy or torch in, the same kind out); editing is done
+                                            when every entry is within eta = 5 mm
+``success(tau, scene, checker)``            the raw success check (:class:`SuccessReport`)
+``final_checks(q, waypoints, scene)``       the task's criteria on a post-processed trajectory's
+                                            samples (besides the certificate's limits and clearance)
+==========================================  =====================================================
+
+**Has a default that a task overrides where its geometry asks** (what the library does with it):
+
+- ``edit_error``, ``edit_error_torch``: ``error_from_features(features(tau), ve(scene))``.
+- ``scene_params`` and :meth:`Task.check_scene`: the names a scene's ``params`` may hold and the
+  validation of a scene (task name, tool, parameter names; a task adds its values and geometry,
+  raising :class:`~safety.SceneError` naming the field). ``plan()`` calls it in its first stage.
+- ``nudge_spec(scene)``: what the clearance nudge keeps (:class:`postproc.nlp.NudgeSpec`; default:
+  the last TCP within 5 mm of the target, 10 mm clearance); its margin is the certified clearance.
+- ``path_kind``, ``law_waypoints``, ``path_law``: the path law (:mod:`postproc.taskpath`); the
+  default is a joint spline through the 8 waypoints, nudged by the clearance NLP ("joint"). A task
+  with a fixed end piece (a straight approach) nudges only the first :meth:`transit_length`
+  waypoints and gives :meth:`exact_approach`; "planar" tasks give :meth:`planar_frame`.
+- ``precheck``: cheap kinematic checks that rule out editing candidates before ``success`` (default:
+  none, ``success`` decides); ``shape_residual``, ``shape_ok``: extra shape residuals fast editing
+  drives (default: none); ``vm_target``: vm that fulfils ve (default vm = ve; paper-mode editing).
+
+**May give** (the library says so with a typed error where it needs one that is absent):
+
+- ``sample_scene(variance, rng)``: a scene distribution; needed by ``generate_demos`` (``editmp
+  demos``), ``editmp.sample_scene`` and the latent directions' reference scene (else a scene from
+  the demonstrations is used).
+- ``demonstrate_info(scene, rng, checker)``: an expert demonstrator; needed by ``generate_demos``.
+- ``score_lower_bound``: a cheap bound that lets fast editing skip most of its latent bank.
+- ``invariant_residual_torch``: what every movement keeps (training's ``w_task``); ``scene_of``.
+
+:meth:`Task.provides` tells which optional parts a task gives.
 """
 
 from __future__ import annotations
@@ -18,6 +65,7 @@ from safety import (CollisionChecker, EditMPError, InvalidInputError, PathCheck,
                     load_ur5)
 
 __all__ = [
+    "TaskCapabilityError",
     "T_WAYPOINTS",
     "ETA",
     "VARIANCES",
@@ -39,6 +87,22 @@ NUDGE_MARGIN = 0.010  # default clearance [m] that post-processing keeps (Task.n
 
 class DemoFailed(EditMPError):
     """The demonstrator found no valid movement for a scene (the scene is then re-drawn)."""
+
+
+class TaskCapabilityError(EditMPError, NotImplementedError):
+    """A task was asked for an optional part it does not give (a scene sampler, a demonstrator).
+
+    Attributes: task (its name), capability (what was asked, such as ``"sample_scene"``).
+    """
+
+    def __init__(self, task: str, capability: str, what: str = ""):
+        self.task, self.capability = task, capability
+        super().__init__(f"task {task!r} gives no {capability}" + (f": {what}" if what else ""))
+
+
+#: the optional parts of a task (:meth:`Task.provides`)
+OPTIONAL = ("sample_scene", "demonstrate_info", "score_lower_bound", "invariant_residual_torch", "scene_of",
+            "precheck")
 
 
 def check_tau(tau, name: str = "tau") -> np.ndarray:
@@ -118,10 +182,15 @@ class DemoResult:
 
 
 class Task(ABC):
-    """One task of the specification (docs/tasks.md). Subclasses are stateless singletons (see :func:`editmp.tasks.get_task`)."""
+    """A task: what a scene asks for and how a movement is judged in it (the contract: the module
+    docstring). Subclasses are stateless; :func:`editmp.tasks.get_task` keeps one instance per name
+    (and per tool for an ``any_tool`` task)."""
 
     name: str
     tool: str
+    #: whether the task takes any tool (``reach``): :meth:`for_tool` binds it to the tool of a scene,
+    #: demonstration set or model; False: the task's scenes carry :attr:`tool`
+    any_tool: bool = False
     ve_names: tuple[str, ...]
     vm_names: tuple[str, ...]
     err_names: tuple[str, ...]
@@ -140,9 +209,57 @@ class Task(ABC):
     scene_params: tuple[str, ...] = ("planner",)
 
     # ------------------------------------------------------------------ scenes
-    @abstractmethod
     def sample_scene(self, variance: str = "high", rng: np.random.Generator | int | None = None) -> Scene:
-        """A scene drawn from the task's high- or low-variance distribution."""
+        """A scene drawn from the task's high- or low-variance distribution (optional).
+
+        Raises:
+            TaskCapabilityError: the task gives no sampler (the default).
+        """
+        raise TaskCapabilityError(self.name, "scene sampler (sample_scene)",
+                                  "give scenes from files (editmp.Scene.from_json) or write one")
+
+    def reference_scene(self) -> Scene:
+        """The scene the latent directions measure vm in (default: ``sample_scene("low", 0)``).
+
+        Raises:
+            TaskCapabilityError: the task has no sampler; pass a scene (a demonstration's) instead.
+        """
+        return self.sample_scene("low", 0)
+
+    def provides(self, part: str) -> bool:
+        """Whether the task gives the optional ``part`` (one of :data:`OPTIONAL`): it overrides the default."""
+        if part not in OPTIONAL:
+            raise InvalidInputError("part", f"one of {list(OPTIONAL)}", part)
+        return getattr(type(self), part) is not getattr(Task, part)
+
+    def for_tool(self, tool: str | None) -> "Task":
+        """This task for scenes with ``tool``: itself, unless the task takes any tool
+        (:attr:`any_tool`), when a copy bound to that tool (its TCP measures vm and features).
+        A task with a tool of its own returns itself whatever ``tool`` is (its scene check names a
+        scene of another tool).
+
+        Raises:
+            InvalidInputError: an unknown tool for an ``any_tool`` task.
+        """
+        if tool is None or tool == self.tool or not self.any_tool:
+            return self
+        import copy
+
+        get_tool(tool)  # a known tool, else InvalidInputError
+        other = copy.copy(self)
+        other.tool = tool
+        return other
+
+    def check_scene(self, scene: Scene) -> None:
+        """Validate a scene of this task: a :class:`~safety.Scene` of this task and tool whose
+        ``params`` names are among :attr:`scene_params` (default). A task with parameters or
+        geometry of its own checks their values too (calling this first).
+
+        Raises:
+            InvalidInputError: not a Scene, another task. SceneError: another tool, an unknown or bad
+                parameter, geometry the task cannot read (naming the field, expected and got).
+        """
+        self._check_scene(scene)
 
     @abstractmethod
     def ve(self, scene: Scene) -> np.ndarray:
@@ -157,13 +274,16 @@ class Task(ABC):
     def vm_torch(self, tau, scene: Scene):
         """Differentiable movement variables (B, n_vm) of tau (B, 8, 6), a torch tensor."""
 
-    @abstractmethod
     def edit_error(self, tau: np.ndarray, scene: Scene) -> np.ndarray:
-        """Per-variable editing error (..., n_err) [m]; editing is complete when all |e| <= eta."""
+        """Per-variable editing error (..., n_err) [m]; editing is complete when all |e| <= eta.
+        Default: :meth:`error_from_features` of :meth:`features` and :meth:`ve`."""
+        self.check_scene(scene)
+        return self.error_from_features(self.features(check_tau(tau)), self.ve(scene))
 
-    @abstractmethod
     def edit_error_torch(self, tau, scene: Scene):
-        """Differentiable editing error (B, n_err) of tau (B, 8, 6)."""
+        """Differentiable editing error (B, n_err) of tau (B, 8, 6) (default: as :meth:`edit_error`)."""
+        self.check_scene(scene)
+        return self.error_from_features(self.features_torch(tau), self.ve(scene))
 
     # ------------------------------------------------------------------ editing in ve space
     # The editing error depends on a movement only through a few TCP features (positions [m]) and on
@@ -240,18 +360,22 @@ class Task(ABC):
     def precheck(self, tau: np.ndarray, scene: Scene) -> SuccessReport:
         """:meth:`success` without the certified path check (its "collision_free" check left out):
         what can be judged from the waypoints' kinematics alone, for ruling candidates out cheaply.
-        ``success(tau).ok`` implies ``precheck(tau).ok``."""
+        ``success(tau).ok`` implies ``precheck(tau).ok``. Default, for a task that gives no
+        ``_report(tau, scene, path)``: no checks (an empty report that holds; ``success`` decides)."""
         self._check_scene(scene)
         tau = check_tau(tau)
         if tau.shape != (8, 6):
             raise InvalidInputError("tau", "one movement of shape (8, 6)", f"shape {tau.shape}")
+        if type(self)._report is Task._report:
+            return SuccessReport(True, {}, {}, "")
         rep = self._report(tau, scene, _ASSUMED_CLEAR)
         checks = {k: v for k, v in rep.checks.items() if k != "collision_free"}
         figures = {k: v for k, v in rep.figures.items() if k not in ("clearance_bound", "min_sample_clearance")}
         return SuccessReport(all(checks.values()), checks, figures, rep.reason)
 
     def _report(self, tau: np.ndarray, scene: Scene, path: PathCheck) -> SuccessReport:
-        """The success report of ``tau`` given its path check (every task implements it)."""
+        """The success report of ``tau`` given its certified path check (optional: a task that gives
+        it gets :meth:`precheck` from it, with the path assumed clear)."""
         raise NotImplementedError
 
     @abstractmethod
@@ -268,10 +392,15 @@ class Task(ABC):
         """
         return self.demonstrate_info(scene, rng, checker).tau
 
-    @abstractmethod
     def demonstrate_info(self, scene: Scene, rng: np.random.Generator,
                          checker: CollisionChecker | None = None) -> DemoResult:
-        """Like :meth:`demonstrate`, with how the movement was found and the checks it passed."""
+        """Like :meth:`demonstrate`, with how the movement was found and the checks it passed (optional).
+
+        Raises:
+            TaskCapabilityError: the task gives no demonstrator (the default).
+        """
+        raise TaskCapabilityError(self.name, "demonstrator (demonstrate_info)",
+                                  "give demonstrations from files (editmp.load_demos) or write one")
 
     # ------------------------------------------------------------------ helpers
     def _rng(self, rng) -> np.random.Generator:
@@ -330,8 +459,17 @@ class Task(ABC):
         return PathLaw((Joint(waypoints, knots),), get_tool(scene.tool).tcp)
 
     def transit_length(self) -> int:
-        """How many of the law waypoints (from the start) the joint NLP nudges ("joint" tasks)."""
+        """How many of the law waypoints (from the start) the joint NLP nudges ("joint" tasks): all
+        8 by default; fewer where the path ends in a piece of its own (a straight approach), which
+        :meth:`exact_approach` then puts back after the nudge."""
         return T_WAYPOINTS
+
+    def exact_approach(self, scene: Scene, transit) -> np.ndarray:
+        """("joint" tasks with :meth:`transit_length` < 8) the law waypoints (8, 6) [rad] from a nudged
+        transit (m, 6): the transit's last waypoint kept, the waypoints after it put exactly on the
+        task's geometry (by IK). The NLP keeps the transit's end fixed (``NudgeSpec.fix_last``)."""
+        raise NotImplementedError(f"task {self.name!r} nudges {self.transit_length()} waypoints but gives no "
+                                  f"exact_approach")
 
     def planar_frame(self, scene: Scene):
         """("planar" tasks) the TCP rotation (3, 3) and the plane height z [m] of the polyline."""
