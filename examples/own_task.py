@@ -2,6 +2,7 @@
 
     python examples/own_task.py              # --small (the default): runs in well under a minute
     python examples/own_task.py --full       # the benchmark size (512 demonstrations, 15 minutes, 200 scenes)
+    python examples/own_task.py --n 64 --steps 300 --scenes 20   # any size between (a benchmark run too)
     editmp --task-module examples/own_task.py demos --task shelf -n 64 -o shelf.npz   # the task on the command line
 
 What it shows:
@@ -18,9 +19,9 @@ What it shows:
 4. An edit to an unseen scene and a certified plan (URScript written with ``--out``).
 
 ``--full`` is a benchmark: 512 demonstrations, the defaults, ``--minutes`` of training (15), coverage
-of the demonstrations, then ``plan()`` on 200 unseen scenes; it writes
-``benchmarks/results/own_task.json``. Its figures are those of the run that wrote that file; where
-the file is absent, ``--full`` has not been run.
+of the demonstrations, then ``plan()`` on 200 unseen scenes; it writes the key ``shelf/full`` of
+``benchmarks/results/own_task.json`` (other sizes: their own key, such as ``shelf/n64_steps300_scenes20``),
+with the commit and the date. A size whose key is absent from that file has not been run.
 """
 
 from __future__ import annotations
@@ -151,7 +152,7 @@ def run(n: int, steps: int | None, minutes: float | None, scenes: int, small: bo
         cov = coverage(r.model, demos.joints)
         res.update(cov10=cov.shares[0], cov5=cov.shares[1])
         print(cov.summary())
-    plans, ends, failures = 0, [], {}
+    plans, ends, times, failures = 0, [], [], {}
     first = None
     for i in range(scenes):
         scene = task.sample_scene("high", 10_000 + seed * 1000 + i)  # seeds no demonstration used
@@ -165,6 +166,7 @@ def run(n: int, steps: int | None, minutes: float | None, scenes: int, small: bo
             continue
         plans += 1
         ends.append(p.goal_error)
+        times.append(p.timings["total"])
         if first is None:
             first = p
             print(f"unseen scene {i} (shelf {scene.obstacle('shelf').size[2] * 100:.1f} cm high): {p}")
@@ -175,7 +177,8 @@ def run(n: int, steps: int | None, minutes: float | None, scenes: int, small: bo
         if small and plans:
             break
     res.update(scenes_tried=i + 1, certified=plans, failures=failures,
-               end_error_max_m=float(max(ends)) if ends else None)
+               end_error_max_m=float(max(ends)) if ends else None,
+               plan_seconds_median=float(np.median(times)) if times else None)
     print(f"certified plans: {plans} of {i + 1} unseen scenes" +
           (f", end within {max(ends) * 1e3:.4f} mm" if ends else ""))
     return res
@@ -184,30 +187,41 @@ def run(n: int, steps: int | None, minutes: float | None, scenes: int, small: bo
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     size = ap.add_mutually_exclusive_group()
-    size.add_argument("--small", action="store_true", help="the test size (default): 16 demonstrations, 80 steps")
+    size.add_argument("--small", action="store_true", help="the test size (default): 16 demonstrations, 80 steps of "
+                                                           "small networks, up to 3 unseen scenes until one plans")
     size.add_argument("--full", action="store_true", help="the benchmark size: 512 demonstrations, 15 minutes, "
                                                           "200 unseen scenes (writes benchmarks/results/own_task.json)")
-    ap.add_argument("--minutes", type=float, default=15.0, help="training time at --full")
+    ap.add_argument("--n", type=int, help="demonstrations (--full: 512)")
+    ap.add_argument("--minutes", type=float, help="training time (--full: 15)")
+    ap.add_argument("--steps", type=int, help="training steps instead of a time")
+    ap.add_argument("--scenes", type=int, help="unseen scenes to plan (--full: 200)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("-o", "--out", type=Path, help="folder for the first plan's URScript program")
     args = ap.parse_args(argv)
-    if args.full:
-        res = run(512, None, args.minutes, 200, False, args.seed, args.out, quiet=False)
-        root = Path(__file__).resolve().parents[1]
-        sys.path.insert(0, str(root))
-        import platform
-        import subprocess
+    sized = args.full or any(v is not None for v in (args.n, args.minutes, args.steps, args.scenes))
+    if not sized:
+        res = run(16, 80, None, 3, True, args.seed, args.out)
+        return 0 if res["certified"] else 1
+    n = args.n or 512
+    steps = args.steps
+    minutes = None if steps is not None else (args.minutes or 15.0)
+    scenes = args.scenes or 200
+    res = run(n, steps, minutes, scenes, False, args.seed, args.out, quiet=False)
+    root = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root))
+    import platform
+    import subprocess
 
-        from benchmarks._results import merge_result
+    from benchmarks._results import merge_result
 
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True,
-                                text=True).stdout.strip()
-        res = {"commit": commit, "date": time.strftime("%Y-%m-%d"), "platform": platform.platform(), **res}
-        merge_result(root / "benchmarks" / "results" / "own_task.json", "shelf/full", res)
-        print(json.dumps(res, indent=1))
-        return 0
-    res = run(16, 80, None, 3, True, args.seed, args.out)
-    return 0 if res["certified"] else 1
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True,
+                            text=True).stdout.strip()
+    res = {"commit": commit, "date": time.strftime("%Y-%m-%d"), "platform": platform.platform(), **res}
+    key = "shelf/full" if (n, steps, minutes, scenes) == (512, None, 15.0, 200) else \
+        f"shelf/n{n}_" + (f"steps{steps}" if steps is not None else f"min{minutes:g}") + f"_scenes{scenes}"
+    merge_result(root / "benchmarks" / "results" / "own_task.json", key, res)
+    print(json.dumps(res, indent=1))
+    return 0
 
 
 if __name__ == "__main__":

@@ -171,3 +171,16 @@ def test_reach_trains_on_chair_demonstrations_then_edits_and_plans(chair_demos, 
     # and a task without a shipped model says so
     assert main(["plan", str(tmp_path / f"s{i}.json"), "-o", str(tmp_path / "x")]) == 2
     assert "train it with editmp train --task reach" in capsys.readouterr().err
+
+
+def test_the_documented_reach_scene_is_valid():
+    """The scene in docs/own_task.md loads, is admitted, and its demonstration is certified."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "own_task.md").read_text()
+    block = text.split("```json\n", 1)[1].split("```", 1)[0]
+    sc = Scene.from_json(block)
+    task = get_task("reach", sc.tool)
+    assert task._admit(sc)
+    r = task.demonstrate_info(sc, np.random.default_rng(0))
+    assert editmp.postprocess(sc, r.tau).certificate.ok
