@@ -49,7 +49,7 @@ from editmp.demos import generate_demos, load_demos  # noqa: E402
 from editmp.directions import latent_directions  # noqa: E402
 from editmp.gan import GANConfig  # noqa: E402
 from editmp.model import load_model  # noqa: E402
-from editmp.train import train  # noqa: E402
+from editmp.train import TASK_LOSSES, train  # noqa: E402
 from benchmarks._results import merge_result  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,7 +62,7 @@ SHIPPED_LATENT = {"rectangle": 8, "avoid": 16, "chair": 32}
 # Task-space losses of each shipped generator (GANConfig.w_tcp, w_task). The rectangle's raw success
 # needs every waypoint within 2 mm of the drawing plane, which joint-space losses alone miss (12 %
 # of 1000 samples kept it; with these, 98.5 %; a one-off measurement).
-SHIPPED_LOSSES = {"rectangle": {"w_tcp": 3.0, "w_task": 1.0}}
+SHIPPED_LOSSES = {"rectangle": dict(TASK_LOSSES)}  # editmp train's default for a task with invariants
 # Tasks trained for a fixed number of steps, without the coverage stop (the last chunk is kept):
 # the rectangle's plane and orientation keep improving after its coverage reaches the target
 # (fast editing's raw success, one-off runs of benchmarks/compare_edit_models.py not committed:

@@ -54,8 +54,11 @@ def _demos_and_task(path, task, scenes=None, tool=None):
     if task is None:
         raise InvalidInputError("--task", "a task name for a joints-only file", "nothing")
     t = get_task(task)
-    if tool is None and demos.tool is not None:
+    if tool is None:
         tool = demos.tool
+    elif demos.tool is not None and demos.tool != tool:
+        raise InvalidInputError("tool", f"{tool!r} (given, or the model's)", f"{demos.tool!r} (the demonstrations' "
+                                                                             f"scenes)")
     if tool is not None and not t.any_tool and tool != t.tool:
         raise InvalidInputError("tool", f"{t.tool!r} (the {task} task's tool)", f"{tool!r} (the demonstrations')")
     return demos, task, (tool if t.any_tool else None)

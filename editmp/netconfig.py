@@ -47,8 +47,9 @@ class GANConfig:
     z_i, the generator gets ``w_rec * ||G(z_i) - tau_i||^2`` and the codes a moment-matching
     prior ``w_prior * (|mean z|^2 + |cov z - I|^2)`` so that z ~ N(0, I) still samples the
     demonstrations' distribution. With w_rec = 0 the losses are the paper's alone.
-    latent: dimension of z (the paper's 8, the default; the shipped avoid and chair models use 16
-    and 32, see benchmarks/train_shipped.py). Our
+    latent: dimension of z (the paper's 8, the default here; ``editmp train`` without ``--latent``
+    chooses it from the demonstrations, :func:`editmp.train.default_config`; the shipped avoid and
+    chair models use 16 and 32, see benchmarks/train_shipped.py). Our
     demonstrators vary in more independent directions than 8 (``benchmarks/ablate_latent.py``:
     the best 8-dimensional affine fit reproduces 47 % of the chair demonstrations within 10 mm, a
     12-dimensional one 100 %), so a wider latent is the first thing to try for coverage.
