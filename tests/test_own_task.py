@@ -186,8 +186,15 @@ def test_entry_points_register_tasks(monkeypatch):
 
     monkeypatch.setattr(tasks, "_entry_points", lambda: [Broken()])
     monkeypatch.setattr(tasks, "_ENTRY_POINTS_SEEN", False)
+    monkeypatch.setattr(tasks, "_BROKEN", {})
+    with pytest.raises(TaskRegistrationError, match="entry point"):  # asked for by name: why it is absent
+        get_task("mini")
+    monkeypatch.setattr(tasks, "_ENTRY_POINTS_SEEN", False)
+    with pytest.warns(RuntimeWarning, match="not loaded"):  # listed: left out, every other task still there
+        names = editmp.task_names()
+    assert "mini" not in names and "reach" in names
     with pytest.raises(TaskRegistrationError, match="entry point"):
-        editmp.task_names()
+        get_task("mini")
 
 
 @pytest.fixture(scope="module")

@@ -39,6 +39,7 @@ _BUILTIN = {"rectangle": ("rectangle", "RectangleTask"), "avoid": ("avoid", "Avo
 _REGISTERED: dict[str, Task] = {}  # name -> the registered instance
 _TASKS: dict[tuple[str, str | None], Task] = {}  # (name, tool) -> instance
 _ENTRY_POINTS_SEEN = False
+_BROKEN: dict = {}  # installed tasks that failed to load: name -> why
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_.-]{0,63}$")
 _PATH_KINDS = ("fixed", "planar", "joint")
 
@@ -52,7 +53,8 @@ class TaskRegistrationError(InvalidInputError):
 
 
 def task_names() -> tuple[str, ...]:
-    """Every task name: the library's, then the registered and installed ones (entry points)."""
+    """Every task name: the library's, then the registered and installed ones (entry points; one that
+    fails to load is left out with a warning, and :func:`get_task` of it raises why)."""
     _load_entry_points()
     return tuple(_BUILTIN) + tuple(n for n in _REGISTERED if n not in _BUILTIN)
 
@@ -69,6 +71,8 @@ def get_task(name: str, tool: str | None = None) -> Task:
     if key in _TASKS:
         return _TASKS[key]
     if not isinstance(name, str) or (name not in _BUILTIN and name not in _REGISTERED and not _resolve(name)):
+        if name in _BROKEN:
+            raise _BROKEN[name]
         raise InvalidInputError("task", f"one of {list(task_names())} (a task of your own: editmp.register_task)",
                                 name)
     base = _TASKS.get((name, None))
@@ -221,7 +225,13 @@ def _load_entry_points() -> None:
     _ENTRY_POINTS_SEEN = True
     for ep in _entry_points():
         if ep.name not in _BUILTIN and ep.name not in _REGISTERED:
-            _load_entry_point(ep)
+            try:
+                _load_entry_point(ep)
+            except TaskRegistrationError as e:  # one broken plugin does not take every command down
+                import warnings
+
+                _BROKEN[ep.name] = e
+                warnings.warn(f"editmp: installed task {ep.name!r} not loaded: {e}", RuntimeWarning, stacklevel=2)
 
 
 def _resolve(name: str) -> bool:

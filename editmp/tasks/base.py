@@ -101,8 +101,7 @@ class TaskCapabilityError(EditMPError, NotImplementedError):
 
 
 #: the optional parts of a task (:meth:`Task.provides`)
-OPTIONAL = ("sample_scene", "demonstrate_info", "score_lower_bound", "invariant_residual_torch", "scene_of",
-            "precheck")
+OPTIONAL = ("sample_scene", "demonstrate_info", "score_lower_bound", "invariant_residual_torch", "scene_of")
 
 
 def check_tau(tau, name: str = "tau") -> np.ndarray:
