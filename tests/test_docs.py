@@ -99,7 +99,9 @@ def test_doc_scenes_plan_and_certify(path, text):
     import editmp
 
     scene = editmp.Scene.from_json(text)
-    editmp.get_task(scene.task).ve(scene)
+    editmp.get_task(scene.task, scene.tool).ve(scene)  # a task that takes any tool: bound to the scene's
+    if scene.task not in editmp.TASKS:  # no shipped model (reach): the scene is valid, planning needs a trained one
+        return
     p = editmp.plan(scene)
     assert p.certificate.ok and p.goal_error <= 5e-4
 
@@ -129,7 +131,7 @@ def test_scene_error_table_is_what_the_code_says():
         d = ns["d"]
         try:
             scene = editmp.Scene.from_json(d) if isinstance(d, str) else editmp.Scene.from_dict(d)
-            editmp.get_task(scene.task).ve(scene)
+            editmp.get_task(scene.task, scene.tool).ve(scene)  # a task that takes any tool: bound to the scene's
         except editmp.EditMPError as e:
             got = f"{type(e).__name__}: {e}"
         else:
@@ -214,9 +216,27 @@ def test_named_commands_exist_and_parse(path, capsys):
         argv = editmp_argv(tokens)
         if argv is None:
             continue
-        assert argv and argv[0] in names, f"{rel(path)}:{line}: {' '.join(tokens)}"
+        sub = list(argv)
+        while sub[:1] == ["--task-module"]:  # the one option before the command
+            sub = sub[2:]
+        assert sub and sub[0] in names, f"{rel(path)}:{line}: {' '.join(tokens)}"
+        # the repository's own task modules are imported (a user's, such as my_task.py, are not here)
+        modules = [argv[i + 1] for i in range(len(argv) - 1) if argv[i] == "--task-module" and (ROOT / argv[i + 1]).is_file()]
         try:
-            _parser().parse_args(argv)
+            if modules:  # the command's own tasks first, as the command line does, then its parser
+                import os
+
+                from editmp.cli import _import_task_modules, build_parser
+
+                here = os.getcwd()
+                os.chdir(ROOT)
+                try:
+                    _import_task_modules(modules)
+                    build_parser().parse_args(argv)
+                finally:
+                    os.chdir(here)
+            else:
+                _parser().parse_args(argv)
         except SystemExit:
             pytest.fail(f"{rel(path)}:{line}: does not parse: {' '.join(tokens)}\n{capsys.readouterr().err}")
 
