@@ -119,7 +119,7 @@ from safety import (
     ur5_branch,
 )
 
-from .planning import resample_keep_corners, rrt_connect
+from .planning import joint_transit
 from .base import DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, _torch, check_tau
 
 __all__ = [
@@ -771,24 +771,7 @@ class ChairTask(Task):
         checker = checker or CollisionChecker(scene)
         q0 = np.array(scene.start, float)
         qg = self.goal_configuration(scene, drift=float(rng.uniform(-DRIFT_MAX, DRIFT_MAX)))
-        limits = checker.robot.limits
-        lo = np.maximum(np.minimum(q0, qg) - 1.2, limits.lower)
-        hi = np.minimum(np.maximum(q0, qg) + 1.2, limits.upper)
-        shoulder, elbow, wrist = ur5_branch(q0)
-        lo[2], hi[2] = (0.05, math.pi - 0.05) if elbow > 0 else (-math.pi + 0.05, -0.05)
-        lo[4], hi[4] = (0.05, math.pi - 0.05) if wrist > 0 else (-math.pi + 0.05, -0.05)
-        for q in (q0, qg):
-            if np.any(q < lo) or np.any(q > hi):
-                raise DemoFailed("start or goal outside the planner's branch bounds")
-
-        def valid(st) -> bool:
-            q = np.array([st[i] for i in range(6)])
-            return bool(checker.min_clearance(q, cap=PLAN_MARGIN).distance >= PLAN_MARGIN)
-
-        pts = rrt_connect(lo, hi, q0, qg, valid, rng, 0.005, time_limit)
-        tau = resample_keep_corners(pts, 8)
-        tau[0], tau[-1] = q0, qg
-        return tau
+        return joint_transit(checker, q0, qg, rng, 8, PLAN_MARGIN, time_limit)
 
     # ------------------------------------------------------------------ post-processing
     # ------------------------------------------------------------------ the path law
