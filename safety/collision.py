@@ -269,12 +269,9 @@ def _link_geometry(robot) -> list:
     the STL meshes, their convex hulls by scipy), kept in the on-disk cache (:mod:`safety.cache`)
     keyed by the robot files' hashes, so that a later process reads neither meshes nor URDF geometry."""
     from . import cache
+    from .robot import robot_files_key
 
-    from .robot import robot_files_stamp
-
-    share = Path(robot.package_dir)
-    key = cache.key_of("ur5-links", urdf=cache.file_hash(robot.urdf_path), meshes=robot_files_stamp(robot.urdf_path),
-                       share=str(share))
+    key = cache.key_of("ur5-links", **robot_files_key(Path(robot.urdf_path)), share=str(Path(robot.package_dir)))
 
     def unpack(a):
         n = int(a["n"])
@@ -526,6 +523,7 @@ class CollisionChecker:
         cap = gt["cap"]
         self._cap_rr = cap[self._self_a, 6] + cap[self._self_b, 6]
         self._ss_r = self._sph[self._ss_i, 3] + self._sph[self._ss_j, 3]
+        self._ss_flat = self._ss_i * len(self._sph) + self._ss_j  # each sphere pair's entry of a (S, S) matrix
         self._pairs_list = [tuple(int(v) for v in row) for row in self.pairs]
         # box frame: local = R^T (c - t)  ->  C @ R - t @ R
         self._box_cR = np.einsum("bj,bjk->bk", self._box_c, self._box_R)
@@ -659,51 +657,11 @@ class CollisionChecker:
             return np.concatenate([env, selfd - self._cap_rr], axis=-1)
         return env
 
-    def _one_tables(self):
-        """Index tables for one configuration: each table vertex's entry in (7 frames x vertices),
-        each self sphere pair's entry in the (spheres x spheres) matrix."""
-        if not hasattr(self, "_one"):
-            ns = len(self._sph_local)
-            if len(self._tab_cols):  # a checker with the table
-                nv = len(self._tab_V)
-                tab = (self._tab_vjoint * nv + np.arange(nv), np.ascontiguousarray(self._tab_V.T))
-            else:
-                tab = (np.zeros(0, int), np.zeros((3, 0)))
-            self._one = (tab[0], self._ss_i * ns + self._ss_j, tab[1])
-        return self._one
-
     def _bounds_one(self, F: np.ndarray) -> np.ndarray:
         """Lower bounds (P,) at one configuration's frames (7, 4, 4), self pairs from their sphere
         pairs (looser than lower_bounds' capsules, and cheaper for a single configuration)."""
-        tab_idx, ss_idx, tab_VT = self._one_tables()
         C = self.sphere_centers(None, F)
-        env = np.empty(self.n_env)
-        nbox = self._sph_nbox
-        if nbox:  # as _env_bounds, for one configuration
-            L = C @ self._sph_boxRg
-            L -= self._sph_boxcRg
-            np.abs(L, out=L)
-            L -= self._sph_boxhg
-            inside = np.minimum(np.maximum(np.maximum(L[:, :nbox], L[:, nbox:2 * nbox]), L[:, 2 * nbox:]), 0.0)
-            np.maximum(L, 0.0, out=L)
-            L *= L
-            sb = np.sqrt(L[:, :nbox] + L[:, nbox:2 * nbox] + L[:, 2 * nbox:])
-            sb += inside
-            sb -= self._sph_r[:, None]
-            body_box = np.minimum.reduceat(sb, self._sph_starts, axis=0)
-            env[self._sph_cols] = body_box[self._env_b[self._sph_cols], self._env_k[self._sph_cols]]
-        if len(self._tab_cols):  # as _table_distances, for one configuration
-            tab = np.empty(len(self._tab_cols))
-            if len(self._tab_V):
-                # every vertex's height in every frame (one product), then each in its own frame's
-                Z = F[:, 2, :3] @ tab_VT  # (7, V)
-                Z += F[:, 2, 3:4]
-                tab[self._tab_poly] = np.minimum.reduceat(Z.ravel()[tab_idx], self._tab_starts) - self._tab_top
-            for col, j, P, r, h in self._tab_cyl:
-                Tc = F[j] @ P
-                az = abs(Tc[2, 2])
-                tab[col] = Tc[2, 3] - h * az - r * np.sqrt(max(1 - az * az, 0.0)) - self._tab_top
-            env[self._tab_cols] = tab
+        env = self._env_bounds(C, F)
         if not len(self._ss_i):
             return env
         # sphere pairs: every centre distance from one Gram matrix (rounding ~1e-15 m, well inside
@@ -711,7 +669,7 @@ class CollisionChecker:
         n2 = np.einsum("ij,ij->i", C, C)
         D2 = n2[:, None] + n2[None, :]
         D2 -= 2.0 * (C @ C.T)
-        d2 = D2.ravel()[ss_idx]
+        d2 = D2.ravel()[self._ss_flat]
         np.maximum(d2, 0.0, out=d2)
         dd = np.sqrt(d2)
         dd -= self._ss_r + 1e-9

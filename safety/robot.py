@@ -439,7 +439,7 @@ def visual_meshes() -> tuple[VisualMesh, ...]:
 
     robot = load_ur5()
     urdf, _, share = find_robot_data()
-    key = cache.key_of("ur5-visuals", urdf=cache.file_hash(urdf), meshes=robot_files_stamp(urdf), share=str(share))
+    key = cache.key_of("ur5-visuals", **robot_files_key(Path(urdf)), share=str(share))
     got: dict = {}
 
     def unpack(a):
@@ -482,11 +482,14 @@ def visual_meshes() -> tuple[VisualMesh, ...]:
     return tuple(out)
 
 
-def robot_files_stamp(urdf: Path) -> list:
-    """(relative path, size, mtime) of every file under the robot's ``meshes`` folder: part of the
-    cache keys of what is derived from them (:mod:`safety.cache`)."""
+@functools.lru_cache(maxsize=4)
+def robot_files_key(urdf: Path) -> dict:
+    """What the cache keys of data derived from the robot's files hold (:mod:`safety.cache`): the
+    URDF's sha256 and (relative path, size, mtime) of every file under its ``meshes`` folder;
+    read once per process."""
+    from . import cache
+
     meshes = Path(urdf).parents[1] / "meshes"
-    if not meshes.is_dir():
-        return []
-    return sorted((str(p.relative_to(meshes)), p.stat().st_size, p.stat().st_mtime_ns)
-                  for p in meshes.rglob("*") if p.is_file())
+    stamp = sorted((str(p.relative_to(meshes)), p.stat().st_size, p.stat().st_mtime_ns)
+                   for p in meshes.rglob("*") if p.is_file()) if meshes.is_dir() else []
+    return {"urdf": cache.file_hash(urdf), "meshes": stamp}
