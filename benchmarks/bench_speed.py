@@ -17,8 +17,13 @@ on a shared, noisy machine; the other revision is checked out in a temporary git
    success and the executed path's figures (``benchmarks/executed.py``), which must not change.
 4. ``min_clearance`` of one configuration against 5 boxes and the table (chair demonstrations,
    as ``bench_world.py`` measures it): median [us].
+5. **Parts** (``parts``): the chair clearance NLP's build in a new process (both trees); in this
+   tree the generator's erf against scipy's, its decode of 132 codes with numpy's BLAS on one
+   thread against the process's default, and the certificate of 8 chair plans with the heap
+   padded (``import editmp``'s default) against ``EDITMP_HEAP_PAD=0``.
 
-Writes ``benchmarks/results/speed.json`` (this side, the other, their ratios; commit, date, host).
+Writes ``benchmarks/results/speed.json``: key ``against:REV`` (this side, the other, their ratios;
+commit, date, host), and ``parts:against:REV`` for 5.
 """
 
 from __future__ import annotations
@@ -82,6 +87,82 @@ for _ in range(3):
 print(json.dumps({"us": float(np.median(meds) * 1e6), "boxes": len(demos.scenes[0].obstacles), "configs": len(cfgs)}))
 """
 
+NLP_BUILD = """
+import json, time
+from dataclasses import replace
+import editmp
+from editmp.tasks import get_task
+from postproc.nlp import build_clearance_nlp
+scene = editmp.sample_scene("chair", "high", 300000)
+task = get_task("chair")
+spec = replace(task.nudge_spec(scene), tcp_tolerance=0.05, joint_tolerance=0.6)  # what plan() builds for
+t0 = time.perf_counter()
+build_clearance_nlp(len(scene.obstacles), scene.tool, spec, n_waypoints=task.transit_length())
+print(json.dumps({"s": time.perf_counter() - t0}))
+"""
+
+CERTIFY = """
+import json, time
+import numpy as np
+import editmp
+from safety import CollisionChecker, certify
+plans = [editmp.plan(editmp.sample_scene("chair", "high", 300000 + i)) for i in range(8)]
+ts = []
+for p in plans:
+    tr, cc = p.trajectory, CollisionChecker(p.scene)
+    best = 1e9
+    for _ in range(3):
+        cc._path_cache.clear()
+        t0 = time.perf_counter()
+        certify(tr.t, tr.q, tr.limits, cc, margin=p.margin, dt=tr.dt, start=p.scene.start, goal=p.waypoints[-1],
+                path=p.path.path, s=tr.s, task_checks=p.path.check)
+        best = min(best, time.perf_counter() - t0)
+    ts.append(best)
+print(json.dumps({"ms": float(np.median(ts) * 1e3)}))
+"""
+
+IN_PROCESS = """
+import json, time
+import numpy as np
+from scipy.special import erf
+import editmp
+from editmp.edit import _one_blas_thread
+from editmp.infer import erf32
+
+def best(f, n=30):
+    f()
+    return min(_t(f) for _ in range(n))
+
+def _t(f):
+    t0 = time.perf_counter(); f(); return time.perf_counter() - t0
+
+x = np.random.default_rng(0).standard_normal((1056, 128)).astype(np.float32)
+m = editmp.load_model("chair")
+z = np.random.default_rng(1).standard_normal((132, m.latent)).astype(np.float32)
+def one():
+    with _one_blas_thread():
+        m.decode_np(z)
+print(json.dumps({"erf32_us": best(lambda: erf32(x)) * 1e6, "scipy_erf_us": best(lambda: erf(x)) * 1e6,
+                  "decode_132_default_blas_us": best(lambda: m.decode_np(z)) * 1e6,
+                  "decode_132_one_blas_thread_us": best(one) * 1e6}))
+"""
+
+
+def parts(trees: dict, caches: Path) -> dict:
+    """The parts behind the docs' figures (see the module docstring, 5)."""
+    out = {"nlp_build_s": {}}
+    for name, tree in trees.items():
+        runs = [_json_of([sys.executable, "-c", NLP_BUILD], tree, caches / name)["s"] for _ in range(3)]
+        out["nlp_build_s"][name] = round(float(np.median(runs)), 3)
+    r = _json_of([sys.executable, "-c", IN_PROCESS], trees["this"], caches / "this")
+    out.update({k: round(v, 1) for k, v in r.items()})
+    out["certify_8_chair_plans_ms"] = {}
+    for pad, label in (("1", "heap_pad_on"), ("0", "heap_pad_off")):
+        r = _json_of([sys.executable, "-c", CERTIFY], trees["this"], caches / "this", {"EDITMP_HEAP_PAD": pad})
+        out["certify_8_chair_plans_ms"][label] = round(r["ms"], 2)
+    return out
+
+
 
 def _env(tree: Path, cache: Path | None) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1")
@@ -91,8 +172,9 @@ def _env(tree: Path, cache: Path | None) -> dict:
     return env
 
 
-def _json_of(cmd, tree: Path, cache: Path | None) -> dict:
-    r = subprocess.run(cmd, cwd=tree, env=_env(tree, cache), capture_output=True, text=True, timeout=600)
+def _json_of(cmd, tree: Path, cache: Path | None, extra_env: dict | None = None) -> dict:
+    r = subprocess.run(cmd, cwd=tree, env={**_env(tree, cache), **(extra_env or {})}, capture_output=True, text=True,
+                       timeout=600)
     if r.returncode != 0:
         raise RuntimeError(f"{cmd[:3]} in {tree} failed: {r.stderr[-800:]}")
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -124,7 +206,7 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=40, help="warm scenes per task")
     ap.add_argument("--cold", type=int, default=5, help="cold-start rounds per side")
     ap.add_argument("--tasks", nargs="+", default=["rectangle", "avoid", "chair"])
-    ap.add_argument("--skip", nargs="*", default=[], choices=["cold", "first", "warm", "clearance"])
+    ap.add_argument("--skip", nargs="*", default=[], choices=["cold", "first", "warm", "clearance", "parts"])
     ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results" / "speed.json"))
     args = ap.parse_args(argv)
     from tqdm import tqdm
@@ -167,6 +249,9 @@ def main(argv=None) -> int:
                                          "first_stages_ms": {k: round(v * 1e3, 1) for k, v in r["stages"].items()}}
                 print(task, "first plan():", json.dumps(first[task]), flush=True)
             out["first_plan"] = first
+        if "parts" not in args.skip:
+            merge_result(Path(args.results), f"parts:against:{args.against}", {**head, **parts(trees, caches)})
+            print("parts written", flush=True)
         if "clearance" not in args.skip:
             mc = {}
             for name in ("this", "before"):
@@ -207,7 +292,8 @@ def main(argv=None) -> int:
     finally:
         subprocess.run(["git", "worktree", "remove", "--force", str(other)], cwd=ROOT, capture_output=True)
         shutil.rmtree(caches, ignore_errors=True)
-    merge_result(Path(args.results), f"against:{args.against}", out)
+    if set(out) - set(head):  # a section of the comparison ran (the parts have their own key)
+        merge_result(Path(args.results), f"against:{args.against}", out)
     print(f"wrote {args.results}")
     return 0
 

@@ -68,8 +68,8 @@ def _pad_the_heap() -> None:
     """glibc's ``mallopt(M_TOP_PAD, 64 MiB)``: the heap keeps up to 64 MiB of freed memory instead of
     handing it back after every large temporary array. Without it, a process that has not grown its
     heap before (one that never imported torch, as a planning process now is) pays page faults on
-    each of numpy's large temporaries again: the certificate's batched clearance bounds ran 3x slower
-    (18 against 6 ms on the same input, measured). Linux with glibc only; ``EDITMP_HEAP_PAD=0``
+    each of numpy's large temporaries again: the certificate of 8 chair plans took 32.7 against 20.6 ms
+    with the pad (``benchmarks/bench_speed.py``, its parts). Linux with glibc only; ``EDITMP_HEAP_PAD=0``
     leaves the allocator as it is."""
     import ctypes
     import os

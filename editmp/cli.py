@@ -216,7 +216,7 @@ def _cmd_plan(args) -> int:
     files = [p.to_urscript(out / "program.script", lookahead=args.lookahead, gain=args.gain),
              p.to_csv(out / "trajectory.csv"), p.to_json(out / "trajectory.json"),
              p.to_html(out / "plan.html")]
-    if args.plots:  # matplotlib's import and two pictures: about a second, so only when asked
+    if args.plots:  # matplotlib is imported only for these pictures, so only when asked
         from .plotting import plot_plan, plot_trajectory
 
         files += [plot_trajectory(p.trajectory, out / "limits.png", title=f"{scene.task}: joint motion against limits"),

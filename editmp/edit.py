@@ -250,9 +250,10 @@ def _blas_controller():
 
 def _one_blas_thread():
     """A context (use it in ``with``: the limit holds from the call until the block ends) in which
-    numpy's BLAS runs on one thread: the generator's small products are several times slower when
-    OpenBLAS spreads them over busy cores (measured 10x on 2 cores), while the certificate's large
-    batched products are faster on all of them (3x, measured), so the limit is the editing's alone."""
+    numpy's BLAS runs on one thread: the generator's small products gain nothing from more threads
+    (132 codes: 4.1 ms on one thread, 4.0 ms on the default two, ``benchmarks/bench_speed.py``'s
+    parts, an idle host) and lose when OpenBLAS spreads them over cores that other work holds; the
+    certificate's large batched products keep every core, so the limit is the editing's alone."""
     return _blas_controller().limit(limits=1, user_api="blas")
 
 

@@ -23,7 +23,8 @@ _CODE = np.eye(T_STEPS, dtype=np.float32)
 
 # erf as a rational function in float32 (the approximation Eigen uses for float erf): |error| <=
 # 4.3e-7 over the reals (measured on a grid of 2e6 points against scipy.special.erf in float64),
-# five times faster than scipy's erf on float32 arrays, which computes in double
+# 5.3x faster than scipy's erf on float32 arrays, which computes in double (489 against 2581 us
+# for 1056 x 128 values, benchmarks/bench_speed.py's parts)
 _ERF_P = tuple(np.float32(a) for a in (-2.72614225801306e-10, 2.77068142495902e-08, -2.10102402082508e-06,
                                        -5.69250639462346e-05, -7.34990630326855e-04, -2.95459980854025e-03,
                                        -1.60960333262415e-02))
