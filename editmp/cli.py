@@ -367,6 +367,10 @@ def main(argv=None) -> int:
     except EditMPError as e:
         print(f"editmp {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as e:  # Ctrl-C: one line, no traceback; what was finished is kept
+        msg = str(e) or "interrupted"
+        print(f"\neditmp {args.command}: {msg}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

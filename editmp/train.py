@@ -58,6 +58,20 @@ TASK_LOSSES = {"w_tcp": 3.0, "w_task": 1.0}
 LOG_FIELDS = ("step", "seconds", "d_loss", "t_loss", "g_adv", "g_teacher", "g_kl", "g_rec", "g_tcp", "g_task")
 
 
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`train`: the step in progress was finished and a checkpoint written.
+
+    ``step``: the steps done; ``checkpoint``: the checkpoint file (None when the run has none), from
+    which ``resume=True`` continues exactly where the run stopped. The model file is not written, so
+    that an interrupted run never replaces a finished model. A second Ctrl-C stops at once.
+    """
+
+    def __init__(self, step: int, checkpoint):
+        self.step, self.checkpoint = int(step), checkpoint
+        where = f"checkpoint {checkpoint} (continue with resume / --resume)" if checkpoint else "no checkpoint"
+        super().__init__(f"training interrupted after {step} steps; {where}")
+
+
 @dataclass
 class TrainResult:
     """What a training run did: the model, its steps, wall time [s], and the last losses."""
@@ -126,6 +140,32 @@ def _same_config(saved: dict, cfg: GANConfig) -> bool:
         return GANConfig.from_dict(saved) == cfg
     except InvalidInputError:
         return False
+
+
+class _FirstInterrupt:
+    """Ctrl-C (SIGINT) sets ``hit`` once; the handler that was there before is back for the second."""
+
+    def __init__(self):
+        import signal
+        import threading
+
+        self.hit, self._old = False, None
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.getsignal(signal.SIGINT)
+            signal.signal(signal.SIGINT, self._handle)
+
+    def _handle(self, signum, frame):
+        import signal
+
+        self.hit = True
+        signal.signal(signal.SIGINT, self._old if self._old is not None else signal.default_int_handler)
+
+    def restore(self):
+        import signal
+
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+            self._old = None
 
 
 def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
@@ -301,105 +341,113 @@ def train(joints, task: str, out=None, config: GANConfig | None = None, steps: i
     losses = {}
     for mod in (G, D, T):
         mod.train()
-    while True:
-        stop = steps is not None and step >= steps
-        if minutes is not None and time.perf_counter() - t0 >= minutes * 60:
-            stop = True
-        if dist is not None:  # rank 0 decides
-            flag = torch.tensor([1.0 if stop else 0.0], device=dev)
-            dist.broadcast(flag, 0)
-            stop = bool(flag.item())
-        if stop:
-            break
-        idx = torch.randint(len(X), (B,), generator=g_data, device="cpu").to(dev)
-        real = X[idx]
-        z = _draw(g_z, B, cfg.latent, device=dev)
-        z2 = _draw(g_z, B, cfg.latent, device=dev)
-        # (1) discriminator
-        with torch.no_grad():
-            fake = G(z)
-        real_in = real.detach().requires_grad_(cfg.r1 > 0)
-        d_out = Dd(_noisy(torch.cat([real_in, fake]), cfg.d_noise, g_z))
-        d_loss = F.binary_cross_entropy_with_logits(d_out, torch.cat([ones, zeros]))
-        if cfg.r1 > 0:  # R1: gradient penalty at the demonstrations
-            (grad,) = torch.autograd.grad(d_out[:B].sum(), real_in, create_graph=True)
-            d_total = d_loss + 0.5 * cfg.r1 * grad.pow(2).sum(dim=(1, 2)).mean()
-        else:
-            d_total = d_loss
-        opt_d.zero_grad(set_to_none=True)
-        d_total.backward()
-        opt_d.step()
-        # (2) Teacher Net
-        noise = fake - fake.mean(0, keepdim=True)
-        t_loss = F.mse_loss(Td(cfg.alpha * real + (1 - cfg.alpha) * noise), real)
-        opt_t.zero_grad(set_to_none=True)
-        t_loss.backward()
-        opt_t.step()
-        # (3) generator. The discriminator sees demonstrations and generated trajectories in one
-        # batch, here as in (1), so that its BatchNorm statistics are those it was trained with;
-        # the Teacher judges with its running statistics (eval mode), learnt on demonstrations.
-        use_codes = cfg.w_rec > 0
-        zc = codes[idx] if use_codes else None
-        g_out = Gd(torch.cat([z2, zc]) if use_codes else z2)  # one forward (DDP), random and learnt codes
-        fake = g_out[:B]
-        d_out = D(_noisy(torch.cat([real, fake]), cfg.d_noise, g_z))
-        d_real, d_fake = d_out[:B].detach(), d_out[B:]
-        T.eval()
-        g_teacher = F.mse_loss(T(fake), fake)
-        T.train()
-        g_adv = F.binary_cross_entropy_with_logits(d_fake, ones)
-        g_kl = kl_loss(d_real, d_fake)
-        g_loss = cfg.w_adv * g_adv + cfg.w_teacher * g_teacher + cfg.w_kl * g_kl
-        g_rec = torch.zeros((), device=dev)
-        g_tcp, g_task = torch.zeros((), device=dev), torch.zeros((), device=dev)
-        if cfg.w_task > 0:  # the task's invariants on generated movements (GANConfig.w_task)
-            r_inv = task_obj.invariant_residual_torch(norm.decode(fake))
-            g_task = 2 * F.huber_loss(r_inv, torch.zeros_like(r_inv), delta=1.0)  # r^2 within, 2|r| - 1 beyond
-            g_loss = g_loss + cfg.w_task * g_task
-        if use_codes:  # latent codes per demonstration (see GANConfig.w_rec)
-            g_rec = F.mse_loss(g_out[B:], real)
-            if cfg.w_tcp > 0:  # the same in task space [cm^2] (GANConfig.w_tcp)
-                P = tcp_positions_torch(norm.decode(g_out[B:]), tcp)
-                g_tcp = (P - P_demo[idx]).pow(2).sum(-1).mean() * 1e4
-                g_loss = g_loss + cfg.w_tcp * g_tcp
-            mu = codes.mean(0)
-            cov = torch.cov(codes.T)
-            prior = mu.pow(2).sum() + (cov - torch.eye(cfg.latent, device=dev)).pow(2).sum()
-            g_loss = g_loss + cfg.w_rec * g_rec + cfg.w_prior * prior
-            opt_c.zero_grad(set_to_none=True)
-        opt_g.zero_grad(set_to_none=True)
-        g_loss.backward()
-        opt_g.step()
-        if use_codes:
-            if dist is not None:
-                dist.all_reduce(codes.grad)
-                codes.grad.div_(world)
-            opt_c.step()
-        step += 1
-        if dist is not None:  # BatchNorm statistics are per process: average them
-            for mod in (G, D, T):
-                for b in mod.buffers():
-                    if b.is_floating_point():
-                        dist.all_reduce(b)
-                        b.div_(world)
-        _ema_update(G_ema, G, ema if step > 1 else 0.0)
-        if step % 10 == 0 or step == 1:
-            losses = {"d_loss": d_loss.item(), "t_loss": t_loss.item(), "g_adv": g_adv.item(),
-                      "g_teacher": g_teacher.item(), "g_kl": g_kl.item(), "g_rec": g_rec.item(),
-                      "g_tcp": g_tcp.item(), "g_task": g_task.item()}
-            log_rows.append({"step": step, "seconds": round(elapsed_before + time.perf_counter() - t0, 3),
-                             **{k: f"{v:.6g}" for k, v in losses.items()}})
+    interrupted = _FirstInterrupt()
+    try:
+        while True:
+            stop = steps is not None and step >= steps
+            if minutes is not None and time.perf_counter() - t0 >= minutes * 60:
+                stop = True
+            if interrupted.hit:
+                stop = True
+            if dist is not None:  # rank 0 decides
+                flag = torch.tensor([1.0 if stop else 0.0], device=dev)
+                dist.broadcast(flag, 0)
+                stop = bool(flag.item())
+            if stop:
+                break
+            idx = torch.randint(len(X), (B,), generator=g_data, device="cpu").to(dev)
+            real = X[idx]
+            z = _draw(g_z, B, cfg.latent, device=dev)
+            z2 = _draw(g_z, B, cfg.latent, device=dev)
+            # (1) discriminator
+            with torch.no_grad():
+                fake = G(z)
+            real_in = real.detach().requires_grad_(cfg.r1 > 0)
+            d_out = Dd(_noisy(torch.cat([real_in, fake]), cfg.d_noise, g_z))
+            d_loss = F.binary_cross_entropy_with_logits(d_out, torch.cat([ones, zeros]))
+            if cfg.r1 > 0:  # R1: gradient penalty at the demonstrations
+                (grad,) = torch.autograd.grad(d_out[:B].sum(), real_in, create_graph=True)
+                d_total = d_loss + 0.5 * cfg.r1 * grad.pow(2).sum(dim=(1, 2)).mean()
+            else:
+                d_total = d_loss
+            opt_d.zero_grad(set_to_none=True)
+            d_total.backward()
+            opt_d.step()
+            # (2) Teacher Net
+            noise = fake - fake.mean(0, keepdim=True)
+            t_loss = F.mse_loss(Td(cfg.alpha * real + (1 - cfg.alpha) * noise), real)
+            opt_t.zero_grad(set_to_none=True)
+            t_loss.backward()
+            opt_t.step()
+            # (3) generator. The discriminator sees demonstrations and generated trajectories in one
+            # batch, here as in (1), so that its BatchNorm statistics are those it was trained with;
+            # the Teacher judges with its running statistics (eval mode), learnt on demonstrations.
+            use_codes = cfg.w_rec > 0
+            zc = codes[idx] if use_codes else None
+            g_out = Gd(torch.cat([z2, zc]) if use_codes else z2)  # one forward (DDP), random and learnt codes
+            fake = g_out[:B]
+            d_out = D(_noisy(torch.cat([real, fake]), cfg.d_noise, g_z))
+            d_real, d_fake = d_out[:B].detach(), d_out[B:]
+            T.eval()
+            g_teacher = F.mse_loss(T(fake), fake)
+            T.train()
+            g_adv = F.binary_cross_entropy_with_logits(d_fake, ones)
+            g_kl = kl_loss(d_real, d_fake)
+            g_loss = cfg.w_adv * g_adv + cfg.w_teacher * g_teacher + cfg.w_kl * g_kl
+            g_rec = torch.zeros((), device=dev)
+            g_tcp, g_task = torch.zeros((), device=dev), torch.zeros((), device=dev)
+            if cfg.w_task > 0:  # the task's invariants on generated movements (GANConfig.w_task)
+                r_inv = task_obj.invariant_residual_torch(norm.decode(fake))
+                g_task = 2 * F.huber_loss(r_inv, torch.zeros_like(r_inv), delta=1.0)  # r^2 within, 2|r| - 1 beyond
+                g_loss = g_loss + cfg.w_task * g_task
+            if use_codes:  # latent codes per demonstration (see GANConfig.w_rec)
+                g_rec = F.mse_loss(g_out[B:], real)
+                if cfg.w_tcp > 0:  # the same in task space [cm^2] (GANConfig.w_tcp)
+                    P = tcp_positions_torch(norm.decode(g_out[B:]), tcp)
+                    g_tcp = (P - P_demo[idx]).pow(2).sum(-1).mean() * 1e4
+                    g_loss = g_loss + cfg.w_tcp * g_tcp
+                mu = codes.mean(0)
+                cov = torch.cov(codes.T)
+                prior = mu.pow(2).sum() + (cov - torch.eye(cfg.latent, device=dev)).pow(2).sum()
+                g_loss = g_loss + cfg.w_rec * g_rec + cfg.w_prior * prior
+                opt_c.zero_grad(set_to_none=True)
+            opt_g.zero_grad(set_to_none=True)
+            g_loss.backward()
+            opt_g.step()
+            if use_codes:
+                if dist is not None:
+                    dist.all_reduce(codes.grad)
+                    codes.grad.div_(world)
+                opt_c.step()
+            step += 1
+            if dist is not None:  # BatchNorm statistics are per process: average them
+                for mod in (G, D, T):
+                    for b in mod.buffers():
+                        if b.is_floating_point():
+                            dist.all_reduce(b)
+                            b.div_(world)
+            _ema_update(G_ema, G, ema if step > 1 else 0.0)
+            if step % 10 == 0 or step == 1:
+                losses = {"d_loss": d_loss.item(), "t_loss": t_loss.item(), "g_adv": g_adv.item(),
+                          "g_teacher": g_teacher.item(), "g_kl": g_kl.item(), "g_rec": g_rec.item(),
+                          "g_tcp": g_tcp.item(), "g_task": g_task.item()}
+                log_rows.append({"step": step, "seconds": round(elapsed_before + time.perf_counter() - t0, 3),
+                                 **{k: f"{v:.6g}" for k, v in losses.items()}})
+                if bar is not None:
+                    bar.set_postfix(d=f"{losses['d_loss']:.3f}", t=f"{losses['t_loss']:.4f}")
             if bar is not None:
-                bar.set_postfix(d=f"{losses['d_loss']:.3f}", t=f"{losses['t_loss']:.4f}")
-        if bar is not None:
-            bar.update(1)
-        if checkpoint is not None and checkpoint_every and step % checkpoint_every == 0:
-            flush_log()
-            write_checkpoint()
+                bar.update(1)
+            if checkpoint is not None and checkpoint_every and step % checkpoint_every == 0:
+                flush_log()
+                write_checkpoint()
+    finally:
+        interrupted.restore()
     if bar is not None:
         bar.close()
     flush_log()
     write_checkpoint()
+    if interrupted.hit:
+        raise TrainingInterrupted(step, checkpoint if rank == 0 else None)
     if dev.type == "cuda":  # the queued kernels count in the time
         torch.cuda.synchronize(dev)
     seconds = time.perf_counter() - t0

@@ -158,3 +158,59 @@ def test_cli_train_and_coverage(tmp_path, capsys):
                  "--latent", "10", "--w-tcp", "2", "--w-task", "0.5"]) == 0
     cfg = load_model(out2).config
     assert (cfg.latent, cfg.w_tcp, cfg.w_task) == (10, 2.0, 0.5)
+
+
+def _interrupt_at(monkeypatch, at_step: int):
+    """Send this process a SIGINT (Ctrl-C) from inside training step ``at_step``."""
+    import os
+    import signal
+
+    import editmp.train as tr
+
+    calls = {"n": 0}
+    real = tr._ema_update
+
+    def ema_then_ctrl_c(*a, **k):
+        real(*a, **k)
+        calls["n"] += 1
+        if calls["n"] == at_step:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(tr, "_ema_update", ema_then_ctrl_c)
+
+
+def test_ctrl_c_finishes_the_step_writes_a_checkpoint_and_resumes_exactly(toy, tmp_path, monkeypatch):
+    import signal
+
+    from editmp.train import TrainingInterrupted
+
+    full = train(toy, "rectangle", None, SMALL, steps=12, seed=3, threads=1)
+    before = signal.getsignal(signal.SIGINT)
+    _interrupt_at(monkeypatch, 7)
+    with pytest.raises(TrainingInterrupted) as e:
+        train(toy, "rectangle", tmp_path / "m.pt", SMALL, steps=10**6, seed=3, threads=1)
+    assert e.value.step == 7 and isinstance(e.value, KeyboardInterrupt)
+    assert signal.getsignal(signal.SIGINT) is before  # the handler is put back
+    assert not (tmp_path / "m.pt").exists()  # an interrupted run writes no model
+    assert read_file(tmp_path / "m.pt.ckpt")["step"] == 7
+    monkeypatch.undo()
+    resumed = train(toy, "rectangle", tmp_path / "m.pt", SMALL, steps=12, seed=3, threads=1, resume=True)
+    assert resumed.resumed_from == 7
+    a, b = full.model.generator.state_dict(), resumed.model.generator.state_dict()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_cli_train_ctrl_c_is_one_line_and_exit_130(tmp_path, capsys, monkeypatch):
+    demos = tmp_path / "d.npz"
+    assert main(["demos", "--task", "rectangle", "-n", "8", "--seed", "2", "-o", str(demos), "-q"]) == 0
+    good = tmp_path / "r.pt"
+    assert main(["train", str(demos), "-o", str(good), "--steps", "2", "--batch", "8", "--threads", "1", "-q"]) == 0
+    digest = good.read_bytes()
+    capsys.readouterr()
+    _interrupt_at(monkeypatch, 3)
+    assert main(["train", str(demos), "-o", str(good), "--steps", "100000", "--batch", "8", "--threads", "1",
+                 "-q"]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted after 3 steps" in err and "--resume" in err and "Traceback" not in err
+    assert good.read_bytes() == digest  # the finished model is not replaced
