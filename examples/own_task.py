@@ -149,12 +149,14 @@ def run(n: int, steps: int | None, minutes: float | None, scenes: int, small: bo
                train_seconds=round(time.perf_counter() - t0, 1))
     print(f"trained {r.steps} steps in {res['train_seconds']} s (latent {cfg.latent})")
     if not small:
-        cov = coverage(r.model, demos.joints)
+        cov = coverage(r.model, demos.joints, progress=not quiet)
         res.update(cov10=cov.shares[0], cov5=cov.shares[1])
         print(cov.summary())
     plans, ends, times, failures = 0, [], [], {}
     first = None
-    for i in range(scenes):
+    from tqdm import tqdm
+
+    for i in tqdm(range(scenes), desc="plan unseen scenes", unit="scene", disable=quiet or small):
         scene = task.sample_scene("high", 10_000 + seed * 1000 + i)  # seeds no demonstration used
         try:
             p = editmp.plan(scene, model=r.model)
@@ -206,7 +208,11 @@ def main(argv=None) -> int:
     steps = args.steps
     minutes = None if steps is not None else (args.minutes or 15.0)
     scenes = args.scenes or 200
-    res = run(n, steps, minutes, scenes, False, args.seed, args.out, quiet=False)
+    try:
+        res = run(n, steps, minutes, scenes, False, args.seed, args.out, quiet=False)
+    except KeyboardInterrupt:
+        print("\ninterrupted: nothing was written to benchmarks/results/own_task.json", file=sys.stderr)
+        return 130
     root = Path(__file__).resolve().parents[1]
     sys.path.insert(0, str(root))
     import platform
