@@ -337,7 +337,8 @@ def _check_scene(scene: Scene, config: PlanConfig, timings: dict) -> _Stage:
         raise CollisionError(f"scene.start {np.round(ctx.start, 4).tolist()} is outside the joint position limits")
     c0 = ctx.checker.min_clearance(ctx.start)
     if c0.distance < 0:
-        raise CollisionError(f"scene.start collides: {c0.pair[0]} - {c0.pair[1]} at {c0.distance * 1e3:.1f} mm")
+        raise CollisionError(f"scene.start collides: {c0.pair[0]} - {c0.pair[1]} at {c0.distance * 1e3:.1f} mm",
+                             tuple(c0.pair), c0.distance)
     _check_reach(scene)
     timings["check"] = time.perf_counter() - t0
     if ctx.task.path_kind == "joint":

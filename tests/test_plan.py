@@ -80,8 +80,10 @@ def test_start_in_collision_is_a_typed_error():
     d["start"] = list(np.asarray(d["start"]) + np.array([0, 0.9, 0, 0, 0, 0]))  # shoulder down into the table
     bad = editmp.Scene.from_dict(d)
     assert CollisionChecker(bad).min_clearance(bad.start).distance < 0
-    with pytest.raises(CollisionError, match="start collides"):
+    with pytest.raises(CollisionError, match="start collides") as e:
         plan(bad)
+    c = CollisionChecker(bad).min_clearance(bad.start)
+    assert e.value.pair == tuple(c.pair) and "table" in e.value.pair and e.value.distance == c.distance < 0
 
 
 def test_unreachable_goal_is_a_typed_error():
