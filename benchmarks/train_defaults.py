@@ -47,7 +47,12 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=512)
     ap.add_argument("--work", type=Path, default=ROOT / "out" / "train_defaults")
     ap.add_argument("--results", type=Path, default=OUT)
+    ap.add_argument("--coverage-only", action="store_true",
+                    help="measure the coverage of the models an earlier run of this script left in --work")
     args = ap.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)  # the inversion: two threads on a busy 2-core host ran 100x slower (3.9 s a step)
 
     from editmp.coverage import coverage
     from editmp.demos import generate_demos, load_demos, save_demos
@@ -67,17 +72,24 @@ def main(argv=None) -> int:
             model_file = args.work / f"{task}.pt"
             cmd = [sys.executable, "-m", "editmp", "train", str(demos_file), "-o", str(model_file),
                    "--minutes", f"{args.minutes:g}", "--log", str(args.work / f"{task}.csv")]
-            print("$ editmp " + " ".join(cmd[3:]), flush=True)
+            if not args.coverage_only:
+                print("$ editmp " + " ".join(cmd[3:]), flush=True)
             load_before = os.getloadavg()
             t0 = time.perf_counter()
-            proc = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
-            wall = time.perf_counter() - t0
-            load_after = os.getloadavg()
-            sys.stdout.write(proc.stdout)
-            if proc.returncode != 0:
-                print(f"{task}: editmp train failed with exit status {proc.returncode}", file=sys.stderr)
-                return proc.returncode
-            m = re.search(r"latent (\d+)", proc.stdout)
+            if args.coverage_only:
+                proc = None
+                old = json.loads(args.results.read_text()).get(f"{task}/{args.minutes:g}min", {}) \
+                    if args.results.is_file() else {}
+                wall, load_after = old.get("train_wall_s"), None
+            else:
+                proc = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.PIPE, text=True)
+                wall = round(time.perf_counter() - t0, 1)
+                load_after = os.getloadavg()
+                sys.stdout.write(proc.stdout)
+                if proc.returncode != 0:
+                    print(f"{task}: editmp train failed with exit status {proc.returncode}", file=sys.stderr)
+                    return proc.returncode
+            m = re.search(r"latent (\d+)", proc.stdout) if proc is not None else None
             model = load_model(model_file)
             cov = coverage(model, load_demos(demos_file).joints, progress=True)
             ref = shipped.get(task, {})
@@ -87,8 +99,10 @@ def main(argv=None) -> int:
                 "demos": f"generate_demos({task!r}, {args.n}, 'high', seed=0)",
                 "latent": model.config.latent, "latent_printed": int(m.group(1)) if m else None,
                 "steps": model.info.get("steps"), "train_s": model.info.get("seconds"),
-                "train_wall_s": round(wall, 1),
-                "loadavg_1min_before_after": [round(load_before[0], 2), round(load_after[0], 2)],
+                "train_wall_s": wall,
+                "loadavg_1min_before_after": None if load_after is None else [round(load_before[0], 2),
+                                                                              round(load_after[0], 2)],
+                "steps_per_s": round(model.info["steps"] / model.info["seconds"], 2),
                 "cov10": cov.shares[0], "cov5": cov.shares[1],
                 "median_mm": round(float(1000 * np.median(cov.distance)), 3),
                 "inversion_s": round(cov.seconds, 1),
