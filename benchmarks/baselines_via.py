@@ -3,9 +3,10 @@
     python benchmarks/baselines_via.py [--n 100]
 
 ProMP (``ProMPBaseline``, EM) fitted on ``generate_demos("avoid", 512, variance, seed=0)``,
-conditioned on start, via-point and goal (``use_via=True``, the tables' setting) or on start and
-goal only, over n scenes ``sample_scene("avoid", variance, 300000 + i)``; raw = ``task.success``.
-Writes ``benchmarks/results/baselines_via.json``.
+conditioned on start, via-point and goal (``protocol="via"``) or on start and goal only
+(``protocol="paper"``, written as ``no_via``), over n scenes ``sample_scene("avoid", variance,
+300000 + i)``; raw = ``task.success``. Writes ``benchmarks/results/baselines_via.json``.
+``benchmarks/tables.py`` shows both protocols for every baseline.
 """
 
 from __future__ import annotations
@@ -39,9 +40,9 @@ def main(argv=None) -> int:
     res = {"n": args.n, "scenes": "sample_scene('avoid', variance, 300000 + i)"}
     for variance in ("high", "low"):
         demos, _ = editmp.generate_demos("avoid", 512, variance, seed=0)
-        for use_via in (True, False):
+        for protocol in ("via", "paper"):
             t0 = time.perf_counter()
-            b = ProMPBaseline(use_via=use_via).fit(demos)
+            b = ProMPBaseline(protocol=protocol).fit(demos)
             fit_s = time.perf_counter() - t0
             ok = []
             for i in range(args.n):
@@ -50,7 +51,7 @@ def main(argv=None) -> int:
                     ok.append(task.success(b.generate(scene), scene).ok)
                 except BaselineFailed:
                     ok.append(False)
-            key = f"{variance}/{'via' if use_via else 'no_via'}"
+            key = f"{variance}/{'via' if protocol == 'via' else 'no_via'}"
             res[key] = {"raw_success": round(float(np.mean(ok)), 3), "fit_s": round(fit_s, 1)}
             print(key, res[key], flush=True)
     atomic_write_text(args.out, json.dumps(res, indent=1) + "\n")

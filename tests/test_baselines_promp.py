@@ -144,13 +144,17 @@ def test_generate_on_test_scenes(fitted, method, task):
             assert np.linalg.norm(fk(y, c.tcp)[:3, 3] - xyz) < 0.01  # passes its via-point
 
 
-def test_promp_without_via_points_ignores_them(demos):
+def test_promp_in_the_paper_protocol_ignores_the_via_points(demos):
     d = demos("chair")
     scene = get_task("chair").sample_scene("high", TEST_SEED)
-    b = ProMPBaseline(use_via=False, learning="regression").fit(d)
-    c = conditioning(scene, seed=b.mean_demo_)
-    assert len(b.observations(c)) == 2
-    np.testing.assert_allclose(b.generate_from(c), b.generate_from(dataclasses.replace(c, via_q=())))
+    b = ProMPBaseline(protocol="paper", learning="regression").fit(d)
+    c = conditioning(scene, seed=b.mean_demo_)  # the via protocol's, with the apex
+    cp = conditioning(scene, seed=b.mean_demo_, protocol="paper")
+    assert len(b.observations(c)) == 3 and len(b.observations(cp)) == 2
+    np.testing.assert_allclose(b.generate(scene), b.generate_from(dataclasses.replace(c, via_q=())))
+    np.testing.assert_allclose(b.generate(scene), b.generate_from(cp))
+    # the same fitted ProMP under the via protocol takes the apex, and moves elsewhere
+    assert np.abs(b.with_protocol("via").generate(scene) - b.generate(scene)).max() > 1e-3
 
 
 # --------------------------------------------------------------------------- (c) misuse

@@ -7,12 +7,24 @@ Methods (each module imported on first use): ``ProMPBaseline``, ``DMPBaseline``,
 ``AdaptProMPBaseline`` (:mod:`.promp`), ``KMPBaseline`` (:mod:`.kmp`), ``GAMPBaseline`` and
 ``GAMPConfig`` (:mod:`.gamp`), ``RRTConnectBaseline`` (:mod:`.rrt`), and EditMP itself behind the
 same interface, ``EditMPMethod`` (:mod:`.editmp_method`). See :mod:`editmp.baselines.base` for the
-scene information every method is given; ``METHODS`` maps the tables' names to the classes.
+scene information every method is given and its two protocols (``PROTOCOLS``: "via" gives the
+task's via-points, "paper" only start and target); ``METHODS`` maps the tables' names to the classes.
 """
 
 from importlib import import_module
 
-from .base import Baseline, BaselineFailed, Conditioning, check_fit_demos, conditioning, resample_waypoints, task_rotation
+from .base import (
+    PROTOCOLS,
+    Baseline,
+    BaselineFailed,
+    Conditioning,
+    check_fit_demos,
+    check_protocol,
+    conditioning,
+    protocols_agree,
+    resample_waypoints,
+    task_rotation,
+)
 
 _LAZY = {
     "ProMPBaseline": "promp", "DMPBaseline": "promp", "AdaptProMPBaseline": "promp", "KMPBaseline": "kmp",
@@ -23,8 +35,8 @@ METHODS = {"EditMP": "EditMPMethod", "ProMP": "ProMPBaseline", "DMP": "DMPBaseli
            "AdaptProMP": "AdaptProMPBaseline", "KMP": "KMPBaseline", "GAMP": "GAMPBaseline",
            "RRTConnect": "RRTConnectBaseline"}
 
-__all__ = ["METHODS", "Baseline", "BaselineFailed", "Conditioning", "check_fit_demos", "conditioning",  # noqa: RUF022
-           "resample_waypoints", "task_rotation", *_LAZY]
+__all__ = ["METHODS", "PROTOCOLS", "Baseline", "BaselineFailed", "Conditioning", "check_fit_demos",  # noqa: RUF022
+           "check_protocol", "conditioning", "protocols_agree", "resample_waypoints", "task_rotation", *_LAZY]
 
 
 def __getattr__(name: str):

@@ -7,6 +7,20 @@ ve. :func:`conditioning` turns a scene into that information in the form the mov
 use it: start and goal as joint configurations and as TCP positions, and the task's via-points
 (phase in [0, 1], TCP position) with their joint configurations (IK at the task's tool orientation).
 
+Two protocols (:data:`PROTOCOLS`) say which via-points a baseline is given:
+
+- ``"via"`` (the default): the fixed via-points below, which ve implies.
+- ``"paper"``: what the EditMP paper gives its baselines, the task's start and target only: no
+  via-points for avoid and chair. Each method then takes of that what it takes by its nature (DMP
+  the goal; ProMP and KMP the start and end points; AdaptProMP also the obstacles; GAMP its
+  condition without via-points; RRTConnect start, goal and obstacles). For the rectangle the
+  target *is* the rectangle: its six corner and mid-side points are the task's target, not points
+  ve implies on the way, so both protocols give them (:func:`protocols_agree`).
+
+A method that takes no via-points (DMP, RRTConnect, EditMP itself) gives the same movement under
+both protocols; :attr:`Baseline.takes_via` says which do, :attr:`Baseline.fit_takes_via` which use
+them in ``fit`` too (GAMP's condition vector), so must be fitted once per protocol.
+
 The via-points per task (fixed here so that every method is conditioned on the same ones):
 
 - ``rectangle``: the six ideal corner and mid-side points p1..p6 at phases i/7 (p0 is the start,
@@ -32,16 +46,21 @@ import numpy as np
 from safety import EditMPError, InvalidInputError, Scene, UnreachableError, get_tool, ik, pose
 
 __all__ = [
+    "PROTOCOLS",
     "Baseline",
     "BaselineFailed",
     "Conditioning",
     "check_fit_demos",
+    "check_protocol",
     "conditioning",
+    "protocols_agree",
     "resample_waypoints",
     "task_rotation",
 ]
 
 T = 8  # waypoints of a movement
+#: the conditioning protocols: "via" gives the task's via-points, "paper" only start and target
+PROTOCOLS = ("via", "paper")
 
 
 class BaselineFailed(EditMPError):
@@ -55,7 +74,8 @@ class Conditioning:
     start_q, goal_q: (6,) [rad]; start_xyz, goal_xyz: (3,) TCP positions [m] in ``base``;
     rotation: (3, 3) the task's TCP orientation (for chair, the yaw-0 tool-down one; its yaw is free);
     tcp: (4, 4) the tool's TCP in tool0; via: tuple of (phase, xyz (3,)); via_q: the same via-points as
-    joint configurations, tuple of (phase, q (6,)); obstacles: the scene's boxes; ve: (n_ve,) [m].
+    joint configurations, tuple of (phase, q (6,)); obstacles: the scene's boxes; ve: (n_ve,) [m];
+    protocol: the protocol it was made under (:data:`PROTOCOLS`).
     """
 
     task: str
@@ -69,6 +89,25 @@ class Conditioning:
     via_q: tuple
     obstacles: tuple
     ve: np.ndarray
+    protocol: str = "via"
+
+
+def check_protocol(protocol, field: str = "protocol") -> str:
+    """``protocol`` if it is one of :data:`PROTOCOLS`; else :class:`InvalidInputError` naming ``field``."""
+    if not isinstance(protocol, str) or protocol not in PROTOCOLS:
+        raise InvalidInputError(field, f"one of {list(PROTOCOLS)}", protocol)
+    return protocol
+
+
+def protocols_agree(task: str) -> bool:
+    """Whether both protocols give a scene of ``task`` the same conditioning.
+
+    True for the rectangle (its corner points are the task's target, given in both), False for
+    avoid and chair (their via-points are given under "via" only).
+    """
+    if task not in ("rectangle", "avoid", "chair"):
+        raise InvalidInputError("task", "rectangle, avoid or chair", task)
+    return task == "rectangle"
 
 
 def task_rotation(task: str) -> np.ndarray:
@@ -95,17 +134,23 @@ def _ik(rotation, xyz, seed, tcp, what: str) -> np.ndarray:
         raise BaselineFailed(f"IK of the {what} at {np.round(xyz, 4).tolist()} failed: {e}") from None
 
 
-def conditioning(scene: Scene, seed: np.ndarray | None = None) -> Conditioning:
-    """The scene information of ``scene`` (see the module docstring).
+def conditioning(scene: Scene, seed: np.ndarray | None = None, protocol: str = "via") -> Conditioning:
+    """The scene information of ``scene`` under ``protocol`` (see the module docstring).
 
     ``seed``: (8, 6) joint waypoints (the demonstrations' mean) whose waypoint nearest each phase
     seeds the IK of the goal and the via-points, so that they lie on the demonstrations' IK branch;
-    default: the scene's start for every IK.
+    default: the scene's start for every IK. ``protocol``: "via" (the task's via-points) or "paper"
+    (none for avoid and chair; the rectangle's points in both). Start, goal, obstacles and ve are the
+    same under both.
+
+    Raises:
+        InvalidInputError: not a Scene, a bad seed or protocol. BaselineFailed: an IK failed.
     """
     from editmp.tasks import get_task
 
     if not isinstance(scene, Scene):
         raise InvalidInputError("scene", "a Scene", type(scene).__name__)
+    check_protocol(protocol)
     task = get_task(scene.task)
     start = np.asarray(scene.start, float)
     seed = np.tile(start, (T, 1)) if seed is None else np.asarray(seed, float)
@@ -141,9 +186,11 @@ def conditioning(scene: Scene, seed: np.ndarray | None = None) -> Conditioning:
             goal_q = task.goal_configuration(scene)
         except UnreachableError as e:
             raise BaselineFailed(f"no goal configuration: {e}") from None
+    if protocol == "paper" and not protocols_agree(scene.task):
+        via = ()  # the paper's baselines get the start and the target only
     via_q = tuple((ph, _ik(R, xyz, seed_at(ph), tcp, "via-point")) for ph, xyz in via)
     return Conditioning(scene.task, start, np.asarray(goal_q, float), start_xyz, np.asarray(goal_xyz, float), R,
-                        tcp, via, via_q, tuple(scene.obstacles), task.ve(scene))
+                        tcp, via, via_q, tuple(scene.obstacles), task.ve(scene), protocol)
 
 
 def resample_waypoints(Y: np.ndarray, n: int = T) -> np.ndarray:
@@ -175,10 +222,41 @@ class Baseline(ABC):
     ``fit(demos)`` learns from a demonstration file's :class:`~editmp.demos.Demos` (all of one task)
     and returns self; ``generate(scene)`` gives 8 joint waypoints (8, 6) [rad] for a scene of that task,
     or raises :class:`BaselineFailed`. ``name`` is the method's name in the tables.
+
+    A method that takes the task's via-points (``takes_via``) has a ``protocol`` (:data:`PROTOCOLS`,
+    a constructor argument) that says whether it is given them; :meth:`with_protocol` gives the same
+    fitted method under another protocol where its fit does not depend on it (``fit_takes_via``
+    False). A method that takes none gives the same movement under both protocols.
     """
 
     name: str = "baseline"
     task: str | None = None
+    #: whether the movement depends on the protocol (the method takes the task's via-points under "via")
+    takes_via: bool = False
+    #: whether ``fit`` uses the protocol too (then it is fitted once per protocol)
+    fit_takes_via: bool = False
+    #: the protocol the method is given (:data:`PROTOCOLS`); None for a method that takes no via-points
+    protocol: str | None = None
+
+    def with_protocol(self, protocol: str) -> Baseline:
+        """This fitted method under ``protocol``: itself where the protocol changes nothing (it takes no
+        via-points, or it already has that protocol), else a shallow copy with ``protocol`` set.
+
+        Raises:
+            InvalidInputError: an unknown protocol, or another protocol than the one a method whose
+                fit depends on it (``fit_takes_via``) was fitted with.
+        """
+        check_protocol(protocol)
+        if not self.takes_via or protocol == self.protocol:
+            return self
+        if self.fit_takes_via and self.task is not None and not protocols_agree(self.task):
+            raise InvalidInputError("protocol", f"{self.protocol!r}, the protocol {self.name} was fitted with "
+                                    "(its fit depends on it: fit it again under the other)", protocol)
+        import copy
+
+        other = copy.copy(self)
+        other.protocol = protocol
+        return other
 
     @abstractmethod
     def fit(self, demos) -> Baseline:

@@ -24,7 +24,9 @@ Condition: c = (ve, start_xyz, goal_xyz, via-point xyz) of :func:`~editmp.baseli
 of the scene (IK seeded by the demonstrations' mean), the scene information every baseline gets,
 normalised per component over the demonstrations (a component constant over the demonstrations,
 such as the fixed start or the low-variance obstacle dimensions, has its std floored and so stays
-at 0 for the training scenes).
+at 0 for the training scenes). Under the protocol ``"paper"`` there are no via-points for avoid
+and chair, so c = (ve, start_xyz, goal_xyz); c is the generator's input, so the protocol is fixed
+at ``fit``: a GAMP is fitted once per protocol.
 
 Network and loss (choices of ours, the paper gives none): G(z, c) and D(w, c) are MLPs (``layers``
 hidden layers of ``hidden`` units, LeakyReLU 0.2) on the concatenation of their inputs; z ~ N(0, I)
@@ -45,7 +47,7 @@ equals the start exactly and the end is untouched. Among the K candidates the on
 joint-linear path through the waypoints, 8 samples per segment): the goal and the via-points
 are scene information every method gets; obstacles are not used in the selection. The goal is not
 imposed (a ProMP would condition on it; a GAN sample is what it is), so a GAMP movement ends where
-its generator puts it.
+its generator puts it. Under "paper" (no via-points) the selection is by the goal alone.
 
 Measured (2-core CPU shared with other jobs, one torch thread; raw success ``task.success(...).ok``
 on test scenes ``sample_scene(variance, 300000 + i)``, i < 100, fitted on ``out/demos/*.npz``, 512
@@ -83,7 +85,16 @@ from torch import nn
 
 from safety import InvalidInputError, Scene, fk_batch
 
-from .base import Baseline, BaselineFailed, Conditioning, T, check_fit_demos, conditioning, resample_waypoints
+from .base import (
+    Baseline,
+    BaselineFailed,
+    Conditioning,
+    T,
+    check_fit_demos,
+    check_protocol,
+    conditioning,
+    resample_waypoints,
+)
 
 __all__ = ["GAMPBaseline", "GAMPConfig", "condition_vector", "project_weights", "rbf_basis", "reconstruct"]
 
@@ -235,25 +246,32 @@ class GAMPBaseline(Baseline):
     (6 * n_basis,), ``c_mean_``, ``c_std_`` (n_c,), ``mean_demo_`` (8, 6), ``generator_``,
     ``discriminator_`` (torch modules; the generator is the EMA copy), ``z_`` (K, latent) the
     candidates' latent codes, ``losses_`` (steps run, 2) D and G loss per step, ``fit_seconds_``.
+
+    ``protocol``: ``"via"`` (default) or ``"paper"``, the conditioning of fit and generate alike
+    (:func:`~editmp.baselines.base.conditioning`); a fitted GAMP keeps the protocol it was fitted with.
     """
 
     name = "GAMP"
+    takes_via = True
+    fit_takes_via = True
 
-    def __init__(self, config: GAMPConfig | None = None):
+    def __init__(self, config: GAMPConfig | None = None, protocol: str = "via"):
         self.config = GAMPConfig() if config is None else config
         if not isinstance(self.config, GAMPConfig):
             raise InvalidInputError("config", "a GAMPConfig", type(self.config).__name__)
+        self.protocol = check_protocol(protocol)
         self.task = None
         self.generator_ = None
 
     def __repr__(self) -> str:
         state = f"task={self.task!r}" if self.task else "unfitted"
-        return f"GAMPBaseline({state}, steps={self.config.steps}, n_basis={self.config.n_basis})"
+        return (f"GAMPBaseline({state}, protocol={self.protocol!r}, steps={self.config.steps}, "
+                f"n_basis={self.config.n_basis})")
 
     # ------------------------------------------------------------------ data
 
     def _conditions(self, scenes, mean_demo) -> np.ndarray:
-        return np.stack([condition_vector(conditioning(s, mean_demo)) for s in scenes])
+        return np.stack([condition_vector(conditioning(s, mean_demo, self.protocol)) for s in scenes])
 
     def fit(self, demos, seconds: float | None = None) -> GAMPBaseline:
         """Learn from a :class:`~editmp.demos.Demos` with scenes; returns self.
@@ -377,7 +395,7 @@ class GAMPBaseline(Baseline):
         """All K candidates (K, 8, 6) [rad] for a scene and their selection scores (K,) [m], best first."""
         self._check_scene(scene)
         self._require_fitted()
-        cond = conditioning(scene, self.mean_demo_)
+        cond = conditioning(scene, self.mean_demo_, self.protocol)
         taus = self.waypoints_of(self.sample_weights(condition_vector(cond)), cond.start_q)
         scores = self._scores(taus, cond)
         order = np.argsort(scores, kind="stable")

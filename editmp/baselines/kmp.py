@@ -15,7 +15,8 @@ Learning (:meth:`KMPBaseline.fit`):
 Generation (:meth:`KMPBaseline.generate`):
 
 3. The desired points (start TCP at t = 0, goal TCP at t = 1, each via-point of
-   :func:`~editmp.baselines.base.conditioning` at its phase) go into the database with covariance
+   :func:`~editmp.baselines.base.conditioning` at its phase, under the baseline's ``protocol``:
+   "paper" gives none for avoid and chair) go into the database with covariance
    ``via_var`` * I (tiny): each one replaces the reference point at (nearly) the same phase, or is
    appended (:func:`insert_points`, the paper's rule for trajectory modulation with via-points).
 4. The KMP mean (position only): E[xi(t*)] = k* (K + lam Sigma)^-1 mu, with the
@@ -59,7 +60,16 @@ from scipy.special import logsumexp
 
 from safety import InvalidInputError, Scene, UnreachableError, fk_batch, get_tool, ik, pose
 
-from .base import Baseline, BaselineFailed, T, check_fit_demos, conditioning, resample_waypoints, task_rotation
+from .base import (
+    Baseline,
+    BaselineFailed,
+    T,
+    check_fit_demos,
+    check_protocol,
+    conditioning,
+    resample_waypoints,
+    task_rotation,
+)
 
 __all__ = [
     "GMM",
@@ -303,16 +313,19 @@ class KMPBaseline(Baseline):
         via_var: variance [m^2] of each desired point (start, goal, via).
         n_iter: EM iterations of :func:`gmm_fit`.
         reg: covariance regulariser [m^2] of :func:`gmm_fit`.
+        protocol: ``"via"`` (default): the task's via-points are desired points too; ``"paper"``: start
+            and goal only (the rectangle's points in both). The fit does not depend on it.
 
     Fitted attributes: ``gmm_``, ``t_ref_`` (N,), ``mu_ref_`` (N, 3), ``Sigma_ref_`` (N, 3, 3),
     ``mean_demo_`` (8, 6), ``tcp_`` (4, 4), ``rotation_`` (3, 3) the task's TCP orientation, ``fit_seconds_``.
     """
 
     name = "KMP"
+    takes_via = True
 
     def __init__(self, n_components: int = 12, length_scale: float = 5.0, lam: float = 30.0, n_ref: int = 50,
                  n_pred: int = 200, n_phase: int = 100, dense: str = "tcp", via_var: float = 1e-8,
-                 n_iter: int = 50, reg: float = 1e-6):
+                 n_iter: int = 50, reg: float = 1e-6, protocol: str = "via"):
         ok = {"n_components": n_components >= 1, "length_scale": length_scale > 0, "lam": lam > 0,
               "n_ref": n_ref >= 2, "n_pred": n_pred >= T, "n_phase": n_phase >= T, "dense": dense in ("tcp", "joint"),
               "via_var": via_var > 0, "n_iter": n_iter >= 1, "reg": reg > 0}
@@ -324,11 +337,12 @@ class KMPBaseline(Baseline):
         self.n_components, self.length_scale, self.lam = int(n_components), float(length_scale), float(lam)
         self.n_ref, self.n_pred, self.n_phase, self.dense = int(n_ref), int(n_pred), int(n_phase), dense
         self.via_var, self.n_iter, self.reg = float(via_var), int(n_iter), float(reg)
+        self.protocol = check_protocol(protocol)
         self.task = None
 
     def __repr__(self) -> str:
         return (f"KMPBaseline(n_components={self.n_components}, length_scale={self.length_scale}, lam={self.lam}, "
-                f"n_ref={self.n_ref}, dense={self.dense!r}, task={self.task!r})")
+                f"n_ref={self.n_ref}, dense={self.dense!r}, protocol={self.protocol!r}, task={self.task!r})")
 
     def fit(self, demos) -> KMPBaseline:
         """Learn the reference trajectory from a :class:`~editmp.demos.Demos` of one task.
@@ -389,14 +403,14 @@ class KMPBaseline(Baseline):
         return [(0.0, c.start_xyz), (1.0, c.goal_xyz)] + [(float(ph), np.asarray(x, float)) for ph, x in c.via]
 
     def predict_tcp(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-        """The adapted KMP mean for ``scene`` (start, goal, via-points): phases (n_pred,), TCP (n_pred, 3) [m].
+        """The adapted KMP mean for ``scene`` (start, goal, the protocol's via-points): phases (n_pred,), TCP (n_pred, 3) [m].
 
         Raises:
             BaselineFailed: not fitted, or the scene's conditioning failed (goal / via-point IK).
             InvalidInputError: a scene of another task.
         """
         self._check_scene(scene)
-        return self.predict(self.desired_points(conditioning(scene, self.mean_demo_)))
+        return self.predict(self.desired_points(conditioning(scene, self.mean_demo_, self.protocol)))
 
     def generate(self, scene: Scene) -> np.ndarray:
         """8 joint waypoints (8, 6) [rad]: the KMP path resampled to 8 phases, IK chained from the start.
@@ -405,7 +419,7 @@ class KMPBaseline(Baseline):
             BaselineFailed: not fitted, conditioning or IK failed. InvalidInputError: wrong task.
         """
         self._check_scene(scene)
-        c = conditioning(scene, self.mean_demo_)
+        c = conditioning(scene, self.mean_demo_, self.protocol)
         _, X = self.predict(self.desired_points(c))
         return self.lift(c.start_q, X, c.rotation, c.tcp)
 

@@ -9,10 +9,12 @@ waypoints at phases i/7 (:func:`~editmp.baselines.base.resample_waypoints`).
 - :class:`ProMPBaseline` ("ProMP"): ``ProMP(n_dims=6, n_weights_per_dim).imitate(Ts, Ys)`` (the
   library's EM learning), then, for a scene, the weight distribution conditioned
   (``condition_position``, observation covariance ``via_std**2 I``) on the start at phase 0, the goal
-  at phase 1 and every via-point of :func:`~editmp.baselines.base.conditioning` at its phase; the
-  conditioned mean trajectory is the movement, its waypoint 0 set to exactly the start.
+  at phase 1 and every via-point of :func:`~editmp.baselines.base.conditioning` at its phase (under
+  its ``protocol``: "paper" gives none for avoid and chair); the conditioned mean trajectory is the
+  movement, its waypoint 0 set to exactly the start.
 - :class:`DMPBaseline` ("DMP"): a joint-space ``movement_primitives.dmp.DMP`` imitating the mean
-  demonstration, run from the scene's start to its goal configuration. No via-points.
+  demonstration, run from the scene's start to its goal configuration. No via-points, under either
+  protocol.
 - :class:`AdaptProMPBaseline` ("AdaptProMP"): the conditioned ProMP, its weight mean then adapted
   away from the scene's boxes (a penalty method in the spirit of Gomez-Gonzalez et al., T-RO 2020;
   see the class docstring for what is simplified).
@@ -38,7 +40,16 @@ import numpy as np
 
 from safety import InvalidInputError
 
-from .base import Baseline, BaselineFailed, Conditioning, T, check_fit_demos, conditioning, resample_waypoints
+from .base import (
+    Baseline,
+    BaselineFailed,
+    Conditioning,
+    T,
+    check_fit_demos,
+    check_protocol,
+    conditioning,
+    resample_waypoints,
+)
 
 __all__ = ["AdaptProMPBaseline", "BoxClearance", "DMPBaseline", "ProMPBaseline", "dense_demos"]
 
@@ -138,7 +149,9 @@ class ProMPBaseline(Baseline):
             squares weights (what ``ProMP.weights`` computes, for all demonstrations in one solve) and
             their sample mean and covariance (plus ``1e-10 I``): the maximum-likelihood ProMP of
             Paraschos et al., about a second and little memory for any N.
-        use_via: condition on the task's via-points too (default True); False: start and goal only.
+        protocol: ``"via"`` (default): condition on the task's via-points too; ``"paper"``: on start
+            and goal only (the rectangle's points in both; :func:`~editmp.baselines.base.conditioning`).
+            The fit does not depend on it (:meth:`with_protocol` switches a fitted ProMP).
 
     Fitted attributes: ``promp_`` (the learned ProMP), ``mean_demo_`` (8, 6) the demonstrations' mean
     waypoints (the IK seed of :func:`~editmp.baselines.base.conditioning`), ``task``.
@@ -149,25 +162,24 @@ class ProMPBaseline(Baseline):
     """
 
     name = "ProMP"
+    takes_via = True
 
     def __init__(self, n_weights_per_dim: int = 20, steps: int = 200, via_std: float = 0.005,
-                 learning: str = "em", use_via: bool = True):
+                 learning: str = "em", protocol: str = "via"):
         self.n_weights_per_dim = _check_int("n_weights_per_dim", n_weights_per_dim, 2)
         self.steps = _check_int("steps", steps, T)
         self.via_std = _check_pos("via_std", via_std)
         if learning not in ("em", "regression"):
             raise InvalidInputError("learning", "'em' or 'regression'", learning)
-        if not isinstance(use_via, bool):
-            raise InvalidInputError("use_via", "True or False", use_via)
         self.learning = learning
-        self.use_via = use_via
+        self.protocol = check_protocol(protocol)
         self.task = None
         self.promp_ = None
         self.mean_demo_ = None
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(n_weights_per_dim={self.n_weights_per_dim}, steps={self.steps}, "
-                f"via_std={self.via_std}, learning={self.learning!r}, use_via={self.use_via}, task={self.task!r})")
+                f"via_std={self.via_std}, learning={self.learning!r}, protocol={self.protocol!r}, task={self.task!r})")
 
     # ---------------------------------------------------------------- learning
     def fit(self, demos) -> ProMPBaseline:
@@ -198,8 +210,8 @@ class ProMPBaseline(Baseline):
 
     # ---------------------------------------------------------------- conditioning
     def observations(self, cond: Conditioning) -> list:
-        """The conditioning observations [(phase, q (6,))]: start at 0, via-points (if use_via), goal at 1."""
-        via = [(float(ph), np.asarray(q, float)) for ph, q in cond.via_q] if self.use_via else []
+        """The conditioning observations [(phase, q (6,))]: start at 0, the via-points of ``cond``, goal at 1."""
+        via = [(float(ph), np.asarray(q, float)) for ph, q in cond.via_q]
         return [(0.0, np.asarray(cond.start_q, float))] + via + [(1.0, np.asarray(cond.goal_q, float))]
 
     def conditioned(self, cond: Conditioning, end_std: float | None = None):
@@ -233,7 +245,7 @@ class ProMPBaseline(Baseline):
     def generate(self, scene) -> np.ndarray:
         """8 joint waypoints (8, 6) [rad] for ``scene``; raises BaselineFailed (not fitted, IK failed)."""
         self._check_scene(scene)
-        return self.generate_from(conditioning(scene, seed=self.mean_demo_))
+        return self.generate_from(conditioning(scene, seed=self.mean_demo_, protocol=self.protocol))
 
 
 # ---------------------------------------------------------------------------------------------- DMP
@@ -427,9 +439,9 @@ class AdaptProMPBaseline(ProMPBaseline):
     name = "AdaptProMP"
 
     def __init__(self, n_weights_per_dim: int = 20, steps: int = 200, via_std: float = 0.005,
-                 learning: str = "em", use_via: bool = True, margin: float = 0.01, rho: float = 100.0,
+                 learning: str = "em", protocol: str = "via", margin: float = 0.01, rho: float = 100.0,
                  max_iter: int = 30, max_dirs: int = 30, eig_tol: float = 1e-6, per_segment: int = 8):
-        super().__init__(n_weights_per_dim, steps, via_std, learning, use_via)
+        super().__init__(n_weights_per_dim, steps, via_std, learning, protocol)
         self.margin = _check_pos("margin", margin)
         self.rho = _check_pos("rho", rho)
         self.max_iter = _check_int("max_iter", max_iter, 1)
@@ -440,8 +452,8 @@ class AdaptProMPBaseline(ProMPBaseline):
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(n_weights_per_dim={self.n_weights_per_dim}, via_std={self.via_std}, "
-                f"learning={self.learning!r}, margin={self.margin}, rho={self.rho}, max_iter={self.max_iter}, "
-                f"task={self.task!r})")
+                f"learning={self.learning!r}, protocol={self.protocol!r}, margin={self.margin}, rho={self.rho}, "
+                f"max_iter={self.max_iter}, task={self.task!r})")
 
     def _fit(self, demos) -> AdaptProMPBaseline:
         super()._fit(demos)
