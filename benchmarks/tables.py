@@ -1,7 +1,8 @@
-"""The paper's tables, raw and certified: EditMP against the baselines (issue 6).
+"""The paper's tables, raw and certified: EditMP against the baselines (issue 6), in both protocols.
 
     python benchmarks/tables.py            # the full run: 512 demonstrations, 500 test scenes per set
     python benchmarks/tables.py --quick    # 32 demonstrations, 20 scenes, short training: minutes
+    python benchmarks/tables.py --protocol paper   # one protocol only (default: both, side by side)
 
 What it does, every number produced by the run (none typed in, the paper's beside them):
 
@@ -13,12 +14,24 @@ What it does, every number produced by the run (none typed in, the paper's besid
    high-variance sets; for avoid/low a generator trained here on the low-variance set for
    ``--minutes-low`` minutes, or the one an earlier run trained so in the work folder
    ``out/tables_work``, unless ``--retrain``), ProMP, DMP, AdaptProMP, KMP, GAMP (``editmp.baselines``) and the
-   RRTConnect planner pipeline (learns nothing).
+   RRTConnect planner pipeline (learns nothing). DMP is not run on the rectangle either: a
+   point-to-point primitive cannot take the rectangle's corner points, which are the task's target.
+   Protocols (``--protocol``, ``editmp.baselines.conditioning``): "paper" conditions each baseline
+   on what the paper's were given, the start and the target (DMP the goal, ProMP and KMP the start
+   and end points, AdaptProMP also the obstacles, GAMP its condition without via-points,
+   RRTConnect start, goal and obstacles); "via" also on the task's via-points that ve implies
+   (avoid's corridor centre, chair's apex). The rectangle's corner points are its target: both
+   protocols give them. A method whose result does not depend on the protocol (EditMP, DMP,
+   RRTConnect, and every method on the rectangle) is fitted and evaluated once and shown under
+   both; GAMP, whose fit takes its condition, is fitted once per protocol; ProMP, AdaptProMP and
+   KMP are fitted once and evaluated under each protocol.
 3. Test scenes: ``sample_scene(task, variance, 500000 + i)``, the set's own distribution (the low-
    variance training set is tested on low-variance scenes), never a training scene.
 4. Per method and scene, in parallel processes:
    - raw: ``method.generate(scene)`` -> 8 waypoints, judged by ``task.success`` (joint-linear path
-     between them, TASKS.md); its wall time.
+     between them, TASKS.md); its wall time; and the raw path's own figures
+     (``benchmarks/executed.py`` on ``editmp.tasks.dense_path`` of the waypoints: the same figures
+     as the executed path's, of the motion the raw success judges).
    - certified: the waypoints through the post-processing (EditMP: ``editmp.plan``, which edits again
      with its own retry from a second latent bank; a baseline: ``editmp.postprocess``: NLP, time
      law, certificate), then ``task.final_checks`` on the final trajectory (end, plane, tilt: the
@@ -30,9 +43,13 @@ What it does, every number produced by the run (none typed in, the paper's besid
 5. Table III: coverage (GAN inversion, 10 mm and 5 mm) of each shipped model on its N training
    demonstrations. Table IV: editing boundaries for avoid (``benchmarks/edit_boundaries.py``).
 6. Pictures like the paper's Fig. 6: the TCP paths of every method over the same scenes.
+7. Under each set's table a paragraph, made from the measured numbers by :func:`describe`: who
+   leads raw success per protocol, what the paper protocol changes per method, the certified range,
+   the largest nudge, the fastest planning, and where EditMP does not lead.
 
-Writes ``<out>/tables.md``, ``tables.json``, ``tables_records.csv.gz`` (one row per method and
-scene) and ``fig6_<task>.png``. Default ``--out``: ``benchmarks/results`` for the full run,
+Writes ``<out>/tables.md``, ``tables.json``, ``tables_records.csv.gz`` (one row per method,
+protocol and scene; protocol "both" for a method evaluated once) and ``fig6_<task>.png``.
+Default ``--out``: ``benchmarks/results`` for the full run,
 ``out/tables_quick`` for ``--quick`` (so that a quick run never replaces the committed results).
 """
 
@@ -43,6 +60,7 @@ import csv
 import gzip
 import io
 import json
+import math
 import os
 import pickle
 import sys
@@ -59,8 +77,13 @@ ROOT = Path(__file__).resolve().parents[1]
 SETS = {"avoid/high": ("avoid", "high"), "avoid/low": ("avoid", "low"), "chair/high": ("chair", "high"),
         "rectangle/high": ("rectangle", "high")}
 METHODS = ("EditMP", "ProMP", "DMP", "AdaptProMP", "KMP", "GAMP", "RRTConnect")
-#: methods that do not apply to a set (RRTConnect plans to a goal; the rectangle is a shape to draw)
-NOT_FOR = {"rectangle/high": ("RRTConnect",)}
+#: the protocols in the order the tables show them (editmp.baselines.PROTOCOLS)
+PROTOCOLS = ("paper", "via")
+#: methods that do not apply to a set, and why (written under its table)
+NOT_FOR = {"rectangle/high": {
+    "RRTConnect": "a planner from a start to a goal; the rectangle is a shape to draw",
+    "DMP": "a point-to-point primitive: it takes start and goal, not the rectangle's corner points, which are "
+           "the task's target"}}
 #: the executed-path figures shown per task (benchmarks/executed.py), in this order
 PATH_FIGURES = {"avoid": ("height_mm", "tilt_deg", "end_mm"),
                 "chair": ("approach_line_mm", "vertical_descent_mm", "end_mm", "end_tilt_deg"),
@@ -80,18 +103,57 @@ _WORKER: dict = {}
 
 
 # ----------------------------------------------------------------------------- methods
-def make_method(name: str, quick: bool):
-    """An unfitted method by its table name (:data:`editmp.baselines.METHODS`)."""
+def method_class(name: str):
+    """The class of a method by its table name (:data:`editmp.baselines.METHODS`)."""
     import editmp.baselines as bl
 
+    return getattr(bl, bl.METHODS[name])
+
+
+def make_method(name: str, quick: bool, protocol: str | None = None):
+    """An unfitted method by its table name; ``protocol`` for a method that takes via-points (else ignored)."""
+    import editmp.baselines as bl
+
+    kw = {"protocol": protocol} if protocol is not None and method_class(name).takes_via else {}
     if name == "GAMP" and quick:
-        return bl.GAMPBaseline(bl.GAMPConfig(steps=200))
-    return getattr(bl, bl.METHODS[name])()
+        return bl.GAMPBaseline(bl.GAMPConfig(steps=200), **kw)
+    return method_class(name)(**kw)
+
+
+def plan_units(set_keys, names, protocols) -> tuple[list, list]:
+    """What a run fits and evaluates, with nothing done twice that gives the same result.
+
+    Returns (fits, evals): fits [(set, label, method, fit protocol or None)], evals [(set, label,
+    protocol)]. ``label`` names one fitted method: its name, or ``name@protocol`` where the fit
+    depends on the protocol (GAMP on avoid and chair: one fit per protocol). The evaluation protocol
+    is "paper" or "via", or "both" where the result does not depend on it: a method that takes no
+    via-points (EditMP, DMP, RRTConnect) and every method on a task whose protocols agree (the
+    rectangle), fitted and evaluated once and shown under both.
+    """
+    from editmp.baselines import protocols_agree
+
+    fits, evals = [], []
+    for k in set_keys:
+        for m in names:
+            if m in NOT_FOR.get(k, {}):
+                continue
+            cls = method_class(m)
+            if not cls.takes_via or protocols_agree(SETS[k][0]):
+                fits.append((k, m, m, None))
+                evals.append((k, m, "both"))
+            elif cls.fit_takes_via:
+                for p in protocols:
+                    fits.append((k, f"{m}@{p}", m, p))
+                    evals.append((k, f"{m}@{p}", p))
+            else:
+                fits.append((k, m, m, None))
+                evals.extend((k, m, p) for p in protocols)
+    return fits, evals
 
 
 def _fit_job(args):
-    """Fit one method on one training set in a worker; returns (set, method, pickled method, seconds, error)."""
-    set_key, name, demos_file, quick, minutes_low, model_dir, retrain = args
+    """Fit one method on one training set in a worker; returns (set, label, pickled method, seconds, error)."""
+    set_key, label, demos_file, quick, minutes_low, model_dir, retrain, name, protocol = args
     import torch
 
     torch.set_num_threads(1)
@@ -112,10 +174,10 @@ def _fit_job(args):
                 else:
                     m = EditMPMethod().fit(demos, out=out, minutes=minutes_low, seed=0)
         else:
-            m = make_method(name, quick).fit(demos)
-        return set_key, name, pickle.dumps(m), time.perf_counter() - t0, ""
+            m = make_method(name, quick, protocol).fit(demos)
+        return set_key, label, pickle.dumps(m), time.perf_counter() - t0, ""
     except Exception as e:  # a method that cannot be fitted is reported, not hidden
-        return set_key, name, None, time.perf_counter() - t0, f"{type(e).__name__}: {e}"
+        return set_key, label, None, time.perf_counter() - t0, f"{type(e).__name__}: {e}"
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -132,7 +194,7 @@ def evaluate(method, scene, keep_tau: bool = False) -> dict:
     from editmp.baselines import BaselineFailed
     from editmp.baselines.editmp_method import EditMPMethod
     from editmp.plan import PlanningError, postprocess
-    from editmp.tasks import get_task
+    from editmp.tasks import dense_path, get_task
     from safety import CollisionChecker, EditMPError
 
     from benchmarks.executed import figures
@@ -140,18 +202,20 @@ def evaluate(method, scene, keep_tau: bool = False) -> dict:
     task = get_task(scene.task)
     rec = {"raw": False, "raw_reason": "", "gen_ms": float("nan"), "certified": False, "cert_stage": "",
            "cert_reason": "", "plan_ms": float("nan"), "min_clearance_mm": float("nan"), "nudge_mm": float("nan"),
-           "duration_s": float("nan")}
+           "duration_s": float("nan"), "eval_ms": float("nan")}
     t0 = time.perf_counter()
     try:
         tau = method.generate(scene)
     except BaselineFailed as e:
         rec.update(gen_ms=(time.perf_counter() - t0) * 1e3, raw_reason=f"generate: {e}"[:200], cert_stage="generate",
-                   cert_reason=str(e)[:200])
+                   cert_reason=str(e)[:200], eval_ms=(time.perf_counter() - t0) * 1e3)
         return rec
     gen_s = time.perf_counter() - t0
     rec["gen_ms"] = gen_s * 1e3
     if keep_tau:
         rec["tau"] = np.asarray(tau).tolist()
+    # the raw waypoints' own path (joint-linear, what the raw success judges), by the same judge
+    rec.update({f"rawpath_{k}": v for k, v in figures(scene.to_dict(), dense_path(np.asarray(tau, float))).items()})
     checker = CollisionChecker(scene)
     rep = task.success(tau, scene, checker)
     rec["raw"] = bool(rep.ok)
@@ -177,25 +241,34 @@ def evaluate(method, scene, keep_tau: bool = False) -> dict:
         rec.update(cert_stage=e.stage, cert_reason=e.reason[:200])
     except EditMPError as e:  # CollisionError / UnreachableError at the check stage, InvalidInputError
         rec.update(cert_stage="check", cert_reason=f"{type(e).__name__}: {e}"[:200])
+    rec["eval_ms"] = (time.perf_counter() - t0) * 1e3
     return rec
 
 
 def _eval_job(args):
-    set_key, name, seeds = args
+    """Evaluate one fitted method (its label) under one protocol ("both": once for both) on scene seeds."""
+    set_key, label, protocol, seeds = args
     import editmp
 
     task, variance = SETS[set_key]
-    method = _WORKER["fitted"][(set_key, name)]
+    method = _WORKER["fitted"][(set_key, label)]
+    if protocol in PROTOCOLS:
+        method = method.with_protocol(protocol)
+    name = label.split("@")[0]
     out = []
     for i, seed in enumerate(seeds):
         scene = editmp.sample_scene(task, variance, seed=seed)
         rec = evaluate(method, scene, keep_tau=(seed - SCENE_SEED) < FIG_SCENES)
-        rec.update(set=set_key, method=name, seed=seed)
+        rec.update(set=set_key, method=name, protocol=protocol, seed=seed)
         out.append(rec)
     return out
 
 
 # ----------------------------------------------------------------------------- tables
+#: the executed-path figure each set's paragraph speaks of (the task's own geometry)
+PRIMARY_FIGURE = {"avoid": "height_mm", "chair": "approach_line_mm", "rectangle": "edge_mm"}
+
+
 def _summary(rows: list[dict]) -> dict:
     n = len(rows)
     if n == 0:
@@ -214,16 +287,48 @@ def _summary(rows: list[dict]) -> dict:
     for k in sorted({k for r in ok for k in r if k.startswith("path_")}):
         v = np.array([r[k] for r in ok if k in r], float)
         path[k[5:]] = {"median": float(f"{np.median(v):.4g}"), "max": float(f"{v.max():.4g}")}
+    raw_path = {}  # every generated movement's raw path, certified or not
+    for k in sorted({k for r in rows for k in r if k.startswith("rawpath_")}):
+        v = np.array([r[k] for r in rows if k in r], float)
+        raw_path[k[8:]] = {"median": float(f"{np.median(v):.4g}"), "p95": float(f"{np.percentile(v, 95):.4g}")}
     nud = np.array([r["nudge_mm"] for r in ok], float)
-    return {"n": n, "raw_success": round(float(np.mean([r["raw"] for r in rows])), 4),
+    ev = np.array([r.get("eval_ms", np.nan) for r in rows], float)
+    return {"n": n, "protocol": rows[0].get("protocol", "both"),
+            "raw_success": round(float(np.mean([r["raw"] for r in rows])), 4),
             "certified_success": round(float(np.mean([r["certified"] for r in rows])), 4),
             "median_generate_ms": round(float(np.nanmedian(gen)), 2) if np.isfinite(gen).any() else None,
             "median_certified_plan_ms": round(float(np.median(plan)), 1) if len(plan) else None,
             "raw_failures": raw_fail, "certified_failures": cert_fail,
-            "executed_path": path,
+            "raw_path": raw_path, "executed_path": path,
             "nudge_mm": ({"median": round(float(np.median(nud)), 2), "p95": round(float(np.percentile(nud, 95)), 2)}
                          if len(nud) else {}),
-            "median_duration_s": round(float(np.median([r["duration_s"] for r in ok])), 2) if ok else None}
+            "median_duration_s": round(float(np.median([r["duration_s"] for r in ok])), 2) if ok else None,
+            "evaluate_s": round(float(np.nansum(ev)) / 1e3, 1)}
+
+
+def summarise(records: list[dict], protocols) -> dict:
+    """{set: {method: {protocol: summary}}} of the records, in the order of SETS, METHODS and ``protocols``.
+
+    A method evaluated once (protocol "both") has the same summary under each protocol; its
+    summary's "protocol" says "both".
+    """
+    groups: dict = {}
+    for r in records:
+        groups.setdefault((r["set"], r["method"], r["protocol"]), []).append(r)
+    sets: dict = {}
+    for k in SETS:
+        for m in METHODS:
+            byp = {}
+            for p in protocols:
+                rows = groups.get((k, m, p)) or groups.get((k, m, "both"))
+                if rows:
+                    byp[p] = _summary(rows)
+            if byp:
+                if len(byp) > 1 and all(s["protocol"] == "both" for s in byp.values()):
+                    first = next(iter(byp.values()))
+                    byp = {p: first for p in byp}  # one summary, shown under both
+                sets.setdefault(k, {})[m] = byp
+    return sets
 
 
 def _pct(x) -> str:
@@ -234,64 +339,312 @@ def _ms(x) -> str:
     return "-" if x is None else f"{x:.0f}"
 
 
+def _units(per: dict) -> list[tuple[str, str, dict]]:
+    """(method, protocol, summary) of one set: one per evaluation (a method evaluated once: protocol 'both')."""
+    out = []
+    for m, byp in per.items():
+        seen = set()
+        for p, s in byp.items():
+            tag = s.get("protocol", p)
+            if tag not in seen and s.get("n"):
+                seen.add(tag)
+                out.append((m, tag, s))
+    return out
+
+
+def _uname(m: str, p: str) -> str:
+    return m if p == "both" else f"{m} ({p})"
+
+
+def _within_noise(a: float, b: float, n: int) -> bool:
+    """Whether two success shares of n scenes each differ by at most two standard errors of their difference."""
+    pbar = 0.5 * (a + b)
+    return abs(a - b) <= 2.0 * math.sqrt(max(pbar * (1.0 - pbar), 0.0) * 2.0 / max(n, 1)) + 1e-12
+
+
+def _names(items) -> str:
+    items = list(items)
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def _some(items, k: int = 3) -> str:
+    """The first k items in words, and how many more."""
+    items = list(items)
+    return _names(items if len(items) <= k else [*items[:k], f"{len(items) - k} more"])
+
+
+def _extremes(vals) -> tuple:
+    """(lowest value, names at it, highest value, names at it) of [(value, name)] (values compared exactly)."""
+    lo, hi = min(v for v, _ in vals), max(v for v, _ in vals)
+    return lo, [u for v, u in vals if v == lo], hi, [u for v, u in vals if v == hi]
+
+
+def describe(set_key: str, per: dict, protocols, paper: dict | None = None) -> str:
+    """A paragraph in plain words of what one set's measured figures show (made from the numbers only).
+
+    ``per``: {method: {protocol: summary}} (:func:`summarise`); ``paper``: the paper's success rates.
+    """
+    from editmp.baselines import protocols_agree
+
+    task = SETS[set_key][0]
+    units = _units(per)
+    if not units:
+        return "No method was evaluated on this set."
+    n = units[0][2]["n"]
+    agree = protocols_agree(task)
+    views = [protocols[0]] if agree else list(protocols)
+    S = []
+
+    def view_name(p):
+        return "under both protocols" if agree else f"under the {p} protocol"
+
+    # raw success: who leads per protocol
+    for p in views:
+        vals = {m: byp[p]["raw_success"] for m, byp in per.items() if p in byp and byp[p].get("n")}
+        if not vals:
+            continue
+        hi, lo = max(vals.values()), min(vals.values())
+        leaders = [m for m, v in vals.items() if v == hi]
+        lows = [m for m, v in vals.items() if v == lo]
+        txt = (f"Raw success {view_name(p)}: {_names(leaders)} lead{'s' if len(leaders) == 1 else ''} with {_pct(hi)}")
+        if lo < hi:
+            txt += f", {_names(lows)} {'is' if len(lows) == 1 else 'are'} lowest with {_pct(lo)}"
+        if "EditMP" in vals and "EditMP" not in leaders:
+            txt += f"; EditMP {_pct(vals['EditMP'])}"
+        S.append(txt + ".")
+    # what the paper protocol changes, method by method
+    if not agree and len(protocols) == 2:
+        changed, same = [], []
+        for m, byp in per.items():
+            a, b = byp.get("via"), byp.get("paper")
+            if a is None or b is None:
+                continue
+            if a is b or a.get("protocol") == "both":
+                same.append(m)
+            else:
+                changed.append((b["raw_success"] - a["raw_success"], m, a, b))
+        if changed:
+            parts = [f"{m} {_pct(a['raw_success'])} to {_pct(b['raw_success'])} raw ({100 * d:+.1f} points), "
+                     f"{_pct(a['certified_success'])} to {_pct(b['certified_success'])} certified"
+                     for d, m, a, b in sorted(changed, key=lambda t: t[0])]
+            S.append("Without the via-points (via protocol to paper protocol): " + "; ".join(parts) + ".")
+        if same:
+            S.append(f"{_names(same)} take{'s' if len(same) == 1 else ''} no via-points: evaluated once, the same "
+                     "under both protocols.")
+    # the paper's figures beside ours
+    if paper:
+        parts = []
+        for m, fig in paper.items():
+            byp = per.get(m)
+            if not byp:
+                continue
+            if agree or all(byp[p].get("protocol") == "both" for p in views if p in byp):
+                ours = f"{_pct(next(iter(byp.values()))['raw_success'])} raw"
+            else:
+                ours = "raw " + ", ".join(f"{_pct(byp[p]['raw_success'])} under {p}" for p in views if p in byp)
+            parts.append(f"{m} {_pct(fig)} (here {ours})")
+        if parts:
+            S.append("The paper's success rates: " + "; ".join(parts) + ".")
+    # certified success
+    cert = [(s["certified_success"], _uname(m, p)) for m, p, s in units]
+    lo, lows, hi, top = _extremes(cert)
+    near = [u for c, u in cert if _within_noise(c, hi, n)]
+    if lo == hi:
+        txt = f"Certified success is {_pct(hi)} for every method, so it does not separate them here"
+    else:
+        txt = f"Certified success runs from {_pct(lo)} ({_names(lows)}) to {_pct(hi)}"
+        txt += f" ({_names(top)})" if len(top) <= 4 else f" ({len(top)} of {len(cert)} evaluations)"
+        if len(near) == len(cert):
+            txt += ": every method within sampling noise of the best, so certified success does not separate them"
+        elif len(near) > len(top):
+            txt += f"; within sampling noise of the best: {_names(near)}"
+    S.append(txt + ".")
+    # the raw path's own geometry, and the executed path's
+    fig = PRIMARY_FIGURE[task]
+    raw = [(s["raw_path"][fig]["median"], _uname(m, p)) for m, p, s in units if fig in s.get("raw_path", {})]
+    if raw:
+        lo, lows, hi, highs = _extremes(raw)
+        txt = (f"The raw waypoints' own path ({fig}, median over the movements of each one's worst sample): "
+               f"smallest {_names(lows)} {lo:.3g}, largest {_names(highs)} {hi:.3g}")
+        ed = [v for v, u in raw if u == "EditMP"]
+        if ed and "EditMP" not in lows + highs:
+            txt += f"; EditMP {ed[0]:.3g}"
+        S.append(txt + ".")
+    ex = [(s["executed_path"][fig]["max"], _uname(m, p)) for m, p, s in units if fig in s.get("executed_path", {})]
+    if ex:
+        worst = max(ex)
+        txt = f"Executed, every certified plan of every method keeps {fig} within {worst[0]:.3g} (worst: {worst[1]})"
+        if worst[0] < 0.01:  # micrometres or millidegrees: the path law's, whoever made the waypoints
+            txt += ": the task's path law, not the method, decides it"
+        S.append(txt + ".")
+    # the nudge
+    nud = [((s["nudge_mm"]["median"], s["nudge_mm"]["p95"]), _uname(m, p)) for m, p, s in units if s.get("nudge_mm")]
+    if nud:
+        (c, d), smalls, (a, b), bigs = _extremes(nud)
+        if (a, b) == (c, d):
+            txt = f"The nudge moves every method's certified waypoints alike (median {a:g} mm, p95 {b:g} mm)"
+        else:
+            txt = (f"The nudge (median / p95) moves the certified waypoints most for {_names(bigs)} ({a:g} / {b:g} mm) "
+                   f"and least for {_names(smalls)} ({c:g} / {d:g} mm)")
+            ed = [v for v, u in nud if u == "EditMP"]
+            if ed and "EditMP" not in smalls + bigs:
+                txt += f"; EditMP {ed[0][0]:g} / {ed[0][1]:g} mm"
+        S.append(txt + ".")
+    # planning time and duration
+    for key, what, unit, fmt in (("median_certified_plan_ms", "Planning time (median over certified plans)", "ms",
+                                  "{:.0f}"),
+                                 ("median_duration_s", "Motion duration (median)", "s", "{:.2f}")):
+        vals = [(s[key], _uname(m, p)) for m, p, s in units if s.get(key) is not None]
+        if not vals:
+            continue
+        lo, lows, hi, highs = _extremes(vals)
+        if lo == hi:
+            S.append(f"{what}: {fmt.format(lo)} {unit} for every method.")
+            continue
+        txt = (f"{what}: {'fastest' if unit == 'ms' else 'shortest'} {_names(lows)} {fmt.format(lo)} {unit}, "
+               f"{'slowest' if unit == 'ms' else 'longest'} {_names(highs)} {fmt.format(hi)} {unit}")
+        ed = [v for v, u in vals if u == "EditMP"]
+        if ed and "EditMP" not in lows + highs:
+            txt += f"; EditMP {fmt.format(ed[0])} {unit}"
+        S.append(txt + ".")
+    # where EditMP does not lead
+    ed = [s for m, p, s in units if m == "EditMP"]
+    if ed:
+        e = ed[0]
+        others = [(m, p, s) for m, p, s in units if m != "EditMP"]
+        behind = []
+        for key, what in (("raw_success", "raw success"), ("certified_success", "certified success")):
+            better = sorted(((s[key], _uname(m, p)) for m, p, s in others if s[key] > e[key]), reverse=True)
+            if better:
+                items = [f"{u} {_pct(v)}{' (within sampling noise)' if _within_noise(v, e[key], n) else ''}"
+                         for v, u in better]
+                behind.append(f"{what}: {_some(items)} against its {_pct(e[key])}")
+        if e.get("nudge_mm"):
+            en = (e["nudge_mm"]["median"], e["nudge_mm"]["p95"])
+            better = sorted(((s["nudge_mm"]["median"], s["nudge_mm"]["p95"]), _uname(m, p)) for m, p, s in others
+                            if s.get("nudge_mm") and (s["nudge_mm"]["median"], s["nudge_mm"]["p95"]) < en)
+            if better:
+                behind.append("the nudge (median / p95): " + _some([f"{u} {a:g} / {b:g} mm" for (a, b), u in better])
+                              + f" against its {en[0]:g} / {en[1]:g} mm")
+        for key, what, fmt, unit in (("median_certified_plan_ms", "planning time", "{:.0f}", "ms"),
+                                     ("median_duration_s", "motion duration", "{:.2f}", "s")):
+            if e.get(key) is None:
+                continue
+            better = sorted((s[key], _uname(m, p)) for m, p, s in others if s.get(key) is not None and s[key] < e[key])
+            if better:
+                behind.append(f"{what}: " + _some([f"{u} {fmt.format(v)} {unit}" for v, u in better])
+                              + f" against its {fmt.format(e[key])} {unit}")
+        if fig in e.get("raw_path", {}):
+            ev = e["raw_path"][fig]["median"]
+            better = sorted((s["raw_path"][fig]["median"], _uname(m, p)) for m, p, s in others
+                            if fig in s.get("raw_path", {}) and s["raw_path"][fig]["median"] < ev)
+            if better:
+                behind.append(f"the raw path's {fig}: " + _some([f"{u} {v:.3g}" for v, u in better])
+                              + f" against its {ev:.3g}")
+        if behind:
+            S.append("Where EditMP does not lead: " + "; ".join(behind) + ".")
+        else:
+            S.append("EditMP leads or ties on every column here.")
+    S.append(f"({n} scenes; sampling noise: two standard errors of the difference of two shares.)")
+    return " ".join(S)
+
+
 def write_markdown(res: dict, path: Path) -> None:
+    from editmp.baselines import protocols_agree
     from safety.scene import atomic_write_text
 
+    protos = list(res.get("protocols", PROTOCOLS))
     L = ["# The paper's tables, measured (benchmarks/tables.py)", "",
          f"Command: `{res['command']}`; {res['wall_min']:.1f} min on this machine ({res['workers']} worker processes).",
          f"Training sets: {res['n_demos']} demonstrations each (`generate_demos(task, N, variance, seed=0)`); "
          f"test scenes: {res['n_scenes']} per set, `sample_scene(task, variance, {SCENE_SEED} + i)`.",
          "Raw: the 8 waypoints as generated, `task.success` (joint-linear path). Certified: after the post-processing "
          "(EditMP: `editmp.plan`; baselines: `editmp.postprocess`), certificate and `task.final_checks` on the final "
-         "trajectory. Planning time: generate + post-processing, median over certified scenes.", ""]
+         "trajectory. Planning time: generate + post-processing, median over certified scenes.", "",
+         "Protocols (`editmp.baselines.conditioning`): **paper** conditions every baseline only on what the paper's "
+         "were given, the task's start and target, of which each takes what it takes by its nature (DMP the goal; "
+         "ProMP and KMP the start and end points; AdaptProMP also the obstacles; GAMP its condition without "
+         "via-points; RRTConnect start, goal and obstacles); **via** also gives the via-points that ve implies "
+         "(avoid: the corridor's centre at phase 0.5; chair: the apex at phase 4/7). The rectangle's corner points "
+         "are its target, given in both. EditMP, DMP and RRTConnect take no via-points: each is evaluated once and "
+         "shown under both protocols (marked *), as is every method on the rectangle. GAMP, whose condition "
+         "vector carries the via-points, is fitted once per protocol; ProMP, AdaptProMP and KMP are fitted once "
+         "and evaluated under each. Shown: " + " and ".join(protos) + ".", "",
+         "Columns that separate the methods: nudge = the largest TCP move of a waypoint by the post-processing's "
+         "nudge (median / p95 over the certified plans); raw = what `benchmarks/executed.py` measures on the raw "
+         "waypoints' own joint-linear path (`editmp.tasks.dense_path`): each movement's worst sample, median / p95 "
+         "over every generated movement; executed = the same on the certified trajectory's samples, median / max "
+         "over the certified plans; duration: the motion's, median; plan and generate: ms, median. The paragraph "
+         "under each table is made from these numbers by the script.", ""]
+    names = [m for m in METHODS if any(m in res["sets"].get(k, {}) for k in SETS)
+             or any(e.split(":")[1].split("@")[0] == m for e in res.get("fit_errors", {}))]
 
-    def table(title, set_keys, names):
-        L.extend([f"## {title}", ""])
-        head = "| method |"
-        sep = "|---|"
-        for k in set_keys:
-            v = SETS[k][1]
-            head += f" raw ({v}) | certified ({v}) | paper ({v}) | generate ms ({v}) | plan ms ({v}) |"
-            sep += "---|---|---|---|---|"
-        L.extend([head, sep])
+    def fit_error(k, m):
+        for key, err in res.get("fit_errors", {}).items():
+            if key.split("@")[0] == f"{k}:{m}":
+                return err
+        return None
+
+    def set_section(k):
+        task, variance = SETS[k]
+        per = res["sets"].get(k, {})
+        agree = protocols_agree(task)
+        views = protos[:1] if agree else protos
+        cols = ["both protocols"] if agree else [f"{p} protocol" for p in protos]
+        L.extend([f"### {k}: {variance}-variance training set, {res['n_scenes']} test scenes", "",
+                  "| method | " + " | ".join(f"raw: {c}" for c in cols) + " | "
+                  + " | ".join(f"certified: {c}" for c in cols) + " | the paper's |",
+                  "|---|" + "---|" * (2 * len(cols) + 1)])
         for m in names:
-            row = f"| {m} |"
-            for k in set_keys:
-                s = res["sets"].get(k, {}).get(m)
-                if s is None or s.get("n", 0) == 0:
-                    err = res.get("fit_errors", {}).get(f"{k}:{m}", "not run")
-                    row += f" {err[:40]} | - | {_pct(PAPER.get(k, {}).get(m))} | - | - |"
-                    continue
-                row += (f" {_pct(s['raw_success'])} | {_pct(s['certified_success'])} | {_pct(PAPER.get(k, {}).get(m))} |"
-                        f" {_ms(s['median_generate_ms'])} | {_ms(s['median_certified_plan_ms'])} |")
-            L.append(row)
+            if m in NOT_FOR.get(k, {}):
+                continue
+            byp = per.get(m)
+            paper = _pct(PAPER.get(k, {}).get(m))
+            if not byp:
+                err = fit_error(k, m) or "not run"
+                L.append(f"| {m} | " + " | ".join([err[:40]] + ["-"] * (2 * len(cols) - 1)) + f" | {paper} |")
+                continue
+            once = not agree and all(s.get("protocol") == "both" for s in byp.values())
+            cells = [_pct(byp[p]["raw_success"]) if p in byp else "-" for p in views]
+            cells += [_pct(byp[p]["certified_success"]) if p in byp else "-" for p in views]
+            L.append(f"| {m}{' *' if once else ''} | " + " | ".join(cells) + f" | {paper} |")
         L.append("")
+        if not agree:
+            L.extend(["\\* evaluated once: it takes no via-points, so its figures are the same under both protocols.",
+                      ""])
+        out = NOT_FOR.get(k, {})
+        if out:
+            L.extend(["Not in this table: " + "; ".join(f"{m} ({why})" for m, why in out.items()) + ".", ""])
+        figs = PATH_FIGURES[task]
+        L.extend([("The drawn rectangle's figures" if task == "rectangle" else "What separates the methods")
+                  + " (raw: median / p95; executed: median / max; nudge: median / p95):", "",
+                  "| method | protocol | nudge mm | " + " | ".join(f"raw {f}" for f in figs) + " | "
+                  + " | ".join(f"executed {f}" for f in figs) + " | duration s | plan ms | generate ms |",
+                  "|---|---|---|" + "---|" * (2 * len(figs) + 3)])
+        for m, p, s in _units(per):
+            rp, ep, nd = s.get("raw_path", {}), s.get("executed_path", {}), s.get("nudge_mm") or {}
+            cells = [f"{rp[f]['median']:.3g} / {rp[f]['p95']:.3g}" if f in rp else "-" for f in figs]
+            cells += [f"{ep[f]['median']:.3g} / {ep[f]['max']:.3g}" if f in ep else "-" for f in figs]
+            dur = s.get("median_duration_s")
+            L.append(f"| {m} | {p} | " + (f"{nd['median']:g} / {nd['p95']:g}" if nd else "-") + " | "
+                     + " | ".join(cells) + f" | {'-' if dur is None else f'{dur:.2f}'} | "
+                     f"{_ms(s.get('median_certified_plan_ms'))} | {_ms(s.get('median_generate_ms'))} |")
+        L.extend(["", describe(k, per, protos, PAPER.get(k)), ""])
 
-    names = [m for m in METHODS if any(m in res["sets"].get(k, {}) for k in SETS)]
-    table("Table I: avoid, high- and low-variance training sets", ["avoid/high", "avoid/low"], names)
-    table("Table II: chair", ["chair/high"], names)
-    if "rectangle/high" in res["sets"]:
-        table("Rectangle (the paper's Fig. 8 task; not a table of the paper)", ["rectangle/high"],
-              [m for m in names if m not in NOT_FOR.get("rectangle/high", ())])
-    L.extend(["## What the certified motion does (benchmarks/executed.py: DH kinematics, the scene's numbers)", "",
-              "Worst sample of each certified plan, then median / max over the plans; nudge: the largest TCP move "
-              "of a waypoint by the post-processing's nudge (median / p95); duration: the motion's, median.", ""])
+    sections = (("Table I: avoid, high- and low-variance training sets", ("avoid/high", "avoid/low")),
+                ("Table II: chair", ("chair/high",)),
+                ("Rectangle (the paper's Fig. 8 task; not a table of the paper)", ("rectangle/high",)))
+    for title, keys in sections:
+        keys = [k for k in keys if k in res["sets"]]
+        if keys:
+            L.extend([f"## {title}", ""])
+            for k in keys:
+                set_section(k)
+    L.extend(["### Why scenes failed (counts)", "",
+              "| set | method | protocol | raw failures | certified failures (stage) |", "|---|---|---|---|---|"])
     for k, per in res["sets"].items():
-        figs = PATH_FIGURES[SETS[k][0]]
-        L.extend([f"### {k}", "", "| method | " + " | ".join(figs) + " | nudge mm | duration s |",
-                  "|---|" + "---|" * (len(figs) + 2)])
-        for m, s in per.items():
-            ep = s.get("executed_path", {})
-            cells = [f"{ep[f]['median']:.3g} / {ep[f]['max']:.3g}" if f in ep else "-" for f in figs]
-            nd = s.get("nudge_mm") or {}
-            L.append(f"| {m} | " + " | ".join(cells) + f" | {nd.get('median', '-')} / {nd.get('p95', '-')} | "
-                     f"{s.get('median_duration_s', '-')} |")
-        L.append("")
-    L.extend(["### Why scenes failed (counts)", "", "| set | method | raw failures | certified failures (stage) |",
-              "|---|---|---|---|"])
-    for k, per in res["sets"].items():
-        for m, s in per.items():
-            L.append(f"| {k} | {m} | {json.dumps(s.get('raw_failures', {}))} | "
+        for m, p, s in _units(per):
+            L.append(f"| {k} | {m} | {p} | {json.dumps(s.get('raw_failures', {}))} | "
                      f"{json.dumps(s.get('certified_failures', {}))} |")
     L.append("")
     cov = res.get("table_iii")
@@ -311,9 +664,18 @@ def write_markdown(res: dict, path: Path) -> None:
         for r in b["rows"]:
             L.append(f"| {r['W']:.3f} | {r['demos_in_bin']} | {r['L_max_D']} | {r['L_max_G']} | {r['L_longest_success']} |")
         L.append("")
+
+    def fit_cell(k, m):
+        fs = res["fit_seconds"]
+        if f"{k}:{m}" in fs:
+            return str(fs[f"{k}:{m}"])
+        per = [f"{fs[f'{k}:{m}@{p}']} ({p})" for p in protos if f"{k}:{m}@{p}" in fs]
+        return " / ".join(per) if per else "-"
+
     L.extend(["## Fit times [s]", "", "| set | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)])
     for k in SETS:
-        L.append(f"| {k} | " + " | ".join(str(res["fit_seconds"].get(f"{k}:{m}", "-")) for m in names) + " |")
+        if k in res["sets"]:
+            L.append(f"| {k} | " + " | ".join(fit_cell(k, m) for m in names) + " |")
     L.append("")
     atomic_write_text(path, "\n".join(L) + "\n")
 
@@ -321,21 +683,23 @@ def write_markdown(res: dict, path: Path) -> None:
 def _records_csv(records: list[dict], path: Path) -> None:
     from safety.scene import atomic_write
 
-    cols = ["set", "method", "seed", "raw", "raw_reason", "gen_ms", "certified", "cert_stage", "cert_reason",
-            "plan_ms", "min_clearance_mm", "nudge_mm", "duration_s"]
+    cols = ["set", "method", "protocol", "seed", "raw", "raw_reason", "gen_ms", "certified", "cert_stage",
+            "cert_reason", "plan_ms", "min_clearance_mm", "nudge_mm", "duration_s", "eval_ms"]
+    cols += sorted({k for r in records for k in r if k.startswith("rawpath_")})
     cols += sorted({k for r in records for k in r if k.startswith("path_")})
     buf = io.StringIO()
     w = csv.DictWriter(buf, cols, extrasaction="ignore")
     w.writeheader()
-    for r in sorted(records, key=lambda r: (r["set"], r["method"], r["seed"])):
+    for r in sorted(records, key=lambda r: (r["set"], r["method"], r["protocol"], r["seed"])):
         w.writerow({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()})
     data = gzip.compress(buf.getvalue().encode(), mtime=0)
     atomic_write(path, lambda tmp: Path(tmp).write_bytes(data), suffix=".gz")
 
 
 def fig6(records: list[dict], out_dir: Path) -> list[Path]:
-    """One PNG per task: rows = (variance, scene), columns = methods; TCP path of the raw waypoints
-    (joint-linear between them) among the obstacles (avoid: top view; chair: side view x-z)."""
+    """One PNG per task: rows = (variance, scene), columns = methods (one per protocol where it matters);
+    TCP path of the raw waypoints (joint-linear between them) among the obstacles (avoid: top view;
+    chair: side view x-z)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -351,7 +715,8 @@ def fig6(records: list[dict], out_dir: Path) -> list[Path]:
     for task in ("avoid", "chair"):
         keys = [k for k in SETS if SETS[k][0] == task]
         rows = [(k, s) for k in keys for s in range(SCENE_SEED, SCENE_SEED + FIG_SCENES)]
-        names = [m for m in METHODS if any(r["method"] == m and r["set"] in keys for r in records)]
+        names = [(m, p) for m in METHODS for p in ("both", *PROTOCOLS)
+                 if any(r["method"] == m and r["protocol"] == p and r["set"] in keys for r in records)]
         if not names:
             continue
         fig, axes = plt.subplots(len(rows), len(names), figsize=(2.3 * len(names), 2.3 * len(rows)), squeeze=False)
@@ -359,19 +724,20 @@ def fig6(records: list[dict], out_dir: Path) -> list[Path]:
         for r_i, (k, seed) in enumerate(rows):
             scene = editmp.sample_scene(task, SETS[k][1], seed=seed)
             tcp = get_tool(scene.tool).tcp
-            for c_i, m in enumerate(names):
+            for c_i, (m, p) in enumerate(names):
                 ax = axes[r_i, c_i]
                 for ob in scene.obstacles:
                     lo = ob.center - ob.size / 2
                     ax.add_patch(Rectangle((lo[i], lo[j]), ob.size[i], ob.size[j], fc="tab:red", alpha=0.3, ec="k",
                                            lw=0.5))
-                rec = next((r for r in records if r["set"] == k and r["method"] == m and r["seed"] == seed), None)
+                rec = next((r for r in records if r["set"] == k and r["method"] == m and r["protocol"] == p
+                            and r["seed"] == seed), None)
                 if rec is not None and "tau" in rec:
                     P = fk_batch(dense_path(np.asarray(rec["tau"]), 12), tcp)[:, :3, 3]
                     ax.plot(P[:, i], P[:, j], color="tab:green" if rec["raw"] else "tab:blue", lw=1.2)
-                    ax.set_title(f"{m}: {'ok' if rec['raw'] else rec['raw_reason']}", fontsize=7)
+                    ax.set_title(f"{_uname(m, p)}: {'ok' if rec['raw'] else rec['raw_reason']}", fontsize=7)
                 else:
-                    ax.set_title(f"{m}: {rec['raw_reason'][:20] if rec else 'not run'}", fontsize=7)
+                    ax.set_title(f"{_uname(m, p)}: {rec['raw_reason'][:20] if rec else 'not run'}", fontsize=7)
                 ax.plot(scene.target[i], scene.target[j], "g*", ms=7)
                 ax.set_aspect("equal")
                 ax.tick_params(labelsize=5)
@@ -395,6 +761,9 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--retrain", action="store_true",
                     help="train EditMP on avoid/low even if an earlier run left its model in the work folder")
+    ap.add_argument("--protocol", choices=("paper", "via", "both"), default="both",
+                    help="how the baselines are conditioned: the paper's (start and target), with the task's "
+                         "via-points, or both side by side (default)")
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--sets", default=",".join(SETS))
     ap.add_argument("--skip-coverage", action="store_true")
@@ -410,6 +779,7 @@ def main(argv=None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     names = [m for m in args.methods.split(",") if m]
     set_keys = [k for k in args.sets.split(",") if k]
+    protocols = list(PROTOCOLS) if args.protocol == "both" else [args.protocol]
     for m in names:
         if m not in METHODS:
             ap.error(f"--methods: unknown method {m!r} (known: {', '.join(METHODS)})")
@@ -439,12 +809,13 @@ def main(argv=None) -> int:
         print(f"training set {k}: {f}", flush=True)
     phase["demos_s"] = round(time.perf_counter() - t0, 1)
 
-    # 2. fit every method on every set, in parallel (the slow ones first)
+    # 2. fit every method on every set, in parallel (the slow ones first); GAMP once per protocol
     t0 = time.perf_counter()
+    fit_units, eval_units = plan_units(set_keys, names, protocols)
     order = {"EditMP": 0, "GAMP": 1}
-    jobs = sorted([(k, m, demo_files[k], args.quick, minutes_low, str(work), args.retrain)
-                   for k in set_keys for m in names if m not in NOT_FOR.get(k, ())],
-                  key=lambda j: (order.get(j[1], 2), 0 if SETS[j[0]][1] == "low" else 1))
+    jobs = sorted([(k, label, demo_files[k], args.quick, minutes_low, str(work), args.retrain, m, p)
+                   for k, label, m, p in fit_units],
+                  key=lambda j: (order.get(j[7], 2), 0 if SETS[j[0]][1] == "low" else 1))
     fitted, fit_seconds, fit_errors = {}, {}, {}
     ctx = get_context("spawn")
     with ProcessPoolExecutor(args.workers, mp_context=ctx) as ex:
@@ -461,11 +832,12 @@ def main(argv=None) -> int:
     with open(fitted_file, "wb") as f:
         pickle.dump(fitted, f)
 
-    # 3-4. evaluate, in parallel, in chunks
+    # 3-4. evaluate, in parallel, in chunks: each fitted method under each protocol it depends on, else once
     t0 = time.perf_counter()
     chunk = 10 if args.quick else 25
     seeds = list(range(SCENE_SEED, SCENE_SEED + n_scenes))
-    ejobs = [(k, m, seeds[i:i + chunk]) for (k, m) in fitted for i in range(0, n_scenes, chunk)]
+    ejobs = [(k, label, p, seeds[i:i + chunk]) for (k, label, p) in eval_units if (k, label) in fitted
+             for i in range(0, n_scenes, chunk)]
     records = []
     with ProcessPoolExecutor(args.workers, mp_context=ctx, initializer=_init_worker,
                              initargs=(str(fitted_file),)) as ex:
@@ -474,12 +846,12 @@ def main(argv=None) -> int:
             if n_done % max(1, len(ejobs) // 20) == 0 or n_done == len(ejobs):
                 print(f"evaluated {n_done}/{len(ejobs)} chunks ({time.perf_counter() - t0:.0f} s)", flush=True)
     phase["evaluate_s"] = round(time.perf_counter() - t0, 1)
-    sets = {k: {m: _summary([r for r in records if r["set"] == k and r["method"] == m])
-                for m in names if (k, m) in fitted} for k in set_keys}
+    sets = summarise(records, protocols)
 
     cli = list(sys.argv[1:] if argv is None else argv)
     res = {"command": " ".join(["python benchmarks/tables.py", *cli]),
            "quick": args.quick, "n_demos": n_demos, "n_scenes": n_scenes, "workers": args.workers,
+           "protocols": protocols, "units": [list(u) for u in eval_units],
            "minutes_low": minutes_low, "sets": sets, "paper": PAPER, "fit_seconds": fit_seconds,
            "fit_errors": fit_errors}
 
