@@ -403,7 +403,8 @@ class KMPBaseline(Baseline):
         return [(0.0, c.start_xyz), (1.0, c.goal_xyz)] + [(float(ph), np.asarray(x, float)) for ph, x in c.via]
 
     def predict_tcp(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-        """The adapted KMP mean for ``scene`` (start, goal, the protocol's via-points): phases (n_pred,), TCP (n_pred, 3) [m].
+        """The adapted KMP mean for ``scene`` (start, goal, the protocol's via-points): phases (n_pred,),
+        TCP (n_pred, 3) [m].
 
         Raises:
             BaselineFailed: not fitted, or the scene's conditioning failed (goal / via-point IK).
