@@ -18,30 +18,31 @@ sys.path.insert(0, str(ROOT))
 def test_quick_harness_writes_every_table(tmp_path):
     from benchmarks.tables import METHODS, NOT_FOR, PROTOCOLS, SETS, main, plan_units
 
-    assert main(["--quick", "--out", str(tmp_path)]) == 0
+    n = 10  # test scenes per set (the quick run's 20 would double the test's time, two protocols evaluated)
+    assert main(["--quick", "--scenes", str(n), "--out", str(tmp_path)]) == 0
     md = (tmp_path / "tables.md").read_text()
     for title in ("Table I", "Table II", "Rectangle", "Table III", "Table IV"):
         assert f"## {title}" in md
     res = json.loads((tmp_path / "tables.json").read_text())
-    assert res["n_scenes"] == 20 and not res["fit_errors"], res["fit_errors"]
+    assert res["n_scenes"] == n and not res["fit_errors"], res["fit_errors"]
     assert res["protocols"] == list(PROTOCOLS)
     for k in SETS:
         assert set(res["sets"][k]) == set(METHODS) - set(NOT_FOR.get(k, ()))
         for m, byp in res["sets"][k].items():
             assert set(byp) == set(PROTOCOLS)
             for p, s in byp.items():
-                assert s["n"] == 20 and s["protocol"] in (p, "both")
+                assert s["n"] == n and s["protocol"] in (p, "both")
                 assert 0.0 <= s["raw_success"] <= 1.0 and 0.0 <= s["certified_success"] <= 1.0
                 n_raw_fail = sum(s["raw_failures"].values())
-                assert n_raw_fail == round((1 - s["raw_success"]) * 20)
+                assert n_raw_fail == round((1 - s["raw_success"]) * n)
                 assert s["certified_success"] == 0 or s["executed_path"], (k, m)  # executed-path figures
-                assert s["raw_path"] or s["raw_failures"].get("generate") == 20  # raw-path figures
+                assert s["raw_path"] or s["raw_failures"].get("generate") == n  # raw-path figures
     for m in METHODS:  # every method appears in the markdown tables
         assert f"| {m} |" in md or f"| {m} * |" in md
     for col in ("raw: paper protocol", "raw: via protocol", "certified: paper protocol", "certified: via protocol",
                 "raw: both protocols", "nudge mm", "executed edge_mm", "raw edge_mm"):
         assert col in md, col
-    assert md.count("(20 scenes; sampling noise") == len(SETS)  # a paragraph under each set's table
+    assert md.count(f"({n} scenes; sampling noise") == len(SETS)  # a paragraph under each set's table
     assert set(res["table_iii"]) == {"rectangle", "avoid", "chair"}
     assert res["table_iv"]["rows"]
     # GAMP refitted per protocol where they differ; the protocol-free methods evaluated once
@@ -50,7 +51,7 @@ def test_quick_harness_writes_every_table(tmp_path):
     data = gzip.decompress((tmp_path / "tables_records.csv.gz").read_bytes()).decode()
     rows = list(csv.DictReader(io.StringIO(data)))
     _, evals = plan_units(list(SETS), list(METHODS), list(PROTOCOLS))
-    assert len(rows) == 20 * len(evals)
+    assert len(rows) == n * len(evals)
     assert {(r["set"], r["method"], r["protocol"]) for r in rows} == {(k, u.split("@")[0], p) for k, u, p in evals}
     assert {r["protocol"] for r in rows if r["method"] in ("EditMP", "DMP", "RRTConnect")} == {"both"}
     for f in res["figures"]:
