@@ -39,7 +39,7 @@ from safety import (
     UnreachableError,
 )
 
-from .demos import Demos, generate_demos, load_demos, save_demos
+from .demos import Demos, generate_demos, generate_demos_blocks, load_demos, save_demos
 from .edit import EditConfig, EditResult, edit
 from .plan import Plan, PlanConfig, PlanningError, plan, postprocess
 from .model import EditMPModel, ModelFileError, load_model
@@ -47,7 +47,7 @@ from .tasks import ETA, TASKS, Task, TaskCapabilityError, TaskRegistrationError,
 
 __all__ = [
     "Box", "CollisionChecker", "DemoFileError", "EditMPError", "InvalidInputError", "Scene", "SceneError",
-    "UnreachableError", "Demos", "generate_demos", "load_demos", "save_demos", "ETA", "TASKS", "Task",
+    "UnreachableError", "Demos", "generate_demos", "generate_demos_blocks", "load_demos", "save_demos", "ETA", "TASKS", "Task",
     "get_task", "register_task", "task_names", "TaskRegistrationError", "TaskCapabilityError", "sample_scene", "EditMPModel", "ModelFileError", "load_model", "edit", "EditConfig", "EditResult",
     "plan", "postprocess", "Plan", "PlanConfig", "PlanningError",
 ]

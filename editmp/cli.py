@@ -21,13 +21,25 @@ __all__ = ["main"]
 
 
 def _cmd_demos(args) -> int:
-    from .demos import generate_demos
+    from .demos import DEMO_BLOCK, generate_demos, generate_demos_blocks
 
-    demos, stats = generate_demos(args.task, args.n, args.variance, args.seed, progress=not args.quiet,
-                                  tool=args.tool)
+    if args.workers is None and args.ray is None and args.block is None:  # one generator, one process
+        demos, stats = generate_demos(args.task, args.n, args.variance, args.seed, progress=not args.quiet,
+                                      tool=args.tool)
+        how = ""
+    else:  # blocks, each from its own generator: the same set wherever they run
+        from .parallel import Engine
+
+        block = DEMO_BLOCK if args.block is None else args.block
+        with Engine(workers=args.workers or (None if args.ray else 1), ray=args.ray) as engine:
+            demos, stats = generate_demos_blocks(args.task, args.n, args.variance, args.seed, block=block,
+                                                 engine=engine, progress=False if args.quiet else None,
+                                                 tool=args.tool, task_modules=args.task_module or ())
+            how = f", blocks of {block} on {engine.describe()}"
     path = demos.save(args.out)
     rej = ", ".join(f"{k}: {v}" for k, v in sorted(stats.rejected.items())) or "none"
-    print(f"wrote {len(demos)} {args.task} demonstrations ({args.variance} variance, seed {args.seed}) to {path}")
+    print(f"wrote {len(demos)} {args.task} demonstrations ({args.variance} variance, seed {args.seed}{how}) "
+          f"to {path}")
     print(f"{stats.demos_per_second:.1f} demos/s, {stats.attempts} scenes drawn; rejected: {rej}")
     return 0
 
@@ -262,6 +274,16 @@ def _pre_args(argv):
     return known.task_module
 
 
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .tasks import task_names
 
@@ -280,6 +302,15 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("-o", "--out", required=True, help="output .npz file")
     d.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    d.add_argument("--workers", type=_positive_int, metavar="N",
+                   help="make the set in blocks on N local processes (1: this process); the same set for "
+                        "every N and for --ray (docs/cluster.md); without --workers, --ray and --block one "
+                        "generator makes it serially, as the shipped models' training sets were made")
+    d.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                   help="make the set in blocks as Ray tasks: on a local Ray (no ADDRESS; --workers CPUs) or the "
+                        "cluster at ADDRESS (auto, HOST:PORT, ray://HOST:10001); needs the extra 'cluster'")
+    d.add_argument("--block", type=_positive_int, metavar="N",
+                   help="demonstrations per block (default 64); the set depends on it")
     d.set_defaults(func=_cmd_demos)
     s = sub.add_parser("show", help="draw a demonstration file (.npz or .npy: TCP paths, .png or a 3D .html) or "
                                     "an exported plan (trajectory.json: its 3D view, .html)")
@@ -367,6 +398,9 @@ def main(argv=None) -> int:
     except EditMPError as e:
         print(f"editmp {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: jobs stopped (editmp.parallel), no traceback; files are written atomically
+        print(f"\neditmp {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

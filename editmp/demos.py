@@ -34,10 +34,11 @@ from safety.scene import atomic_write
 from .tasks import T_WAYPOINTS, get_task
 from .tasks.base import DEMO_MARGIN, DemoFailed
 
-__all__ = ["Demos", "load_demos", "save_demos", "generate_demos", "GenerationStats", "read_scenes_jsonl",
-           "START_TOL"]
+__all__ = ["Demos", "load_demos", "save_demos", "generate_demos", "generate_demos_blocks", "GenerationStats",
+           "read_scenes_jsonl", "START_TOL", "DEMO_BLOCK"]
 
 START_TOL = 1e-3  #: [rad] a demonstration's first waypoint may differ this much from its scene's start
+DEMO_BLOCK = 64  #: demonstrations per block of :func:`generate_demos_blocks` (by default)
 
 
 @dataclass(frozen=True)
@@ -261,17 +262,124 @@ def generate_demos(task: str, n: int, variance: str = "high", seed: int = 0, pro
             raise TaskCapabilityError(task, what, "generate_demos needs both; load your own demonstrations "
                                                   "with editmp.load_demos instead")
     rng = np.random.default_rng(seed)
-    joints, scenes = [], []
-    rejected: dict[str, int] = {}
-    attempts = 0
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=n, desc=f"{task} demos ({variance})", unit="demo")
     t0 = time.perf_counter()
+    joints, scenes, attempts, rejected = _draw_demos(t, task, n, variance, rng, max_attempts_per_demo, bar)
+    if bar is not None:
+        bar.close()
+    planner_made = sum(int(sc.params["planner"]) for sc in scenes)
+    seconds = time.perf_counter() - t0
+    meta = {"task": task, "tool": t.tool, "variance": variance, "seed": seed, "n": n, "demo_margin": DEMO_MARGIN}
+    demos = Demos(validate_joints(np.array(joints)), tuple(scenes), meta)
+    return demos, GenerationStats(n, attempts, rejected, seconds, planner_made)
+
+
+def generate_demos_blocks(task: str, n: int, variance: str = "high", seed: int = 0, *, block: int = DEMO_BLOCK,
+                          engine=None, progress: bool | None = None, max_attempts_per_demo: int = 20,
+                          tool: str | None = None, task_modules=()) -> tuple[Demos, GenerationStats]:
+    """``n`` checked demonstrations made in blocks that can run anywhere (local processes, Ray tasks)
+    and give the same set wherever they run.
+
+    The scheme: block ``i`` (i = 0, 1, ...) makes ``min(block, still needed)`` demonstrations exactly
+    as :func:`generate_demos` does, from its own generator ``np.random.default_rng([seed, i])``
+    (scenes re-drawn on failure, duplicates within the block rejected). The blocks are joined in
+    the order of ``i``; a demonstration equal (to 1e-9 rad) to one of an earlier block is dropped
+    and counted under ``"duplicate"``, and blocks after the last are made until ``n`` are kept.
+    What a block holds depends only on (task, tool, variance, seed, i, its count), never on where
+    or when it ran, so ``engine`` (this process, ``Engine(workers=N)``, ``Engine(ray=...)``) does
+    not change the result; ``block`` does. This is another set than ``generate_demos(task, n,
+    variance, seed)`` (one generator for all, the shipped models' training sets), which stays as it
+    is.
+
+    Args:
+        block: demonstrations per block (a job: about 30 ms per demonstration on one core).
+        engine: an :class:`editmp.parallel.Engine` (default: this process).
+        progress: a progress bar of demonstrations (None: on a terminal only).
+        task_modules: modules or ``.py`` files that register the task (``--task-module``), imported
+            by each worker that does not know ``task``.
+
+    Returns:
+        (demos, stats); ``demos.meta`` records the scheme (``"scheme": "blocks"``, ``"block"``).
+
+    Raises:
+        InvalidInputError: bad arguments. TaskCapabilityError: as :func:`generate_demos`.
+        RuntimeError: a block needed more than ``max_attempts_per_demo`` scenes per demonstration.
+    """
+    from .parallel import Engine
+    from .tasks import TaskCapabilityError
+
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise InvalidInputError("n", "a positive integer", n)
+    if isinstance(block, bool) or not isinstance(block, (int, np.integer)) or block < 1:
+        raise InvalidInputError("block", "a positive integer", block)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InvalidInputError("seed", "a non-negative integer", seed)
+    t = get_task(task, tool)
+    for part, what in (("sample_scene", "scene sampler (sample_scene)"),
+                       ("demonstrate_info", "demonstrator (demonstrate_info)")):
+        if not t.provides(part):
+            raise TaskCapabilityError(task, what, "generate_demos_blocks needs both; load your own "
+                                                  "demonstrations with editmp.load_demos instead")
+    engine = engine if engine is not None else Engine(workers=1)
+    t0 = time.perf_counter()
+    joints, scenes, seen = [], [], set()
+    rejected: dict[str, int] = {}
+    attempts, next_block = 0, 0
+    modules = tuple(str(m) for m in task_modules)
+    while len(joints) < n:
+        missing = n - len(joints)
+        counts = [min(block, missing - k * block) for k in range(-(-missing // block))]
+        jobs = [(task, tool, variance, int(seed), next_block + k, c, max_attempts_per_demo, modules)
+                for k, c in enumerate(counts)]
+        next_block += len(jobs)
+        for b_joints, b_scenes, b_attempts, b_rejected in engine.map(
+                _demo_block, jobs, desc=f"{task} demos ({variance})", unit="demo", sizes=counts, progress=progress):
+            attempts += b_attempts
+            for k, v in b_rejected.items():
+                rejected[k] = rejected.get(k, 0) + v
+            for tau, sc in zip(b_joints, b_scenes):
+                key = np.asarray(tau).round(9).tobytes()
+                if key in seen:
+                    rejected["duplicate"] = rejected.get("duplicate", 0) + 1
+                    continue
+                if len(joints) < n:
+                    seen.add(key)
+                    joints.append(tau)
+                    scenes.append(sc)
+    seconds = time.perf_counter() - t0
+    planner_made = sum(int(sc.params["planner"]) for sc in scenes)
+    meta = {"task": task, "tool": t.tool, "variance": variance, "seed": seed, "n": n, "demo_margin": DEMO_MARGIN,
+            "scheme": "blocks", "block": int(block)}
+    demos = Demos(validate_joints(np.array(joints)), tuple(scenes), meta)
+    return demos, GenerationStats(n, attempts, rejected, seconds, planner_made)
+
+
+def _demo_block(job) -> tuple[list, list, int, dict]:
+    """One block of :func:`generate_demos_blocks` (a job for :class:`editmp.parallel.Engine`)."""
+    task, tool, variance, seed, index, count, max_attempts, modules = job
+    from .tasks import task_names
+
+    if modules and task not in task_names():  # a worker process that has not imported the user's task yet
+        from .cli import _import_task_modules
+
+        _import_task_modules(modules)
+    t = get_task(task, tool)
+    return _draw_demos(t, task, count, variance, np.random.default_rng([seed, index]), max_attempts)
+
+
+def _draw_demos(t, task: str, n: int, variance: str, rng: np.random.Generator, max_attempts_per_demo: int,
+                bar=None) -> tuple[list, list, int, dict]:
+    """``n`` checked demonstrations drawn from ``rng``, one scene after another: (joints, scenes,
+    attempts, rejections by reason). A scene whose demonstration fails is re-drawn; a demonstration
+    equal to an earlier one of these ``n`` is rejected as a duplicate."""
+    joints, scenes = [], []
+    rejected: dict[str, int] = {}
+    attempts = 0
     seen = set()
-    planner_made = 0
     while len(joints) < n:
         attempts += 1
         if attempts > max_attempts_per_demo * n:
@@ -293,17 +401,11 @@ def generate_demos(task: str, n: int, variance: str = "high", seed: int = 0, pro
             rejected[reason] = rejected.get(reason, 0) + 1
             continue
         seen.add(tau.round(9).tobytes())
-        planner_made += found.method == "ompl"
         joints.append(tau)
         scenes.append(scene)
         if bar is not None:
             bar.update(1)
-    if bar is not None:
-        bar.close()
-    seconds = time.perf_counter() - t0
-    meta = {"task": task, "tool": t.tool, "variance": variance, "seed": seed, "n": n, "demo_margin": DEMO_MARGIN}
-    demos = Demos(validate_joints(np.array(joints)), tuple(scenes), meta)
-    return demos, GenerationStats(n, attempts, rejected, seconds, planner_made)
+    return joints, scenes, attempts, rejected
 
 
 def _verify(task, tau: np.ndarray, scene: Scene, checker: CollisionChecker, seen: set) -> str:
