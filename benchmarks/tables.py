@@ -11,8 +11,8 @@ What it does, every number produced by the run (none typed in, the paper's besid
    shape to draw).
 2. Methods, each fitted on each set (in parallel processes): EditMP (the shipped model for the
    high-variance sets; for avoid/low a generator trained here on the low-variance set for
-   ``--minutes-low`` minutes, or the one an earlier run trained so in the work folder
-   ``out/tables_work``, unless ``--retrain``), ProMP, DMP, AdaptProMP, KMP, GAMP (``editmp.baselines``) and the
+   ``--steps-low`` steps, a fixed number so that the model is the same wherever it is trained, or the
+   one an earlier run trained so in the work folder ``out/tables_work``, unless ``--retrain``), ProMP, DMP, AdaptProMP, KMP, GAMP (``editmp.baselines``) and the
    RRTConnect planner pipeline (learns nothing).
 3. Test scenes: ``sample_scene(task, variance, 500000 + i)``, the set's own distribution (the low-
    variance training set is tested on low-variance scenes), never a training scene.
@@ -32,7 +32,13 @@ What it does, every number produced by the run (none typed in, the paper's besid
 6. Pictures like the paper's Fig. 6: the TCP paths of every method over the same scenes.
 
 Writes ``<out>/tables.md``, ``tables.json``, ``tables_records.csv.gz`` (one row per method and
-scene) and ``fig6_<task>.png``. Default ``--out``: ``benchmarks/results`` for the full run,
+scene) and ``fig6_<task>.png``; ``--records-json FILE`` also every record at full precision.
+
+Where it runs (``editmp.parallel.Engine``): ``--workers`` local processes, or with ``--ray [ADDRESS]``
+Ray tasks on a local Ray (``--workers`` CPUs) or a running cluster (``docs/cluster.md``). Every job
+runs on one thread and every method's result depends only on its inputs (seeds, fixed step counts),
+so the records are the same wherever the jobs ran, bar the timing fields (``gen_ms``, ``plan_ms``,
+the fit seconds; ``benchmarks/ray_agree.py`` checks it). Default ``--out``: ``benchmarks/results`` for the full run,
 ``out/tables_quick`` for ``--quick`` (so that a quick run never replaces the committed results).
 """
 
@@ -47,8 +53,6 @@ import os
 import pickle
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -75,8 +79,8 @@ PAPER = {
 PAPER_COVERAGE = {"cov10": 0.9961, "cov5": 0.8398}
 PAPER_TABLE_IV = "L_max^G about 0.240-0.260 m against L_max^D 0.103-0.198 m (W 40..180 mm; larger obstacles)"
 FIG_SCENES = 3  # scenes per set drawn in the Fig. 6 pictures
-
-_WORKER: dict = {}
+#: record fields that are wall times, different from run to run; every other field is the same
+TIMING_FIELDS = ("gen_ms", "plan_ms")
 
 
 # ----------------------------------------------------------------------------- methods
@@ -89,28 +93,24 @@ def make_method(name: str, quick: bool):
     return getattr(bl, bl.METHODS[name])()
 
 
-def _fit_job(args):
-    """Fit one method on one training set in a worker; returns (set, method, pickled method, seconds, error)."""
-    set_key, name, demos_file, quick, minutes_low, model_dir, retrain = args
+def _fit_job(demo_sets: dict, args):
+    """Fit one method on one training set (``demo_sets``: every set's Demos, shared by the jobs);
+    returns (set, method, pickled method, seconds, error)."""
+    set_key, name, quick, steps_low = args
     import torch
 
     torch.set_num_threads(1)
     from editmp.baselines.editmp_method import EditMPMethod
-    from editmp.demos import load_demos
 
     t0 = time.perf_counter()
     try:
-        demos = load_demos(demos_file)
+        demos = demo_sets[set_key]
         if name == "EditMP":
             task, variance = SETS[set_key]
             if variance == "high":
                 m = EditMPMethod(task)  # the shipped model, trained on this very set (seed 0, N = 512)
-            else:
-                out = Path(model_dir) / f"{task}_{variance}_{len(demos)}_{minutes_low:g}min.pt"
-                if out.is_file() and not retrain:  # trained on this very set by an earlier run
-                    m = EditMPMethod(out)
-                else:
-                    m = EditMPMethod().fit(demos, out=out, minutes=minutes_low, seed=0)
+            else:  # a fixed number of steps: the same model on any machine, any worker
+                m = EditMPMethod().fit(demos, steps=steps_low, seed=0)
         else:
             m = make_method(name, quick).fit(demos)
         return set_key, name, pickle.dumps(m), time.perf_counter() - t0, ""
@@ -119,14 +119,6 @@ def _fit_job(args):
 
 
 # ----------------------------------------------------------------------------- evaluation
-def _init_worker(fitted_file: str) -> None:
-    import torch
-
-    torch.set_num_threads(1)
-    with open(fitted_file, "rb") as f:
-        _WORKER["fitted"] = {k: pickle.loads(v) for k, v in pickle.load(f).items()}
-
-
 def evaluate(method, scene, keep_tau: bool = False) -> dict:
     """Raw and certified result of one method in one scene (see the module docstring)."""
     from editmp.baselines import BaselineFailed
@@ -180,12 +172,13 @@ def evaluate(method, scene, keep_tau: bool = False) -> dict:
     return rec
 
 
-def _eval_job(args):
+def _eval_job(fitted: dict, args):
+    """Evaluate one method on a chunk of scenes (``fitted``: every pickled method, shared by the jobs)."""
     set_key, name, seeds = args
     import editmp
 
     task, variance = SETS[set_key]
-    method = _WORKER["fitted"][(set_key, name)]
+    method = pickle.loads(fitted[(set_key, name)])  # a fresh copy per chunk: nothing carried from chunk to chunk
     out = []
     for i, seed in enumerate(seeds):
         scene = editmp.sample_scene(task, variance, seed=seed)
@@ -390,9 +383,16 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="32 demonstrations, 20 scenes, short training")
     ap.add_argument("--scenes", type=int, default=None, help="test scenes per set (default 500; quick 20)")
     ap.add_argument("--demos", type=int, default=None, help="demonstrations per training set (default 512; quick 32)")
-    ap.add_argument("--minutes-low", type=float, default=None,
-                    help="training budget of EditMP on avoid/low [min] (default 10; quick 0.2)")
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--steps-low", type=int, default=None,
+                    help="training steps of EditMP on avoid/low (default 5000, about what 10 minutes reached "
+                         "beside the other fits; quick 30)")
+    ap.add_argument("--workers", type=int, default=2,
+                    help="local worker processes (1: this process), or with --ray the local Ray's CPUs")
+    ap.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                    help="fit and evaluate as Ray tasks: on a local Ray (no ADDRESS) or the cluster at ADDRESS "
+                         "(auto, HOST:PORT, ray://HOST:10001); needs the extra 'cluster' (docs/cluster.md)")
+    ap.add_argument("--records-json", metavar="FILE",
+                    help="also write every record at full precision (JSON), for comparing runs")
     ap.add_argument("--retrain", action="store_true",
                     help="train EditMP on avoid/low even if an earlier run left its model in the work folder")
     ap.add_argument("--methods", default=",".join(METHODS))
@@ -403,7 +403,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     n_scenes = args.scenes or (20 if args.quick else 500)
     n_demos = args.demos or (32 if args.quick else 512)
-    minutes_low = args.minutes_low if args.minutes_low is not None else (0.2 if args.quick else 10.0)
+    steps_low = args.steps_low if args.steps_low is not None else (30 if args.quick else 5000)
+    if steps_low < 1 or args.workers < 1:
+        ap.error(f"--steps-low and --workers: expected positive integers, got {steps_low} and {args.workers}")
     out = Path(args.out or (ROOT / ("out/tables_quick" if args.quick else "benchmarks/results")))
     work = ROOT / "out" / ("tables_quick_work" if args.quick else "tables_work")
     out.mkdir(parents=True, exist_ok=True)
@@ -440,26 +442,36 @@ def main(argv=None) -> int:
     phase["demos_s"] = round(time.perf_counter() - t0, 1)
 
     # 2. fit every method on every set, in parallel (the slow ones first)
+    from editmp.baselines.editmp_method import EditMPMethod
+    from editmp.demos import load_demos
+    from editmp.parallel import Engine
+
     t0 = time.perf_counter()
-    order = {"EditMP": 0, "GAMP": 1}
-    jobs = sorted([(k, m, demo_files[k], args.quick, minutes_low, str(work), args.retrain)
-                   for k in set_keys for m in names if m not in NOT_FOR.get(k, ())],
-                  key=lambda j: (order.get(j[1], 2), 0 if SETS[j[0]][1] == "low" else 1))
+    engine = Engine(workers=args.workers, ray=args.ray,  # Ray's workers get this package of scripts too
+                    runtime_env={"py_modules": [str(ROOT / "benchmarks")]} if args.ray else None)
+    demo_sets = {k: load_demos(demo_files[k]) for k in set_keys}
     fitted, fit_seconds, fit_errors = {}, {}, {}
-    ctx = get_context("spawn")
-    with ProcessPoolExecutor(args.workers, mp_context=ctx) as ex:
-        for k, m, blob, sec, err in ex.map(_fit_job, jobs):
-            fit_seconds[f"{k}:{m}"] = round(sec, 1)
-            if err:
-                fit_errors[f"{k}:{m}"] = err
-                print(f"fit {k} {m}: FAILED {err}", flush=True)
-            else:
-                fitted[(k, m)] = blob
-                print(f"fit {k} {m}: {sec:.1f} s", flush=True)
+    low_models = {k: work / f"{SETS[k][0]}_{SETS[k][1]}_{n_demos}_{steps_low}steps.pt"
+                  for k in set_keys if SETS[k][1] == "low" and "EditMP" in names}
+    for k, f in low_models.items():
+        if f.is_file() and not args.retrain:  # trained on this very set, for as many steps, by an earlier run
+            fitted[(k, "EditMP")] = pickle.dumps(EditMPMethod(f))
+            fit_seconds[f"{k}:EditMP"] = 0.0
+    order = {"EditMP": 0, "GAMP": 1}
+    jobs = sorted([(k, m, args.quick, steps_low) for k in set_keys for m in names
+                   if m not in NOT_FOR.get(k, ()) and (k, m) not in fitted],
+                  key=lambda j: (order.get(j[1], 2), 0 if SETS[j[0]][1] == "low" else 1))
+    for k, m, blob, sec, err in engine.map(_fit_job, jobs, shared=demo_sets, desc="fit", unit="fit"):
+        fit_seconds[f"{k}:{m}"] = round(sec, 1)
+        if err:
+            fit_errors[f"{k}:{m}"] = err
+            print(f"fit {k} {m}: FAILED {err}", flush=True)
+        else:
+            fitted[(k, m)] = blob
+            if k in low_models and m == "EditMP":  # kept for the next run (written atomically)
+                pickle.loads(blob).model.save(low_models[k])
+            print(f"fit {k} {m}: {sec:.1f} s", flush=True)
     phase["fit_s"] = round(time.perf_counter() - t0, 1)
-    fitted_file = work / "fitted.pkl"
-    with open(fitted_file, "wb") as f:
-        pickle.dump(fitted, f)
 
     # 3-4. evaluate, in parallel, in chunks
     t0 = time.perf_counter()
@@ -467,20 +479,23 @@ def main(argv=None) -> int:
     seeds = list(range(SCENE_SEED, SCENE_SEED + n_scenes))
     ejobs = [(k, m, seeds[i:i + chunk]) for (k, m) in fitted for i in range(0, n_scenes, chunk)]
     records = []
-    with ProcessPoolExecutor(args.workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(str(fitted_file),)) as ex:
-        for n_done, recs in enumerate(ex.map(_eval_job, ejobs), 1):
-            records.extend(recs)
-            if n_done % max(1, len(ejobs) // 20) == 0 or n_done == len(ejobs):
-                print(f"evaluated {n_done}/{len(ejobs)} chunks ({time.perf_counter() - t0:.0f} s)", flush=True)
+    for recs in engine.map(_eval_job, ejobs, shared=fitted, desc="evaluate", unit="chunk"):
+        records.extend(recs)
+    engine.close()
+    print(f"evaluated {len(ejobs)} chunks on {engine.describe()} ({time.perf_counter() - t0:.0f} s)", flush=True)
     phase["evaluate_s"] = round(time.perf_counter() - t0, 1)
+    if args.records_json:  # floats as repr: they read back exactly
+        from safety.scene import atomic_write_text
+
+        atomic_write_text(Path(args.records_json), json.dumps(
+            sorted(records, key=lambda r: (r["set"], r["method"], r["seed"])), allow_nan=True) + "\n")
     sets = {k: {m: _summary([r for r in records if r["set"] == k and r["method"] == m])
                 for m in names if (k, m) in fitted} for k in set_keys}
 
     cli = list(sys.argv[1:] if argv is None else argv)
     res = {"command": " ".join(["python benchmarks/tables.py", *cli]),
            "quick": args.quick, "n_demos": n_demos, "n_scenes": n_scenes, "workers": args.workers,
-           "minutes_low": minutes_low, "sets": sets, "paper": PAPER, "fit_seconds": fit_seconds,
+           "ray": args.ray, "steps_low": steps_low, "sets": sets, "paper": PAPER, "fit_seconds": fit_seconds,
            "fit_errors": fit_errors}
 
     # 5. Table III and Table IV
@@ -539,4 +554,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:  # the jobs were stopped (editmp.parallel); the results files are written only at the end
+        print("\ntables.py: interrupted", file=sys.stderr)
+        sys.exit(130)
