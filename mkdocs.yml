@@ -16,6 +16,7 @@ nav:
   - Learning: learning.md
   - Editing: editing.md
   - Tables: tables.md
+  - Scaling out: cluster.md
   - World: world.md
   - Benchmarks: benchmarks.md
   - Design notes: design_notes.md

@@ -307,15 +307,18 @@ class Engine:
 
         Args:
             fn: a module-level function (pickled by reference; for Ray, by cloudpickle).
+            jobs: the jobs, one argument each.
             shared: a large input every call takes first, sent once per process (see the module's
                 docstring).
-            desc, unit: the progress bar's label and unit; sizes: how much of it each job is (a bar
-                of demonstrations rather than of jobs), default 1 each.
+            desc: the progress bar's label.
+            unit: the progress bar's unit.
+            sizes: how much of the bar each job is (a bar of demonstrations rather than of jobs),
+                default 1 each.
             progress: a tqdm bar; None: on a terminal only.
 
         Raises:
-            whatever a job raised (the first one seen; the other jobs are cancelled);
-            ClusterError: a Ray worker ran other code than this process;
+            Exception: the error a job raised, the first one seen (the other jobs are cancelled).
+            ClusterError: a Ray worker ran other code than this process.
             KeyboardInterrupt: Ctrl-C (after cancelling what was outstanding).
         """
         jobs = list(jobs)

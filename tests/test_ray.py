@@ -16,10 +16,10 @@ import pytest
 ray = pytest.importorskip("ray", reason="Ray is the optional extra 'cluster' (pip install -c constraints.txt "
                                         "-e '.[cluster]'); the test extra installs it")
 
-import editmp  # noqa: E402
-from editmp.parallel import ClusterError, Engine  # noqa: E402
+from test_parallel import _delayed, _fail_on, _interrupt, _jobs, _same_demos
 
-from test_parallel import _delayed, _fail_on, _interrupt, _jobs, _same_demos  # noqa: E402
+import editmp
+from editmp.parallel import ClusterError, Engine
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
