@@ -14,7 +14,8 @@ avoid/low model itself (``--retrain``): once on ``--workers`` local processes, o
 
 Writes ``benchmarks/results/ray_agree.json`` (``--results``): commit, date, host, Ray's version,
 the commands, how many records and fields were compared, every difference found (none expected),
-and both runs' wall times. Exit status 0 when the runs agree, 1 when they do not.
+both runs' wall times and the host's load average before and after each (other work on the host
+slows a run: the wall times compare the engines only on an otherwise idle host). Exit status 0 when the runs agree, 1 when they do not.
 """
 
 from __future__ import annotations
@@ -83,10 +84,15 @@ def compare_json(a, b, path: str = "") -> tuple[int, list[dict]]:
     return 1, ([] if same(a, b) else [{"path": path, "local": repr(a)[:80], "ray": repr(b)[:80]}])
 
 
+def _rel(arg: str) -> str:
+    """A path inside the repository as relative to it (the results name no machine's folders)."""
+    return arg[len(str(ROOT)) + 1:] if arg.startswith(str(ROOT) + os.sep) else arg
+
+
 def run_tables(args: list[str]) -> float:
     """Run tables.py with ``args`` as a process (its progress on this terminal); its wall time [min]."""
     cmd = [sys.executable, str(ROOT / "benchmarks" / "tables.py"), *args]
-    print("$ " + " ".join(shlex.quote(c) for c in ["python", "benchmarks/tables.py", *args]), flush=True)
+    print("$ " + " ".join(shlex.quote(_rel(c)) for c in ["python", "benchmarks/tables.py", *args]), flush=True)
     t0 = time.perf_counter()
     r = subprocess.run(cmd, cwd=ROOT)
     if r.returncode == 130:
@@ -112,10 +118,12 @@ def main(argv=None) -> int:
     base = ["--quick", "--retrain", "--workers", str(args.workers), *shlex.split(args.tables_args)]
     runs = {"local": [*base, "--out", str(out / "local"), "--records-json", str(out / "local" / "records.json")],
             "ray": [*base, "--ray", "--out", str(out / "ray"), "--records-json", str(out / "ray" / "records.json")]}
-    wall = {}
+    wall, load = {}, {}
     try:
         for name, a in runs.items():
+            before = os.getloadavg()[0]
             wall[name] = round(run_tables(a), 2)
+            load[name] = {"before": round(before, 2), "after": round(os.getloadavg()[0], 2)}  # 1-minute averages
     except KeyboardInterrupt:
         print("ray_agree.py: interrupted; nothing written", file=sys.stderr)
         return 130
@@ -129,8 +137,9 @@ def main(argv=None) -> int:
                                 capture_output=True, text=True).stdout.strip())
     res = {"commit": commit + ("+changes" if dirty else ""), "date": time.strftime("%Y-%m-%d"),
            "host": socket.gethostname(), "cpus": os.cpu_count(), "ray": ray.__version__,
-           "commands": {n: "python benchmarks/tables.py " + " ".join(shlex.quote(x) for x in a)
+           "commands": {n: "python benchmarks/tables.py " + " ".join(shlex.quote(_rel(x)) for x in a)
                         for n, a in runs.items()},
+           "load_average": load,
            "records_compared": n_rec, "record_fields_compared": n_fields,
            "fields_not_compared": list(TIMING_FIELDS), "record_differences": rec_diffs[:50],
            "n_record_differences": len(rec_diffs),
