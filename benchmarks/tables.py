@@ -12,8 +12,9 @@ What it does, every number produced by the run (none typed in, the paper's besid
 2. Methods, each fitted on each set (in parallel processes): EditMP (the shipped model for the
    high-variance sets; for avoid/low a generator trained here on the low-variance set for
    ``--steps-low`` steps, a fixed number so that the model is the same wherever it is trained, or the
-   one an earlier run trained so in the work folder ``out/tables_work``, unless ``--retrain``), ProMP, DMP, AdaptProMP, KMP, GAMP (``editmp.baselines``) and the
-   RRTConnect planner pipeline (learns nothing).
+   one an earlier run trained so in the work folder ``out/tables_work``, unless ``--retrain``),
+   ProMP, DMP, AdaptProMP, KMP, GAMP (``editmp.baselines``) and the RRTConnect planner pipeline
+   (learns nothing).
 3. Test scenes: ``sample_scene(task, variance, 500000 + i)``, the set's own distribution (the low-
    variance training set is tested on low-variance scenes), never a training scene.
 4. Per method and scene, in parallel processes:
@@ -38,8 +39,10 @@ Where it runs (``editmp.parallel.Engine``): ``--workers`` local processes, or wi
 Ray tasks on a local Ray (``--workers`` CPUs) or a running cluster (``docs/cluster.md``). Every job
 runs on one thread and every method's result depends only on its inputs (seeds, fixed step counts),
 so the records are the same wherever the jobs ran, bar the timing fields (``gen_ms``, ``plan_ms``,
-the fit seconds; ``benchmarks/ray_agree.py`` checks it). Default ``--out``: ``benchmarks/results`` for the full run,
-``out/tables_quick`` for ``--quick`` (so that a quick run never replaces the committed results).
+the fit seconds; ``benchmarks/ray_agree.py`` checks it).
+
+Default ``--out``: ``benchmarks/results`` for the full run, ``out/tables_quick`` for ``--quick``
+(so that a quick run never replaces the committed results).
 """
 
 from __future__ import annotations
