@@ -115,10 +115,13 @@ def latent_directions(model, n: int = 10000, seed: int = 0, scene: Scene | None 
     """Find the latent direction of every movement variable of ``model``'s task (see the module).
 
     Args:
-        n: latent samples z ~ N(0, I). seed: their seed. scene: reference scene for vm (default
-        :meth:`Task.reference_scene`, the task's low-variance scene of seed 0; a task without a
-        sampler needs one: :class:`~editmp.tasks.TaskCapabilityError` otherwise). pairs: random
-        pairs drawn for the pair method; keep: share of the best pairs kept per variable (at least 20).
+        n: latent samples z ~ N(0, I).
+        seed: their seed.
+        scene: reference scene for vm (default :meth:`Task.reference_scene`, the task's
+            low-variance scene of seed 0); a task without a sampler needs one
+            (:class:`~editmp.tasks.TaskCapabilityError` otherwise).
+        pairs: random pairs drawn for the pair method.
+        keep: share of the best pairs kept per variable (at least 20).
     """
     if n < 100:
         raise InvalidInputError("n", "at least 100 samples", n)

@@ -285,7 +285,7 @@ def edit(model: EditMPModel, scene: Scene, mode: str = "fast", config: EditConfi
 
     Raises:
         InvalidInputError: unknown mode, a scene of another task, bad ve (length, NaN), bad config,
-        a device that is not there, a device other than the CPU for fast mode.
+            a device that is not there, a device other than the CPU for fast mode.
     """
     if mode not in MODES:
         raise InvalidInputError("mode", f"one of {list(MODES)}", mode)

@@ -64,8 +64,10 @@ class NumpyGenerator:
 
     Args:
         weights: the generator's ``state_dict`` as numpy arrays (name -> array).
-        depth, heads, latent: the :class:`~editmp.gan.GANConfig` sizes; scaled: its
-            ``scaled_attention``.
+        depth: the :class:`~editmp.gan.GANConfig`'s depth.
+        heads: its attention heads.
+        latent: its latent dimension.
+        scaled: its ``scaled_attention``.
     """
 
     def __init__(self, weights: dict, depth: int, heads: int, latent: int, scaled: bool):

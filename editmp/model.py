@@ -415,8 +415,8 @@ def load_model(name_or_path, device="cpu") -> EditMPModel:
     wrote it; ``device`` ("cpu", "auto", "cuda", "cuda:N") is where the returned model's generator is.
 
     Raises:
-        ModelFileError: missing, corrupt or incompatible file; InvalidInputError: unknown name, a
-        device that is not there.
+        ModelFileError: missing, corrupt or incompatible file.
+        InvalidInputError: unknown name, a device that is not there.
     """
     dev = None
     if not (device is None or (isinstance(device, str) and device.strip().lower() == "cpu")):
