@@ -3,6 +3,7 @@
     python examples/own_task.py              # --small (the default): runs in well under a minute
     python examples/own_task.py --full       # the benchmark size (512 demonstrations, 15 minutes, 200 scenes)
     python examples/own_task.py --n 64 --steps 300 --scenes 20   # any size between (a benchmark run too)
+    python examples/own_task.py --full --latent 32               # another latent dimension than the chosen one
     editmp --task-module examples/own_task.py demos --task shelf -n 64 -o shelf.npz   # the task on the command line
 
 What it shows:
@@ -129,7 +130,7 @@ register()  # on import: ``editmp --task-module examples/own_task.py ...`` sees 
 
 
 def run(n: int, steps: int | None, minutes: float | None, scenes: int, small: bool, seed: int, out: Path | None,
-        quiet: bool = True) -> dict:
+        quiet: bool = True, latent: int | None = None) -> dict:
     """Demonstrations, training, then plans on unseen scenes; the figures as a dict."""
     from editmp.coverage import coverage
     from editmp.train import default_config, train
@@ -140,12 +141,12 @@ def run(n: int, steps: int | None, minutes: float | None, scenes: int, small: bo
     res = {"demos": n, "demo_seconds": round(time.perf_counter() - t0, 1), "demo_scenes_drawn": stats.attempts}
     print(f"{n} shelf demonstrations from OMPL in {res['demo_seconds']} s ({stats.attempts} scenes drawn)")
     small_nets = {"depth": 1, "width": 32, "batch": 16} if small else {}
-    cfg, choice = default_config(demos.joints, "shelf", **small_nets)
-    print(choice.summary())
+    cfg, choice = default_config(demos.joints, "shelf", latent=latent, **small_nets)
+    print(choice.summary() if choice is not None else f"latent dimension {latent} (given)")
     t0 = time.perf_counter()
     r = train(demos.joints, "shelf", None, cfg, steps=steps, minutes=minutes, seed=seed, threads=1,
               progress=not quiet)
-    res.update(latent=cfg.latent, k_bound=choice.k_bound, config=cfg.to_dict(), steps=r.steps,
+    res.update(latent=cfg.latent, k_bound=None if choice is None else choice.k_bound, config=cfg.to_dict(), steps=r.steps,
                train_seconds=round(time.perf_counter() - t0, 1))
     print(f"trained {r.steps} steps in {res['train_seconds']} s (latent {cfg.latent})")
     if not small:
@@ -197,10 +198,11 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes", type=float, help="training time (--full: 15)")
     ap.add_argument("--steps", type=int, help="training steps instead of a time")
     ap.add_argument("--scenes", type=int, help="unseen scenes to plan (--full: 200)")
+    ap.add_argument("--latent", type=int, help="latent dimension (default: chosen from the demonstrations)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("-o", "--out", type=Path, help="folder for the first plan's URScript program")
     args = ap.parse_args(argv)
-    sized = args.full or any(v is not None for v in (args.n, args.minutes, args.steps, args.scenes))
+    sized = args.full or any(v is not None for v in (args.n, args.minutes, args.steps, args.scenes, args.latent))
     if not sized:
         res = run(16, 80, None, 3, True, args.seed, args.out)
         return 0 if res["certified"] else 1
@@ -209,7 +211,7 @@ def main(argv=None) -> int:
     minutes = None if steps is not None else (args.minutes or 15.0)
     scenes = args.scenes or 200
     try:
-        res = run(n, steps, minutes, scenes, False, args.seed, args.out, quiet=False)
+        res = run(n, steps, minutes, scenes, False, args.seed, args.out, quiet=False, latent=args.latent)
     except KeyboardInterrupt:
         print("\ninterrupted: nothing was written to benchmarks/results/own_task.json", file=sys.stderr)
         return 130
@@ -225,6 +227,8 @@ def main(argv=None) -> int:
     res = {"commit": commit, "date": time.strftime("%Y-%m-%d"), "platform": platform.platform(), **res}
     key = "shelf/full" if (n, steps, minutes, scenes) == (512, None, 15.0, 200) else \
         f"shelf/n{n}_" + (f"steps{steps}" if steps is not None else f"min{minutes:g}") + f"_scenes{scenes}"
+    if args.latent is not None:
+        key += f"_latent{args.latent}"
     merge_result(root / "benchmarks" / "results" / "own_task.json", key, res)
     print(json.dumps(res, indent=1))
     return 0
