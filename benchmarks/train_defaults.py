@@ -47,6 +47,9 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=512)
     ap.add_argument("--work", type=Path, default=ROOT / "out" / "train_defaults")
     ap.add_argument("--results", type=Path, default=OUT)
+    ap.add_argument("--threads", type=int, default=None,
+                    help="pass --threads N to editmp train (default: torch's choice; 1 beside other jobs: two "
+                         "threads on a busy 2-core host ran at 2.8 steps/s, one thread beside the same load at 6)")
     ap.add_argument("--coverage-only", action="store_true",
                     help="measure the coverage of the models an earlier run of this script left in --work")
     args = ap.parse_args(argv)
@@ -72,6 +75,8 @@ def main(argv=None) -> int:
             model_file = args.work / f"{task}.pt"
             cmd = [sys.executable, "-m", "editmp", "train", str(demos_file), "-o", str(model_file),
                    "--minutes", f"{args.minutes:g}", "--log", str(args.work / f"{task}.csv")]
+            if args.threads:
+                cmd += ["--threads", str(args.threads)]
             if not args.coverage_only:
                 print("$ editmp " + " ".join(cmd[3:]), flush=True)
             load_before = os.getloadavg()
