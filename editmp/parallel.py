@@ -350,6 +350,9 @@ class Engine:
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
         from multiprocessing import get_context
 
+        import multiprocessing
+
+        before = set(multiprocessing.active_children())  # whatever this map starts beyond these is its own
         ex = ProcessPoolExecutor(n, mp_context=get_context("spawn"), initializer=_init_local,
                                  initargs=(shared is not _NO_SHARED, None if shared is _NO_SHARED else shared))
         out: list = [None] * len(jobs)
@@ -374,8 +377,15 @@ class Engine:
                 for p in procs:
                     p.terminate()
                 ex.shutdown(wait=False, cancel_futures=True)
+                # a worker the pool was still starting, or had already forgotten, when the interrupt came
+                procs += [p for p in multiprocessing.active_children() if p not in before and p not in procs]
+                for p in procs:
+                    p.terminate()
                 for p in procs:
                     p.join(5)
+                    if p.is_alive():
+                        p.kill()
+                        p.join(5)
 
     def _map_ray(self, fn, jobs, shared, w, bar) -> list:
         ray = self._ray()

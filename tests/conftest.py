@@ -41,3 +41,19 @@ def seeded_demos():
         scene = t.sample_scene("high", seed)
         out.append((scene, t.demonstrate(scene, np.random.default_rng(seed))))
     return out
+
+
+@pytest.fixture
+def ctrl_c():
+    """Ctrl-C (SIGINT) raises KeyboardInterrupt in this process during the test, as in a terminal.
+
+    A suite started in the background of a non-interactive shell (``cmd &``) inherits SIGINT
+    ignored, and Python then leaves it ignored: tests that send themselves a SIGINT would see
+    nothing happen. The handler there before is put back afterwards."""
+    import signal
+
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)

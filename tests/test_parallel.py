@@ -76,10 +76,14 @@ def test_a_failing_job_raises_its_error_in_the_caller():
     assert not multiprocessing.active_children()
 
 
-def test_ctrl_c_stops_the_local_processes():
+def test_ctrl_c_stops_the_local_processes(ctrl_c):
     with pytest.raises(KeyboardInterrupt):
         Engine(workers=2).map(_interrupt, [os.getpid(), 0, 0, 0])
-    assert not multiprocessing.active_children()  # terminated, not left to finish their 60 s
+    for _ in range(150):  # terminated, not left to finish their 60 s (reaping may take a moment)
+        if not multiprocessing.active_children():
+            break
+        time.sleep(0.1)
+    assert not multiprocessing.active_children()
 
 
 def test_bad_engine_arguments_are_typed_errors():

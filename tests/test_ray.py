@@ -63,7 +63,7 @@ def test_a_failing_task_raises_its_error(local_ray):
         Engine(ray="local").map(_fail_on, [1, 2, 3, 4])
 
 
-def test_ctrl_c_cancels_the_outstanding_tasks(local_ray):
+def test_ctrl_c_cancels_the_outstanding_tasks(local_ray, ctrl_c):
     with pytest.raises(KeyboardInterrupt):
         Engine(ray="local").map(_interrupt, [os.getpid(), 0, 0, 0, 0])
     for _ in range(300):  # the cancelled tasks give their CPUs back (not after their 60 s)
