@@ -49,13 +49,14 @@ def main(argv=None) -> int:
     ap.add_argument("--results", type=Path, default=OUT)
     ap.add_argument("--threads", type=int, default=None,
                     help="pass --threads N to editmp train (default: torch's choice; 1 beside other jobs: two "
-                         "threads on a busy 2-core host ran at 2.8 steps/s, one thread beside the same load at 6)")
+                         "threads beside other jobs on this 2-core host ran at 2.8 steps/s, one thread beside one other "
+                         "training at 5.9: train_defaults.json)")
     ap.add_argument("--coverage-only", action="store_true",
                     help="measure the coverage of the models an earlier run of this script left in --work")
     args = ap.parse_args(argv)
     import torch
 
-    torch.set_num_threads(1)  # the inversion: two threads on a busy 2-core host ran 100x slower (3.9 s a step)
+    torch.set_num_threads(1)  # the inversion: with two threads on a busy 2-core host one run took 3.9 s a step
 
     from editmp.coverage import coverage
     from editmp.demos import generate_demos, load_demos, save_demos

@@ -378,10 +378,10 @@ class Engine:
                     p.terminate()
                 ex.shutdown(wait=False, cancel_futures=True)
                 # a worker the pool was still starting, or had already forgotten, when the interrupt came
-                procs += [p for p in multiprocessing.active_children() if p not in before and p not in procs]
-                for p in procs:
+                late = [p for p in multiprocessing.active_children() if p not in before and p not in procs]
+                for p in late:
                     p.terminate()
-                for p in procs:
+                for p in procs + late:
                     p.join(5)
                     if p.is_alive():
                         p.kill()

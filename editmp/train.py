@@ -35,6 +35,8 @@ import copy
 import csv
 import math
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -146,26 +148,20 @@ class _FirstInterrupt:
     """Ctrl-C (SIGINT) sets ``hit`` once; the handler that was there before is back for the second."""
 
     def __init__(self):
-        import signal
-        import threading
-
-        self.hit, self._old = False, None
-        if threading.current_thread() is threading.main_thread():
-            self._old = signal.getsignal(signal.SIGINT)
+        self.hit, self._installed = False, threading.current_thread() is threading.main_thread()
+        if self._installed:  # signal handlers can only be set from the main thread
+            old = signal.getsignal(signal.SIGINT)
+            self._old = signal.default_int_handler if old is None else old  # None: set outside Python
             signal.signal(signal.SIGINT, self._handle)
 
     def _handle(self, signum, frame):
-        import signal
-
         self.hit = True
-        signal.signal(signal.SIGINT, self._old if self._old is not None else signal.default_int_handler)
+        signal.signal(signal.SIGINT, self._old)
 
     def restore(self):
-        import signal
-
-        if self._old is not None:
+        if self._installed:
             signal.signal(signal.SIGINT, self._old)
-            self._old = None
+            self._installed = False
 
 
 def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
