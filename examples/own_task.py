@@ -130,7 +130,7 @@ register()  # on import: ``editmp --task-module examples/own_task.py ...`` sees 
 
 
 def run(n: int, steps: int | None, minutes: float | None, scenes: int, small: bool, seed: int, out: Path | None,
-        quiet: bool = True, latent: int | None = None) -> dict:
+        quiet: bool = True, latent: int | None = None, w_tcp: float | None = None) -> dict:
     """Demonstrations, training, then plans on unseen scenes; the figures as a dict."""
     from editmp.coverage import coverage
     from editmp.train import default_config, train
@@ -141,7 +141,7 @@ def run(n: int, steps: int | None, minutes: float | None, scenes: int, small: bo
     res = {"demos": n, "demo_seconds": round(time.perf_counter() - t0, 1), "demo_scenes_drawn": stats.attempts}
     print(f"{n} shelf demonstrations from OMPL in {res['demo_seconds']} s ({stats.attempts} scenes drawn)")
     small_nets = {"depth": 1, "width": 32, "batch": 16} if small else {}
-    cfg, choice = default_config(demos.joints, "shelf", latent=latent, **small_nets)
+    cfg, choice = default_config(demos.joints, "shelf", latent=latent, w_tcp=w_tcp, **small_nets)
     print(choice.summary() if choice is not None else f"latent dimension {latent} (given)")
     t0 = time.perf_counter()
     r = train(demos.joints, "shelf", None, cfg, steps=steps, minutes=minutes, seed=seed, threads=1,
@@ -199,10 +199,12 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, help="training steps instead of a time")
     ap.add_argument("--scenes", type=int, help="unseen scenes to plan (--full: 200)")
     ap.add_argument("--latent", type=int, help="latent dimension (default: chosen from the demonstrations)")
+    ap.add_argument("--w-tcp", type=float, help="weight of the task-space reconstruction loss (default: editmp train's)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("-o", "--out", type=Path, help="folder for the first plan's URScript program")
     args = ap.parse_args(argv)
-    sized = args.full or any(v is not None for v in (args.n, args.minutes, args.steps, args.scenes, args.latent))
+    sized = args.full or any(v is not None for v in (args.n, args.minutes, args.steps, args.scenes, args.latent,
+                                         args.w_tcp))
     if not sized:
         res = run(16, 80, None, 3, True, args.seed, args.out)
         return 0 if res["certified"] else 1
@@ -211,7 +213,8 @@ def main(argv=None) -> int:
     minutes = None if steps is not None else (args.minutes or 15.0)
     scenes = args.scenes or 200
     try:
-        res = run(n, steps, minutes, scenes, False, args.seed, args.out, quiet=False, latent=args.latent)
+        res = run(n, steps, minutes, scenes, False, args.seed, args.out, quiet=False, latent=args.latent,
+                  w_tcp=args.w_tcp)
     except KeyboardInterrupt:
         print("\ninterrupted: nothing was written to benchmarks/results/own_task.json", file=sys.stderr)
         return 130
@@ -229,6 +232,8 @@ def main(argv=None) -> int:
         f"shelf/n{n}_" + (f"steps{steps}" if steps is not None else f"min{minutes:g}") + f"_scenes{scenes}"
     if args.latent is not None:
         key += f"_latent{args.latent}"
+    if args.w_tcp is not None:
+        key += f"_wtcp{args.w_tcp:g}"
     merge_result(root / "benchmarks" / "results" / "own_task.json", key, res)
     print(json.dumps(res, indent=1))
     return 0
