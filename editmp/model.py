@@ -292,10 +292,10 @@ def read_file(path) -> dict:
 
 def _check_task(task, field: str) -> None:
     """ModelFileError unless ``task`` is a known task (the library's or a registered one)."""
-    from .tasks import task_names
+    from .tasks import is_task, task_names
 
-    names = task_names()
-    if task not in names:
+    if not is_task(task):
+        names = task_names()
         raise ModelFileError(field, f"one of {list(names)} (a model of a task of your own loads once the task "
                                     f"is registered: editmp.register_task)", task)
 
@@ -423,9 +423,9 @@ def load_model(name_or_path, device="cpu") -> EditMPModel:
         from .device import resolve_device
 
         dev = resolve_device(device)
-    from .tasks import TASKS, task_names
+    from .tasks import TASKS, is_task
 
-    if isinstance(name_or_path, str) and not Path(name_or_path).exists() and name_or_path in task_names():
+    if isinstance(name_or_path, str) and not Path(name_or_path).exists() and is_task(name_or_path):
         if name_or_path not in TASKS:
             raise ModelFileError("model", f"a model file for task {name_or_path!r} (only {list(TASKS)} ship one: "
                                           f"train it with editmp train --task {name_or_path}, then give its path)",

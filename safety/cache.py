@@ -1,6 +1,6 @@
 """The on-disk cache of what a first call builds: built once per machine, then read in milliseconds.
 
-What is cached (each entry one ``.npz`` file, no pickles):
+What is cached (each entry one file of raw arrays, no pickles):
 
 - ``model``: a model file's generator weights, normaliser and metadata as numpy arrays, so that
   :func:`editmp.load_model` and fast editing need neither ``torch.load`` nor ``import torch``;
@@ -15,8 +15,12 @@ Keys: an entry's file name is a hash of its kind, the library's version, the cac
 hash of its inputs (for a model, the sha256 of the model file's bytes); the full key is stored in
 the entry too and compared when it is read, so a stale entry (another version, another model
 file) is never used, whatever its name. An entry that cannot be read (truncated, corrupt, not an
-npz, a key that differs, arrays missing or of the wrong shape) is rebuilt and rewritten, never
-trusted. Writing is atomic (a temporary file in the same folder, then ``os.replace``): two
+entry, a checksum or a key that differs, arrays missing or of the wrong shape) is rebuilt and rewritten, never
+trusted. The entry's
+format: 8 magic bytes, the length of a JSON header (the key, each array's name, dtype, shape and
+offset, the data's size and CRC-32), then the arrays' bytes, 64-byte aligned; it is read with one
+``read`` and no copies (an ``.npz`` costs a fraction of a millisecond per array, and the arm's
+links are 50 arrays). Writing is atomic (a temporary file in the same folder, then ``os.replace``): two
 processes that write the same entry at once each replace it with a complete file, and a reader
 sees the old file or a new one, never half of one. A cache folder that cannot be written (read-only
 home, full disk) costs the speed only: the entry is built and used in memory.
@@ -28,15 +32,18 @@ import hashlib
 import json
 import os
 import tempfile
+import struct
 import warnings
-import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["cache_dir", "enabled", "key_of", "load", "store", "file_hash", "FORMAT"]
+__all__ = ["cache_dir", "enabled", "key_of", "load", "store", "file_hash", "read_entry", "write_entry", "FORMAT"]
 
-FORMAT = 1  # bump when the layout of an entry changes
+FORMAT = 2  # bump when the layout of an entry changes (2: raw arrays with a JSON header, not npz)
+MAGIC = b"EDITMPC2"
+_ALIGN = 64
 
 
 def _version() -> str:
@@ -89,7 +96,55 @@ def key_of(kind: str, **inputs) -> str:
 
 def _path(key: str) -> Path:
     kind = json.loads(key)["kind"]
-    return cache_dir() / f"{kind}-{hashlib.sha256(key.encode()).hexdigest()[:24]}.npz"
+    return cache_dir() / f"{kind}-{hashlib.sha256(key.encode()).hexdigest()[:24]}.entry"
+
+
+def write_entry(f, key: str, arrays: dict) -> None:
+    """Write an entry (its key and the arrays) to the binary file object ``f``."""
+    meta, chunks, off = [], [], 0
+    for name, a in arrays.items():
+        a = np.asarray(a)  # (np.ascontiguousarray would make a 0-d array 1-d)
+        if not a.flags.c_contiguous:
+            a = a.copy(order="C")
+        if a.dtype.hasobject:
+            raise TypeError(f"cache entry {name!r}: object arrays are not stored")
+        pad = -off % _ALIGN
+        if pad:
+            chunks.append(b"\0" * pad)
+            off += pad
+        meta.append([str(name), a.dtype.str, list(a.shape), off, a.nbytes])
+        chunks.append(a.tobytes())
+        off += a.nbytes
+    data = b"".join(chunks)
+    header = json.dumps({"key": key, "arrays": meta, "size": len(data), "crc32": zlib.crc32(data)}).encode()
+    f.write(MAGIC + struct.pack("<Q", len(header)) + header)
+    f.write(data)
+
+
+def read_entry(path) -> tuple[str, dict]:
+    """(key, arrays) of an entry file; ValueError where it is not a complete, intact entry."""
+    with open(path, "rb") as f:  # into a bytearray: the arrays are writable views of it
+        raw = bytearray(os.fstat(f.fileno()).st_size)
+        got = f.readinto(raw)
+    if got != len(raw):
+        raise ValueError("the file changed while it was read")
+    if bytes(raw[:8]) != MAGIC or len(raw) < 16:
+        raise ValueError("not an editmp cache entry")
+    (n,) = struct.unpack("<Q", raw[8:16])
+    head = json.loads(bytes(raw[16:16 + n]).decode())
+    buf = memoryview(raw)[16 + n:]
+    if len(buf) != head["size"]:
+        raise ValueError(f"truncated: {len(buf)} of {head['size']} bytes")
+    if zlib.crc32(buf) != head["crc32"]:
+        raise ValueError("its checksum differs")
+    arrays = {}
+    for name, dt, shape, off, nb in head["arrays"]:
+        dtype = np.dtype(dt)
+        if dtype.hasobject or off + nb > len(buf) or nb != dtype.itemsize * int(np.prod(shape, dtype=np.int64)):
+            raise ValueError(f"array {name!r}: a bad header entry")
+        a = np.frombuffer(buf, dtype, count=nb // dtype.itemsize if dtype.itemsize else 0, offset=off)
+        arrays[name] = a.reshape(tuple(shape))
+    return head["key"], arrays
 
 
 def load(key: str, check=None) -> dict | None:
@@ -104,9 +159,8 @@ def load(key: str, check=None) -> dict | None:
     if not p.is_file():
         return None
     try:
-        with np.load(p, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-        if str(arrays.pop("__key__")) != key:
+        got, arrays = read_entry(p)
+        if got != key:
             raise ValueError("stale entry: its key differs")
         if check is not None:
             check(arrays)
@@ -131,12 +185,17 @@ def store(key: str, arrays: dict) -> Path | None:
         p.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=p.stem + ".", suffix=".tmp", dir=p.parent)
         with os.fdopen(fd, "wb") as f:
-            np.savez(f, __key__=np.array(key), **arrays)
+            write_entry(f, key, arrays)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, p)
+        for old in p.parent.glob(f"{json.loads(key)['kind']}-*.npz"):  # format 1's entries: never read again
+            try:
+                old.unlink()
+            except OSError:
+                pass
         return p
-    except (OSError, zipfile.LargeZipFile) as e:
+    except OSError as e:
         warnings.warn(f"editmp cache: could not write {p} ({e}); going on without it", RuntimeWarning, stacklevel=2)
         if tmp is not None:
             try:

@@ -314,6 +314,32 @@ def _link_geometry(robot) -> list:
     return links
 
 
+def _capsules(point_sets: list) -> list:
+    """:func:`fit_capsule` of each point set, as arrays (a, b, r) of 7, kept in the on-disk cache
+    (:mod:`safety.cache`) by the points' bytes: the fit's bisection costs 1-2 ms per body."""
+    import hashlib
+
+    from . import cache
+
+    h = hashlib.sha256()
+    for P in point_sets:
+        P = np.ascontiguousarray(P, float)
+        h.update(str(P.shape).encode())
+        h.update(P.tobytes())
+    key = cache.key_of("capsules", points=h.hexdigest())
+
+    def check(a):
+        if a["capsules"].shape != (len(point_sets), 7) or not np.isfinite(a["capsules"]).all():
+            raise ValueError("arrays of the wrong shape")
+
+    a = cache.load(key, check)
+    if a is not None:
+        return list(np.array(a["capsules"], float))
+    caps = np.array([np.array([*a_, *b_, r_]) for a_, b_, r_ in map(fit_capsule, point_sets)]).reshape(-1, 7)
+    cache.store(key, {"capsules": caps})
+    return list(caps)
+
+
 @functools.lru_cache(maxsize=8)
 def robot_geometry(tool_name: str = "none") -> RobotGeometry:
     """Collision bodies of the UR5 with the tool ``tool_name`` (cached per tool)."""
@@ -322,25 +348,27 @@ def robot_geometry(tool_name: str = "none") -> RobotGeometry:
     robot = load_ur5()
     tool = get_tool(tool_name)
     bodies: list[Body] = []
-    for name, joint, P, box, verts, faces in _link_geometry(robot):
+    links = _link_geometry(robot)
+    tool_pts = []
+    for sh in tool.shapes:
+        local = np.linalg.inv(sh.placement)
+        tool_pts.append(sh.surface_points() @ local[:3, :3].T + local[:3, 3])
+    caps = _capsules([lk[4] for lk in links] + tool_pts)
+    for (name, joint, P, box, verts, faces), cap in zip(links, caps):
         if box is not None:
             geom = fcl.Box(*(2 * box))
         else:
             geom = fcl.Convex(verts, len(faces), np.concatenate([np.full((len(faces), 1), 3), faces], 1).ravel())
-        a, b, r = fit_capsule(verts)
-        bodies.append(Body(name, joint, P, geom, verts, capsule_spheres(a, b, r), capsule=np.array([*a, *b, r])))
+        bodies.append(Body(name, joint, P, geom, verts, capsule_spheres(cap[:3], cap[3:6], cap[6]), capsule=cap))
     flange = robot.chain.flange
-    for sh in tool.shapes:
+    for sh, pts, cap in zip(tool.shapes, tool_pts, caps[len(links):]):
         P = flange @ sh.placement
         if sh.kind == "box":
             geom = fcl.Box(*sh.dims)
         else:
             geom = fcl.Cylinder(sh.dims[0], sh.dims[1])
-        local = np.linalg.inv(sh.placement)
-        pts = sh.surface_points() @ local[:3, :3].T + local[:3, 3]
-        a, b, r = fit_capsule(pts)
-        bodies.append(Body(sh.name, 6, P, geom, pts, capsule_spheres(a, b, r), is_tool=True,
-                           capsule=np.array([*a, *b, r])))
+        bodies.append(Body(sh.name, 6, P, geom, pts, capsule_spheres(cap[:3], cap[3:6], cap[6]), is_tool=True,
+                           capsule=cap))
 
     pairs = []
     for i in range(len(bodies)):

@@ -65,7 +65,7 @@ def test_cache_off_writes_nothing(cdir, monkeypatch):
     assert not cdir.exists()
 
 
-@pytest.mark.parametrize("damage", ["truncate", "garbage", "stale", "bad_shape"])
+@pytest.mark.parametrize("damage", ["truncate", "garbage", "flipped", "stale", "bad_shape"])
 def test_a_corrupt_or_stale_entry_is_rebuilt_never_trusted(cdir, damage):
     from editmp.model import load_model
 
@@ -75,24 +75,42 @@ def test_a_corrupt_or_stale_entry_is_rebuilt_never_trusted(cdir, damage):
     if damage == "truncate":
         entry.write_bytes(raw[: len(raw) // 2])
     elif damage == "garbage":
-        entry.write_bytes(b"not an npz" * 100)
-    else:  # a complete npz under this name that is not this entry: another key, or weights of another shape
-        with np.load(entry) as z:
-            arrays = {k: z[k] for k in z.files}
+        entry.write_bytes(b"not an entry" * 100)
+    elif damage == "flipped":  # one bit of the data changed: the checksum differs
+        b = bytearray(raw)
+        b[-100] ^= 0x10
+        entry.write_bytes(bytes(b))
+    else:  # a complete entry under this name that is not this entry: another key, or weights of another shape
+        key, arrays = cache.read_entry(entry)
         if damage == "stale":
-            arrays["__key__"] = np.array(str(arrays["__key__"]).replace('"editmp"', '"editmp-old"'))
+            key = key.replace('"editmp"', '"editmp-old"')
         else:
             w = [k for k in arrays if k.startswith("w/") and k.endswith("weight")][0]
             arrays[w] = arrays[w][:, :1]
-        np.savez(entry, **arrays)
+        with open(entry, "wb") as f:
+            cache.write_entry(f, key, arrays)
     with pytest.warns(RuntimeWarning, match="not valid"):
         m1 = load_model("chair")
     z = np.random.default_rng(1).standard_normal((3, m0.latent))
     assert np.array_equal(m1.decode_np(z), m0.decode_np(z))  # rebuilt from the model file
-    with np.load(entry) as zf:  # and the entry written anew, valid
-        assert json.loads(str(zf["__key__"]))["kind"] == "model"
+    key, _ = cache.read_entry(entry)  # and the entry written anew, valid
+    assert json.loads(key)["kind"] == "model"
     m2 = load_model("chair")
     assert np.array_equal(m2.decode_np(z), m0.decode_np(z))
+
+
+def test_an_entry_keeps_every_array_dtype_and_shape(cdir):
+    rng = np.random.default_rng(5)
+    arrays = {"f64": rng.standard_normal((7, 3, 2)), "f32": rng.standard_normal(5).astype(np.float32),
+              "i": np.arange(11, dtype=np.int16), "empty": np.zeros((0, 3)), "scalar": np.array(3.5),
+              "text": np.array("link_name"), "strided": rng.standard_normal((6, 6))[::2, 1:]}
+    key = cache.key_of("test", x=3)
+    assert cache.store(key, arrays) is not None
+    got = cache.load(key)
+    assert set(got) == set(arrays)
+    for k, a in arrays.items():
+        assert got[k].dtype == a.dtype and got[k].shape == a.shape and np.array_equal(got[k], a), k
+    got["f64"][0, 0, 0] = 1.0  # writable, like an array read from an npz
 
 
 def test_stale_key_under_another_version_is_not_read(cdir, monkeypatch):

@@ -28,7 +28,7 @@ from safety import scene as _scene
 from .base import (ETA, T_WAYPOINTS, VARIANCES, DemoFailed, SuccessReport, Task, TaskCapabilityError,
                    dense_path, dense_path_torch)
 
-__all__ = ["get_task", "register_task", "unregister_task", "task_names", "TaskRegistrationError", "TASKS",
+__all__ = ["get_task", "is_task", "register_task", "unregister_task", "task_names", "TaskRegistrationError", "TASKS",
            "ENTRY_POINT_GROUP", "Task", "SuccessReport", "DemoFailed", "TaskCapabilityError", "ETA", "T_WAYPOINTS",
            "VARIANCES", "dense_path", "dense_path_torch"]
 
@@ -57,6 +57,12 @@ def task_names() -> tuple[str, ...]:
     fails to load is left out with a warning, and :func:`get_task` of it raises why)."""
     _load_entry_points()
     return tuple(_BUILTIN) + tuple(n for n in _REGISTERED if n not in _BUILTIN)
+
+
+def is_task(name) -> bool:
+    """Whether ``name`` is a task: the library's and registered ones without a look at the installed
+    packages (their entry points are read only for another name, and only once)."""
+    return isinstance(name, str) and (name in _BUILTIN or name in _REGISTERED or _resolve(name))
 
 
 def get_task(name: str, tool: str | None = None) -> Task:
