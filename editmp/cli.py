@@ -337,8 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--batch", type=int, help="batch size per process")
     t.add_argument("--latent", type=int, help="latent dimension (default: chosen from the demonstrations' affine "
                                               "bound, printed; editmp.latent)")
-    t.add_argument("--w-tcp", type=float, help="weight of the task-space reconstruction loss (default 3 for a task "
-                                               "with invariants, such as rectangle, else 0)")
+    t.add_argument("--w-tcp", type=float, help="weight of the task-space reconstruction loss (default 3)")
     t.add_argument("--w-task", type=float, help="weight of the task's invariants on samples (default 1 for a task "
                                                 "with invariants, else 0)")
     t.add_argument("--checkpoint", help="checkpoint file (default: <out>.ckpt)")

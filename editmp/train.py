@@ -53,8 +53,12 @@ from .model import EditMPModel, ModelFileError, cpu_tensors, model_payload, read
 
 __all__ = ["train", "TrainResult", "LOG_FIELDS", "default_config", "TASK_LOSSES"]
 
-#: the task-space losses of a task with invariants (:meth:`Task.invariant_residual_torch`): the
-#: shipped rectangle model's (``benchmarks/train_shipped.py``, ``SHIPPED_LOSSES``)
+#: the task-space losses of ``editmp train``: the shipped rectangle model's
+#: (``benchmarks/train_shipped.py``, ``SHIPPED_LOSSES``). ``w_tcp`` (the codes' reconstruction at the
+#: TCP) for every task: coverage is measured at the TCP, and on the shelf example's 512 planner-made
+#: demonstrations it took 15 minutes' coverage from 93.4 / 66.0 % to 100 / 98.6 % (10 / 5 mm;
+#: benchmarks/results/own_task.json); ``w_task`` for a task with invariants
+#: (:meth:`Task.invariant_residual_torch`).
 TASK_LOSSES = {"w_tcp": 3.0, "w_task": 1.0}
 
 LOG_FIELDS = ("step", "seconds", "d_loss", "t_loss", "g_adv", "g_teacher", "g_kl", "g_rec", "g_tcp", "g_task")
@@ -90,8 +94,9 @@ class TrainResult:
 def default_config(joints, task: str, tool: str | None = None, **over):
     """The configuration ``editmp train`` uses for demonstrations ``joints`` (N, 8, 6) of ``task``:
     the defaults of the shipped models (:class:`~editmp.gan.GANConfig`), the latent dimension from
-    the demonstrations (:func:`editmp.latent.choose_latent`, by the TCP of the task's tool) and, for
-    a task with invariants, the task-space losses :data:`TASK_LOSSES`. ``over``: fields to set instead
+    the demonstrations (:func:`editmp.latent.choose_latent`, by the TCP of the task's tool), the
+    task-space reconstruction ``w_tcp`` of :data:`TASK_LOSSES` and, for a task with invariants, its
+    ``w_task``. ``over``: fields to set instead
     (``latent=16`` skips the choice).
 
     Returns:
@@ -101,7 +106,7 @@ def default_config(joints, task: str, tool: str | None = None, **over):
     from .tasks import get_task
 
     t = get_task(task, tool)
-    fields = dict(TASK_LOSSES) if t.provides("invariant_residual_torch") else {}
+    fields = dict(TASK_LOSSES) if t.provides("invariant_residual_torch") else {"w_tcp": TASK_LOSSES["w_tcp"]}
     choice = None
     if over.get("latent") is None:
         choice = choose_latent(joints, np.array(get_tool(t.tool).tcp, float))

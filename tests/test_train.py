@@ -214,3 +214,21 @@ def test_cli_train_ctrl_c_is_one_line_and_exit_130(tmp_path, capsys, monkeypatch
     err = capsys.readouterr().err
     assert "interrupted after 3 steps" in err and "--resume" in err and "Traceback" not in err
     assert good.read_bytes() == digest  # the finished model is not replaced
+
+
+@pytest.mark.parametrize("task", ["rectangle", "avoid", "chair", "reach"])
+def test_default_losses_tcp_for_every_task_invariants_where_there_are(task):
+    """editmp train's defaults: the TCP reconstruction for every task, the invariants' loss only for
+    a task that has them (the rectangle of the paper's tasks), the latent given or chosen."""
+    from editmp.tasks import get_task
+    from editmp.train import TASK_LOSSES, default_config
+
+    joints = np.random.default_rng(3).uniform(-1, 1, (20, 8, 6))
+    cfg, choice = default_config(joints, task, latent=16)
+    has_inv = get_task(task).provides("invariant_residual_torch")
+    assert choice is None and cfg.latent == 16
+    assert cfg.w_tcp == TASK_LOSSES["w_tcp"] > 0
+    assert cfg.w_task == (TASK_LOSSES["w_task"] if has_inv else 0.0)
+    assert has_inv == (task == "rectangle")
+    cfg2, _ = default_config(joints, task, latent=16, w_tcp=0.0)  # a weight given is kept
+    assert cfg2.w_tcp == 0.0
