@@ -2,8 +2,9 @@
 
 The clearance NLP constrains points of this path between the waypoints, the time law retimes
 along it (s(t), never the geometry), and the certificate checks that the samples lie on it. It is
-a cubic spline (scipy ``CubicSpline``, ``not-a-knot`` ends, the same as toppra's
-``SplineInterpolator``) over fixed knots ``s_0 = 0 < ... < s_{m-1} = 1``.
+a cubic spline with ``not-a-knot`` ends (the spline of scipy's ``CubicSpline`` and toppra's
+``SplineInterpolator``, built here in numpy: :class:`Spline`) over fixed knots
+``s_0 = 0 < ... < s_{m-1} = 1``.
 
 A path may have *stops* (``breaks``): interior knots where it is only continuous, not smooth (a
 corner of a drawn rectangle, the top of a straight descent). Between stops each piece is its own
@@ -21,11 +22,131 @@ Shapes: waypoints W (m, 6) [rad]; s in [0, 1].
 from __future__ import annotations
 
 import numpy as np
-from scipy.interpolate import CubicSpline, PPoly
 
 from safety import InvalidInputError
 
-__all__ = ["JointPath", "path_knots"]
+__all__ = ["JointPath", "Spline", "path_knots", "not_a_knot"]
+
+
+def _tridiagonal_solve(dl: np.ndarray, d: np.ndarray, du: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with A x = b for the tridiagonal A (sub-diagonal dl (n-1,), diagonal d (n,), super-diagonal
+    du (n-1,)), b (n, k): Gaussian elimination with partial pivoting, in LAPACK ``dgtsv``'s order of
+    operations (what scipy's ``solve_banded((1, 1), ...)`` calls)."""
+    n = len(d)
+    d, du, b = [float(v) for v in d], [float(v) for v in du] + [0.0], np.array(b, dtype=float)
+    dl = [float(v) for v in dl]
+    for i in range(n - 1):
+        if abs(d[i]) >= abs(dl[i]):  # no row interchange
+            if d[i] == 0.0:
+                raise np.linalg.LinAlgError("singular spline system")
+            fact = dl[i] / d[i]
+            d[i + 1] = d[i + 1] - fact * du[i]
+            b[i + 1] = b[i + 1] - fact * b[i]
+            dl[i] = 0.0
+        else:  # interchange rows i and i + 1
+            fact = d[i] / dl[i]
+            d[i] = dl[i]
+            temp = d[i + 1]
+            d[i + 1] = du[i] - fact * temp
+            if i < n - 2:
+                dl[i] = du[i + 1]
+                du[i + 1] = -fact * dl[i]
+            du[i] = temp
+            temp = b[i].copy()
+            b[i] = b[i + 1]
+            b[i + 1] = temp - fact * b[i + 1]
+    if d[n - 1] == 0.0:
+        raise np.linalg.LinAlgError("singular spline system")
+    b[n - 1] = b[n - 1] / d[n - 1]
+    if n > 1:
+        b[n - 2] = (b[n - 2] - du[n - 2] * b[n - 1]) / d[n - 2]
+    for i in range(n - 3, -1, -1):
+        b[i] = (b[i] - du[i] * b[i + 1] - dl[i] * b[i + 2]) / d[i]
+    return b
+
+
+def not_a_knot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Coefficients c (4, m-1, k) of the not-a-knot cubic spline through y (m, k) at the strictly
+    increasing x (m,): on [x_i, x_{i+1}], ``y(s) = sum_j c[j, i] (s - x_i)^(3-j)``.
+
+    The construction of scipy's ``CubicSpline(x, y, bc_type="not-a-knot")`` (the slopes from one
+    tridiagonal system; a parabola through three points; the line through two), its coefficients to
+    the last bit where the elimination rounds as LAPACK's does (tested against scipy).
+    """
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    n = len(x)
+    dx = np.diff(x)
+    dxr = dx[:, None]
+    slope = np.diff(y, axis=0) / dxr
+    if n == 2:  # the line: both end slopes are the chord's
+        s = np.stack([slope[0], slope[0]])
+    elif n == 3:  # the parabola through the three points
+        A = np.zeros((3, 3))
+        A[0, 0] = A[0, 1] = 1.0
+        A[1, 0], A[1, 1], A[1, 2] = dx[1], 2 * (dx[0] + dx[1]), dx[0]
+        A[2, 1] = A[2, 2] = 1.0
+        b = np.stack([2 * slope[0], 3 * (dxr[0] * slope[1] + dxr[1] * slope[0]), 2 * slope[1]])
+        s = np.linalg.solve(A, b)
+    else:
+        d = np.zeros(n)
+        du = np.zeros(n - 1)
+        dl = np.zeros(n - 1)
+        d[1:-1] = 2 * (dx[:-1] + dx[1:])
+        du[1:] = dx[:-1]
+        dl[:-1] = dx[1:]
+        b = np.empty((n, y.shape[1]))
+        b[1:-1] = 3 * (dxr[1:] * slope[:-1] + dxr[:-1] * slope[1:])
+        d[0] = dx[1]
+        du[0] = x[2] - x[0]
+        e = x[2] - x[0]
+        b[0] = ((dxr[0] + 2 * e) * dxr[1] * slope[0] + dxr[0] ** 2 * slope[1]) / e
+        d[-1] = dx[-2]
+        dl[-1] = x[-1] - x[-3]
+        e = x[-1] - x[-3]
+        b[-1] = (dxr[-1] ** 2 * slope[-2] + (2 * e + dxr[-1]) * dxr[-2] * slope[-1]) / e
+        s = _tridiagonal_solve(dl, d, du, b)
+    t = (s[:-1] + s[1:] - 2 * slope) / dxr
+    c = np.empty((4, n - 1, y.shape[1]))
+    c[0] = t / dxr
+    c[1] = (slope - s[:-1]) / dxr - t
+    c[2] = s[:-1]
+    c[3] = y[:-1]
+    return c
+
+
+class Spline:
+    """A piecewise cubic y(s) (k values) on breakpoints x (m,): coefficients c (4, m-1, k) as
+    :func:`not_a_knot` gives them. Evaluated as scipy's ``PPoly`` evaluates (the interval with
+    x_i <= s < x_{i+1}, the last one closed; the sum of c[j] times the powers of s - x_i, lowest
+    first), outside [x_0, x_{m-1}] extrapolated from the end pieces."""
+
+    def __init__(self, c: np.ndarray, x: np.ndarray, order: int = 0):
+        self.c, self.x, self.order = c, np.asarray(x, dtype=float), order
+
+    def derivative(self, nu: int = 1) -> Spline:
+        """The nu-th derivative as a Spline (nu <= 3)."""
+        k = self.c.shape[0] - nu
+        if k <= 0:
+            return Spline(np.zeros((1,) + self.c.shape[1:]), self.x, self.order + nu)
+        factor = np.ones(k)
+        for j in range(k):  # d^nu/ds^nu s^p = p (p-1) ... (p-nu+1) s^(p-nu), p = k - j + nu - 1
+            p = k - j + nu - 1
+            factor[j] = np.prod(np.arange(p - nu + 1, p + 1, dtype=float))
+        return Spline(self.c[:k] * factor[:, None, None], self.x, self.order + nu)
+
+    def __call__(self, s) -> np.ndarray:
+        s = np.asarray(s, dtype=float)
+        flat = s.reshape(-1)
+        i = np.clip(np.searchsorted(self.x, flat, side="right") - 1, 0, len(self.x) - 2)
+        h = (flat - self.x[i])[:, None]
+        c = self.c
+        out = c[-1][i].copy()
+        z = h
+        for j in range(c.shape[0] - 2, -1, -1):
+            out += c[j][i] * z
+            if j:
+                z = z * h
+        return out.reshape(s.shape + (c.shape[2],))
 
 
 def path_knots(waypoints) -> np.ndarray:
@@ -86,12 +207,11 @@ class JointPath:
             raise InvalidInputError("breaks", f"increasing interior waypoint indices in 1..{len(W) - 2}", list(breaks))
         self.breaks = br
         if not br:
-            self._spline = CubicSpline(self.knots, self.waypoints, bc_type="not-a-knot")
+            self._spline = Spline(not_a_knot(self.knots, self.waypoints), self.knots)
         else:  # one piecewise polynomial: each piece's spline, its intervals concatenated
             edges = (0, *br, len(W) - 1)
-            cs = [CubicSpline(self.knots[a:b + 1], self.waypoints[a:b + 1], bc_type="not-a-knot")
-                  for a, b in zip(edges[:-1], edges[1:])]
-            self._spline = PPoly(np.concatenate([c.c for c in cs], axis=1), self.knots)
+            cs = [not_a_knot(self.knots[a:b + 1], self.waypoints[a:b + 1]) for a, b in zip(edges[:-1], edges[1:])]
+            self._spline = Spline(np.concatenate(cs, axis=1), self.knots)
         self._derivs = [self._spline] + [self._spline.derivative(i) for i in (1, 2, 3)]
 
     def __call__(self, s, order: int = 0) -> np.ndarray:
@@ -117,11 +237,9 @@ class JointPath:
         return JointPath(waypoints, self.knots, self.breaks)
 
     def toppra_path(self, interval=None):
-        """The same path for toppra: a ``toppra.SplineInterpolator`` (no breaks, whole path) or an
-        adapter that evaluates this path on ``interval`` (s0, s1) (default (0, 1))."""
-        toppra = import_toppra()
-        if not self.breaks and interval is None:
-            return toppra.SplineInterpolator(self.knots, self.waypoints, bc_type="not-a-knot")
+        """The same path for toppra: an adapter (a toppra ``AbstractGeometricPath``) that evaluates
+        this path on ``interval`` (s0, s1) (default (0, 1)); the spline toppra's
+        ``SplineInterpolator`` would build over the same knots, without scipy."""
         return _ToppraAdapter(self, (0.0, 1.0) if interval is None else interval)
 
     def __repr__(self) -> str:
@@ -131,20 +249,57 @@ class JointPath:
         return f"JointPath(m={len(self.waypoints)}, knots={np.round(self.knots, 4).tolist()}{extra})"
 
 
+class _Deferred:
+    """Stands for ``scipy.interpolate.<name>`` in toppra's modules: the real class is imported on
+    first use (a call or an attribute), so that loading toppra does not load scipy.interpolate."""
+
+    def __init__(self, name: str):
+        self._name = name
+
+    def _real(self):
+        import scipy.interpolate
+
+        return getattr(scipy.interpolate, self._name)
+
+    def __call__(self, *args, **kwargs):
+        return self._real()(*args, **kwargs)
+
+    def __getattr__(self, attr):
+        if attr.startswith("__"):
+            raise AttributeError(attr)
+        return getattr(self._real(), attr)
+
+    def __repr__(self):
+        return f"<scipy.interpolate.{self._name}, imported on first use>"
+
+
 def import_toppra():
     """``import toppra``, without the ~0.3 s of ``matplotlib.pyplot`` that toppra imports at load
-    time for plotting functions this project never calls.
+    time for plotting functions this project never calls, and without the ~0.5 s of
+    ``scipy.interpolate`` (with scipy.optimize, scipy.special and what they import) that toppra's
+    interpolators import at load time: this project gives toppra its own path (:class:`Spline`).
 
     Where matplotlib is not loaded yet, a placeholder module stands in for ``matplotlib.pyplot``
     while toppra loads and is taken out of ``sys.modules`` right after, so that a later ``import
     matplotlib.pyplot`` anywhere loads the real one. Only toppra's own plotting helpers (never
-    called here) see the placeholder; using it raises an ImportError that says so.
+    called here) see the placeholder; using it raises an ImportError that says so. Where
+    scipy.interpolate is not loaded yet, a module of :class:`_Deferred` names stands in for it in
+    the same way: toppra's ``SplineInterpolator`` and the like still work, and import the real
+    scipy.interpolate when first used.
     """
     import sys
     import types
 
     if "toppra" in sys.modules:
         return sys.modules["toppra"]
+    deferred = "scipy.interpolate" not in sys.modules
+    if deferred:
+        import scipy
+
+        mod = types.ModuleType("scipy.interpolate")
+        for name in ("UnivariateSpline", "CubicSpline", "PPoly", "BPoly"):
+            setattr(mod, name, _Deferred(name))
+        sys.modules["scipy.interpolate"] = mod
     stubs = [m for m in ("matplotlib", "matplotlib.pyplot") if m not in sys.modules]
     if "matplotlib.pyplot" in stubs:
         def missing(name):
@@ -165,6 +320,11 @@ def import_toppra():
     finally:
         for m in stubs:
             sys.modules.pop(m, None)
+        if deferred:
+            sys.modules.pop("scipy.interpolate", None)
+            if isinstance(getattr(scipy, "__dict__", {}).get("interpolate"), types.ModuleType) \
+                    and not hasattr(scipy.__dict__["interpolate"], "__file__"):
+                del scipy.interpolate  # the placeholder, if the import machinery set it on the package
     return toppra
 
 
@@ -194,5 +354,5 @@ def spline_basis(knots, s, order: int = 0) -> np.ndarray:
     """Basis (n, m) of the not-a-knot cubic spline over ``knots`` evaluated at s (n,)."""
     knots = np.asarray(knots, dtype=float)
     s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, 1.0)
-    sp = CubicSpline(knots, np.eye(len(knots)), bc_type="not-a-knot")
+    sp = Spline(not_a_knot(knots, np.eye(len(knots))), knots)
     return (sp.derivative(order) if order else sp)(s)

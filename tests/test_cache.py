@@ -201,11 +201,13 @@ import json, sys
 import editmp
 before = "torch" in sys.modules
 p = editmp.plan(editmp.sample_scene("rectangle", "high", 3))
-print(json.dumps({"at_import": before, "after_plan": "torch" in sys.modules, "ok": p.certificate.ok}))
+print(json.dumps({"at_import": before, "after_plan": "torch" in sys.modules, "ok": p.certificate.ok,
+                  "scipy.interpolate": "scipy.interpolate" in sys.modules}))
 """
     _run(code, cdir)  # fills the cache (the model file is read with torch once)
     r = _run(code, cdir)
-    assert r == {"at_import": False, "after_plan": False, "ok": True}
+    # nor scipy.interpolate (half a second with what it imports): the path's spline is postproc's own
+    assert r == {"at_import": False, "after_plan": False, "ok": True, "scipy.interpolate": False}
 
 
 def test_blas_threads_are_limited_only_while_editing():
