@@ -250,16 +250,16 @@ class JointPath:
 
 
 class _Deferred:
-    """Stands for ``scipy.interpolate.<name>`` in toppra's modules: the real class is imported on
-    first use (a call or an attribute), so that loading toppra does not load scipy.interpolate."""
+    """Stands for ``<module>.<name>`` (a scipy class) in toppra's modules: the real one is imported
+    on first use (a call or an attribute), so that loading toppra does not load its module."""
 
-    def __init__(self, name: str):
-        self._name = name
+    def __init__(self, module: str, name: str):
+        self._module, self._name = module, name
 
     def _real(self):
-        import scipy.interpolate
+        import importlib
 
-        return getattr(scipy.interpolate, self._name)
+        return getattr(importlib.import_module(self._module), self._name)
 
     def __call__(self, *args, **kwargs):
         return self._real()(*args, **kwargs)
@@ -270,7 +270,35 @@ class _Deferred:
         return getattr(self._real(), attr)
 
     def __repr__(self):
-        return f"<scipy.interpolate.{self._name}, imported on first use>"
+        return f"<{self._module}.{self._name}, imported on first use>"
+
+
+def _deferred_module(name: str, names=()):
+    """A module that stands for ``name`` while toppra loads: ``names`` as :class:`_Deferred`, any
+    other attribute from the real module, imported then."""
+    import sys
+    import types
+
+    mod = types.ModuleType(name)
+    for n in names:
+        setattr(mod, n, _Deferred(name, n))
+
+    def __getattr__(attr):
+        if attr.startswith("__"):
+            raise AttributeError(attr)
+        import importlib
+
+        if sys.modules.get(name) is mod:
+            del sys.modules[name]
+        return getattr(importlib.import_module(name), attr)
+
+    mod.__getattr__ = __getattr__
+    return mod
+
+
+# what toppra imports at load time for parts this project does not use: its scipy interpolators
+# (this project gives toppra its own path) and its ECOS solver wrapper's scipy.sparse
+_DEFERRED = {"scipy.interpolate": ("UnivariateSpline", "CubicSpline", "PPoly", "BPoly"), "scipy.sparse": ()}
 
 
 def import_toppra():
@@ -283,23 +311,22 @@ def import_toppra():
     while toppra loads and is taken out of ``sys.modules`` right after, so that a later ``import
     matplotlib.pyplot`` anywhere loads the real one. Only toppra's own plotting helpers (never
     called here) see the placeholder; using it raises an ImportError that says so. Where
-    scipy.interpolate is not loaded yet, a module of :class:`_Deferred` names stands in for it in
-    the same way: toppra's ``SplineInterpolator`` and the like still work, and import the real
-    scipy.interpolate when first used.
+    scipy.interpolate and scipy.sparse (toppra's ECOS wrapper's, 0.25 s more) are not loaded yet,
+    modules of deferred names stand in for them in the same way (:func:`_deferred_module`):
+    toppra's ``SplineInterpolator`` and the like still work, and import the real module when first
+    used; a later ``import scipy.interpolate`` anywhere loads the real one.
     """
     import sys
     import types
 
     if "toppra" in sys.modules:
         return sys.modules["toppra"]
-    deferred = "scipy.interpolate" not in sys.modules
+    deferred = {m: _deferred_module(m, names) for m, names in _DEFERRED.items() if m not in sys.modules}
     if deferred:
         import scipy
 
-        mod = types.ModuleType("scipy.interpolate")
-        for name in ("UnivariateSpline", "CubicSpline", "PPoly", "BPoly"):
-            setattr(mod, name, _Deferred(name))
-        sys.modules["scipy.interpolate"] = mod
+        for m, mod in deferred.items():
+            sys.modules[m] = mod
     stubs = [m for m in ("matplotlib", "matplotlib.pyplot") if m not in sys.modules]
     if "matplotlib.pyplot" in stubs:
         def missing(name):
@@ -320,11 +347,11 @@ def import_toppra():
     finally:
         for m in stubs:
             sys.modules.pop(m, None)
-        if deferred:
-            sys.modules.pop("scipy.interpolate", None)
-            if isinstance(getattr(scipy, "__dict__", {}).get("interpolate"), types.ModuleType) \
-                    and not hasattr(scipy.__dict__["interpolate"], "__file__"):
-                del scipy.interpolate  # the placeholder, if the import machinery set it on the package
+        for m, mod in deferred.items():
+            if sys.modules.get(m) is mod:
+                del sys.modules[m]
+            if scipy.__dict__.get(m.split(".")[1]) is mod:  # scipy's own lazy loading serves scipy.<m>
+                delattr(scipy, m.split(".")[1])
     return toppra
 
 

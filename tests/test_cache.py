@@ -202,12 +202,13 @@ import editmp
 before = "torch" in sys.modules
 p = editmp.plan(editmp.sample_scene("rectangle", "high", 3))
 print(json.dumps({"at_import": before, "after_plan": "torch" in sys.modules, "ok": p.certificate.ok,
-                  "scipy.interpolate": "scipy.interpolate" in sys.modules}))
+                  "scipy": sorted(m for m in ("scipy.interpolate", "scipy.sparse") if m in sys.modules)}))
 """
     _run(code, cdir)  # fills the cache (the model file is read with torch once)
     r = _run(code, cdir)
-    # nor scipy.interpolate (half a second with what it imports): the path's spline is postproc's own
-    assert r == {"at_import": False, "after_plan": False, "ok": True, "scipy.interpolate": False}
+    # nor scipy.interpolate and scipy.sparse (3/4 of a second with what they import): the path's
+    # spline is postproc's own, toppra's ECOS wrapper is never used
+    assert r == {"at_import": False, "after_plan": False, "ok": True, "scipy": []}
 
 
 def test_blas_threads_are_limited_only_while_editing():
