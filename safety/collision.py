@@ -16,13 +16,17 @@ Two levels of query:
 - **exact**: python-fcl signed distance (GJK/EPA) per pair (:meth:`CollisionChecker.distance`).
 
 :meth:`CollisionChecker.min_clearance` combines both (branch and bound: exact distances only for
-the pairs whose bound could be the minimum). :meth:`CollisionChecker.check_path` certifies a
-joint-space polyline between its samples: no point of body b moves more than
-``delta_b = sum_j |dq_j| R_jb`` along a segment, where ``R_jb`` bounds the distance of b's points
-from joint j's origin for every configuration (for a self pair, the sum runs over the joints between
-its two bodies only: in the frame of the body nearer the base, only those move the other); a pair
-with end clearances d_a, d_b is clear over the whole segment by at least ``(d_a + d_b - delta) / 2``.
-Segments that cannot be certified are bisected.
+the pairs whose bound could be the minimum). Its bounds of one configuration (the self pairs by
+their sphere pairs there) come from one CasADi evaluation per query (forward kinematics, sphere
+centres, a cylinder tool's lowest point; built once per tool and process) and a few numpy products
+into preallocated arrays, all bounds reduced at once (figures: ``docs/world.md``).
+
+:meth:`CollisionChecker.check_path` certifies a joint-space polyline between its samples: no point
+of body b moves more than ``delta_b = sum_j |dq_j| R_jb`` along a segment, where ``R_jb`` bounds the
+distance of b's points from joint j's origin for every configuration (for a self pair, the sum runs
+over the joints between its two bodies only: in the frame of the body nearer the base, only those
+move the other); a pair with end clearances d_a, d_b is clear over the whole segment by at least
+``(d_a + d_b - delta) / 2``. Segments that cannot be certified are bisected.
 """
 
 from __future__ import annotations
@@ -404,16 +408,6 @@ class PathCheck:
     n_exact: int
 
 
-class _LazyBodyPoses:
-    """Body poses computed on first access (most queries need two or three bodies only)."""
-
-    def __init__(self, frames, joint_of, placements):
-        self._F, self._j, self._P = frames, joint_of, placements
-
-    def __getitem__(self, bi):
-        return self._F[self._j[bi]] @ self._P[bi]
-
-
 @functools.lru_cache(maxsize=16)
 def _geometry_tables(tool: str, self_collision: bool) -> dict:
     """What a CollisionChecker needs of the arm and ``tool`` alone, whatever the boxes: sphere
@@ -466,6 +460,122 @@ def _geometry_tables(tool: str, self_collision: bool) -> dict:
     return t
 
 
+def _frames_one(robot: Robot, data, q: np.ndarray) -> np.ndarray:
+    """Poses (7, 4, 4) in ``base`` of the world and the six joints at one configuration q (6,), by
+    pinocchio (``data``: a pinocchio Data of ``robot.model``)."""
+    import pinocchio as pin
+
+    pin.forwardKinematics(robot.model, data, q)
+    oMi = data.oMi
+    return robot.chain.world_to_base @ np.array([oMi[j].homogeneous for j in range(7)])
+
+
+#: Gram-matrix rounding guard of min_clearance's sphere pairs: the squared centre distance as the
+#: 5-term product [c_i, 1, |c_i|^2 - g rho^2] . [-2 c_j, |c_j|^2, 1], whose terms sum to at most
+#: 4 rho^2 (and g rho^2) in magnitude (rho: the largest centre norm), is within gamma_5 4 rho^2 +
+#: 2 gamma_3 rho^2 + u rho^2 < 3.1e-15 rho^2 of its exact value, in any order of summation; the
+#: guard g rho^2 (g = 1e-14) subtracted first keeps the square root at or below the centres' distance.
+_GRAM_GUARD = 1e-14
+
+
+@functools.lru_cache(maxsize=64)
+def _one_post_function(n_plain: int, n_sqrt: int):
+    """The CasADi Function (raw, off) -> raw - off of min_clearance's bounds, whose last ``n_sqrt``
+    entries (squared distances) are sqrt(max(raw, 0)) - off: one call instead of three numpy ones."""
+    import casadi as ca
+
+    raw, off = ca.SX.sym("raw", n_plain + n_sqrt), ca.SX.sym("off", n_plain + n_sqrt)
+    out = ca.vertcat(raw[:n_plain], ca.sqrt(ca.fmax(raw[n_plain:], 0))) - off
+    return ca.Function(f"one_post_{n_plain}_{n_sqrt}", [raw, off], [out], ["raw", "off"], ["lb"])
+
+
+@functools.lru_cache(maxsize=16)
+def _one_config_model(tool: str) -> dict:
+    """What :meth:`CollisionChecker.min_clearance` evaluates per query for the arm with ``tool``,
+    whatever the boxes: one CasADi SX Function of q (6) and the table's vertex matrix.
+
+    The Function's outputs, each in numpy's C order, with c_s the S sphere centres in ``base``:
+    ``centres`` (3, S); ``n2_guarded`` (S), |c_s|^2 - g rho^2 (rho^2 = max_s |c_s|^2, g =
+    :data:`_GRAM_GUARD`); ``gram_right`` (4, S), rows -2 c_s and |c_s|^2; ``frames_z`` (4 nj), row 2
+    of each joint frame that holds a polytope body, its last entry (the frame's height) less the
+    table's top; ``cylinders_table`` (n_cyl), each tool cylinder's lowest point above the table,
+    c_z - h |a_z| - r sqrt(a_x^2 + a_y^2) (a its axis). Stacked as A^T = [centres; 1; n2_guarded]
+    and B = [gram_right; 1] (both (5, S)), ``A @ B`` is every squared centre distance less the guard.
+
+    ``Vt`` (4 nj, nv): column v is [V_v, 1] of a polytope body's hull vertex V_v (in its joint's
+    frame) in that joint's four rows, so that ``frames_z @ Vt`` is every vertex's height above the
+    table; ``tab_starts`` where each polytope body's columns begin; ``r_body`` each body's sphere
+    radius. Built once per tool and process (1,200-1,700 SX instructions by tool, about 10 ms);
+    through CasADi's buffer interface an evaluation costs a few microseconds.
+    """
+    import casadi as ca
+
+    from .kinematics import joint_poses_casadi
+
+    g = robot_geometry(tool)
+    gt = _geometry_tables(tool, False)
+    robot = load_ur5()
+    q = ca.SX.sym("q", 6)
+    J = [ca.SX(ca.DM(robot.chain.world_to_base))] + joint_poses_casadi(q, robot)
+    S = len(gt["_sph_local"])
+    # a body's sphere centres lie on its capsule's axis (capsule_spheres): c = p + s (e - p) with the
+    # axis ends p, e posed once per body (fewer instructions than posing every centre)
+    cen = []
+    for bi, b in enumerate(g.bodies):
+        T = J[b.joint]
+        lo, hi = gt["_sph_starts"][bi], (gt["_sph_starts"][bi + 1] if bi + 1 < len(g.bodies) else S)
+        X = gt["_sph_local"][lo:hi]
+        p, e = gt["_cap_p"][bi], gt["_cap_q"][bi]
+        d = e - p
+        s_ = (X - p) @ d / max(float(d @ d), 1e-300)
+        if hi - lo >= 3 and np.abs(p + s_[:, None] * d - X).max() <= 1e-12:
+            pw, ew = T[:3, :3] @ ca.DM(p) + T[:3, 3], T[:3, :3] @ ca.DM(e) + T[:3, 3]
+            cen.append(ca.repmat(pw, 1, hi - lo) + (ew - pw) @ ca.DM(s_[None, :]))
+        else:
+            cen.append(T[:3, :3] @ ca.DM(X.T) + ca.repmat(T[:3, 3], 1, hi - lo))
+    C = ca.horzcat(*cen)  # (3, S)
+    n2 = ca.sum1(C * C)  # (1, S)
+    rho2 = ca.mmax(n2)
+    n2g = n2 - _GRAM_GUARD * rho2
+    gram_right = ca.vertcat(-2 * C, n2).T  # (S, 4): column-major, numpy's (4, S)
+    top = float(TABLE.center[2] + TABLE.size[2] / 2)
+    shapes = {sh.name: sh for sh in g.tool.shapes}
+    poly, cyl, cyl_d, verts = [], [], [], []
+    for bi, b in enumerate(g.bodies):
+        if b.joint == 0:
+            continue
+        sh = shapes.get(b.name) if b.is_tool else None
+        if sh is not None and sh.kind == "cylinder":
+            T = J[b.joint] @ ca.DM(b.placement)
+            az = ca.fabs(T[2, 2])
+            r, h = float(sh.dims[0]), float(sh.dims[1]) / 2
+            cyl_d.append(T[2, 3] - h * az - r * ca.sqrt(T[0, 2] ** 2 + T[1, 2] ** 2) - top)
+            cyl.append(bi)
+        else:
+            poly.append(bi)
+            verts.append((b.joint, b.points @ b.placement[:3, :3].T + b.placement[:3, 3]))  # joint frame
+    joints = sorted({j for j, _ in verts})
+    Fz = ca.vertcat(*[ca.vertcat(J[j][2, :3].T, J[j][2, 3] - top) for j in joints]) if joints else ca.SX(0, 1)
+    Vt = np.zeros((4 * len(joints), sum(len(V) for _, V in verts)))
+    starts, n = [], 0
+    for j, V in verts:
+        r = 4 * joints.index(j)
+        Vt[r:r + 3, n:n + len(V)] = V.T
+        Vt[r + 3, n:n + len(V)] = 1.0
+        starts.append(n)
+        n += len(V)
+    f = ca.Function(f"one_config_{tool}", [q], [ca.vec(C.T), n2g.T, ca.vec(gram_right), Fz,
+                                                ca.vertcat(*cyl_d) if cyl_d else ca.SX(0, 1)],
+                    ["q"], ["centres", "n2_guarded", "gram_right", "frames_z", "cylinders_table"])
+    if any(np.ptp(b.spheres[:, 3]) > 0 for b in g.bodies):  # pragma: no cover - capsule_spheres gives one
+        raise AssertionError("min_clearance needs one sphere radius per body")
+    out = {"f": f, "S": S, "poly": tuple(poly), "cyl": tuple(cyl), "Vt": Vt, "tab_starts": np.array(starts, np.intp),
+           "nz": 4 * len(joints), "r_body": np.array([b.spheres[0, 3] for b in g.bodies])}
+    for k in ("Vt", "tab_starts", "r_body"):
+        out[k].setflags(write=False)
+    return out
+
+
 class CollisionChecker:
     """Distances between the robot (with its tool) and a scene's boxes plus the table.
 
@@ -486,6 +596,8 @@ class CollisionChecker:
             boxes = boxes + [TABLE]
         self.robot: Robot = load_ur5()
         self.geometry = g = robot_geometry(tool)
+        self._tool_name = tool
+        self._one = None  # min_clearance's compiled query (_one_setup), made on its first call
         self.boxes = tuple(boxes)
         nb = len(g.bodies)
         self._body_geoms = [b.geometry for b in g.bodies]
@@ -523,7 +635,6 @@ class CollisionChecker:
         cap = gt["cap"]
         self._cap_rr = cap[self._self_a, 6] + cap[self._self_b, 6]
         self._ss_r = self._sph[self._ss_i, 3] + self._sph[self._ss_j, 3]
-        self._ss_flat = self._ss_i * len(self._sph) + self._ss_j  # each sphere pair's entry of a (S, S) matrix
         self._pairs_list = [tuple(int(v) for v in row) for row in self.pairs]
         # box frame: local = R^T (c - t)  ->  C @ R - t @ R
         self._box_cR = np.einsum("bj,bjk->bk", self._box_c, self._box_R)
@@ -542,7 +653,8 @@ class CollisionChecker:
         """Exact distances to the table for free: the table is a box 4 x 4 m whose top face is the
         plane z = top, so a convex body's signed distance to it is (lowest point's z - top) while the
         body is above it (and a lower bound of it otherwise). The lowest point of a hull is its
-        lowest vertex; of a tool cylinder, c_z - h |a_z| - r sqrt(1 - a_z^2)."""
+        lowest vertex; of a tool cylinder (axis a), c_z - h |a_z| - r sqrt(a_x^2 + a_y^2), which is
+        r sqrt(1 - a_z^2) without its loss of digits near a vertical axis."""
         self._tab_cols = np.zeros(0, int)
         self.exact_pairs = np.zeros(len(self.pairs), bool)  # pairs that lower_bounds gives exactly
         # the table is the last box when the checker has one (``table=True`` appends it); sphere
@@ -595,7 +707,8 @@ class CollisionChecker:
         for col, j, P, r, h in self._tab_cyl:
             T = F[..., j, :, :] @ P
             az = np.abs(T[..., 2, 2])
-            out[..., col] = T[..., 2, 3] - h * az - r * np.sqrt(np.clip(1 - az * az, 0, None)) - self._tab_top
+            hor = np.sqrt(T[..., 0, 2] ** 2 + T[..., 1, 2] ** 2)
+            out[..., col] = T[..., 2, 3] - h * az - r * hor - self._tab_top
         return out
 
     @property
@@ -615,12 +728,7 @@ class CollisionChecker:
         """Poses (..., 7, 4, 4) in ``base`` of the world (index 0) and the six joints (1..6)."""
         q = np.asarray(q, float)
         if q.shape == (6,):
-            import pinocchio as pin
-
-            pin.forwardKinematics(self.robot.model, self._data, q)
-            oMi = self._data.oMi
-            F = np.array([oMi[j].homogeneous for j in range(7)])
-            return self.robot.chain.world_to_base @ F
+            return _frames_one(self.robot, self._data, q)
         J = joint_poses(q, self.robot)  # (..., 6, 4, 4)
         W = np.broadcast_to(self.robot.chain.world_to_base, q.shape[:-1] + (1, 4, 4))
         return np.concatenate([W, J], axis=-3)
@@ -657,23 +765,177 @@ class CollisionChecker:
             return np.concatenate([env, selfd - self._cap_rr], axis=-1)
         return env
 
-    def _bounds_one(self, F: np.ndarray) -> np.ndarray:
-        """Lower bounds (P,) at one configuration's frames (7, 4, 4), self pairs from their sphere
-        pairs (looser than lower_bounds' capsules, and cheaper for a single configuration)."""
-        C = self.sphere_centers(None, F)
-        env = self._env_bounds(C, F)
-        if not len(self._ss_i):
-            return env
-        # sphere pairs: every centre distance from one Gram matrix (rounding ~1e-15 m, well inside
-        # the 1e-9 m that every bound keeps in hand)
-        n2 = np.einsum("ij,ij->i", C, C)
-        D2 = n2[:, None] + n2[None, :]
-        D2 -= 2.0 * (C @ C.T)
-        d2 = D2.ravel()[self._ss_flat]
-        np.maximum(d2, 0.0, out=d2)
-        dd = np.sqrt(d2)
-        dd -= self._ss_r + 1e-9
-        return np.concatenate([env, np.minimum.reduceat(dd, self._ss_start)])
+    def _one_setup(self) -> None:
+        """Set up min_clearance's query of one configuration (see :meth:`_one_bounds`).
+
+        Every value a bound is the minimum of goes into one work vector W, each pair's values
+        contiguous, and one ``minimum.reduceat`` takes every bound at once. W holds, in turn: the
+        sphere-box values (box-major, each box's row all S spheres: every (box, body) pair of the
+        boxes before the table, in the order of ``pairs``), the table's vertex heights (each
+        polytope body's), the tool cylinders' table distances and the self pairs' guarded squared
+        sphere-pair distances; bound i is pair ``perm[i]`` of ``pairs`` (-1: a (box, body) entry
+        that is no pair, as base_link against a table among the boxes, bound +inf). A body's
+        spheres share one radius (:func:`capsule_spheres`), so radii are subtracted after the
+        minimum and square roots are taken of the self pairs' minima only (both monotone: the same
+        values as term by term). The CasADi Function (:func:`_one_config_model`, one per tool)
+        writes its outputs into this checker's arrays and every numpy step writes into arrays made
+        here: a query allocates almost nothing.
+        """
+        if not len(self.pairs):  # nothing to check: the minimum over no pairs, +inf (or the cap)
+            self._one = (lambda q: np.zeros(0), [], lambda q, cap: (min(np.inf, cap), ("", "")), ())
+            return
+        m = _one_config_model(self._tool_name)
+        nb, nbx, S = len(self.geometry.bodies), self._sph_nbox, m["S"]
+        r_body = m["r_body"]
+        tab = {int(self._env_b[p]): int(p) for p in self._tab_cols}
+        poly = [tab[b] for b in m["poly"]] if tab else []
+        cyl = [tab[b] for b in m["cyl"]] if tab else []
+        box_pair = -np.ones(nbx * nb, int)  # (box, body) -> its pair
+        box_pair[self._env_k[self._sph_cols] * nb + self._env_b[self._sph_cols]] = self._sph_cols
+        nss = len(self._ss_i)
+        n_self = len(self.pairs) - self.n_env
+        if n_self != (len(self._ss_start) if nss else 0):  # pragma: no cover
+            raise AssertionError("min_clearance's self pairs do not match their sphere pairs")
+        perm = box_pair.tolist() + poly + cyl + list(range(self.n_env, len(self.pairs)))
+        if sorted(p for p in perm if p >= 0) != list(range(len(self.pairs))):  # pragma: no cover
+            raise AssertionError("min_clearance's pair layout does not cover every pair once")
+        nv = m["Vt"].shape[1] if poly else 0
+        w_tab = nbx * S
+        w_cyl = w_tab + nv
+        w_self = w_cyl + len(cyl)
+        W = np.empty(w_self + nss)
+        starts = np.concatenate([(k * S + self._sph_starts) for k in range(nbx)]
+                                + [w_tab + m["tab_starts"][:len(poly)], w_cyl + np.arange(len(cyl)),
+                                   w_self + (self._ss_start if nss else np.zeros(0, int))]).astype(np.intp)
+        raw, lb = np.empty(len(perm)), np.empty(len(perm))
+        i_self = nbx * nb + len(poly) + len(cyl)
+        # subtracted after the minima: radii (self pairs: both, and 1e-9 m); -inf: no pair (bound +inf)
+        off = np.zeros(len(perm))
+        off[:nbx * nb] = np.tile(r_body, nbx)
+        off[:nbx * nb][box_pair < 0] = -np.inf
+        if nss:
+            off[i_self:] = self._ss_r[self._ss_start] + 1e-9
+        buf2, post = _one_post_function(i_self, len(perm) - i_self).buffer()
+        buf2.set_arg(0, memoryview(raw))
+        buf2.set_arg(1, memoryview(off))
+        buf2.set_res(0, memoryview(lb))
+        exact = np.zeros(len(perm), bool)
+        exact[nbx * nb:i_self] = True
+        # CasADi's low-overhead buffer interface: the Function reads q and writes its outputs in place
+        qbuf = np.zeros(6)
+        At = np.empty((5, S))  # rows: the centres, 1, the guarded squared norms (A's columns)
+        At[3] = 1.0
+        B = np.empty((5, S))  # rows: -2 centres, squared norms, 1
+        B[4] = 1.0
+        Fz = np.empty(m["nz"])
+        cyl_out = W[w_cyl:w_self] if tab else np.empty(len(m["cyl"]))
+        buf, ev = m["f"].buffer()
+        buf.set_arg(0, memoryview(qbuf))
+        for i, arr in enumerate((At[:3], At[4], B[:4], Fz, cyl_out)):
+            buf.set_res(i, memoryview(arr.reshape(-1)))
+        Ch = At[:4]  # homogeneous centres (4, S)
+        if nbx:
+            # every sphere centre in every box frame, l = R_k^T (c_s - centre_k), in one product: BM's
+            # rows (sign, axis a, box k) give l_a - h_a and -l_a - h_a, their maximum |l_a| - h_a
+            Rt = self._box_R[:nbx].transpose(2, 0, 1)  # (axis a, box k, 3): box k's axis a in base
+            lc = np.einsum("akj,kj->ak", Rt, self._box_c[:nbx])  # each centre's coordinates, box frames
+            h = self._box_h[:nbx].T  # (axis, box)
+            BM = np.concatenate([np.concatenate([Rt, (-lc - h)[..., None]], axis=2),
+                                 np.concatenate([-Rt, (lc - h)[..., None]], axis=2)]).reshape(6 * nbx, 4)
+            Y = np.empty((6 * nbx, S))
+            Yp, Ym = Y[:3 * nbx], Y[3 * nbx:]
+            L = np.empty((3 * nbx, S))
+            Lx, Ly, Lz = L[:nbx], L[nbx:2 * nbx], L[2 * nbx:]
+            ins = np.empty((nbx, S))
+            zero_L, zero_ins = np.zeros_like(L), np.zeros_like(ins)  # array operands: cheaper than 0.0
+            W_box = W[:w_tab].reshape(nbx, S)
+        if poly:
+            Vt, W_tab = m["Vt"], W[w_tab:w_cyl]
+        if nss:
+            A = At.T
+            G = np.empty((S, S))
+            Gf = G.reshape(-1)
+            ss_flat = (self._ss_i * S + self._ss_j).astype(np.intp)
+            W_self = W[w_self:]
+
+        def query(q):
+            qbuf[:] = q
+            ev()
+            if nbx:
+                # signed point-box distance of each centre: |l| - h per axis; outside the box the norm
+                # of its positive part, inside the largest (negative) component
+                np.dot(BM, Ch, out=Y)  # np.dot: less call overhead than np.matmul
+                np.maximum(Yp, Ym, out=L)
+                np.maximum(Lx, Ly, out=ins)
+                np.maximum(ins, Lz, out=ins)
+                np.minimum(ins, zero_ins, out=ins)
+                np.maximum(L, zero_L, out=L)
+                np.multiply(L, L, out=L)
+                np.add(Lx, Ly, out=W_box)
+                np.add(W_box, Lz, out=W_box)
+                np.sqrt(W_box, out=W_box)
+                np.add(W_box, ins, out=W_box)
+            if poly:
+                np.dot(Fz, Vt, out=W_tab)  # every vertex's height above the table
+            if nss:
+                np.dot(A, B, out=G)  # squared centre distances less the rounding guard
+                Gf.take(ss_flat, out=W_self, mode="clip")
+            np.minimum.reduceat(W, starts, out=raw)
+            post()  # lb = raw - off; the self pairs' entries sqrt(max(raw, 0)) - off
+            return lb
+
+        exact_l, pairs_l, names = exact.tolist(), self._pairs_list, self.pair_names
+        joint_of, placements = self._joint_of.tolist(), self._placements
+        robot, data = self.robot, self._data
+        objs, geoms, box_objs, box_geoms = self._body_objs, self._body_geoms, self._box_objs, self._box_geoms
+        inf = np.inf
+
+        def search(q, cap):
+            """Branch and bound over the bounds of q (see min_clearance): (distance, pair name)."""
+            query(q)
+            order = lb.argsort().tolist()
+            best, best_i, posed = inf, order[0], None
+            for i in order:
+                v = lb.item(i)
+                if v >= (best if best < cap else cap):  # noqa: FURB136 - no call in the loop
+                    break
+                if exact_l[i] and v >= 0:
+                    d = v
+                else:  # python-fcl, the bodies posed as distance() poses them (pinocchio's frames)
+                    import fcl
+
+                    if posed is None:
+                        posed, F = set(), _frames_one(robot, data, q)
+                    kind, a, b = pairs_l[perm[i]]
+                    for bi in ((a,) if kind == 0 else (a, b)):
+                        if bi not in posed:
+                            T = F[joint_of[bi]] @ placements[bi]
+                            objs[bi].setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
+                            posed.add(bi)
+                    d = fcl_signed_distance(objs[a], box_objs[b] if kind == 0 else objs[b], geoms[a],
+                                            box_geoms[b] if kind == 0 else geoms[b])[0]
+                if d < best:
+                    best, best_i = d, i
+            return min(best, cap), names[perm[best_i]]
+
+        # the buffers hold raw pointers: every array they write or read is kept alive with them
+        self._one = (query, perm, search, (buf, buf2, qbuf, At, B, Fz, cyl_out, raw, off, lb))
+
+    def _one_bounds(self, q) -> np.ndarray:
+        """Lower bounds (P,) at one configuration q (6,), as :meth:`min_clearance` orders its pairs
+        by them: a body-box pair by the body's sphere cover, a table pair exactly (the lowest
+        vertex, a cylinder's lowest point), a self pair by its sphere pairs (centre distance less
+        both radii and 1e-9 m). In the order of ``pairs``."""
+        q = np.asarray(q, float)
+        if q.shape != (6,):
+            raise InvalidInputError("q", "a configuration of shape (6,)", f"shape {q.shape}")
+        if self._one is None:
+            self._one_setup()
+        query, perm = self._one[:2]
+        lb, keep = query(q), np.array(perm) >= 0
+        out = np.empty(len(self.pairs))
+        out[np.array(perm)[keep]] = lb[keep]
+        return out
 
     def _env_bounds(self, C: np.ndarray, F: np.ndarray) -> np.ndarray:
         """Body-box lower bounds (..., n_env) from sphere centres C (..., S, 3) and frames F."""
@@ -778,44 +1040,26 @@ class CollisionChecker:
         self._set_poses(T, range(len(self.geometry.bodies)))
         return np.array([self._pair_distance(p) for p in range(len(self.pairs))])
 
-    def _exact_pairs(self, T: np.ndarray, pairs, posed: set) -> np.ndarray:
-        need = set()
-        for p in pairs:
-            kind, a, b = self.pairs[p]
-            need.add(a)
-            if kind == 1:
-                need.add(b)
-        self._set_poses(T, need - posed)
-        posed |= need
-        return np.array([self._pair_distance(p) for p in pairs])
-
     def min_clearance(self, q, cap: float = np.inf) -> Clearance:
         """Smallest signed distance over all pairs at q (6,) [m], with the pair where it occurs.
 
-        Branch and bound: pairs are evaluated exactly (fcl) in the order of their sphere bounds
-        (self pairs too: for one configuration they are cheaper than the capsules of
-        :meth:`lower_bounds`) until the next bound exceeds the best distance found. With a finite
-        ``cap`` the search stops at the cap: a clearance above it is reported as ``cap`` (cheaper
-        yes/no queries).
+        Branch and bound: pairs are evaluated exactly (fcl) in the order of their lower bounds
+        (:meth:`_one_bounds`: sphere covers, the table's pairs exact, self pairs by their sphere
+        pairs; one CasADi evaluation and a few numpy products per query) until the next bound
+        exceeds the best distance found. With a finite ``cap`` the search stops at the cap: a
+        clearance above it is reported as ``cap`` (cheaper yes/no queries). A checker without pairs
+        (no boxes, no table, no self pairs) reports ``min(inf, cap)`` and the pair ``("", "")``.
+
+        Raises:
+            InvalidInputError: q not of shape (6,).
         """
         q = np.asarray(q, float)
         if q.shape != (6,):
             raise InvalidInputError("q", "a configuration of shape (6,)", f"shape {q.shape}")
-        F = self.frames(q)
-        lb = self._bounds_one(F)
-        order = np.argsort(lb)
-        T = _LazyBodyPoses(F, self._joint_of, self._placements)
-        posed: set = set()
-        best, best_p = np.inf, int(order[0])
-        for p in order:
-            if lb[p] >= min(best, cap):
-                break
-            d = lb[p] if self.exact_pairs[p] and lb[p] >= 0 else self._exact_pairs(T, [p], posed)[0]
-            if d < best:
-                best, best_p = d, int(p)
-        if best > cap:  # nothing below the cap: report the cap (the clearance is at least that)
-            best = cap
-        return Clearance(float(best), self.pair_names[best_p])
+        if self._one is None:
+            self._one_setup()
+        d, pair = self._one[2](q, cap)
+        return Clearance(float(d), pair)
 
     def min_clearance_batch(self, Q, cap: float = np.inf) -> np.ndarray:
         """Minimum clearance (n,) [m] of each configuration of Q (n, 6)."""

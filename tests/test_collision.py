@@ -1,7 +1,18 @@
 import numpy as np
 import pytest
 
-from safety import Box, CollisionChecker, InvalidInputError, fk, get_tool, ik, load_ur5, pose, robot_geometry
+from safety import (
+    Box,
+    CollisionChecker,
+    InvalidInputError,
+    UnreachableError,
+    fk,
+    get_tool,
+    ik,
+    load_ur5,
+    pose,
+    robot_geometry,
+)
 from safety.kinematics import rotvec_to_matrix
 
 SEED = np.array([-0.439, -1.455, 2.357, -0.893, 1.303, -0.010])
@@ -279,7 +290,7 @@ def test_self_pair_bounds_below_exact_near_self_collision(tool, rng):
         ex = cc.distances(q)
         pos = ex > 0
         assert np.all(lb[pos] <= ex[pos] + 1e-9) and np.all(lb[~pos] <= 1e-9)
-        one = cc._bounds_one(cc.frames(q))
+        one = cc._one_bounds(q)
         assert np.all(one[pos] <= ex[pos] + 1e-9) and np.all(one[~pos] <= 1e-9)
         assert cc.min_clearance(q).distance == pytest.approx(ex.min(), abs=1e-9)
         near += int(np.any(ex[cc.n_env:] < 0.03))
@@ -350,3 +361,133 @@ def test_closest_points_are_the_witnesses_of_the_distance(rng):
         cc.closest_points(q, ("cube", "nothing"))
     with pytest.raises(InvalidInputError, match="pair"):
         cc.closest_points(q, len(cc.pairs))
+
+
+def _table_exact(cc, q):
+    """The table pairs' exact distances by brute force from pinocchio's body poses (P,), NaN for other
+    pairs: a polytope body's lowest hull vertex, a tool cylinder's lowest point (its axis a:
+    c_z - h |a_z| - r |(a_x, a_y)|), above the table's top."""
+    from safety.collision import TABLE
+
+    T = cc.body_poses(q)
+    shapes = {sh.name: sh for sh in cc.geometry.tool.shapes}
+    top = TABLE.center[2] + TABLE.size[2] / 2
+    out = np.full(len(cc.pairs), np.nan)
+    for p in np.flatnonzero(cc.exact_pairs):
+        bi = cc.pairs[p, 1]
+        b, Tb = cc.geometry.bodies[bi], T[bi]
+        sh = shapes.get(b.name) if b.is_tool else None
+        if sh is not None and sh.kind == "cylinder":
+            a = Tb[:3, 2]
+            out[p] = Tb[2, 3] - sh.dims[1] / 2 * abs(a[2]) - sh.dims[0] * np.hypot(a[0], a[1]) - top
+        else:
+            out[p] = (b.points @ Tb[:3, :3].T + Tb[:3, 3])[:, 2].min() - top
+    return out
+
+
+def _clearance_cases(rng, seeded_demos):
+    """Seeded (checker, configurations): random boxes (rotated, some around the tool), every tool,
+    with and without the table and self pairs, once a table among the boxes too; the chair task's
+    scenes with their demonstrations' waypoints and configurations near them."""
+    from safety.collision import TABLE
+
+    lim = load_ur5().limits
+    fold = np.array([0.0, -2.0, 2.7, -2.3, -1.57, 0.0])
+    cases = []
+    for trial in range(14):
+        tool = ("none", "pen", "gripper_cube", "screwdriver")[trial % 4]
+        Q = []
+        for _ in range(6):
+            try:
+                Q.append(tool_down_q([rng.uniform(-0.55, -0.3), rng.uniform(-0.3, 0.3), rng.uniform(0.02, 0.4)])
+                         + rng.normal(scale=0.15, size=6))
+            except UnreachableError:  # an unreachable draw: another kind of configuration instead
+                Q.append(rng.uniform(lim.lower, lim.upper))
+        Q += [rng.uniform(lim.lower, lim.upper) for _ in range(3)]
+        Q += [fold + rng.normal(scale=0.3, size=6) for _ in range(3)]
+        tcp = get_tool(tool).tcp
+        boxes = []
+        for i in range(int(rng.integers(0, 6))):
+            near = fk(Q[int(rng.integers(0, 6))], tcp)[:3, 3] if i % 2 == 0 else np.array([-0.4, 0.0, 0.2])
+            boxes.append(Box(f"b{i}", near + rng.normal(scale=0.12, size=3), rng.uniform(0.02, 0.25, 3),
+                             rng.uniform(-np.pi, np.pi, 3)))
+        if trial == 5:
+            boxes.insert(len(boxes) // 2, TABLE)  # a table among the boxes: bounded by spheres, no base_link pair
+        kw = {"table": trial % 3 != 2, "self_collision": trial % 5 != 3}
+        cases.append((CollisionChecker.from_boxes(boxes, tool=tool, **kw), np.array(Q), False))
+    for scene, tau in seeded_demos:
+        if scene.task == "chair":
+            Q = np.concatenate([tau, tau[1:-1] + rng.normal(scale=0.05, size=tau[1:-1].shape)])
+            cases.append((CollisionChecker(scene), Q, True))
+    return cases
+
+
+def test_min_clearance_is_the_exact_minimum_over_all_pairs(rng, seeded_demos):
+    """On seeded random scenes and configurations (and the chair task's), min_clearance equals the
+    brute-force minimum over every pair to 1e-9 m: python-fcl on every pair, a table pair clear of
+    the table by its lowest point (the exact distance python-fcl's GJK approximates), and names a
+    pair that achieves it; with a cap it is min(that, cap); in_collision says whether it is <= 0.
+    Box, table and self pairs are each the closest pair in some of the cases."""
+    import gc
+
+    cases = _clearance_cases(rng, seeded_demos)
+    gc.collect()  # what a checker's compiled query reads and writes must outlive its setup
+    junk = [np.full(1000, np.nan) for _ in range(100)]  # noqa: F841 - memory a freed buffer would reuse
+    kinds = {"box": 0, "table": 0, "self": 0}
+    chair = 0
+    for cc, Q, is_chair in cases:
+        for q in Q:
+            ex = cc.distances(q)
+            tab = _table_exact(cc, q)
+            clear = cc.exact_pairs & (tab >= 0)
+            assert np.all(tab[clear] <= ex[clear] + 1e-9)  # python-fcl is never below the exact lowest point
+            assert np.all(np.abs(tab[clear] - ex[clear]) <= 2e-3)  # ... and near it (GJK on the hulls)
+            ref = np.where(clear, tab, ex)
+            best = float(ref.min())
+            cl = cc.min_clearance(q)
+            assert cl.distance == pytest.approx(best, abs=1e-9)
+            named = [p for p, nm in enumerate(cc.pair_names) if nm == cl.pair]
+            assert named and min(ref[named]) == pytest.approx(best, abs=1e-9)
+            p = named[int(np.argmin(ref[named]))]
+            kinds["self" if cc.pairs[p, 0] == 1 else "table" if cc.exact_pairs[p] else "box"] += 1
+            for cap in (-0.01, 0.0, 0.005, 0.03, 0.2):
+                assert cc.min_clearance(q, cap=cap).distance == pytest.approx(min(best, cap), abs=1e-9)
+            assert cc.in_collision(q) == (best <= 0)
+            chair += is_chair
+    assert chair >= 20
+    assert min(kinds.values()) >= 5, kinds
+    empty = CollisionChecker.from_boxes([], tool="none", table=False, self_collision=False)
+    assert empty.min_clearance(np.zeros(6)).distance == np.inf
+    assert empty.min_clearance(np.zeros(6), cap=0.01).distance == 0.01
+    with pytest.raises(InvalidInputError, match="q"):
+        cases[0][0].min_clearance(np.zeros(5))
+
+
+def test_min_clearance_bounds_never_exceed_exact(rng, seeded_demos):
+    """min_clearance's bounds of one configuration, for every pair of the seeded cases: at most the
+    exact distance (python-fcl's; at most 1e-9 m where a pair touches); the table pairs equal to
+    their lowest point; a body-box pair equal to the batched sphere bound (the same formula); a self
+    pair at most its sphere pairs' brute-force bound (centre distance less both radii and 1e-9 m)
+    and within 1e-6 m of it."""
+    n_self = 0
+    for cc, Q, _ in _clearance_cases(rng, seeded_demos):
+        for q in Q:
+            lb = cc._one_bounds(q)
+            ex = cc.distances(q)
+            pos = ex > 0
+            assert np.all(lb[pos] <= ex[pos] + 1e-9) and np.all(lb[~pos] <= 1e-9)
+            tab = _table_exact(cc, q)
+            assert np.allclose(lb[cc.exact_pairs], tab[cc.exact_pairs], rtol=0, atol=1e-12)
+            F = cc.frames(q)
+            env = cc._env_bounds(cc.sphere_centers(q, F), F)
+            box = np.flatnonzero(~cc.exact_pairs[:cc.n_env])
+            assert np.allclose(lb[box], env[box], rtol=0, atol=1e-12)
+            C = cc.sphere_centers(q)
+            r = cc._sph[:, 3]
+            for p in range(cc.n_env, len(cc.pairs)):
+                a, b = cc.pairs[p, 1:]
+                ia, ib = np.flatnonzero(cc._owner == a), np.flatnonzero(cc._owner == b)
+                d = np.linalg.norm(C[ia][:, None] - C[ib][None], axis=2) - r[ia][:, None] - r[ib][None] - 1e-9
+                assert d.min() - 1e-6 <= lb[p] <= d.min() + 1e-12
+                n_self += 1
+    assert n_self > 1000
