@@ -104,6 +104,7 @@ def main(argv=None) -> int:
                 "command": "editmp " + " ".join(cmd[3:]).replace(str(ROOT) + "/", ""),
                 "demos": f"generate_demos({task!r}, {args.n}, 'high', seed=0)",
                 "latent": model.config.latent, "latent_printed": int(m.group(1)) if m else None,
+                "losses": {"w_tcp": model.config.w_tcp, "w_task": model.config.w_task},
                 "steps": model.info.get("steps"), "train_s": model.info.get("seconds"),
                 "train_wall_s": wall,
                 "loadavg_1min_before_after": None if load_after is None else [round(load_before[0], 2),
