@@ -86,10 +86,13 @@ def _pad_the_heap() -> None:
 
 
 def _preload() -> None:
-    """Import what every ``plan()`` needs (scipy's splines, toppra, CasADi, python-fcl, pinocchio)
-    with ``import editmp``, so that the first plan of a process costs what a later one does, not a
-    second of imports. torch is not among them: planning decodes in numpy (:mod:`editmp.infer`).
-    ``EDITMP_PRELOAD=0`` leaves them to the first call that needs them."""
+    """Import what every ``plan()`` needs (toppra, CasADi, python-fcl, pinocchio, the numpy
+    generator, the cache, and the standard modules a first plan would otherwise load: numpy's
+    random and masked arrays, hashlib, the XML parser, the package metadata) with ``import
+    editmp``, so that the first plan of a process costs what a later one does, not a second of
+    imports. torch is not among them: planning decodes in numpy (:mod:`editmp.infer`), nor is
+    scipy.interpolate (the path's spline is postproc's own). ``EDITMP_PRELOAD=0`` leaves them to
+    the first call that needs them."""
     import os
 
     _pad_the_heap()
@@ -99,11 +102,20 @@ def _preload() -> None:
     import fcl  # noqa: F401
     import pinocchio  # noqa: F401
 
-    import postproc  # noqa: F401  (scipy.interpolate)
-    from postproc.path import import_toppra
+    import hashlib  # noqa: F401  (the cache's keys)
+    import xml.etree.ElementTree  # noqa: F401  (the robot files)
 
+    import numpy.ma  # noqa: F401  (np.unique's)
+    import numpy.random  # noqa: F401
+
+    import postproc  # noqa: F401
+    from postproc.path import import_toppra
+    from safety import cache
+
+    from . import infer  # noqa: F401
     from .edit import _blas_controller
 
+    cache.library_version()  # the package metadata, read once
     import_toppra()
     _blas_controller()  # threadpoolctl's look at the loaded BLAS libraries (tens of ms), once
 

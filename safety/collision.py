@@ -517,8 +517,63 @@ def _one_post_function(n_plain: int, n_sqrt: int):
     return ca.Function(f"one_post_{n_plain}_{n_sqrt}", [raw, off], [out], ["raw", "off"], ["lb"])
 
 
+def _model_inputs_hash(tool: str) -> str:
+    """sha256 of everything :func:`_build_one_config_model` builds from: the source of this module
+    and of the kinematics, the robot chain, every body's joint, placement, points, spheres and
+    capsule, the tool's shapes (a change to any of them is another cache entry)."""
+    import hashlib
+
+    from . import kinematics
+
+    h = hashlib.sha256()
+    for mod in (__file__, kinematics.__file__):
+        h.update(Path(mod).read_bytes())
+    g, robot = robot_geometry(tool), load_ur5()
+    for a in (robot.chain.world_to_base, robot.chain.placements, robot.chain.axes, robot.chain.flange):
+        h.update(np.ascontiguousarray(a, float).tobytes())
+    for b in g.bodies:
+        h.update(f"{b.name}|{b.joint}|{b.is_tool}".encode())
+        for a in (b.placement, b.points, b.spheres, b.capsule):
+            h.update(np.ascontiguousarray(a, float).tobytes())
+    for sh in g.tool.shapes:
+        h.update(f"{sh.name}|{sh.kind}|{list(map(float, sh.dims))}".encode())
+    return h.hexdigest()
+
+
 @functools.lru_cache(maxsize=16)
 def _one_config_model(tool: str) -> dict:
+    """:func:`_build_one_config_model`, kept in the on-disk cache (:mod:`safety.cache`; the CasADi
+    Function serialised, keyed by :func:`_model_inputs_hash`): reading it costs about 3 ms, building
+    it about 18 ms of a process's first ``min_clearance``."""
+    import casadi as ca
+
+    from . import cache
+
+    key = cache.key_of("clearance-query", tool=tool, inputs=_model_inputs_hash(tool))
+    box: dict = {}
+
+    def check(a):
+        f = ca.Function.deserialize(a["f"].tobytes().decode())
+        if f.n_in() != 1 or f.n_out() != 5 or f.size1_in(0) != 6:
+            raise ValueError("a function of another shape")
+        box["m"] = {"f": f, "S": int(a["S"]), "poly": tuple(int(v) for v in a["poly"]),
+                    "cyl": tuple(int(v) for v in a["cyl"]), "Vt": a["Vt"], "tab_starts": a["tab_starts"].astype(np.intp),
+                    "nz": int(a["nz"]), "r_body": a["r_body"]}
+
+    if cache.load(key, check) is not None:
+        m = box["m"]
+    else:
+        m = _build_one_config_model(tool)
+        cache.store(key, {"f": np.frombuffer(m["f"].serialize().encode(), np.uint8), "S": np.array(m["S"]),
+                          "poly": np.array(m["poly"], int), "cyl": np.array(m["cyl"], int), "Vt": m["Vt"],
+                          "tab_starts": m["tab_starts"], "nz": np.array(m["nz"]), "r_body": m["r_body"]})
+    for k in ("Vt", "tab_starts", "r_body"):
+        m[k] = np.array(m[k])
+        m[k].setflags(write=False)
+    return m
+
+
+def _build_one_config_model(tool: str) -> dict:
     """What :meth:`CollisionChecker.min_clearance` evaluates per query for the arm with ``tool``,
     whatever the boxes: one CasADi SX Function of q (6) and the table's vertex matrix.
 

@@ -224,3 +224,38 @@ def test_blas_threads_are_limited_only_while_editing():
     before = blas()
     editmp.plan(editmp.sample_scene("rectangle", "high", 4))
     assert blas() == before
+
+
+CLEARANCE = """
+import json
+import numpy as np
+import editmp
+from safety import CollisionChecker
+scene = editmp.sample_scene("chair", "high", 5)
+cc = CollisionChecker(scene)
+Q = np.random.default_rng(2).uniform(-2, 2, (40, 6))
+print(json.dumps([[c.distance, list(c.pair)] for c in map(cc.min_clearance, Q)]))
+"""
+
+
+def test_min_clearance_query_from_the_cache_gives_the_same_answers(cdir):
+    """min_clearance's compiled query (a serialised CasADi Function): built by the first process,
+    read by the next, rebuilt where the entry is damaged; the same distances and pairs each time."""
+    env = dict(os.environ, EDITMP_CACHE_DIR=str(cdir), PYTHONPATH=str(ROOT))
+
+    def run():
+        r = subprocess.run([sys.executable, "-c", CLEARANCE], capture_output=True, text=True, env=env, cwd=ROOT,
+                           timeout=300)
+        assert r.returncode == 0, r.stderr[-2000:]
+        return r.stdout.strip().splitlines()[-1], r.stderr
+
+    first, _ = run()
+    (entry,) = [p for p in cdir.iterdir() if p.name.startswith("clearance-query-")]
+    stamp = entry.stat().st_mtime_ns
+    second, _ = run()
+    assert second == first and entry.stat().st_mtime_ns == stamp  # read, not rebuilt
+    raw = bytearray(entry.read_bytes())
+    raw[len(raw) // 2] ^= 0x01
+    entry.write_bytes(bytes(raw))
+    third, err = run()
+    assert third == first and "not valid" in err  # the damaged entry rebuilt, never used
