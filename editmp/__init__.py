@@ -90,9 +90,10 @@ def _preload() -> None:
     generator, the cache, and the standard modules a first plan would otherwise load: numpy's
     random and masked arrays, hashlib, the XML parser, the package metadata) with ``import
     editmp``, so that the first plan of a process costs what a later one does, not a second of
-    imports. torch is not among them: planning decodes in numpy (:mod:`editmp.infer`), nor is
-    scipy.interpolate (the path's spline is postproc's own). ``EDITMP_PRELOAD=0`` leaves them to
-    the first call that needs them."""
+    imports; and the arm's collision bodies, read from the on-disk cache (not where it is off: then
+    they are built from the meshes on first use). torch is not among them: planning decodes in
+    numpy (:mod:`editmp.infer`), nor is scipy.interpolate (the path's spline is postproc's own).
+    ``EDITMP_PRELOAD=0`` leaves them to the first call that needs them."""
     import os
 
     _pad_the_heap()
@@ -117,6 +118,10 @@ def _preload() -> None:
 
     cache.library_version()  # the package metadata, read once
     import_toppra()
+    if cache.enabled():  # the arm's collision bodies, from the cache (built there on a machine's first run)
+        from safety.collision import arm_bodies
+
+        arm_bodies()
     _blas_controller()  # threadpoolctl's look at the loaded BLAS libraries (tens of ms), once
 
 

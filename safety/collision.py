@@ -344,6 +344,23 @@ def _capsules(point_sets: list) -> list:
     return list(caps)
 
 
+@functools.lru_cache(maxsize=1)
+def arm_bodies() -> tuple[Body, ...]:
+    """The arm's collision bodies (every tool's :func:`robot_geometry` shares them; their fcl shapes
+    are immutable), built once per process; ``import editmp`` builds them with what it preloads."""
+    import fcl
+
+    links = _link_geometry(load_ur5())
+    bodies = []
+    for (name, joint, P, box, verts, faces), cap in zip(links, _capsules([lk[4] for lk in links])):
+        if box is not None:
+            geom = fcl.Box(*(2 * box))
+        else:
+            geom = fcl.Convex(verts, len(faces), np.concatenate([np.full((len(faces), 1), 3), faces], 1).ravel())
+        bodies.append(Body(name, joint, P, geom, verts, capsule_spheres(cap[:3], cap[3:6], cap[6]), capsule=cap))
+    return tuple(bodies)
+
+
 @functools.lru_cache(maxsize=8)
 def robot_geometry(tool_name: str = "none") -> RobotGeometry:
     """Collision bodies of the UR5 with the tool ``tool_name`` (cached per tool)."""
@@ -351,21 +368,14 @@ def robot_geometry(tool_name: str = "none") -> RobotGeometry:
 
     robot = load_ur5()
     tool = get_tool(tool_name)
-    bodies: list[Body] = []
-    links = _link_geometry(robot)
+    bodies: list[Body] = list(arm_bodies())
     tool_pts = []
     for sh in tool.shapes:
         local = np.linalg.inv(sh.placement)
         tool_pts.append(sh.surface_points() @ local[:3, :3].T + local[:3, 3])
-    caps = _capsules([lk[4] for lk in links] + tool_pts)
-    for (name, joint, P, box, verts, faces), cap in zip(links, caps):
-        if box is not None:
-            geom = fcl.Box(*(2 * box))
-        else:
-            geom = fcl.Convex(verts, len(faces), np.concatenate([np.full((len(faces), 1), 3), faces], 1).ravel())
-        bodies.append(Body(name, joint, P, geom, verts, capsule_spheres(cap[:3], cap[3:6], cap[6]), capsule=cap))
+    caps = _capsules(tool_pts) if tool_pts else []
     flange = robot.chain.flange
-    for sh, pts, cap in zip(tool.shapes, tool_pts, caps[len(links):]):
+    for sh, pts, cap in zip(tool.shapes, tool_pts, caps):
         P = flange @ sh.placement
         if sh.kind == "box":
             geom = fcl.Box(*sh.dims)
