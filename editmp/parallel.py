@@ -377,6 +377,9 @@ class Engine:
                 for p in procs:
                     p.terminate()
                 ex.shutdown(wait=False, cancel_futures=True)
+                manager = getattr(ex, "_executor_manager_thread", None)  # it ends once it sees the pool broken
+                if manager is not None:
+                    manager.join(5)
                 # a worker the pool was still starting, or had already forgotten, when the interrupt came
                 late = [p for p in multiprocessing.active_children() if p not in before and p not in procs]
                 for p in late:

@@ -70,10 +70,12 @@ def test_results_in_job_order_equal_here_and_in_processes_one_thread_each():
 
 
 def test_a_failing_job_raises_its_error_in_the_caller():
+    before = set(multiprocessing.active_children())  # an earlier test's processes are not this one's
     for eng in (Engine(workers=1), Engine(workers=2)):
         with pytest.raises(ValueError, match="job 2 fails"):
             eng.map(_fail_on, [1, 2, 3, 4])
-    assert not multiprocessing.active_children()
+    # every worker of the map was terminated and reaped before map() returned
+    assert not set(multiprocessing.active_children()) - before
 
 
 def test_ctrl_c_stops_the_local_processes(ctrl_c):
