@@ -303,7 +303,7 @@ _DEFERRED = {"scipy.interpolate": ("UnivariateSpline", "CubicSpline", "PPoly", "
 
 def import_toppra():
     """``import toppra``, without the ~0.3 s of ``matplotlib.pyplot`` that toppra imports at load
-    time for plotting functions this project never calls, and without the ~0.5 s of
+    time for plotting functions this project never calls, and without the
     ``scipy.interpolate`` (with scipy.optimize, scipy.special and what they import) that toppra's
     interpolators import at load time: this project gives toppra its own path (:class:`Spline`).
 
@@ -311,7 +311,7 @@ def import_toppra():
     while toppra loads and is taken out of ``sys.modules`` right after, so that a later ``import
     matplotlib.pyplot`` anywhere loads the real one. Only toppra's own plotting helpers (never
     called here) see the placeholder; using it raises an ImportError that says so. Where
-    scipy.interpolate and scipy.sparse (toppra's ECOS wrapper's, 0.25 s more) are not loaded yet,
+    scipy.interpolate and scipy.sparse (toppra's ECOS wrapper's) are not loaded yet,
     modules of deferred names stand in for them in the same way (:func:`_deferred_module`):
     toppra's ``SplineInterpolator`` and the like still work, and import the real module when first
     used; a later ``import scipy.interpolate`` anywhere loads the real one.

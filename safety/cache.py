@@ -19,8 +19,8 @@ entry, a checksum or a key that differs, arrays missing or of the wrong shape) i
 trusted. The entry's
 format: 8 magic bytes, the length of a JSON header (the key, each array's name, dtype, shape and
 offset, the data's size and CRC-32), then the arrays' bytes, 64-byte aligned; it is read with one
-``read`` and no copies (an ``.npz`` costs a fraction of a millisecond per array, and the arm's
-links are 50 arrays). Writing is atomic (a temporary file in the same folder, then ``os.replace``): two
+``read`` and no copies (an ``.npz`` reads each array as a zip member, and the arm's links are 50
+arrays). Writing is atomic (a temporary file in the same folder, then ``os.replace``): two
 processes that write the same entry at once each replace it with a complete file, and a reader
 sees the old file or a new one, never half of one. A cache folder that cannot be written (read-only
 home, full disk) costs the speed only: the entry is built and used in memory.

@@ -320,7 +320,7 @@ def _link_geometry(robot) -> list:
 
 def _capsules(point_sets: list) -> list:
     """:func:`fit_capsule` of each point set, as arrays (a, b, r) of 7, kept in the on-disk cache
-    (:mod:`safety.cache`) by the points' bytes: the fit's bisection costs 1-2 ms per body."""
+    (:mod:`safety.cache`) by the points' bytes, so that a process does not repeat the fit's bisection."""
     import hashlib
 
     from . import cache
@@ -553,8 +553,8 @@ def _model_inputs_hash(tool: str) -> str:
 @functools.lru_cache(maxsize=16)
 def _one_config_model(tool: str) -> dict:
     """:func:`_build_one_config_model`, kept in the on-disk cache (:mod:`safety.cache`; the CasADi
-    Function serialised, keyed by :func:`_model_inputs_hash`): reading it costs about 3 ms, building
-    it about 18 ms of a process's first ``min_clearance``."""
+    Function serialised, keyed by :func:`_model_inputs_hash`), so that a process's first
+    ``min_clearance`` deserialises the Function instead of building it."""
     import casadi as ca
 
     from . import cache
@@ -572,14 +572,13 @@ def _one_config_model(tool: str) -> dict:
 
     if cache.load(key, check) is not None:
         m = box["m"]
-    else:
-        m = _build_one_config_model(tool)
-        cache.store(key, {"f": np.frombuffer(m["f"].serialize().encode(), np.uint8), "S": np.array(m["S"]),
-                          "poly": np.array(m["poly"], int), "cyl": np.array(m["cyl"], int), "Vt": m["Vt"],
-                          "tab_starts": m["tab_starts"], "nz": np.array(m["nz"]), "r_body": m["r_body"]})
-    for k in ("Vt", "tab_starts", "r_body"):
-        m[k] = np.array(m[k])
-        m[k].setflags(write=False)
+        for k in ("Vt", "tab_starts", "r_body"):  # read-only, as the builder gives them
+            m[k].setflags(write=False)
+        return m
+    m = _build_one_config_model(tool)
+    cache.store(key, {"f": np.frombuffer(m["f"].serialize().encode(), np.uint8), "S": np.array(m["S"]),
+                      "poly": np.array(m["poly"], int), "cyl": np.array(m["cyl"], int), "Vt": m["Vt"],
+                      "tab_starts": m["tab_starts"], "nz": np.array(m["nz"]), "r_body": m["r_body"]})
     return m
 
 
@@ -598,7 +597,8 @@ def _build_one_config_model(tool: str) -> dict:
     ``Vt`` (4 nj, nv): column v is [V_v, 1] of a polytope body's hull vertex V_v (in its joint's
     frame) in that joint's four rows, so that ``frames_z @ Vt`` is every vertex's height above the
     table; ``tab_starts`` where each polytope body's columns begin; ``r_body`` each body's sphere
-    radius. Built once per tool and process (1,200-1,700 SX instructions by tool, about 10 ms);
+    radius. Built once per tool and kept in the cache by :func:`_one_config_model` (1,200-1,700 SX
+    instructions by tool);
     through CasADi's buffer interface an evaluation costs a few microseconds.
     """
     import casadi as ca

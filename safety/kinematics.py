@@ -223,7 +223,7 @@ def tcp_positions(q, tcp=None, robot: Robot | None = None) -> np.ndarray:
     q = _check_q(q)
     M, t, v0 = _position_chain(tcp, robot)
     # joints-first layout (6, n): every row below is contiguous, each step one (9, 3) @ (3, n)
-    # product (1.6-1.8x faster than (..., 9) rows on 2000-15000 configurations, the same numbers)
+    # product instead of (..., 9) rows gathered with strides
     Q = q.reshape(-1, 6).T
     s, c1 = np.sin(Q), 1.0 - np.cos(Q)
     v = np.broadcast_to(v0[:, None], (3, Q.shape[1]))

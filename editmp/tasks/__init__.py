@@ -76,7 +76,7 @@ def get_task(name: str, tool: str | None = None) -> Task:
     key = (name, tool)
     if key in _TASKS:
         return _TASKS[key]
-    if not isinstance(name, str) or (name not in _BUILTIN and name not in _REGISTERED and not _resolve(name)):
+    if not is_task(name):
         if name in _BROKEN:
             raise _BROKEN[name]
         raise InvalidInputError("task", f"one of {list(task_names())} (a task of your own: editmp.register_task)",
