@@ -114,6 +114,16 @@ def not_a_knot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return c
 
 
+def _derivative_factors(k: int, nu: int) -> np.ndarray:
+    """The factors (k,) of the nu-th derivative's coefficients: d^nu/ds^nu s^p = p (p-1) ...
+    (p-nu+1) s^(p-nu), p = k - j + nu - 1 for row j."""
+    factor = np.ones(k)
+    for j in range(k):
+        p = k - j + nu - 1
+        factor[j] = np.prod(np.arange(p - nu + 1, p + 1, dtype=float))
+    return factor
+
+
 class Spline:
     """A piecewise cubic y(s) (k values) on breakpoints x (m,): coefficients c (4, m-1, k) as
     :func:`not_a_knot` gives them. Evaluated as scipy's ``PPoly`` evaluates (the interval with
@@ -128,11 +138,7 @@ class Spline:
         k = self.c.shape[0] - nu
         if k <= 0:
             return Spline(np.zeros((1,) + self.c.shape[1:]), self.x, self.order + nu)
-        factor = np.ones(k)
-        for j in range(k):  # d^nu/ds^nu s^p = p (p-1) ... (p-nu+1) s^(p-nu), p = k - j + nu - 1
-            p = k - j + nu - 1
-            factor[j] = np.prod(np.arange(p - nu + 1, p + 1, dtype=float))
-        return Spline(self.c[:k] * factor[:, None, None], self.x, self.order + nu)
+        return Spline(self.c[:k] * _derivative_factors(k, nu)[:, None, None], self.x, self.order + nu)
 
     def __call__(self, s) -> np.ndarray:
         s = np.asarray(s, dtype=float)
@@ -213,6 +219,7 @@ class JointPath:
             cs = [not_a_knot(self.knots[a:b + 1], self.waypoints[a:b + 1]) for a, b in zip(edges[:-1], edges[1:])]
             self._spline = Spline(np.concatenate(cs, axis=1), self.knots)
         self._derivs = [self._spline] + [self._spline.derivative(i) for i in (1, 2, 3)]
+        self._factors = [None] + [_derivative_factors(4 - i, i) for i in (1, 2, 3)]
 
     def __call__(self, s, order: int = 0) -> np.ndarray:
         """q(s) (order 0) or its derivative d^order q / ds^order, shape s.shape + (6,)."""
@@ -220,6 +227,42 @@ class JointPath:
             raise InvalidInputError("order", "0, 1, 2 or 3", order)
         s = np.clip(np.asarray(s, dtype=float), 0.0, 1.0)
         return self._derivs[order](s)
+
+    def evaluate(self, s, orders=(0, 1, 2, 3)) -> list[np.ndarray]:
+        """``[self(s, order) for order in orders]``, each bit for bit, with one interval search and
+        one gather of the coefficients for all of them (what the time law samples).
+
+        Args:
+            s: path parameters (any shape), clipped to [0, 1].
+            orders: derivative orders, each 0 to 3.
+
+        Returns:
+            A list of arrays of shape s.shape + (6,), one per order.
+        """
+        if any(o not in (0, 1, 2, 3) for o in orders):
+            raise InvalidInputError("orders", "derivative orders 0, 1, 2 or 3", list(orders))
+        s = np.clip(np.asarray(s, dtype=float), 0.0, 1.0)
+        flat = s.reshape(-1)
+        x = self.knots
+        i = np.clip(np.searchsorted(x, flat, side="right") - 1, 0, len(x) - 2)
+        h = (flat - x[i])[:, None]
+        z = [None, h]  # the powers of h as Spline.__call__ forms them: h, h * h, (h * h) * h
+        for _ in range(2):
+            z.append(z[-1] * h)
+        c = self._spline.c[:, i]  # (4, n, 6), each entry what derivative(nu).c[j][i] multiplies
+        out = []
+        for order in orders:
+            d = self._derivs[order]
+            k = d.c.shape[0]
+            if order == 0:
+                coef = c
+            else:  # derivative(nu).c is c[:k] times one factor per row: the same products
+                coef = [c[j] * self._factors[order][j] for j in range(k)]
+            r = coef[k - 1].copy()
+            for j in range(k - 2, -1, -1):
+                r += coef[j] * z[k - 1 - j]
+            out.append(r.reshape(s.shape + (6,)))
+        return out
 
     @property
     def stops(self) -> np.ndarray:

@@ -57,6 +57,7 @@ import numpy as np
 from safety import EditMPError, InvalidInputError, Limits
 
 from .path import JointPath, import_toppra
+from .topp import ToppProblem
 
 __all__ = [
     "CONTROLLER_PERIODS",
@@ -116,6 +117,11 @@ class TimeLawConfig:
         jerk_share: Share of each jerk limit that the path's shape may use at the capped speed.
         max_refinements: TOPPRA re-runs with locally lowered speed caps.
         max_slowdowns: Uniform slowdown iterations before giving up.
+        topp_solver: How TOPP-RA's stage problems are solved: ``"closed_form"`` (the default,
+            :mod:`postproc.topp`: the speed cap and the acceleration box make every stage problem
+            a bound on u between linear functions of x) or ``"toppra"`` (the ``toppra`` package,
+            its Seidel LP solver, one run per piece between stops: the reference; the speeds agree
+            to rounding).
     """
 
     method: str = "fir"
@@ -126,10 +132,13 @@ class TimeLawConfig:
     max_refinements: int = 4
     max_slowdowns: int = 30
     smooth_factor: float = 0.25
+    topp_solver: str = "closed_form"
 
     def __post_init__(self):
         if self.method not in ("fir", "ruckig"):
             raise InvalidInputError("config.method", "'fir' or 'ruckig'", self.method)
+        if self.topp_solver not in ("closed_form", "toppra"):
+            raise InvalidInputError("config.topp_solver", "'closed_form' or 'toppra'", self.topp_solver)
         for name, lo, hi in (("limit_fraction", 0.0, 1.0), ("jerk_share", 0.0, 1.0)):
             v = getattr(self, name)
             if not (np.isfinite(v) and lo < v <= hi):
@@ -337,33 +346,53 @@ class _Profile:
 
     def eval(self, t: np.ndarray):
         """s, sd, sdd, S = int_0^t s and SS = int_0^t S at times t (any real values)."""
-        tc = np.clip(t, 0.0, self.T)
+        return self._eval(t, True, True, True)
+
+    def _eval(self, t: np.ndarray, want_s: bool, want_a: bool, want_SS: bool) -> list:
+        """[s, sd, sdd, S, SS] at times t, with None for those not wanted (s and sdd, SS)."""
+        T = self.T
+        tc = np.clip(t, 0.0, T)
         i = np.clip(np.searchsorted(self.tau, tc, side="right") - 1, 0, len(self.a) - 1)
         u = tc - self.tau[i]
-        a, v0, s0 = self.a[i], self.v0[i], self.s0[i]
-        s = s0 + u * (v0 + u * a / 2)
-        v = v0 + a * u
-        S = self.S0[i] + u * (s0 + u * (v0 / 2 + u * a / 6))
-        SS = self.SS0[i] + u * (self.S0[i] + u * (s0 / 2 + u * (v0 / 6 + u * a / 24)))
-        out = (t < 0) | (t > self.T)
-        late = np.maximum(t - self.T, 0.0)
-        s = np.where(t < 0, 0.0, np.where(t > self.T, 1.0, s))
-        v = np.where(out, 0.0, v)
-        a = np.where(out, 0.0, a)
-        S = np.where(t < 0, 0.0, np.where(t > self.T, self.S0[-1] + late, S))
-        SS = np.where(t < 0, 0.0, np.where(t > self.T, self.SS0[-1] + self.S0[-1] * late + late**2 / 2, SS))
-        return s, v, a, S, SS
+        a, v0, s0, S0 = self.a[i], self.v0[i], self.s0[i], self.S0[i]
+        ua = u * a
+        before, after = t < 0, t > T
+        out = before | after
+        late = np.maximum(t - T, 0.0)
+        res = [None] * 5
+        if want_s:
+            res[0] = np.where(before, 0.0, np.where(after, 1.0, s0 + u * (v0 + ua / 2)))
+        res[1] = np.where(out, 0.0, v0 + a * u)
+        if want_a:
+            res[2] = np.where(out, 0.0, a)
+        res[3] = np.where(before, 0.0, np.where(after, self.S0[-1] + late, S0 + u * (s0 + u * (v0 / 2 + ua / 6))))
+        if want_SS:
+            SS = self.SS0[i] + u * (S0 + u * (s0 / 2 + u * (v0 / 6 + ua / 24)))
+            res[4] = np.where(before, 0.0, np.where(after, self.SS0[-1] + self.S0[-1] * late + late**2 / 2, SS))
+        return res
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        """s at times t (any real values)."""
+        T = self.T
+        tc = np.clip(t, 0.0, T)
+        i = np.clip(np.searchsorted(self.tau, tc, side="right") - 1, 0, len(self.a) - 1)
+        u = tc - self.tau[i]
+        s = self.s0[i] + u * (self.v0[i] + u * self.a[i] / 2)
+        return np.where(t < 0, 0.0, np.where(t > T, 1.0, s))
 
     def filtered(self, t: np.ndarray, w: float, w2: float = 0.0):
-        """The FIR-filtered law (box of width w, then of width w2 if > 0): s, sd, sdd, sddd at times t."""
+        """The FIR-filtered law (box of width w, then of width w2 if > 0): s, sd, sdd, sddd at times t.
+
+        One evaluation at all the shifted times: the filtered s is (S(t) - S(t - w)) / w for one box,
+        and (SS(t) - SS(t - w) - SS(t - w2) + SS(t - w - w2)) / (w w2) for two (likewise sd, sdd,
+        sddd from S, s, sd for two boxes; from s, sd, sdd for one)."""
+        n = len(t)
         if w2 <= 0:
-            s1, v1, a1, S1, _ = self.eval(t)
-            s2, v2, a2, S2, _ = self.eval(t - w)
-            return (S1 - S2) / w, (s1 - s2) / w, (v1 - v2) / w, (a1 - a2) / w
-        parts = [self.eval(t - d) for d in (0.0, w, w2, w + w2)]
-        sign = (1.0, -1.0, -1.0, 1.0)
-        res = [sum(sg * p[k] for sg, p in zip(sign, parts)) / (w * w2) for k in (4, 3, 0, 1)]
-        return tuple(res)
+            s, v, a, S, _ = self._eval(np.concatenate([t, t - w]), True, True, False)
+            return tuple((x[:n] - x[n:]) / w for x in (S, s, v, a))
+        s, v, _, S, SS = self._eval(np.concatenate([t, t - w, t - w2, t - (w + w2)]), True, False, True)
+        ww = w * w2
+        return tuple((((x[:n] - x[n:2 * n]) - x[2 * n:3 * n]) + x[3 * n:]) / ww for x in (SS, S, s, v))
 
 
 class _RuckigProfile:
@@ -418,11 +447,11 @@ def _sample(path: JointPath, profile, widths: tuple, T_f: float, dt: float, kapp
     s[0], s[-1] = 0.0, 1.0
     sd, sdd, sddd = sd / kappa, sdd / kappa**2, sddd / kappa**3
     sd[[0, -1]] = sdd[[0, -1]] = 0.0  # at rest, exactly (the closed forms leave ~1e-15)
-    p1, p2, p3 = path(s, 1), path(s, 2), path(s, 3)
+    q, p1, p2, p3 = path.evaluate(s)
     qd = p1 * sd[:, None]
     qdd = p2 * (sd**2)[:, None] + p1 * sdd[:, None]
     qddd = p3 * (sd**3)[:, None] + 3 * p2 * (sd * sdd)[:, None] + p1 * sddd[:, None]
-    return N, kappa, tau, [s, path(s), qd, qdd, qddd]
+    return N, kappa, tau, [s, q, qd, qdd, qddd]
 
 
 def _sample_ratios(arrays, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndarray]):
@@ -501,24 +530,44 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
     # its stops: its third derivative jumps little at each knot and the verification sees the rest)
     extra = path.knots if len(path.knots) <= 4 * cfg.n_grid // 10 else np.concatenate([[0.0, 1.0], path.stops])
     grid = np.union1d(np.linspace(0.0, 1.0, cfg.n_grid + 1), extra)
-    q1 = np.abs(path(grid, 1))
-    cap_v = np.min(V / np.maximum(q1, 1e-12), axis=1)
     refinements = 0
     if cfg.method == "fir":
-        # q_sss is piecewise constant (jumps at the knots): take both sides of each gridpoint
-        q3 = np.maximum(np.abs(path(grid, 3)), np.abs(path(np.clip(grid - 1e-9, 0, 1), 3)))
+        # q_sss is piecewise constant (jumps at the knots): take both sides of each gridpoint; at a
+        # stop, q_s and q_ss of the piece that ends there too (TOPP-RA's last stage of that piece)
+        stop_at = np.searchsorted(grid, path.stops) if path.breaks else np.zeros(0, int)
+        n = len(grid)
+        d1, d2, d3 = path.evaluate(np.concatenate([grid, grid - 1e-9, grid[stop_at] - 1e-12]), (1, 2, 3))
+        q1 = np.abs(d1[:n])
+        cap_v = np.min(V / np.maximum(q1, 1e-12), axis=1)
+        q3 = np.maximum(np.abs(d3[:n]), np.abs(d3[n:2 * n]))
         cap = np.minimum(cap_v, np.min(np.cbrt(cfg.jerk_share * J / np.maximum(q3, 1e-12)), axis=1))
         w = cfg.filter_factor * float(np.max(A / J))
         w2 = cfg.smooth_factor * w
         # stops: TOPPRA comes to rest there, then the law dwells for the filters' support (and two
         # ticks), so that the filtered motion rests at the stop and the kink is never driven through
-        stop_at = np.searchsorted(grid, path.stops) if path.breaks else np.zeros(0, int)
         dwell = w + w2 + 2 * dt
         cap[stop_at] = 0.0
-        acc_constraint = _acceleration_constraint(A)
+        t0 = time.perf_counter()
+        if cfg.topp_solver == "toppra":
+            acc_constraint = _acceleration_constraint(A)
+
+            def speeds(cap):
+                return _toppra_stops(path, grid, cap, acc_constraint, stop_at)
+        else:
+            d1_left, d2_left = d1[:n].copy(), d2[:n].copy()
+            d1_left[stop_at], d2_left[stop_at] = d1[2 * n:], d2[2 * n:]
+            problem = ToppProblem(grid, d1[:n], d2[:n], A, d1_left, d2_left)
+
+            def speeds(cap):
+                sd = problem.speeds(cap)
+                if not np.all(np.isfinite(sd)):
+                    raise TimingError("toppra", "TOPP-RA could not parametrize the path (its forward pass "
+                                                "found a stage infeasible after every retry)", {"n_gridpoints": n})
+                return sd
+        timings["toppra"] += time.perf_counter() - t0
         while True:
             t0 = time.perf_counter()
-            sd = _toppra_stops(path, grid, cap, acc_constraint, stop_at)
+            sd = speeds(cap)
             profile = _Profile(grid, sd, stop_at, dwell)
             t1 = time.perf_counter()
             T_f = profile.T + w + w2
@@ -536,7 +585,7 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
             refinements += 1
         toppra_T = profile.T
     else:
-        m1 = np.max(q1, axis=0)
+        m1 = np.max(np.abs(path(grid, 1)), axis=0)
         t0 = time.perf_counter()
         profile = _RuckigProfile(*(float(np.min(x / np.maximum(m1, 1e-12))) for x in (V, A, J)))
         w, w2, T_f, toppra_T = 0.0, 0.0, profile.T, float("nan")
@@ -572,17 +621,16 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
 
 def _lower_caps(cap, grid, sd, profile, tau, w, dtau, rho) -> np.ndarray:
     """Lower the speed cap to sd / rho over the s-range seen by each run of offending samples."""
-    bad = rho > 1.0
-    idx = np.nonzero(bad)[0]
-    runs = np.split(idx, np.nonzero(np.diff(idx) > 1)[0] + 1)
+    idx = np.flatnonzero(rho > 1.0)
+    cut = np.flatnonzero(np.diff(idx) > 1)
+    first, last = idx[np.concatenate([[0], cut + 1])], idx[np.concatenate([cut, [len(idx) - 1]])]
+    ends = profile.position(np.concatenate([tau[first] - w - dtau, tau[last] + 3 * dtau]))
+    i0 = np.maximum(np.searchsorted(grid, ends[:len(first)]) - 1, 0).tolist()
+    i1 = np.minimum(np.searchsorted(grid, ends[len(first):]) + 2, len(grid)).tolist()
+    factor = (0.99 / np.maximum.reduceat(rho[idx], np.concatenate([[0], cut + 1]))).tolist()
     new = cap.copy()
-    for run in runs:
-        lo = profile.eval(np.array([tau[run[0]] - w - dtau]))[0][0]
-        hi = profile.eval(np.array([tau[run[-1]] + 3 * dtau]))[0][0]
-        i0 = max(int(np.searchsorted(grid, lo)) - 1, 0)
-        i1 = min(int(np.searchsorted(grid, hi)) + 2, len(grid))
-        r = float(rho[run].max())
-        new[i0:i1] = np.minimum(new[i0:i1], sd[i0:i1] * (0.99 / r))
+    for a, b, f in zip(i0, i1, factor):
+        new[a:b] = np.minimum(new[a:b], sd[a:b] * f)
     return np.maximum(new, 1e-6)
 
 

@@ -94,9 +94,18 @@ def test_toppra_failure_is_a_timing_error(paths, monkeypatch):
 
     monkeypatch.setattr(algo.TOPPRA, "compute_parameterization", lambda self, a, b, return_data=False: (None, None, None))
     with pytest.raises(TimingError) as err:
-        time_law(paths[0], LIMITS)
+        time_law(paths[0], LIMITS, config=TimeLawConfig(topp_solver="toppra"))
     assert err.value.stage == "toppra" and "parametrize" in err.value.reason
     assert isinstance(err.value, EditMPError)
+
+
+def test_closed_form_failure_is_a_timing_error(paths, monkeypatch):
+    from postproc.topp import ToppProblem
+
+    monkeypatch.setattr(ToppProblem, "speeds", lambda self, cap: np.full(len(cap), np.nan))
+    with pytest.raises(TimingError) as err:
+        time_law(paths[0], LIMITS)
+    assert err.value.stage == "toppra" and "parametrize" in err.value.reason
 
 
 def test_bad_input(paths):
@@ -116,6 +125,8 @@ def test_bad_input(paths):
         TimeLawConfig(limit_fraction=1.2)
     with pytest.raises(InvalidInputError, match="config.n_grid"):
         TimeLawConfig(n_grid=3)
+    with pytest.raises(InvalidInputError, match="config.topp_solver"):
+        TimeLawConfig(topp_solver="cvxpy")
 
 
 def test_repr_and_figures(paths):

@@ -1,0 +1,251 @@
+"""TOPP-RA in closed form for the time law's two constraint kinds (no LP solver).
+
+The time law (:mod:`postproc.timing`) asks TOPP-RA (Pham and Pham, "A new approach to time-optimal
+path parameterization based on reachability analysis", 2018) for the time-optimal path speeds at
+the gridpoints ``s_0 < ... < s_N`` under two kinds of constraint only, with ``x = sd^2`` and
+``u = sdd`` (constant on each grid interval, so ``x_{i+1} = x_i + 2 Delta_i u_i``):
+
+* a speed cap ``0 <= x <= cap_i^2``;
+* the joint acceleration box ``|q'_j u + q''_j x| <= A_j`` in toppra's *interpolation*
+  discretisation: at stage ``i`` on ``(u, x)`` with the derivatives at ``s_i``, and at ``s_{i+1}``
+  on ``(u, x + 2 Delta_i u)``, i.e. ``|(q'_j + 2 Delta_i q''_j) u + q''_j x| <= A_j`` with the
+  derivatives at ``s_{i+1}``.
+
+Each of the 12 rows (6 joints, two points) is ``|a u + b x| <= A``, with ``alpha = |a|`` and
+``B = sign(a) b``: ``u`` lies between ``(-A - B x) / alpha`` and ``(A - B x) / alpha``. Every
+constraint of a stage is then "u between two linear functions of x", so both of TOPP-RA's
+stage problems (linear programs in ``(u, x)``) have closed forms:
+
+* **Backward pass** (controllable sets ``K_i = [0, H_i]``). ``x`` is feasible at stage ``i``
+  exactly when every lower bound on ``u`` lies below every upper bound. A pair of rows ``k, m``
+  gives ``x |alpha_k B_m - alpha_m B_k| <= alpha_k A_m + alpha_m A_k`` (a row with ``a = 0``:
+  ``|b| x <= A``); with the cap, their minimum is the stage's own bound ``X_i`` (the maximum
+  velocity curve), computed for all stages at once. Reaching ``K_{i+1}`` adds
+  ``0 <= x + 2 Delta_i u <= H_{i+1}``; with ``D_k = alpha_k - 2 Delta_i B_k`` the pair (row ``k``'s
+  lower bound, ``u <= (H_{i+1} - x) / (2 Delta_i)``) gives ``x <= (alpha_k H_{i+1} + 2 Delta_i A_k) / D_k``
+  for ``D_k > 0``, and the pair (``u >= -x / (2 Delta_i)``, row ``k``'s upper bound) gives
+  ``x <= -2 Delta_i A_k / D_k`` for ``D_k < 0`` (independent of ``H``, folded into ``X_i``). So
+  ``H_N = 0`` and ``H_i = min(X_i, min_{D_k > 0} (alpha_k H_{i+1} + 2 Delta_i A_k) / D_k)``: a scalar
+  recursion. The lower ends of the controllable sets are 0 throughout, exactly: ``(u, x) = (0, 0)``
+  satisfies every constraint (``A_j > 0``, ``cap >= 0``) and reaches ``x_{i+1} = 0``, so by
+  induction from ``K_N = [0, 0]`` every ``K_i`` contains 0 (toppra's general case, a lower end
+  above 0, does not arise; its result is tested equal to 0 here).
+* **Forward pass** (toppra's greedy step, ``TOPPRA._forward_step``): ``x_0 = 0``;
+  ``u_i = min(min_k (A_k - B_k x_i) / alpha_k, (H_{i+1} - x_i) / (2 Delta_i))`` over the rows with
+  ``alpha_k > 1e-10`` (toppra's one-variable LP ignores smaller coefficients), then toppra's own
+  safeguard ``x_{i+1} = min(H_{i+1}, max(x' - 1e-8, 0.9999 x'))`` with ``x' = x_i + 2 Delta_i u_i``,
+  and its retry (``x_i`` lowered to ``max(x_i - 1e-8, 0.999 x_i)``, at most 10 times) where the
+  stage is infeasible at ``x_i`` (the largest lower bound on ``u`` above the smallest upper one;
+  not seen in practice: ``x_i`` stays 0.01 % inside ``K_i``).
+
+Stops (a zero cap at gridpoint ``g``) need no separate runs: ``H_g = 0`` there, so the backward
+pass restarts from rest, and the forward pass reaches ``x_g = 0`` and starts again from rest, as
+toppra's run per piece does (``d1_left``, ``d2_left``: the derivatives at the stop on the side of
+the piece that ends there).
+
+The speeds agree with toppra's (``solver_wrapper="seidel"``, the interpolation scheme) to rounding
+(tested, ``tests/test_topp.py``); toppra stays available as the reference
+(:class:`~postproc.timing.TimeLawConfig` ``topp_solver="toppra"``).
+
+Shapes: ``N + 1`` gridpoints, 6 joints. Units: s in [0, 1], rad, s (time).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["ToppProblem", "topp_speeds"]
+
+_TINY_1D = 1e-10  # toppra's one-variable LP ignores a row whose coefficient of u is below this
+_MAX_TRIES = 10  # toppra.constants.MAX_TRIES
+_SHRINK_ABS, _SHRINK_REL = 1e-8, 0.9999  # toppra's forward-pass safeguard (constants.TINY)
+
+
+_PAIRS = np.triu_indices(12, 1)  # the 66 pairs of a stage's 12 rows
+
+
+def _rows(grid, d1, d2, d1_left, d2_left, acc):
+    """A stage's rows (N, 12): alpha = |a|, B = sign(a) b, b and A, and Delta (N,)."""
+    delta = np.diff(grid)
+    a = np.concatenate([d1[:-1], d1_left[1:] + 2 * delta[:, None] * d2_left[1:]], axis=1)
+    b = np.concatenate([d2[:-1], d2_left[1:]], axis=1)
+    alpha = np.abs(a)
+    B = np.where(a < 0, -b, np.where(a > 0, b, 0.0))
+    A = np.broadcast_to(np.concatenate([acc, acc]), a.shape)
+    return alpha, B, b, A, delta
+
+
+def _stage_bounds(alpha, B, b, A, delta):
+    """X_i (N,): the largest x at stage i from its own rows and x_{i+1} >= 0; and D (N, 12)."""
+    k, m = _PAIRS
+    num = alpha[:, k] * A[:, m] + alpha[:, m] * A[:, k]
+    den = np.abs(alpha[:, k] * B[:, m] - alpha[:, m] * B[:, k])
+    D = alpha - 2 * delta[:, None] * B
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pair = np.where(den > 0, num / den, np.inf).min(axis=1)
+        own = np.where((alpha == 0) & (b != 0), A / np.abs(b), np.inf).min(axis=1)  # a row without u
+        # reaching x_{i+1} >= 0 against row k's upper bound on u, where D_k < 0
+        low = np.where(D < 0, -2 * delta[:, None] * A / D, np.inf).min(axis=1)
+    return np.minimum(pair, np.minimum(own, low)), D
+
+
+def _keep(v0, v1, bound0, bound1):
+    """Lines (N, L) that can give the minimum of themselves and the line ``bound`` somewhere
+    between two ends (v0, v1, bound0, bound1: the values there; all linear in between).
+
+    A line is left out where the line that is lowest at one end (``bound`` first among equals)
+    is at or below it at both ends (and lower at one, or earlier): that one is then at or below
+    it everywhere between, and is itself kept or left out for another such, so the minimum over
+    the kept lines and ``bound`` is the minimum over all.
+    """
+    n, L = v0.shape
+    a0 = np.concatenate([bound0[:, None], v0], axis=1)
+    a1 = np.concatenate([bound1[:, None], v1], axis=1)
+    rows = np.arange(n)
+    idx = np.arange(1, L + 1)
+    keep = np.isfinite(v0) | np.isfinite(v1)
+    for end in (a0, a1):
+        r = np.argmin(end, axis=1)
+        r0, r1 = a0[rows, r][:, None], a1[rows, r][:, None]
+        below = (r0 <= v0) & (r1 <= v1) & ((r0 < v0) | (r1 < v1) | (r[:, None] < idx))
+        keep &= ~below
+    return keep
+
+
+def _flat(mask, *arrays):
+    """The kept entries of (N, L) arrays as flat lists, and the offsets (N+1,) of each stage's."""
+    off = np.concatenate([[0], np.cumsum(mask.sum(axis=1))]).tolist()
+    return off, [a[mask].tolist() for a in arrays]
+
+
+class ToppProblem:
+    """The acceleration part of TOPP-RA's stage problems along one grid, built once; each
+    :meth:`speeds` call solves it for one set of speed caps (the time law's refinements change the
+    caps only).
+
+    Args:
+        grid: (N+1,) strictly increasing gridpoints.
+        d1, d2: (N+1, 6) q'(s) and q''(s) at the gridpoints (at a stop: the side of the piece that
+            starts there).
+        acc: (6,) joint acceleration limits A_j > 0.
+        d1_left, d2_left: (N+1, 6) the derivatives on the side of the piece that ends at each
+            gridpoint (they differ from d1, d2 only at stops); default d1, d2.
+    """
+
+    def __init__(self, grid, d1, d2, acc, d1_left=None, d2_left=None):
+        grid, acc = np.asarray(grid, float), np.asarray(acc, float)
+        d1_left = d1 if d1_left is None else d1_left
+        d2_left = d2 if d2_left is None else d2_left
+        alpha, B, b, A, delta = _rows(grid, d1, d2, d1_left, d2_left, acc)
+        self.N = len(delta)
+        self.two_d = 2 * delta
+        self._X, D = _stage_bounds(alpha, B, b, A, delta)
+        pos = D > 0
+        use = alpha > _TINY_1D
+        with np.errstate(divide="ignore", invalid="ignore"):
+            # backward: x_i <= slope_k H_{i+1} + icpt_k for D_k > 0
+            self._slope = np.where(pos, alpha / D, 0.0)
+            self._icpt = np.where(pos, self.two_d[:, None] * A / D, np.inf)
+            # forward: u <= W_k - R_k x for alpha_k > 1e-10 (and u >= -W_k - R_k x)
+            self._W = np.where(use, A / alpha, np.inf)
+            self._R = np.where(use, B / alpha, 0.0)
+        self._two_d_l = self.two_d.tolist()
+
+    def controllable(self, cap) -> list:
+        """The upper ends H (list, N+1) of the controllable sets K_i = [0, H_i] under the caps
+        (N+1,) (toppra's ``K[:, 1]``): ``H_N = 0``,
+        ``H_i = min(X_i, min_{D_k > 0} (slope_k H_{i+1} + icpt_k))``."""
+        X = np.minimum(self._X, np.asarray(cap, float)[:-1] ** 2)
+        # for H_{i+1} in [0, X_{i+1}], only the lines that can be the minimum somewhere count
+        hmax = np.append(X[1:], 0.0)
+        keep = _keep(self._icpt, self._slope * hmax[:, None] + self._icpt, X, X)
+        off, (sl, ic) = _flat(keep, self._slope, self._icpt)
+        X_l = X.tolist()
+        H = [0.0] * (self.N + 1)
+        h = 0.0
+        for i in range(self.N - 1, -1, -1):
+            best = X_l[i]
+            for j in range(off[i], off[i + 1]):
+                v = sl[j] * h + ic[j]
+                if v < best:
+                    best = v
+            h = best if best > 0.0 else 0.0
+            H[i] = h
+        return H
+
+    def speeds(self, cap) -> np.ndarray:
+        """TOPP-RA's path speeds sd (N+1,) at the gridpoints under the caps (N+1,), rest to rest;
+        all ``nan`` where toppra's forward pass would give up."""
+        H = self.controllable(cap)
+        Ha = np.array(H)
+        W, R, two_d = self._W, self._R, self.two_d
+        # u_i = min(min_k (W_k - R_k x_i), (H_{i+1} - x_i) / (2 Delta_i)): for x_i in [0, H_i],
+        # only the rows that can be that minimum somewhere
+        with np.errstate(invalid="ignore"):
+            v1 = W - R * Ha[:-1, None]
+        keep = _keep(W, v1, Ha[1:] / two_d, (Ha[1:] - Ha[:-1]) / two_d)
+        off, (W_l, R_l) = _flat(keep, W, R)
+        two_d_l = self._two_d_l
+        N = self.N
+        xs = [0.0] * (N + 1)
+        us = [0.0] * N
+        x = 0.0
+        for i in range(N):
+            hn = H[i + 1]
+            td = two_d_l[i]
+            up = (hn - x) / td
+            for j in range(off[i], off[i + 1]):
+                v = W_l[j] - R_l[j] * x
+                if v < up:
+                    up = v
+            us[i] = up
+            xn = x + td * up
+            xn = max(xn - _SHRINK_ABS, _SHRINK_REL * xn)
+            x = min(hn, max(0.0, xn))
+            xs[i + 1] = x
+        # every stage feasible at its x_i (no lower bound on u above u_i)? In exact arithmetic it
+        # is (x_i lies 0.01 % inside K_i); where rounding says otherwise, toppra's retries
+        xa = np.array(xs)
+        with np.errstate(invalid="ignore"):
+            lo = np.maximum(-xa[:-1] / two_d, np.max(-W - R * xa[:-1, None], axis=1))
+        if np.any(lo > np.array(us)):
+            xa = _forward_with_retries(H, W, R, two_d)
+            if xa is None:
+                return np.full(N + 1, np.nan)
+        sd = np.sqrt(xa)
+        sd[0] = sd[-1] = 0.0
+        return sd
+
+
+def topp_speeds(grid, d1, d2, cap, acc, d1_left=None, d2_left=None) -> np.ndarray:
+    """TOPP-RA's path speeds sd (N+1,) at the gridpoints, rest to rest, in closed form
+    (:class:`ToppProblem`, solved once; arguments as there, ``cap`` (N+1,) the speed caps)."""
+    return ToppProblem(grid, d1, d2, acc, d1_left, d2_left).speeds(cap)
+
+
+def _forward_with_retries(H, W, R, two_d):
+    """toppra's forward pass with its retries, all rows (the rare case)."""
+    N = len(two_d)
+    W_l, R_l, two_d_l = W.tolist(), R.tolist(), two_d.tolist()
+    xs = [0.0] * (N + 1)
+    x, i, tries = 0.0, 0, 0
+    while i < N:
+        hn, td = H[i + 1], two_d_l[i]
+        up, lo = (hn - x) / td, -x / td
+        for w, r in zip(W_l[i], R_l[i]):
+            if w != np.inf:
+                up, lo = min(up, w - r * x), max(lo, -w - r * x)
+        if lo > up:  # infeasible at x: toppra lowers x and tries again
+            if tries >= _MAX_TRIES:
+                return None
+            x = max(x - 1e-8, 0.999 * x)
+            xs[i] = x
+            tries += 1
+            continue
+        tries = 0
+        xn = x + td * up
+        xn = max(xn - _SHRINK_ABS, _SHRINK_REL * xn)
+        x = min(hn, max(0.0, xn))
+        xs[i + 1] = x
+        i += 1
+    return np.array(xs)
