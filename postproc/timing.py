@@ -455,29 +455,29 @@ def _sample(path: JointPath, profile, widths: tuple, T_f: float, dt: float, kapp
 
 
 def _sample_ratios(arrays, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndarray]):
-    """Per-sample stretch factor rho (n,) that the limits ask for, and the max ratios (v, a, j).
+    """Per-sample stretch factor rho (n,) that the limits ask for, and the peaks of the finite
+    differences: max |velocity|, |acceleration|, |jerk| per joint (three (6,) arrays).
 
     Both views count: the finite differences at dt (what the controller sees) and the analytic
     derivatives at the ticks. ``rho`` is ``max(r_v, sqrt(r_a), cbrt(r_j))`` over the differences
-    that involve each sample; the max ratios returned are those of the finite differences.
+    that involve each sample (ratios to ``lim``).
     """
     _, q, qd, qdd, qddd = arrays
     n = len(q)
-    d1, d2, d3 = finite_differences(q, dt)
-    r1 = np.abs(d1) / lim[0]
-    r2 = np.abs(d2) / lim[1]
-    r3 = np.abs(d3) / lim[2]
     rho = np.zeros(n + 2 * _PAD)
+    peaks = []
     # a difference of order m starting at padded index i involves padded samples i..i+m
-    for r, m, root in ((r1.max(1), 1, 1.0), (r2.max(1), 2, 0.5), (r3.max(1), 3, 1 / 3)):
-        x = r**root
+    for d, l, m, root in zip(finite_differences(q, dt), lim, (1, 2, 3), (1.0, 0.5, 1 / 3)):
+        a = np.abs(d)
+        peaks.append(a.max(0))
+        x = (a / l).max(1) ** root
         for o in range(m + 1):
             seg = rho[o:o + len(x)]
             np.maximum(seg, x, out=seg)
     rho = rho[_PAD:_PAD + n]
     analytic = np.maximum.reduce([(np.abs(qd) / lim[0]).max(1), np.sqrt((np.abs(qdd) / lim[1]).max(1)),
                                   np.cbrt((np.abs(qddd) / lim[2]).max(1))])
-    return np.maximum(rho, analytic), (float(r1.max()), float(r2.max()), float(r3.max()))
+    return np.maximum(rho, analytic), peaks
 
 
 def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: float = 1.0,
@@ -573,7 +573,7 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
             T_f = profile.T + w + w2
             N, kappa, tau, arrays = _sample(path, profile, (w, w2), T_f, dt, 1.0)
             t2 = time.perf_counter()
-            rho, _ = _sample_ratios(arrays, dt, (V, A, J))
+            rho, peaks = _sample_ratios(arrays, dt, (V, A, J))
             t3 = time.perf_counter()
             timings["toppra"] += t1 - t0
             timings["filter"] += t2 - t1
@@ -591,7 +591,7 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
         w, w2, T_f, toppra_T = 0.0, 0.0, profile.T, float("nan")
         N, kappa, tau, arrays = _sample(path, profile, (), T_f, dt, 1.0)
         t1 = time.perf_counter()
-        rho, _ = _sample_ratios(arrays, dt, (V, A, J))
+        rho, peaks = _sample_ratios(arrays, dt, (V, A, J))
         timings["toppra"] += t1 - t0
         timings["verify"] += time.perf_counter() - t1
 
@@ -604,13 +604,14 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
         t1 = time.perf_counter()
         N, kappa, tau, arrays = _sample(path, profile, widths, T_f, dt, kappa * max(top, 1.0 + 1e-6))
         t2 = time.perf_counter()
-        rho, _ = _sample_ratios(arrays, dt, (V, A, J))
+        rho, peaks = _sample_ratios(arrays, dt, (V, A, J))
         timings["filter"] += t2 - t1
         timings["verify"] += time.perf_counter() - t2
     if rho.max() > 1.0:
         raise TimingError("verify", f"limits still exceeded by a factor {rho.max():.4f} after "
                                     f"{cfg.max_slowdowns} slowdowns", {"rho": float(rho.max())})
-    _, rmax = _sample_ratios(arrays, dt, (lim.velocity, lim.acceleration, lim.jerk))
+    # the ratios to the full limits: max_k |d_kj| / l_j is max_j (max_k |d_kj|) / l_j, rounding included
+    rmax = [float((p / l).max()) for p, l in zip(peaks, (lim.velocity, lim.acceleration, lim.jerk))]
     arrays = _frozen([np.arange(N + 1) * dt, *arrays])
     timings_ms = {k: 1e3 * v for k, v in timings.items()}
     timings_ms["total"] = 1e3 * (time.perf_counter() - t_start)

@@ -150,16 +150,20 @@ class ToppProblem:
             self._W = np.where(use, A / alpha, np.inf)
             self._R = np.where(use, B / alpha, 0.0)
         self._two_d_l = self.two_d.tolist()
+        self._back = self._back_X = self._fwd = self._fwd_H = None  # the lines kept, and for what
 
     def controllable(self, cap) -> list:
         """The upper ends H (list, N+1) of the controllable sets K_i = [0, H_i] under the caps
         (N+1,) (toppra's ``K[:, 1]``): ``H_N = 0``,
         ``H_i = min(X_i, min_{D_k > 0} (slope_k H_{i+1} + icpt_k))``."""
         X = np.minimum(self._X, np.asarray(cap, float)[:-1] ** 2)
-        # for H_{i+1} in [0, X_{i+1}], only the lines that can be the minimum somewhere count
-        hmax = np.append(X[1:], 0.0)
-        keep = _keep(self._icpt, self._slope * hmax[:, None] + self._icpt, X, X)
-        off, (sl, ic) = _flat(keep, self._slope, self._icpt)
+        # for H_{i+1} in [0, X_{i+1}], only the lines that can be the minimum somewhere count; the
+        # lines kept for larger X still hold every one that can (the time law only lowers caps)
+        if self._back is None or not np.all(X <= self._back_X):
+            hmax = np.append(X[1:], 0.0)
+            keep = _keep(self._icpt, self._slope * hmax[:, None] + self._icpt, X, X)
+            self._back, self._back_X = _flat(keep, self._slope, self._icpt), X
+        off, (sl, ic) = self._back
         X_l = X.tolist()
         H = [0.0] * (self.N + 1)
         h = 0.0
@@ -180,11 +184,13 @@ class ToppProblem:
         Ha = np.array(H)
         W, R, two_d = self._W, self._R, self.two_d
         # u_i = min(min_k (W_k - R_k x_i), (H_{i+1} - x_i) / (2 Delta_i)): for x_i in [0, H_i],
-        # only the rows that can be that minimum somewhere
-        with np.errstate(invalid="ignore"):
-            v1 = W - R * Ha[:-1, None]
-        keep = _keep(W, v1, Ha[1:] / two_d, (Ha[1:] - Ha[:-1]) / two_d)
-        off, (W_l, R_l) = _flat(keep, W, R)
+        # only the rows that can be that minimum somewhere (those kept for larger H hold them)
+        if self._fwd is None or not np.all(Ha <= self._fwd_H):
+            with np.errstate(invalid="ignore"):
+                v1 = W - R * Ha[:-1, None]
+            keep = _keep(W, v1, Ha[1:] / two_d, (Ha[1:] - Ha[:-1]) / two_d)
+            self._fwd, self._fwd_H = _flat(keep, W, R), Ha
+        off, (W_l, R_l) = self._fwd
         two_d_l = self._two_d_l
         N = self.N
         xs = [0.0] * (N + 1)
@@ -200,8 +206,12 @@ class ToppProblem:
                     up = v
             us[i] = up
             xn = x + td * up
-            xn = max(xn - _SHRINK_ABS, _SHRINK_REL * xn)
-            x = min(hn, max(0.0, xn))
+            a, b = xn - _SHRINK_ABS, _SHRINK_REL * xn  # x' = max(a, b), then into [0, H_{i+1}]
+            x = a if a >= b else b
+            if x > hn:
+                x = hn
+            elif x < 0.0:
+                x = 0.0
             xs[i + 1] = x
         # every stage feasible at its x_i (no lower bound on u above u_i)? In exact arithmetic it
         # is (x_i lies 0.01 % inside K_i); where rounding says otherwise, toppra's retries

@@ -124,6 +124,21 @@ def test_pruned_forward_pass_is_the_full_one():
         assert np.abs(sd - P.speeds(cap)).max() <= 1e-14 * sd.max()
 
 
+def test_lower_and_higher_caps_on_one_problem():
+    """A problem solved again under other caps (the time law's refinements lower them) gives what a
+    new problem gives: the rows kept for higher caps serve lower ones, and are chosen anew for
+    higher ones."""
+    rng = np.random.default_rng(13)
+    for kind in ("plain", "stops") * 3:
+        path, grid, cap, acc = _random_case(rng, kind)
+        P, cap, stop_at, _ = _problem(path, grid, cap, acc)
+        P.speeds(cap)
+        for factor in (rng.uniform(0.3, 1.0, len(grid)), np.full(len(grid), 1.7)):
+            other = cap * factor
+            ref = _problem(path, grid, other, acc)[0].speeds(other)
+            assert np.abs(P.speeds(other) - ref).max() <= 1e-14 * ref.max()
+
+
 def test_forward_pass_retries_like_toppra():
     """Controllable sets slightly too large (rounding, in toppra's words): where a stage is
     infeasible at x, the forward pass lowers x to max(x - 1e-8, 0.999 x) and tries again, at most
