@@ -219,7 +219,7 @@ class JointPath:
             cs = [not_a_knot(self.knots[a:b + 1], self.waypoints[a:b + 1]) for a, b in zip(edges[:-1], edges[1:])]
             self._spline = Spline(np.concatenate(cs, axis=1), self.knots)
         self._derivs = [self._spline] + [self._spline.derivative(i) for i in (1, 2, 3)]
-        self._factors = [None] + [_derivative_factors(4 - i, i) for i in (1, 2, 3)]
+        self._stacked = None  # the coefficients of every order, stacked (built by evaluate)
 
     def __call__(self, s, order: int = 0) -> np.ndarray:
         """q(s) (order 0) or its derivative d^order q / ds^order, shape s.shape + (6,)."""
@@ -249,18 +249,16 @@ class JointPath:
         z = [None, h]  # the powers of h as Spline.__call__ forms them: h, h * h, (h * h) * h
         for _ in range(2):
             z.append(z[-1] * h)
-        c = self._spline.c[:, i]  # (4, n, 6), each entry what derivative(nu).c[j][i] multiplies
+        if self._stacked is None:  # every order's coefficients, one array: one gather serves all
+            self._stacked = np.concatenate([d.c for d in self._derivs], axis=0)
+        c = np.take(self._stacked, i, axis=1)
         out = []
         for order in orders:
-            d = self._derivs[order]
-            k = d.c.shape[0]
-            if order == 0:
-                coef = c
-            else:  # derivative(nu).c is c[:k] times one factor per row: the same products
-                coef = [c[j] * self._factors[order][j] for j in range(k)]
-            r = coef[k - 1].copy()
+            k = 4 - order
+            first = (0, 4, 7, 9)[order]
+            r = c[first + k - 1].copy()
             for j in range(k - 2, -1, -1):
-                r += coef[j] * z[k - 1 - j]
+                r += c[first + j] * z[k - 1 - j]
             out.append(r.reshape(s.shape + (6,)))
         return out
 

@@ -57,7 +57,7 @@ import numpy as np
 from safety import EditMPError, InvalidInputError, Limits
 
 from .path import JointPath, import_toppra
-from .topp import ToppProblem
+from .topp import ToppProblem, _rowmax, _rowmin
 
 __all__ = [
     "CONTROLLER_PERIODS",
@@ -334,15 +334,19 @@ class _Profile:
         s0, v0 = grid[:-1].copy(), sd[:-1].copy()
         if len(stops):  # rest for ``dwell`` at each stop gridpoint: an interval with s = grid[g], sd = 0
             at = np.asarray(stops, int)
-            a, h = np.insert(a, at, 0.0), np.insert(h, at, dwell)
-            s0, v0 = np.insert(s0, at, grid[at]), np.insert(v0, at, 0.0)
+            pos = at + np.arange(len(at))  # where np.insert(x, at, value) puts the values
+            dwelt = np.zeros(len(a) + len(at), bool)
+            dwelt[pos] = True
+            src = np.arange(len(dwelt)) - np.cumsum(dwelt)
+            a, h, s0, v0 = a[src], h[src], s0[src], v0[src]
+            a[pos], h[pos], s0[pos], v0[pos] = 0.0, dwell, grid[at], 0.0
         self.a = a
         self.tau = np.concatenate([[0.0], np.cumsum(h)])
         self.T = float(self.tau[-1])
         self.s0, self.v0 = s0, v0
-        self.S0 = np.concatenate([[0.0], np.cumsum(self.s0 * h + self.v0 * h**2 / 2 + self.a * h**3 / 6)])
-        self.SS0 = np.concatenate([[0.0], np.cumsum(self.S0[:-1] * h + self.s0 * h**2 / 2 + self.v0 * h**3 / 6
-                                                     + self.a * h**4 / 24)])
+        h2, h3 = h**2, h**3
+        self.S0 = np.concatenate([[0.0], np.cumsum(s0 * h + v0 * h2 / 2 + a * h3 / 6)])
+        self.SS0 = np.concatenate([[0.0], np.cumsum(self.S0[:-1] * h + s0 * h2 / 2 + v0 * h3 / 6 + a * h**4 / 24)])
 
     def eval(self, t: np.ndarray):
         """s, sd, sdd, S = int_0^t s and SS = int_0^t S at times t (any real values)."""
@@ -454,9 +458,8 @@ def _sample(path: JointPath, profile, widths: tuple, T_f: float, dt: float, kapp
     return N, kappa, tau, [s, q, qd, qdd, qddd]
 
 
-def _sample_ratios(arrays, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndarray]):
-    """Per-sample stretch factor rho (n,) that the limits ask for, and the peaks of the finite
-    differences: max |velocity|, |acceleration|, |jerk| per joint (three (6,) arrays).
+def _sample_ratios(arrays, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+    """Per-sample stretch factor rho (n,) that the limits ask for.
 
     Both views count: the finite differences at dt (what the controller sees) and the analytic
     derivatives at the ticks. ``rho`` is ``max(r_v, sqrt(r_a), cbrt(r_j))`` over the differences
@@ -465,19 +468,21 @@ def _sample_ratios(arrays, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndar
     _, q, qd, qdd, qddd = arrays
     n = len(q)
     rho = np.zeros(n + 2 * _PAD)
-    peaks = []
     # a difference of order m starting at padded index i involves padded samples i..i+m
     for d, l, m, root in zip(finite_differences(q, dt), lim, (1, 2, 3), (1.0, 0.5, 1 / 3)):
-        a = np.abs(d)
-        peaks.append(a.max(0))
-        x = (a / l).max(1) ** root
+        x = _rowmax(np.abs(d) / l) ** root
         for o in range(m + 1):
             seg = rho[o:o + len(x)]
             np.maximum(seg, x, out=seg)
     rho = rho[_PAD:_PAD + n]
-    analytic = np.maximum.reduce([(np.abs(qd) / lim[0]).max(1), np.sqrt((np.abs(qdd) / lim[1]).max(1)),
-                                  np.cbrt((np.abs(qddd) / lim[2]).max(1))])
-    return np.maximum(rho, analytic), peaks
+    analytic = np.maximum(np.maximum(_rowmax(np.abs(qd) / lim[0]), np.sqrt(_rowmax(np.abs(qdd) / lim[1]))),
+                          np.cbrt(_rowmax(np.abs(qddd) / lim[2])))
+    return np.maximum(rho, analytic)
+
+
+def _max_ratios(q, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[float]:
+    """The largest |finite difference| / limit of velocity, acceleration and jerk."""
+    return [float((np.abs(d) / l).max()) for d, l in zip(finite_differences(q, dt), lim)]
 
 
 def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: float = 1.0,
@@ -538,9 +543,9 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
         n = len(grid)
         d1, d2, d3 = path.evaluate(np.concatenate([grid, grid - 1e-9, grid[stop_at] - 1e-12]), (1, 2, 3))
         q1 = np.abs(d1[:n])
-        cap_v = np.min(V / np.maximum(q1, 1e-12), axis=1)
+        cap_v = _rowmin(V / np.maximum(q1, 1e-12))
         q3 = np.maximum(np.abs(d3[:n]), np.abs(d3[n:2 * n]))
-        cap = np.minimum(cap_v, np.min(np.cbrt(cfg.jerk_share * J / np.maximum(q3, 1e-12)), axis=1))
+        cap = np.minimum(cap_v, _rowmin(np.cbrt(cfg.jerk_share * J / np.maximum(q3, 1e-12))))
         w = cfg.filter_factor * float(np.max(A / J))
         w2 = cfg.smooth_factor * w
         # stops: TOPPRA comes to rest there, then the law dwells for the filters' support (and two
@@ -573,7 +578,7 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
             T_f = profile.T + w + w2
             N, kappa, tau, arrays = _sample(path, profile, (w, w2), T_f, dt, 1.0)
             t2 = time.perf_counter()
-            rho, peaks = _sample_ratios(arrays, dt, (V, A, J))
+            rho = _sample_ratios(arrays, dt, (V, A, J))
             t3 = time.perf_counter()
             timings["toppra"] += t1 - t0
             timings["filter"] += t2 - t1
@@ -591,7 +596,7 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
         w, w2, T_f, toppra_T = 0.0, 0.0, profile.T, float("nan")
         N, kappa, tau, arrays = _sample(path, profile, (), T_f, dt, 1.0)
         t1 = time.perf_counter()
-        rho, peaks = _sample_ratios(arrays, dt, (V, A, J))
+        rho = _sample_ratios(arrays, dt, (V, A, J))
         timings["toppra"] += t1 - t0
         timings["verify"] += time.perf_counter() - t1
 
@@ -604,14 +609,13 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
         t1 = time.perf_counter()
         N, kappa, tau, arrays = _sample(path, profile, widths, T_f, dt, kappa * max(top, 1.0 + 1e-6))
         t2 = time.perf_counter()
-        rho, peaks = _sample_ratios(arrays, dt, (V, A, J))
+        rho = _sample_ratios(arrays, dt, (V, A, J))
         timings["filter"] += t2 - t1
         timings["verify"] += time.perf_counter() - t2
     if rho.max() > 1.0:
         raise TimingError("verify", f"limits still exceeded by a factor {rho.max():.4f} after "
                                     f"{cfg.max_slowdowns} slowdowns", {"rho": float(rho.max())})
-    # the ratios to the full limits: max_k |d_kj| / l_j is max_j (max_k |d_kj|) / l_j, rounding included
-    rmax = [float((p / l).max()) for p, l in zip(peaks, (lim.velocity, lim.acceleration, lim.jerk))]
+    rmax = _max_ratios(arrays[1], dt, (lim.velocity, lim.acceleration, lim.jerk))
     arrays = _frozen([np.arange(N + 1) * dt, *arrays])
     timings_ms = {k: 1e3 * v for k, v in timings.items()}
     timings_ms["total"] = 1e3 * (time.perf_counter() - t_start)

@@ -64,6 +64,18 @@ _SHRINK_ABS, _SHRINK_REL = 1e-8, 0.9999  # toppra's forward-pass safeguard (cons
 _PAIRS = np.triu_indices(12, 1)  # the 66 pairs of a stage's 12 rows
 
 
+def _rowmax(a: np.ndarray) -> np.ndarray:
+    """``a.max(axis=1)`` of a 2-D array with few columns, the same values (numpy reduces a short
+    last axis slowly; over the first axis of the transposed copy it takes the rows' elementwise
+    maximum)."""
+    return np.ascontiguousarray(a.T).max(axis=0)
+
+
+def _rowmin(a: np.ndarray) -> np.ndarray:
+    """``a.min(axis=1)``, as :func:`_rowmax`."""
+    return np.ascontiguousarray(a.T).min(axis=0)
+
+
 def _rows(grid, d1, d2, d1_left, d2_left, acc):
     """A stage's rows (N, 12): alpha = |a|, B = sign(a) b, b and A, and Delta (N,)."""
     delta = np.diff(grid)
@@ -76,17 +88,24 @@ def _rows(grid, d1, d2, d1_left, d2_left, acc):
 
 
 def _stage_bounds(alpha, B, b, A, delta):
-    """X_i (N,): the largest x at stage i from its own rows and x_{i+1} >= 0; and D (N, 12)."""
+    """X_i (N,): the largest x at stage i from its own rows and x_{i+1} >= 0; and D (N, 12).
+
+    A pair of rows k, m with u between ``-W - R x`` and ``W - R x`` (``W = A / alpha``,
+    ``R = B / alpha``) gives ``x <= (W_k + W_m) / |R_k - R_m|`` (the division-free form of the module
+    docstring, divided by ``alpha_k alpha_m``); a row with alpha below 1e-200 is taken as one
+    without u, ``|b| x <= A`` (its u term is below 1e-200 of A)."""
     k, m = _PAIRS
-    num = alpha[:, k] * A[:, m] + alpha[:, m] * A[:, k]
-    den = np.abs(alpha[:, k] * B[:, m] - alpha[:, m] * B[:, k])
-    D = alpha - 2 * delta[:, None] * B
+    has_u = alpha > 1e-200
     with np.errstate(divide="ignore", invalid="ignore"):
-        pair = np.where(den > 0, num / den, np.inf).min(axis=1)
-        own = np.where((alpha == 0) & (b != 0), A / np.abs(b), np.inf).min(axis=1)  # a row without u
+        W = np.where(has_u, A / alpha, np.inf)
+        R = np.where(has_u, B / alpha, 0.0)
+        Wt, Rt = np.ascontiguousarray(W.T), np.ascontiguousarray(R.T)  # (12, N): rows of the pairs
+        pair = ((Wt[k] + Wt[m]) / np.abs(Rt[k] - Rt[m])).min(axis=0)  # inf / x = inf, x / 0 = inf
+        own = _rowmin(np.where(~has_u & (b != 0), A / np.abs(b), np.inf))  # a row without u
+        D = alpha - 2 * delta[:, None] * B
         # reaching x_{i+1} >= 0 against row k's upper bound on u, where D_k < 0
-        low = np.where(D < 0, -2 * delta[:, None] * A / D, np.inf).min(axis=1)
-    return np.minimum(pair, np.minimum(own, low)), D
+        low = _rowmin(np.where(D < 0, -2 * delta[:, None] * A / D, np.inf))
+    return np.minimum(np.where(np.isnan(pair), np.inf, pair), np.minimum(own, low)), D
 
 
 def _keep(v0, v1, bound0, bound1):
@@ -217,7 +236,7 @@ class ToppProblem:
         # is (x_i lies 0.01 % inside K_i); where rounding says otherwise, toppra's retries
         xa = np.array(xs)
         with np.errstate(invalid="ignore"):
-            lo = np.maximum(-xa[:-1] / two_d, np.max(-W - R * xa[:-1, None], axis=1))
+            lo = np.maximum(-xa[:-1] / two_d, _rowmax(-W - R * xa[:-1, None]))
         if np.any(lo > np.array(us)):
             xa = _forward_with_retries(H, W, R, two_d)
             if xa is None:
