@@ -3,12 +3,16 @@
 The geometry is fixed: every sample is ``q[k] = path(s[k])`` exactly, and only the path parameter
 ``s(t)`` is computed here. Three steps (method ``"fir"``, the default):
 
-1. **TOPPRA** (``toppra``, ``ParametrizeConstAccel``) gives the time-optimal ``s(t)`` under the joint
+1. **TOPPRA** (TOPP-RA, reachability analysis) gives the time-optimal ``s(t)`` under the joint
    acceleration limits and a cap on the path speed ``sd <= cap(s)``, where ``cap`` folds in the
    joint velocity limits (``|q_s,j| sd <= V_j``) and a geometric jerk cap
-   (``|q_sss,j| sd^3 <= jerk_share * J_j``, the jerk that the path's shape alone would cause). Its
-   ``s(t)`` is piecewise quadratic in time (constant ``sdd`` between gridpoints: the law of
-   toppra's ``ParametrizeConstAccel``, rebuilt here in closed form from the gridpoint speeds).
+   (``|q_sss,j| sd^3 <= jerk_share * J_j``, the jerk that the path's shape alone would cause). With
+   only these two constraint kinds every stage problem of TOPP-RA has a closed form, solved by
+   :class:`postproc.topp.ToppProblem` (the same speeds as the ``toppra`` package's Seidel solver
+   to rounding, about 1e-12 of the largest; ``TimeLawConfig(topp_solver="toppra")`` runs
+   ``toppra`` itself). Its ``s(t)`` is piecewise quadratic in time (constant ``sdd`` between
+   gridpoints: the law of toppra's ``ParametrizeConstAccel``, rebuilt here in closed form from the
+   gridpoint speeds).
 2. **Jerk limiting along s**: ``s(t)`` is passed through a moving-average (FIR) filter of width
    ``w = filter_factor * max_j(A_j / J_j)``: ``s_f(t) = (1/w) * integral_{t-w}^{t} s(tau) dtau``.
    This is the S-curve construction of CNC interpolators: the filtered path acceleration is the
@@ -31,8 +35,10 @@ The geometry is fixed: every sample is ``q[k] = path(s[k])`` exactly, and only t
    raises :class:`TimingError`, never returns.
 
 **Stops.** A path with breaks (:attr:`~postproc.path.JointPath.breaks`: a drawn corner, the top
-of a descent) is timed piece by piece: TOPPRA runs rest to rest on each piece between stops, and
-the law dwells at each stop for ``w + w2 + 2 dt`` before it goes on. The filters then see ``s``
+of a descent) is timed piece by piece: TOPPRA comes to rest at each stop (a zero speed cap there:
+the closed form's passes restart from rest, with the derivatives of the piece that ends there on
+its last stage; ``toppra`` runs rest to rest on each piece), and the law dwells at each stop for
+``w + w2 + 2 dt`` before it goes on. The filters then see ``s``
 constant over their whole support there, so the filtered motion rests at the stop (velocity,
 acceleration and jerk pass through zero) and never drives through the kink.
 
@@ -117,6 +123,7 @@ class TimeLawConfig:
         jerk_share: Share of each jerk limit that the path's shape may use at the capped speed.
         max_refinements: TOPPRA re-runs with locally lowered speed caps.
         max_slowdowns: Uniform slowdown iterations before giving up.
+        smooth_factor: Width of the second, smoothing filter in units of the first's (0: none).
         topp_solver: How TOPP-RA's stage problems are solved: ``"closed_form"`` (the default,
             :mod:`postproc.topp`: the speed cap and the acceleration box make every stage problem
             a bound on u between linear functions of x) or ``"toppra"`` (the ``toppra`` package,

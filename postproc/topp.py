@@ -131,10 +131,11 @@ def _keep(v0, v1, bound0, bound1):
     return keep
 
 
-def _flat(mask, *arrays):
-    """The kept entries of (N, L) arrays as flat lists, and the offsets (N+1,) of each stage's."""
+def _flat(mask, a, b) -> list:
+    """Per stage, the kept entries of two (N, L) arrays as a list of (a, b) pairs."""
     off = np.concatenate([[0], np.cumsum(mask.sum(axis=1))]).tolist()
-    return off, [a[mask].tolist() for a in arrays]
+    pairs = list(zip(a[mask].tolist(), b[mask].tolist()))
+    return [pairs[i:j] for i, j in zip(off[:-1], off[1:])]
 
 
 class ToppProblem:
@@ -168,6 +169,7 @@ class ToppProblem:
             # forward: u <= W_k - R_k x for alpha_k > 1e-10 (and u >= -W_k - R_k x)
             self._W = np.where(use, A / alpha, np.inf)
             self._R = np.where(use, B / alpha, 0.0)
+        self._negWt, self._Rt = np.ascontiguousarray(-self._W.T), np.ascontiguousarray(self._R.T)  # (12, N)
         self._two_d_l = self.two_d.tolist()
         self._back = self._back_X = self._fwd = self._fwd_H = None  # the lines kept, and for what
 
@@ -182,14 +184,14 @@ class ToppProblem:
             hmax = np.append(X[1:], 0.0)
             keep = _keep(self._icpt, self._slope * hmax[:, None] + self._icpt, X, X)
             self._back, self._back_X = _flat(keep, self._slope, self._icpt), X
-        off, (sl, ic) = self._back
+        lines = self._back
         X_l = X.tolist()
         H = [0.0] * (self.N + 1)
         h = 0.0
         for i in range(self.N - 1, -1, -1):
             best = X_l[i]
-            for j in range(off[i], off[i + 1]):
-                v = sl[j] * h + ic[j]
+            for sl, ic in lines[i]:
+                v = sl * h + ic
                 if v < best:
                     best = v
             h = best if best > 0.0 else 0.0
@@ -209,7 +211,7 @@ class ToppProblem:
                 v1 = W - R * Ha[:-1, None]
             keep = _keep(W, v1, Ha[1:] / two_d, (Ha[1:] - Ha[:-1]) / two_d)
             self._fwd, self._fwd_H = _flat(keep, W, R), Ha
-        off, (W_l, R_l) = self._fwd
+        rows = self._fwd
         two_d_l = self._two_d_l
         N = self.N
         xs = [0.0] * (N + 1)
@@ -219,8 +221,8 @@ class ToppProblem:
             hn = H[i + 1]
             td = two_d_l[i]
             up = (hn - x) / td
-            for j in range(off[i], off[i + 1]):
-                v = W_l[j] - R_l[j] * x
+            for w, r in rows[i]:
+                v = w - r * x
                 if v < up:
                     up = v
             us[i] = up
@@ -236,7 +238,7 @@ class ToppProblem:
         # is (x_i lies 0.01 % inside K_i); where rounding says otherwise, toppra's retries
         xa = np.array(xs)
         with np.errstate(invalid="ignore"):
-            lo = np.maximum(-xa[:-1] / two_d, _rowmax(-W - R * xa[:-1, None]))
+            lo = np.maximum(-xa[:-1] / two_d, (self._negWt - self._Rt * xa[:-1]).max(axis=0))
         if np.any(lo > np.array(us)):
             xa = _forward_with_retries(H, W, R, two_d)
             if xa is None:
