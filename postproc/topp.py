@@ -33,10 +33,17 @@ stage problems (linear programs in ``(u, x)``) have closed forms:
 * **Forward pass** (toppra's greedy step, ``TOPPRA._forward_step``): ``x_0 = 0``;
   ``u_i = min(min_k (A_k - B_k x_i) / alpha_k, (H_{i+1} - x_i) / (2 Delta_i))`` over the rows with
   ``alpha_k > 1e-10`` (toppra's one-variable LP ignores smaller coefficients), then toppra's own
-  safeguard ``x_{i+1} = min(H_{i+1}, max(x' - 1e-8, 0.9999 x'))`` with ``x' = x_i + 2 Delta_i u_i``,
-  and its retry (``x_i`` lowered to ``max(x_i - 1e-8, 0.999 x_i)``, at most 10 times) where the
-  stage is infeasible at ``x_i`` (the largest lower bound on ``u`` above the smallest upper one;
-  not seen in practice: ``x_i`` stays 0.01 % inside ``K_i``).
+  safeguard ``x_{i+1} = min(H_{i+1}, max(x' - 1e-8, 0.9999 x'))`` with ``x' = x_i + 2 Delta_i u_i``
+  (1e-8 or 0.01 % below ``x'``, whichever is less), and its retry (``x_i`` lowered to
+  ``max(x_i - 1e-8, 0.999 x_i)``, at most 10 times) where the stage is infeasible at ``x_i`` (the
+  largest lower bound on ``u`` above the smallest upper one: only by rounding, as ``x_i`` lies
+  inside ``K_i``; checked for all stages at once after the pass, which is then run again with the
+  retries).
+
+Of a stage's lines only those that can give the minimum for some ``H_{i+1}`` in ``[0, X_{i+1}]``
+(backward) or some ``x_i`` in ``[0, H_i]`` (forward) enter the loops (about 2 to 3 of 12); a
+problem keeps them while the caps only go down (the time law's refinements), as they then still
+hold every line that can.
 
 Stops (a zero cap at gridpoint ``g``) need no separate runs: ``H_g = 0`` there, so the backward
 pass restarts from rest, and the forward pass reaches ``x_g = 0`` and starts again from rest, as
@@ -235,7 +242,7 @@ class ToppProblem:
                 x = 0.0
             xs[i + 1] = x
         # every stage feasible at its x_i (no lower bound on u above u_i)? In exact arithmetic it
-        # is (x_i lies 0.01 % inside K_i); where rounding says otherwise, toppra's retries
+        # is (x_i lies in K_i); where rounding says otherwise, toppra's retries
         xa = np.array(xs)
         with np.errstate(invalid="ignore"):
             lo = np.maximum(-xa[:-1] / two_d, (self._negWt - self._Rt * xa[:-1]).max(axis=0))

@@ -92,9 +92,10 @@ def test_speeds_meet_every_constraint():
     """Independent of toppra: sd <= cap, and |q' u + q'' x| <= A at both ends of every interval
     (the interpolation discretisation), x = sd^2, u = (x_{i+1} - x_i) / (2 Delta_i); at rest at the
     ends and at every stop, moving elsewhere. Within 1e-5 of A: toppra's safeguard (kept here)
-    lowers each x_{i+1} by 0.01 % below the x_i + 2 Delta_i u_i its u_i reaches, so the u of the
-    speeds is slightly below u_i, which can pass a bound on a decelerating stage by up to about 1e-6
-    of A (the time law verifies its samples and refines where a limit is passed)."""
+    puts each x_{i+1} 1e-8 or 0.01 % (the less) below the x_i + 2 Delta_i u_i its u_i reaches, so
+    the u of the speeds is slightly below u_i, which can pass a bound on a decelerating stage by up
+    to about 1e-6 of A (found; the time law verifies its samples and refines where a limit is
+    passed)."""
     rng = np.random.default_rng(7)
     for kind in ("plain", "stops", "still joint") * 3:
         path, grid, cap, acc = _random_case(rng, kind)
