@@ -96,38 +96,109 @@ def fk(q, tcp=None, robot: Robot | None = None) -> np.ndarray:
     return T if tcp is None else T @ tcp
 
 
-def _rot_np(axes: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Rotations (..., 6, 3, 3) about the unit axes (6, 3) by angles q (..., 6) (Rodrigues)."""
-    K = np.zeros((6, 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -axes[:, 2], axes[:, 1], -axes[:, 0]
-    K = K - np.swapaxes(K, -1, -2)
-    s, c = np.sin(q)[..., None, None], np.cos(q)[..., None, None]
-    return np.eye(3) + s * K + (1 - c) * (K @ K)
+def _pose_chain(robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The chain folded for :func:`joint_poses`, cached per robot.
+
+    Joint i's motion in its parent's frame is P_i R_i(q_i) = A0_i + sin(q_i) A1_i + (1 - cos(q_i)) A2_i
+    (Rodrigues: (A0, A1, A2) = P_i^R (I, K_i, K_i^2), K_i the cross-product matrix of the unit axis)
+    with the translation t_i. Returns C (6, 10, 3) with ``C[i, 3 k + b, j] = A_k[j, b]`` and
+    ``C[i, 9] = t_i``, so that for a rotation stored transposed (``Rt[j, a] = R[a, j]``),
+    ``(C[i] @ Rt)[3 k + b, a] = (R A_k)[a, b]`` and row 9 is R t_i; B (3, 3, 3, 1): joint 0's
+    (A0, A1, A2) with the world-to-base rotation folded in, each transposed; p0 (3,): joint 0's
+    origin in ``base``.
+    """
+    hit = _POSE_CHAINS.get(id(robot))
+    if hit is not None and hit[0] is robot:  # the robot itself kept: an id is reused once it is gone
+        return hit[1]
+    ch = robot.chain
+    A = np.empty((6, 3, 3, 3))  # joint, term k, row, column
+    for i in range(6):
+        a = np.asarray(ch.axes[i], float)
+        K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+        PR = np.asarray(ch.placements[i][:3, :3], float)
+        A[i] = PR, PR @ K, PR @ K @ K
+    t = np.array([np.asarray(ch.placements[i][:3, 3], float) for i in range(6)])
+    W = np.asarray(ch.world_to_base, float)
+    C = np.empty((6, 10, 3))
+    C[:, :9] = A.transpose(0, 1, 3, 2).reshape(6, 9, 3)
+    C[:, 9] = t
+    B = np.ascontiguousarray((W[:3, :3] @ A[0]).transpose(0, 2, 1))[..., None]
+    p0 = W[:3, :3] @ t[0] + W[:3, 3]
+    out = (C, B, p0)
+    for arr in out:
+        arr.setflags(write=False)
+    _POSE_CHAINS[id(robot)] = (robot, out)
+    return out
+
+
+_POSE_CHAINS: dict = {}
+
+
+def _joint_frames(q: np.ndarray, robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+    """Rotations RR (6, 3, 3, n) and positions PP (6, 3, n) of the joint frames in ``base`` for
+    configurations q (n, 6), component-major: ``RR[i, b, a, m]`` is entry (a, b) of joint i's
+    rotation at configuration m, so that every step below works on contiguous rows of length n.
+
+    One step per joint: R_i = R_{i-1} (A0 + s A1 + c1 A2), p_i = p_{i-1} + R_{i-1} t_i, with the
+    four products R_{i-1} (A0 | A1 | A2 | t_i) as one matrix product (10, 3) @ (3, 3 n).
+    """
+    C, B, p0 = _pose_chain(robot)
+    Q = np.ascontiguousarray(q.T)  # (6, n): each joint's angles one contiguous row
+    n = Q.shape[1]
+    SC = np.empty((2, 6, n))
+    np.sin(Q, out=SC[0])
+    np.cos(Q, out=SC[1])
+    np.subtract(1.0, SC[1], out=SC[1])
+    SC = SC[:, :, None, None, :]  # (2, 6, 1, 1, n)
+    RR = np.empty((6, 3, 3, n))
+    PP = np.empty((6, 3, n))
+    R = RR[0]
+    np.multiply(B[1], SC[0, 0], out=R)
+    R += B[0]
+    R += B[2] * SC[1, 0]
+    PP[0] = p0[:, None]
+    for i in range(1, 6):
+        U = (C[i] @ R.reshape(3, 3 * n)).reshape(10, 3, n)
+        np.add(PP[i - 1], U[9], out=PP[i])
+        W = U[3:9].reshape(2, 3, 3, n)
+        W *= SC[:, i]
+        R = RR[i]
+        np.add(U[0:3], W[0], out=R)
+        R += W[1]
+    return RR, PP
 
 
 def joint_poses(q, robot: Robot | None = None) -> np.ndarray:
     """Poses (..., 6, 4, 4) of the six joint frames in ``base``, batched over q (..., 6)."""
     robot = robot or load_ur5()
-    ch = robot.chain
     q = _check_q(q)
-    R = _rot_np(ch.axes, q)
-    out = np.empty(q.shape[:-1] + (6, 4, 4))
-    T = np.broadcast_to(ch.world_to_base, q.shape[:-1] + (4, 4))
-    for i in range(6):
-        M = np.zeros(q.shape[:-1] + (4, 4))
-        M[..., :3, :3] = ch.placements[i, :3, :3] @ R[..., i, :, :]
-        M[..., :3, 3] = ch.placements[i, :3, 3]
-        M[..., 3, 3] = 1.0
-        T = T @ M
-        out[..., i, :, :] = T
-    return out
+    RR, PP = _joint_frames(q.reshape(-1, 6), robot)
+    out = np.empty((RR.shape[-1], 6, 4, 4))
+    out[..., :3, :3] = RR.transpose(3, 0, 2, 1)
+    out[..., :3, 3] = PP.transpose(2, 0, 1)
+    out[..., 3, :3] = 0.0
+    out[..., 3, 3] = 1.0
+    return out.reshape(q.shape[:-1] + (6, 4, 4))
 
 
 def fk_batch(q, tcp=None, robot: Robot | None = None) -> np.ndarray:
     """Poses (..., 4, 4) of tool0 (or ``tcp``) in ``base``, batched numpy over q (..., 6)."""
     robot = robot or load_ur5()
-    T = joint_poses(q, robot)[..., 5, :, :] @ robot.chain.flange
-    return T if tcp is None else T @ tcp
+    q = _check_q(q)
+    RR, PP = _joint_frames(q.reshape(-1, 6), robot)
+    F = np.asarray(robot.chain.flange, float)
+    if tcp is not None:
+        F = F @ np.asarray(tcp, float)
+    n = RR.shape[-1]
+    # the last frame times F: rotation R5 F^R, position p5 + R5 F^t, one product (4, 3) @ (3, 3 n)
+    G = np.concatenate([F[:3, :3].T, F[None, :3, 3]])  # rows: columns of F^R, then F^t
+    U = (G @ RR[5].reshape(3, 3 * n)).reshape(4, 3, n)
+    out = np.empty((n, 4, 4))
+    out[:, :3, :3] = U[:3].transpose(2, 1, 0)
+    out[:, :3, 3] = (PP[5] + U[3]).T
+    out[:, 3, :3] = 0.0
+    out[:, 3, 3] = 1.0
+    return out.reshape(q.shape[:-1] + (4, 4))
 
 
 # ----------------------------------------------------------------------------- torch view
@@ -179,13 +250,15 @@ def fk_torch(q, tcp=None, robot: Robot | None = None):
 
 # ----------------------------------------------------------------------------- positions only
 
-def _position_chain(tcp, robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _position_chain(tcp, robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The chain folded for :func:`tcp_positions`, cached per (robot, tcp).
 
     For joint i (Rodrigues, unit axis a_i with cross-product matrix K_i), a point v in joint i's
     frame lands at P_i R_i(q_i) v = A0_i v + sin(q_i) A1_i v + (1 - cos(q_i)) A2_i v + t_i in the
     parent's frame, with (A0, A1, A2) = P_i^R (I, K_i, K_i^2): one (9, 3) matrix per joint.
-    Returns M (6, 9, 3), t (6, 3) and the TCP point in the last joint's frame (3,).
+    Returns M (6, 9, 3), t (6, 3), the TCP point in the last joint's frame (3,) and the last
+    joint's product M[5] @ v0 (9, 1), the same for every configuration (computed as the batched
+    product computes it, column by column).
     """
     key = (id(robot), None if tcp is None else np.asarray(tcp, float).tobytes())
     hit = _POSITION_CHAINS.get(key)
@@ -204,7 +277,9 @@ def _position_chain(tcp, robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarr
     W = np.asarray(ch.world_to_base, float)
     M[0] = np.concatenate([W[:3, :3] @ M[0][3 * k:3 * k + 3] for k in range(3)])
     t[0] = W[:3, :3] @ t[0] + W[:3, 3]
-    out = (M, t, F[:3, 3].copy())
+    v0 = F[:3, 3].copy()
+    u5 = (M[5] @ np.broadcast_to(v0[:, None], (3, 2)))[:, :1].copy()
+    out = (M, t, v0, u5)
     if len(_POSITION_CHAINS) >= 64:
         _POSITION_CHAINS.clear()
     _POSITION_CHAINS[key] = (robot, out)
@@ -221,15 +296,30 @@ def tcp_positions(q, tcp=None, robot: Robot | None = None) -> np.ndarray:
     """
     robot = robot or load_ur5()
     q = _check_q(q)
-    M, t, v0 = _position_chain(tcp, robot)
+    M, t, _, u = _position_chain(tcp, robot)
     # joints-first layout (6, n): every row below is contiguous, each step one (9, 3) @ (3, n)
-    # product instead of (..., 9) rows gathered with strides
-    Q = q.reshape(-1, 6).T
-    s, c1 = np.sin(Q), 1.0 - np.cos(Q)
-    v = np.broadcast_to(v0[:, None], (3, Q.shape[1]))
-    for i in range(5, -1, -1):
+    # product instead of (..., 9) rows gathered with strides; the sines and the cosines' terms in
+    # one array, so that one product scales both terms of a step (the same values, term by term)
+    Q = np.ascontiguousarray(q.reshape(-1, 6).T)
+    n = Q.shape[1]
+    SC = np.empty((2, 6, n))
+    np.sin(Q, out=SC[0])
+    np.cos(Q, out=SC[1])
+    np.subtract(1.0, SC[1], out=SC[1])
+    SC = SC[:, :, None, :]  # (2, 6, 1, n)
+    # the last joint acts on the fixed TCP point: its product u is one column, for every configuration
+    v = np.empty((3, n))
+    w = u[3:9].reshape(2, 3, 1) * SC[:, 5]
+    np.add(u[0:3], w[0], out=v)
+    v += w[1]
+    v += t[5][:, None]
+    for i in range(4, -1, -1):
         u = M[i] @ v  # (9, n)
-        v = u[0:3] + s[i] * u[3:6] + c1[i] * u[6:9] + t[i][:, None]
+        w = u[3:9].reshape(2, 3, n)
+        w *= SC[:, i]
+        np.add(u[0:3], w[0], out=v)  # v is read by the product above before it is written here
+        v += w[1]
+        v += t[i][:, None]
     return v.T.reshape(q.shape[:-1] + (3,))
 
 
@@ -240,7 +330,7 @@ def tcp_positions_torch(q, tcp=None, robot: Robot | None = None):
     robot = robot or load_ur5()
     if q.shape[-1] != 6:
         raise InvalidInputError("q", "a tensor of shape (..., 6)", f"shape {tuple(q.shape)}")
-    M, t, v0 = _position_chain(tcp, robot)
+    M, t, v0, _ = _position_chain(tcp, robot)
     kw = dict(dtype=q.dtype, device=q.device)
     Mt, tt = torch.as_tensor(M, **kw).transpose(-1, -2), torch.as_tensor(t, **kw)
     s, c1 = torch.sin(q), 1.0 - torch.cos(q)
