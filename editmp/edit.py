@@ -399,21 +399,28 @@ def _score(task, F, ve, target, w, n_err):
     return np.abs(R[:, :n_err]).max(1) + 0.25 * np.abs(R[:, n_err:]).max(1, initial=0.0) / max(w, 1e-9)
 
 
-def _preselect(task, F, ve, target, w, n_err, K, first: int = 512):
+def _preselect(task, F, ve, target, w, n_err, K, first: int = 128):
     """Indices of the K bank entries with the lowest score, best first.
 
-    Where the task gives a cheap lower bound of the score (:meth:`Task.score_lower_bound`), only the
-    ``first`` entries lowest in it are scored, and the choice is exact: it is kept only if no entry
-    left out can beat the K-th score found (its bound is at least that score); else all are scored.
+    The score is bounded below by the task's cheap bound (:meth:`Task.score_lower_bound`) or, for a
+    task without one, by its editing-error part (the score less its shape part, computed as the
+    score computes it). Only the ``first`` entries lowest in the bound are scored, then 4x as many,
+    and so on; a head is kept only when no entry left out can beat the K-th score found (its bound
+    is at least that score), so the choice is exact: the same entries, in the same order, as
+    scoring the whole bank (which is done when no head of fewer than all the entries is enough).
     """
     lb = task.score_lower_bound(F, ve, target)
-    if lb is not None and len(lb) > first >= K:
-        part = np.argpartition(lb, first)
-        head, rest_lb = part[:first], lb[part[first]]  # part[first]: the lowest bound left out
+    if lb is None:
+        lb = np.abs(task.error_from_features(F, ve) / target).max(1)
+    m = first
+    while K <= m < len(lb):
+        part = np.argpartition(lb, m)
+        head, rest_lb = part[:m], lb[part[m]]  # part[m]: the lowest bound left out
         s = _score(task, F[head], ve, target, w, n_err)
         order = np.argsort(s)[:K]
         if s[order[-1]] <= rest_lb:
             return head[order]
+        m *= 4
     s = _score(task, F, ve, target, w, n_err)
     idx = np.argpartition(s, K - 1)[:K]
     return idx[np.argsort(s[idx])]

@@ -34,28 +34,39 @@ _FOUR = np.float32(4.0)
 _RSQRT2 = np.float32(1.0 / math.sqrt(2.0))
 
 
-def erf32(x: np.ndarray) -> np.ndarray:
-    """erf of a float32 array (|error| <= 4.3e-7)."""
-    x = np.clip(x, -_FOUR, _FOUR)
+def erf32(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """erf of a float32 array (|error| <= 4.3e-7); ``out`` (x's shape, float32, may be x itself)
+    receives the clipped argument and is overwritten."""
+    x = np.clip(x, -_FOUR, _FOUR, out=out)
     x2 = x * x
-    p = x2 * _ERF_P[0] + _ERF_P[1]
+    p = x2 * _ERF_P[0]
+    p += _ERF_P[1]
     for a in _ERF_P[2:]:
         p *= x2
         p += a
     p *= x
-    q = x2 * _ERF_Q[0] + _ERF_Q[1]
+    q = x2 * _ERF_Q[0]
+    q += _ERF_Q[1]
     for b in _ERF_Q[2:]:
         q *= x2
         q += b
-    return p / q
+    return np.divide(p, q, out=p)
 
 
 def gelu(x: np.ndarray) -> np.ndarray:
     """torch.nn.GELU() (the exact, erf form) in float32, to 1.4e-6."""
-    y = erf32(x * _RSQRT2)
+    y = x * _RSQRT2
+    y = erf32(y, out=y)
     y += 1.0
     y *= x
     y *= 0.5
+    return y
+
+
+def _affine(x: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x @ w + b, the sum in place."""
+    y = x @ w
+    y += b
     return y
 
 
@@ -101,24 +112,41 @@ class NumpyGenerator:
         B = z.shape[0]
         n = B * T_STEPS
         (w0, b0), (w1, b1) = self.noise
-        x = (gelu(z @ w0 + b0) @ w1 + b1).reshape(n, N_JOINTS)
-        x = np.concatenate([x, np.broadcast_to(_CODE, (B, T_STEPS, T_STEPS)).reshape(n, T_STEPS)], axis=-1)
-        d = x.shape[-1]
+        d = N_JOINTS + T_STEPS
+        x = np.empty((B, T_STEPS, d), np.float32)  # tokens: the noise map's joints, then the step's code
+        x[:, :, :N_JOINTS] = _affine(gelu(_affine(z, w0, b0)), w1, b1).reshape(B, T_STEPS, N_JOINTS)
+        x[:, :, N_JOINTS:] = _CODE
+        x = x.reshape(n, d)
         h, dh = self.heads, d // self.heads
+        # every operation below computes what the plain expression computes, term by term and in its
+        # order (the same float32 results): sums in place, the softmax's maximum and sum over the 8
+        # keys from the key slices (numpy sums 8 contiguous values as ((0+1)+(2+3))+((4+5)+(6+7)))
         for (s1, t1), (wq, bq), (wo, bo), (s2, t2), (wm0, bm0), (wm1, bm1) in self.blocks:
             # tokens as rows (B * 8, 14): every linear map is one matrix product; attention over
             # the 8 tokens of a movement by broadcasting (tiny per-movement products are slow in a loop)
-            qkv = ((x * s1 + t1) @ wq + bq).reshape(B, T_STEPS, 3, h, dh).transpose(2, 0, 3, 1, 4)
+            a = x * s1
+            a += t1
+            qkv = _affine(a, wq, bq).reshape(B, T_STEPS, 3, h, dh).transpose(2, 0, 3, 1, 4)
             q, k, v = np.ascontiguousarray(qkv[0]), np.ascontiguousarray(qkv[1].transpose(0, 1, 3, 2)), \
                 np.ascontiguousarray(qkv[2])  # (B, h, n, dh), k transposed
             att = q @ k
             if self.scaled:
                 att = att / np.float32(math.sqrt(dh))
-            att -= att.max(-1, keepdims=True)
+            m = np.maximum(att[..., 0], att[..., 1])
+            for i in range(2, T_STEPS):
+                np.maximum(m, att[..., i], out=m)
+            att -= m[..., None]
             e = np.exp(att, out=att)
-            e /= e.sum(-1, keepdims=True)
+            tot = e[..., 0] + e[..., 1]
+            tot += e[..., 2] + e[..., 3]
+            right = e[..., 4] + e[..., 5]
+            right += e[..., 6] + e[..., 7]
+            tot += right
+            e /= tot[..., None]
             y = (e @ v).transpose(0, 2, 1, 3).reshape(n, d)
-            x = x + (y @ wo + bo)
-            x = x + (gelu((x * s2 + t2) @ wm0 + bm0) @ wm1 + bm1)
+            x = x + _affine(y, wo, bo)
+            a = x * s2
+            a += t2
+            x += _affine(gelu(_affine(a, wm0, bm0)), wm1, bm1)
         (wh0, bh0), (wh1, bh1) = self.head
-        return (gelu(x @ wh0 + bh0) @ wh1 + bh1).reshape(B, T_STEPS, N_JOINTS)
+        return _affine(gelu(_affine(x, wh0, bh0)), wh1, bh1).reshape(B, T_STEPS, N_JOINTS)

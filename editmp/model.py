@@ -78,6 +78,7 @@ class EditMPModel:
         self._generator = None
         self._weights = weights
         self._numpy = None
+        self._np_norm = None
         self._directions = directions
         self.source, self.digest = source, digest  # the model file and its sha256 (None: built in memory)
         if generator is not None:
@@ -193,8 +194,17 @@ class EditMPModel:
     def decode_np(self, z) -> np.ndarray:
         """Joint trajectories (B, 8, 6) [rad], float32, of latent codes z (B, latent), in numpy (no torch)."""
         x = self.numpy_generator()(z)
-        n = self.normalizer
-        return x * n.std.astype(np.float32) + n.mean.astype(np.float32)
+        std, mean = self._norm32()
+        x *= std
+        x += mean
+        return x
+
+    def _norm32(self) -> tuple[np.ndarray, np.ndarray]:
+        """The normaliser's std and mean (8, 6) in float32, made once."""
+        if self._np_norm is None:
+            n = self.normalizer
+            self._np_norm = (n.std.astype(np.float32), n.mean.astype(np.float32))
+        return self._np_norm
 
     def decode(self, z):
         """Joint trajectories (B, 8, 6) [rad] of latent codes z (B, latent) (a torch tensor on the

@@ -416,9 +416,18 @@ class AvoidTask(Task):
         x, y = F[..., 0], F[..., 1]
         yl, yh = A_Y - W / 2 - FOOTPRINT[1], A_Y + W / 2 + FOOTPRINT[1]
         if xp is np:
-            m = self._band_mask(y, yl, yh, np)
-            l_clear = np.where(m, EDGE_X - (x + FOOTPRINT[0]), np.inf).min(-1)
-            l_reach = np.where(m, EDGE_X - (x - FOOTPRINT[0]), -np.inf).max(-1)
+            # the band mask as _band_mask gives it, from contiguous copies of the coordinates
+            x, y = np.ascontiguousarray(x), np.ascontiguousarray(y)
+            dist = yl - y
+            np.maximum(dist, y - yh, out=dist)
+            np.maximum(dist, 0.0, out=dist)
+            m = dist <= dist.min(-1, keepdims=True)
+            # EDGE_X - (x + f) falls as x grows (rounding is monotone): its minimum over the band is
+            # at the largest x there, and likewise the maximum of EDGE_X - (x - f) at the smallest,
+            # so both are the same values as the terms' own minimum and maximum
+            x_hi = np.max(x, axis=-1, where=m, initial=-np.inf)
+            x_lo = np.min(x, axis=-1, where=m, initial=np.inf)
+            l_clear, l_reach = EDGE_X - (x_hi + FOOTPRINT[0]), EDGE_X - (x_lo - FOOTPRINT[0])
             c_a, c_b = np.maximum(0.0, L + CLEAR - l_clear), np.maximum(0.0, l_reach - (L + gap - CLEAR))
         else:
             torch = xp
