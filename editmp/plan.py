@@ -495,16 +495,29 @@ def _nudge_planar(ctx: _Stage, W_law, P_law, tcp, t0, partial):
     return W, _nudge_result(pr.status, W, t0, (pr.clearance_before, pr.clearance_after), pr.rounds, pr.reason), via
 
 
+_REACH: dict = {}
+
+
+def _arm_reach(robot) -> tuple[float, np.ndarray]:
+    """The arm's part of :func:`_check_reach`'s bound (joint 1 on, to the flange) [m] and joint 1's
+    origin in ``base`` (3,), computed once per robot."""
+    hit = _REACH.get(id(robot))
+    if hit is None or hit[0] is not robot:  # the robot itself kept: an id is reused once it is gone
+        ch = robot.chain
+        links = np.linalg.norm(ch.placements[1:, :3, 3], axis=1).sum()
+        hit = _REACH[id(robot)] = (robot, links + np.linalg.norm(ch.flange[:3, 3]),
+                                   (ch.world_to_base @ ch.placements[0])[:3, 3])
+    return hit[1], hit[2]
+
+
 def _check_reach(scene: Scene) -> None:
     """UnreachableError when the target lies beyond any reach of the arm with its tool.
 
     Bound: the distance from joint 1's origin to the TCP is at most the sum of the distances between
     consecutive joint origins from joint 1 on, plus the flange and the tool's TCP offsets.
     """
-    ch = load_ur5().chain
-    links = np.linalg.norm(ch.placements[1:, :3, 3], axis=1).sum()
-    reach = links + np.linalg.norm(ch.flange[:3, 3]) + np.linalg.norm(np.asarray(get_tool(scene.tool).tcp)[:3, 3])
-    origin = (ch.world_to_base @ ch.placements[0])[:3, 3]
+    arm, origin = _arm_reach(load_ur5())
+    reach = arm + np.linalg.norm(np.asarray(get_tool(scene.tool).tcp)[:3, 3])
     d = float(np.linalg.norm(np.asarray(scene.target, float) - origin))
     if d > reach:
         raise UnreachableError(f"scene.target {np.round(scene.target, 4).tolist()} is {d:.3f} m from the shoulder, "
