@@ -173,6 +173,26 @@ def test_erf32_against_the_reference():
 
     x = np.linspace(-9, 9, 200001).astype(np.float32)
     assert np.abs(erf32(x) - erf(x.astype(np.float64))).max() < 5e-7
+    y = x.copy()
+    assert np.array_equal(erf32(y, out=y), erf32(x))  # in place: the same values
+
+
+def test_softmax_from_key_slices_equals_numpy_reductions():
+    """The softmax's maximum and sum over the keys, taken from the key slices, are numpy's own
+    reductions term by term (sum of 8 as ((0+1)+(2+3))+((4+5)+(6+7))): checked on random float32."""
+    rng = np.random.default_rng(3)
+    for shape in ((1, 2, 8, 8), (7, 2, 8, 8), (132, 2, 8, 8)):
+        e = rng.exponential(1.0, shape).astype(np.float32)
+        tot = e[..., 0] + e[..., 1]
+        tot += e[..., 2] + e[..., 3]
+        right = e[..., 4] + e[..., 5]
+        right += e[..., 6] + e[..., 7]
+        tot += right
+        assert np.array_equal(tot, e.sum(-1))
+        m = np.maximum(e[..., 0], e[..., 1])
+        for i in range(2, 8):
+            np.maximum(m, e[..., i], out=m)
+        assert np.array_equal(m, e.max(-1))
 
 
 def test_link_geometry_from_the_cache_is_the_urdf_s(cdir):

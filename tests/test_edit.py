@@ -250,6 +250,24 @@ def test_preselection_by_lower_bound_is_exact(models):
         lb = task.score_lower_bound(bank.features, ve, 0.0045)
         full = _score(task, bank.features, ve, 0.0045, 1.0, 4)
         assert np.all(lb <= full + 1e-12)
-        for K, first in ((8, 512), (32, 64)):
+        for K, first in ((8, 512), (32, 64), (4, 4)):
             idx = _preselect(task, bank.features, ve, 0.0045, 1.0, 4, K, first)
             assert np.allclose(full[idx], np.sort(full)[:K])
+
+
+@pytest.mark.parametrize("name", ["rectangle", "chair"])
+def test_preselection_by_the_error_part_is_exact(models, name):
+    """A task without its own bound: the score's editing-error part bounds it; the heads of 4, 16,
+    ... entries lowest in it give exactly the entries (and order) that scoring the whole bank gives."""
+    from editmp.edit import _preselect, _score, latent_bank
+
+    task = get_task(name)
+    bank = latent_bank(models[name])
+    n_err = len(task.err_names)
+    for i in range(6):
+        ve = task.ve(editmp.sample_scene(name, variance="high", seed=700 + i))
+        for w in (1.0, 0.2):
+            full = _score(task, bank.features, ve, 0.0045, w, n_err)
+            for K, first in ((8, 128), (4, 4), (32, 32)):
+                idx = _preselect(task, bank.features, ve, 0.0045, w, n_err, K, first)
+                assert np.array_equal(idx, np.argsort(full)[:K])

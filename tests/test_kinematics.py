@@ -144,3 +144,24 @@ def test_limits_defaults_and_validation():
         lim.scaled(0.0)
     s = lim.scaled(0.5)
     assert np.allclose(s.velocity, np.pi / 2) and np.allclose(s.jerk, lim.jerk / 8)
+
+
+def test_joint_poses_match_pinocchio_frames_any_batch_shape(rng):
+    """Every joint frame of the batched chain against pinocchio's joint placements (1e-12 m), for a
+    single configuration, flat and nested batches and an empty one; fk_batch the same."""
+    import pinocchio as pin
+
+    robot = load_ur5()
+    data = robot.model.createData()
+    W = robot.chain.world_to_base
+    tcp = get_tool("gripper_cube").tcp
+    Q = random_q(rng, 24)
+    for q in (Q[0], Q[:1], Q[:7], Q.reshape(2, 3, 4, 6), Q[:0]):
+        A, F = joint_poses(q), fk_batch(q, tcp)
+        assert A.shape == q.shape[:-1] + (6, 4, 4) and F.shape == q.shape[:-1] + (4, 4)
+        flat, Af, Ff = q.reshape(-1, 6), A.reshape(-1, 6, 4, 4), F.reshape(-1, 4, 4)
+        for k, qk in enumerate(flat):
+            pin.forwardKinematics(robot.model, data, qk)
+            for i in range(6):
+                assert np.abs(Af[k, i] - W @ data.oMi[i + 1].homogeneous).max() < 1e-12
+            assert np.abs(Ff[k] - fk(qk, tcp)).max() < 1e-12
