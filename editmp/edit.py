@@ -402,26 +402,36 @@ def _score(task, F, ve, target, w, n_err):
 def _preselect(task, F, ve, target, w, n_err, K, first: int = 128):
     """Indices of the K bank entries with the lowest score, best first.
 
-    The score is bounded below by the task's cheap bound (:meth:`Task.score_lower_bound`) or, for a
-    task without one, by its editing-error part (the score less its shape part, computed as the
-    score computes it). Only the ``first`` entries lowest in the bound are scored, then 4x as many,
-    and so on; a head is kept only when no entry left out can beat the K-th score found (its bound
-    is at least that score), so the choice is exact: the same entries, in the same order, as
-    scoring the whole bank (which is done when no head of fewer than all the entries is enough).
+    The score (:func:`_score`) is bounded below by the task's cheap bound
+    (:meth:`Task.score_lower_bound`) or, for a task without one, by its editing-error part (computed
+    as the score computes it; the score is that part plus its shape part, added to it here). Only
+    the ``first`` entries lowest in the bound are scored, then 4x as many, and so on; a head is kept
+    only when no entry left out can beat the K-th score found (its bound is at least that score), so
+    the choice is exact: the same entries, in the same order, as scoring the whole bank (which is
+    done when no head of fewer than all the entries is enough).
     """
     lb = task.score_lower_bound(F, ve, target)
-    if lb is None:
+    own = lb is not None
+    if not own:
         lb = np.abs(task.error_from_features(F, ve) / target).max(1)
+
+    def score(idx):  # _score's values of the entries idx (all: None)
+        if own:
+            return _score(task, F if idx is None else F[idx], ve, target, w, n_err)
+        r = task.shape_residual(F if idx is None else F[idx], ve)
+        e = lb if idx is None else lb[idx]
+        return e if r is None else e + 0.25 * np.abs(w * r).max(1, initial=0.0) / max(w, 1e-9)
+
     m = first
     while K <= m < len(lb):
         part = np.argpartition(lb, m)
         head, rest_lb = part[:m], lb[part[m]]  # part[m]: the lowest bound left out
-        s = _score(task, F[head], ve, target, w, n_err)
+        s = score(head)
         order = np.argsort(s)[:K]
         if s[order[-1]] <= rest_lb:
             return head[order]
         m *= 4
-    s = _score(task, F, ve, target, w, n_err)
+    s = score(None)
     idx = np.argpartition(s, K - 1)[:K]
     return idx[np.argsort(s[idx])]
 

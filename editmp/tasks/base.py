@@ -344,7 +344,8 @@ class Task(ABC):
 
     def score_lower_bound(self, F: np.ndarray, ve, target: float) -> np.ndarray | None:
         """A cheap lower bound (N,) of max_i |editing error_i| / target over features F (N, ...), or
-        None (the default): fast editing then scores its whole latent bank."""
+        None (the default): fast editing then bounds its bank's scores by their editing-error part
+        (the errors of every entry, without the shape residuals)."""
         return None
 
     def vm_target(self, ve) -> np.ndarray:
