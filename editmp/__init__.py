@@ -86,13 +86,15 @@ def _pad_the_heap() -> None:
 
 
 def _preload() -> None:
-    """Import what every ``plan()`` needs (toppra, CasADi, python-fcl, pinocchio, the numpy
+    """Import what every ``plan()`` needs (CasADi, python-fcl, pinocchio, the numpy
     generator, the cache, and the standard modules a first plan would otherwise load: numpy's
     random and masked arrays, hashlib, the XML parser, the package metadata) with ``import
     editmp``, so that the first plan of a process costs what a later one does, not a second of
     imports; and the arm's collision bodies, read from the on-disk cache (not where it is off: then
     they are built from the meshes on first use). torch is not among them: planning decodes in
-    numpy (:mod:`editmp.infer`), nor is scipy.interpolate (the path's spline is postproc's own).
+    numpy (:mod:`editmp.infer`), nor scipy.interpolate (the path's spline is postproc's own), nor
+    toppra (the time law solves its stage problems in closed form, :mod:`postproc.topp`; toppra is
+    imported only for ``TimeLawConfig(topp_solver="toppra")``).
     ``EDITMP_PRELOAD=0`` leaves them to the first call that needs them."""
     import os
 
@@ -110,14 +112,12 @@ def _preload() -> None:
     import numpy.random  # noqa: F401
 
     import postproc  # noqa: F401
-    from postproc.path import import_toppra
     from safety import cache
 
     from . import infer  # noqa: F401
     from .edit import _blas_controller
 
     cache.library_version()  # the package metadata, read once
-    import_toppra()
     if cache.enabled():  # the arm's collision bodies, from the cache (built there on a machine's first run)
         from safety.collision import arm_bodies
 

@@ -215,20 +215,22 @@ print(json.dumps([[b.name, b.joint, np.asarray(b.points).tolist(), b.spheres.tol
 
 def test_import_and_plan_without_torch(cdir):
     """``import editmp`` and a plan from a filled cache never load torch (its import alone is about
-    a second of a cold start); the CLI's plan as well."""
+    a second of a cold start), scipy.interpolate, scipy.sparse or toppra."""
     code = """
 import json, sys
 import editmp
 before = "torch" in sys.modules
 p = editmp.plan(editmp.sample_scene("rectangle", "high", 3))
 print(json.dumps({"at_import": before, "after_plan": "torch" in sys.modules, "ok": p.certificate.ok,
-                  "scipy": sorted(m for m in ("scipy.interpolate", "scipy.sparse") if m in sys.modules)}))
+                  "scipy": sorted(m for m in ("scipy.interpolate", "scipy.sparse") if m in sys.modules),
+                  "toppra": "toppra" in sys.modules}))
 """
     _run(code, cdir)  # fills the cache (the model file is read with torch once)
     r = _run(code, cdir)
     # nor scipy.interpolate and scipy.sparse (3/4 of a second with what they import): the path's
-    # spline is postproc's own, toppra's ECOS wrapper is never used
-    assert r == {"at_import": False, "after_plan": False, "ok": True, "scipy": []}
+    # spline is postproc's own, toppra's ECOS wrapper is never used; nor toppra itself: the time
+    # law's closed form (postproc.topp) is the default
+    assert r == {"at_import": False, "after_plan": False, "ok": True, "scipy": [], "toppra": False}
 
 
 def test_blas_threads_are_limited_only_while_editing():
