@@ -212,25 +212,136 @@ def _log_so3(R: np.ndarray) -> np.ndarray:
 
 def _tcp_and_jacobian(q: np.ndarray, Ft: np.ndarray):
     """TCP poses (n, 4, 4) and base-frame geometric Jacobians (n, 6, 6) (rows: v, w) of q (n, 6)."""
-    ch = load_ur5().chain
     Tj = joint_poses(q)
     T = Tj[:, 5] @ Ft
-    z = np.einsum("nkij,kj->nki", Tj[:, :, :3, :3], ch.axes)  # joint axes in base (n, 6, 3)
-    o = Tj[:, :, :3, 3]
-    Jv = np.cross(z, T[:, None, :3, 3] - o)
-    return T, np.concatenate([Jv, z], axis=2).transpose(0, 2, 1), Tj
+    return T, _jacobian(Tj, T), Tj
+
+
+def _jacobian(Tj: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Base-frame geometric Jacobians (n, 6, 6) (rows: v, w) from the joint poses Tj (n, 6, 4, 4) and
+    the TCP poses T (n, 4, 4) of the same configurations."""
+    z = Tj[:, :, :3, :3] @ load_ur5().chain.axes[:, :, None]  # joint axes in base (n, 6, 3, 1)
+    z = z[..., 0]
+    r = T[:, None, :3, 3] - Tj[:, :, :3, 3]  # (n, 6, 3)
+    J = np.empty((len(T), 6, 6))
+    J[:, 0] = z[..., 1] * r[..., 2] - z[..., 2] * r[..., 1]  # z x r, component by component
+    J[:, 1] = z[..., 2] * r[..., 0] - z[..., 0] * r[..., 2]
+    J[:, 2] = z[..., 0] * r[..., 1] - z[..., 1] * r[..., 0]
+    J[:, 3:] = np.swapaxes(z, 1, 2)
+    return J
 
 
 def branches(q: np.ndarray) -> np.ndarray:
     """UR5 IK branch signs (n, 3) (shoulder, elbow, wrist) of q (n, 6); as :func:`safety.ur5_branch`."""
-    ch = load_ur5().chain
     q = np.atleast_2d(q)
-    J = joint_poses(q)
-    p_wc = np.einsum("nij,nj->ni", np.linalg.inv(J[:, 0]), J[:, 3, :, 3])
+    return _branches_of(q, joint_poses(q))
+
+
+def _branches_of(q: np.ndarray, J: np.ndarray) -> np.ndarray:
+    """:func:`branches` of q (n, 6) from its joint poses J (n, 6, 4, 4)."""
+    ch = load_ur5().chain
+    # wrist_1's origin in the pan joint's frame: R0^T (p3 - p0) (a rigid inverse, not a 4x4 inverse)
+    p_wc = np.einsum("nji,nj->ni", J[:, 0, :3, :3], J[:, 3, :3, 3] - J[:, 0, :3, 3])
     lift = ch.placements[1, :3, :3] @ ch.axes[1]
     reach = np.cross(lift, ch.axes[0])
     sg = lambda v: np.where(v >= 0, 1, -1)  # noqa: E731
-    return np.stack([sg(p_wc[:, :3] @ reach), sg(np.sin(q[:, 2])), sg(np.sin(q[:, 4]))], 1)
+    return np.stack([sg(p_wc @ reach), sg(np.sin(q[:, 2])), sg(np.sin(q[:, 4]))], 1)
+
+
+# The UR5's closed-form IK, used as the predictor of the Newton steps (:func:`_ik_solve`): its DH
+# parameters [m] (the URDF's numbers: d1, a2, a3, d4 = 0.13585 - 0.1197 + 0.093, d5, d6). Whether the
+# robot model is this arm is checked once against its own kinematics (:func:`_predictor_ok`);
+# otherwise, or where the closed form has no answer near the seed, Newton starts from the seed.
+_DH = (0.089159, -0.425, -0.39225, 0.10915, 0.09465, 0.0823)
+PREDICT_RADIUS = 0.5  #: [rad] the closed-form solution seeds Newton only within this of the given seed
+_PREDICTOR: dict = {}
+
+
+def _closed_form(R: np.ndarray, p: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+    """UR5 IK in closed form: configurations (n, 6) whose tool0 is at rotations R (n, 3, 3) and
+    positions p (n, 3) in ``base``, each on the branch (:func:`branches`' signs, from the DH angles)
+    of q_ref (n, 6) and within 2 pi of it joint by joint (NaN where the pose is out of reach)."""
+    d1, a2, a3, d4, d5, d6 = _DH
+    z6 = R[:, :, 2]
+    p5 = p - d6 * z6  # wrist_3's origin
+    s2, c2 = np.sin(q_ref[:, 1]), np.cos(q_ref[:, 1])
+    s23, c23 = np.sin(q_ref[:, 1] + q_ref[:, 2]), np.cos(q_ref[:, 1] + q_ref[:, 2])
+    shoulder = np.where(-(a2 * c2 + a3 * c23) >= 0, 1.0, -1.0)
+    elbow = np.where(np.sin(q_ref[:, 2]) >= 0, 1.0, -1.0)
+    wrist = np.where(np.sin(q_ref[:, 4]) >= 0, 1.0, -1.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        psi = np.arctan2(p5[:, 1], p5[:, 0])
+        al = np.arcsin(d4 / np.hypot(p5[:, 0], p5[:, 1]))
+        out = []
+        for q1 in (psi + al, psi + np.pi - al):  # the two shoulder solutions; the branch picks one below
+            s1, c1 = np.sin(q1), np.cos(q1)
+            # R_01^T R_06 = Rz(q2 + q3 + q4) Ry(-q5) Rz(q6): its last row is z1^T R_06, z1 = (s1, -c1, 0)
+            m20 = s1 * R[:, 0, 0] - c1 * R[:, 1, 0]
+            m21 = s1 * R[:, 0, 1] - c1 * R[:, 1, 1]
+            m22 = s1 * R[:, 0, 2] - c1 * R[:, 1, 2]
+            q5 = wrist * np.arccos(np.clip(m22, -1.0, 1.0))
+            s5 = np.sin(q5)
+            q6 = np.arctan2(-m21 / s5, m20 / s5)
+            a = np.arctan2(z6[:, 2] / -s5, (c1 * z6[:, 0] + s1 * z6[:, 1]) / -s5)  # q2 + q3 + q4
+            # wrist_2's origin in frame 1: the wrist_3 origin less d5 along joint 5's axis (sin a, -cos a, 0)
+            px = c1 * p5[:, 0] + s1 * p5[:, 1] - d5 * np.sin(a)
+            py = p5[:, 2] - d1 + d5 * np.cos(a)
+            c3 = (px**2 + py**2 - a2**2 - a3**2) / (2 * a2 * a3)
+            q3 = elbow * np.arccos(np.where(np.abs(c3) <= 1.0, c3, np.nan))
+            q2 = np.arctan2(py, px) - np.arctan2(a3 * np.sin(q3), a2 + a3 * np.cos(q3))
+            q = np.stack([q1, q2, q3, a - q2 - q3, q5, q6], 1)
+            q = q_ref + (q - q_ref + np.pi) % (2 * np.pi) - np.pi  # each joint the turn nearest the reference
+            on = np.where(-px >= 0, 1.0, -1.0) == shoulder
+            out.append((q, np.where(on, np.abs(q - q_ref).max(1), np.inf)))
+    # both solutions can lie on the branch (its shoulder sign is the wrist's side, not the choice of
+    # q1): the one nearer the reference
+    (qa, da), (qb, db) = out
+    return np.where((da <= db)[:, None], qa, np.where(np.isfinite(db)[:, None], qb, np.nan))
+
+
+def _predictor_ok() -> bool:
+    """Whether the closed form describes the loaded robot (once per process): tool0's poses of the
+    model's own kinematics at fixed random configurations, solved back, give those poses within 1e-9
+    (m, and rotation entries) on the same branches."""
+    robot = load_ur5()
+    hit = _PREDICTOR.get("robot")
+    if hit is not None and hit[0] is robot:
+        return hit[1]
+    q = np.random.default_rng(0).uniform(-3.0, 3.0, (64, 6))
+    T = joint_poses(q)[:, 5] @ robot.chain.flange
+    with np.errstate(invalid="ignore"):
+        qc = _closed_form(T[:, :3, :3], T[:, :3, 3], q)
+    ok = bool(np.all(np.isfinite(qc)))
+    if ok:  # the same poses (a configuration near a singularity may be another one of them), the same branches
+        ok = bool(np.abs(joint_poses(qc)[:, 5] @ robot.chain.flange - T).max() < 1e-9
+                  and np.array_equal(branches(q), _branch_signs(q)) and np.array_equal(branches(qc), branches(q)))
+    _PREDICTOR["robot"] = (robot, ok)
+    return ok
+
+
+def _branch_signs(q: np.ndarray) -> np.ndarray:
+    """The branch signs (n, 3) that :func:`_closed_form` reads from the DH angles of q (n, 6)."""
+    _, a2, a3 = _DH[:3]
+    sg = lambda v: np.where(v >= 0, 1, -1)  # noqa: E731
+    return np.stack([sg(-(a2 * np.cos(q[:, 1]) + a3 * np.cos(q[:, 1] + q[:, 2]))), sg(np.sin(q[:, 2])),
+                     sg(np.sin(q[:, 4]))], 1)
+
+
+def _predict(R: np.ndarray, P: np.ndarray, seeds: np.ndarray, Ft: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Start configurations (n, 6) for Newton: the closed-form solution on each seed's branch where
+    it lies within :data:`PREDICT_RADIUS` of the seed, else the seed; and whether any row was predicted."""
+    if not _predictor_ok():
+        return seeds, False
+    # tool0's pose from the TCP's: T_tcp = T_6 Ft with Ft = flange @ tcp, T_tool0 = T_6 flange
+    G = np.linalg.solve(Ft, load_ur5().chain.flange)  # T_tool0 = T_tcp G
+    Rt = R @ G[:3, :3]
+    pt = P + R @ G[:3, 3]
+    with np.errstate(invalid="ignore"):
+        q = _closed_form(Rt, pt, seeds)
+        near = np.all(np.abs(q - seeds) < PREDICT_RADIUS, axis=1)  # NaN compares False
+    if not near.any():
+        return seeds, False
+    return np.where(near[:, None], q, seeds), True
 
 
 def ik_along(R, P, seeds, tcp, max_iter: int = 30, tol: float = IK_TOL) -> tuple[np.ndarray, float]:
@@ -238,30 +349,46 @@ def ik_along(R, P, seeds, tcp, max_iter: int = 30, tol: float = IK_TOL) -> tuple
 
     Args:
         R: (3, 3) or (n, 3, 3) TCP rotations in ``base``; P: (n, 3) TCP positions [m];
-        seeds: (n, 6) starting configurations [rad] (each converges to the solution near it);
+        seeds: (n, 6) starting configurations [rad] (each converges to the solution near it: on its
+            UR5 branch, each joint within a turn);
         tcp: (4, 4) the TCP in tool0.
+
+    The UR5's closed-form solution on each seed's branch starts the Newton steps where it lies within
+    :data:`PREDICT_RADIUS` of the seed (then one step and the check of the residual usually suffice);
+    elsewhere they start from the seed.
 
     Returns:
         (q (n, 6), residual): the configurations and the largest remaining position [m] or
         rotation [rad] error (below ``tol`` when converged).
     """
+    q, res, _ = _ik_solve(R, P, seeds, tcp, max_iter, tol)
+    return q, res
+
+
+def _ik_solve(R, P, seeds, tcp, max_iter: int = 30, tol: float = IK_TOL, predict: bool = True):
+    """:func:`ik_along`, and the joint poses (n, 6, 4, 4) of the returned q when it converged (else None)."""
     P = np.asarray(P, float)
     R = np.broadcast_to(np.asarray(R, float), (len(P), 3, 3))
     q = np.array(seeds, float)
     Ft = load_ur5().chain.flange @ np.asarray(tcp, float)
+    polish = False
+    if predict and len(P):
+        q, polish = _predict(R, P, q, Ft)  # a predicted start: one Newton step from it before the check
     res = np.inf
-    for _ in range(max_iter):
-        T, J, _ = _tcp_and_jacobian(q, Ft)
+    for it in range(max_iter):
+        Tj = joint_poses(q)
+        T = Tj[:, 5] @ Ft
         e = np.concatenate([P - T[:, :3, 3], _log_so3(R @ np.swapaxes(T[:, :3, :3], -1, -2))], axis=1)
-        res = float(np.abs(e).max())
-        if res < tol:
-            break
+        res = float(np.abs(e).max()) if len(e) else 0.0
+        if res < tol and not (polish and it == 0):
+            return q, res, Tj
+        J = _jacobian(Tj, T)
         JT = np.swapaxes(J, -1, -2)
         dq = np.linalg.solve(J @ JT + 1e-10 * np.eye(6), e[..., None])
         dq = (JT @ dq)[..., 0]
         step = np.abs(dq).max(1, keepdims=True)
         q = q + dq * np.minimum(1.0, 0.3 / np.maximum(step, 1e-300))
-    return q, res
+    return q, res, None
 
 
 def ik_points(R, P, seeds, tcp, branch_of=None, what: str = "point") -> np.ndarray:
@@ -273,7 +400,7 @@ def ik_points(R, P, seeds, tcp, branch_of=None, what: str = "point") -> np.ndarr
     """
     P = np.atleast_2d(np.asarray(P, float))
     seeds = np.atleast_2d(np.asarray(seeds, float))
-    q, res = ik_along(R, P, seeds, tcp)
+    q, res, Tj = _ik_solve(R, P, seeds, tcp)
     if not res < IK_TOL * 10:  # one by one, more steps: a far seed converges slowly
         Rb = np.broadcast_to(np.asarray(R, float), (len(P), 3, 3))
         for j in range(len(P)):
@@ -282,8 +409,12 @@ def ik_points(R, P, seeds, tcp, branch_of=None, what: str = "point") -> np.ndarr
                 raise PathLawError(f"{what} {j}: TCP {np.round(P[j], 4).tolist()} is out of reach at the task's "
                                    f"orientation (IK residual {rj:.2g})")
             q[j] = qj[0]
-    want = branches(seeds if branch_of is None else np.broadcast_to(np.asarray(branch_of, float), q.shape))
-    got = branches(q)
+        Tj = None
+    if branch_of is None:
+        want = branches(seeds)
+    else:
+        want = np.broadcast_to(branches(np.asarray(branch_of, float)[None]), q.shape[:1] + (3,))
+    got = branches(q) if Tj is None else _branches_of(q, Tj)
     bad = np.nonzero(np.any(got != want, axis=1))[0]
     if len(bad):
         j = int(bad[0])
@@ -357,7 +488,7 @@ def _realise_line(line: Line, tcp: np.ndarray, where: str):
     X, frac, seg, stop_samples, at = _line_samples(line)
     Q = line.seeds
     seeds = Q[seg] + frac[:, None] * (Q[np.minimum(seg + 1, len(Q) - 1)] - Q[seg])
-    q, res = ik_along(line.rotation, X, seeds, tcp)
+    q, res, Tj = _ik_solve(line.rotation, X, seeds, tcp)
     if not res < 1e-6:  # a point out of reach or a seed too far: lift sample by sample instead
         q = np.empty_like(seeds)
         q[0] = Q[0]
@@ -367,7 +498,7 @@ def _realise_line(line: Line, tcp: np.ndarray, where: str):
                 raise PathLawError(f"IK along the path does not converge at TCP {np.round(X[j], 4).tolist()} "
                                    f"(residual {rj:.2g})", f"{where}, sample {j}")
             q[j] = qj[0]
-        q, res = ik_along(line.rotation, X, q, tcp)
+        q, res, Tj = _ik_solve(line.rotation, X, q, tcp)
     if not res < IK_TOL * 10:
         raise PathLawError(f"IK along the path leaves a residual of {res:.2g}", where)
     start_err = float(np.abs(q[0] - Q[0]).max())
@@ -375,7 +506,8 @@ def _realise_line(line: Line, tcp: np.ndarray, where: str):
         raise PathLawError(f"the piece's first configuration is not at its first point and rotation "
                            f"({start_err:.2g} rad off, more than {START_TOL:g})", where)
     q[0] = Q[0]  # exactly where the robot is (a start written with a few decimals is a hair off the law)
-    br = branches(q)
+    br = branches(q) if Tj is None else _branches_of(q, Tj)
+    br[0] = branches(q[:1])[0]  # the poses were of the IK's own first configuration
     bad = np.nonzero(np.any(br != br[0], axis=1))[0]
     if len(bad):
         raise PathLawError(f"the IK branch changes along the path (from {tuple(br[0])} to {tuple(br[bad[0]])})",

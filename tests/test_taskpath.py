@@ -305,14 +305,14 @@ def test_sample_by_sample_ik_when_the_batch_does_not_converge(monkeypatch):
     task = get_task("rectangle")
     sc = task.sample_scene("high", 3)
     law = task.path_law(sc, task.law_waypoints(sc, task.demonstrate(sc, np.random.default_rng(0))))
-    orig, calls = TP.ik_along, []
+    orig, calls = TP._ik_solve, []
 
     def first_fails(*a, **kw):
-        q, res = orig(*a, **kw)
+        q, res, Tj = orig(*a, **kw)
         calls.append(1)
-        return (q, 1.0) if len(calls) == 1 else (q, res)
+        return (q, 1.0, None) if len(calls) == 1 else (q, res, Tj)
 
-    monkeypatch.setattr(TP, "ik_along", first_fails)
+    monkeypatch.setattr(TP, "_ik_solve", first_fails)
     tp = realise(law)
     assert len(calls) > 2
     f = figures(sc.to_dict(), tp.path(np.linspace(0, 1, 2001)))
