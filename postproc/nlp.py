@@ -66,6 +66,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -438,10 +439,16 @@ def body_models(tool: str = "none") -> tuple[BodyModel, ...]:
 class _World:
     """Bodies, boxes and python-fcl objects of one scene, stacked for vectorised bounds."""
 
+    #: what depends on the tool only, built once per tool and thread (:meth:`_of_tool`)
+    _BODY_FIELDS = ("bodies", "verts", "eps", "hull", "hjoint", "hull_eps", "nh", "bjoint", "mradii", "moved", "axes",
+                    "centres", "radii", "rverts", "reps", "hull_by_joint", "table_groups", "rvert_groups", "_place",
+                    "_geoms", "_objs")
+
     def __init__(self, scene: Scene):
         import fcl
 
-        self.bodies = body_models(scene.tool)
+        for name, v in _World._of_tool(scene.tool).items():
+            setattr(self, name, v)
         boxes = list(scene.obstacles) + [TABLE]
         self.box_names = tuple(bx.name for bx in boxes)
         self.R = np.array([bx.rotation for bx in boxes]).reshape(-1, 3, 3)
@@ -449,51 +456,68 @@ class _World:
         self.H = np.array([bx.size / 2 for bx in boxes]).reshape(-1, 3)
         nb, K = len(self.bodies), len(boxes)
         self.pair_ok = np.ones((nb, K), bool)
-        for bi, b in enumerate(self.bodies):
-            if b.joint == 0:
-                self.pair_ok[bi, -1] = False  # base_link stands on the table
-        # every body padded to N_FILTER vertices (repeating one) so that reductions are reshapes
-        self.verts = np.array([np.concatenate([b.verts, np.repeat(b.verts[:1], N_FILTER - len(b.verts), 0)])
-                               for b in self.bodies])  # (nb, N_FILTER, 3)
-        self.eps = np.array([b.eps for b in self.bodies])
-        nh = max(len(b.hull) for b in self.bodies)  # full hulls, padded, for the exact table distance
-        self.hull = np.concatenate([np.concatenate([b.hull, np.repeat(b.hull[:1], nh - len(b.hull), 0)])
-                                    for b in self.bodies])
-        self.hjoint = np.repeat([b.joint for b in self.bodies], nh)
-        self.hull_eps = np.array([b.hull_eps for b in self.bodies])
-        self.nh = nh
-        self.bjoint = np.array([b.joint for b in self.bodies])
-        self.mradii = np.array([b.motion_radii for b in self.bodies])
-        self.moved = np.arange(1, 7)[None, :] <= self.bjoint[:, None]  # (nb, 6)
-        self.axes = np.asarray(load_ur5().chain.axes, float)
-        self.centres = np.array([b.centre for b in self.bodies])
-        self.radii = np.array([np.linalg.norm(b.hull - b.centre, axis=1).max() + b.hull_eps for b in self.bodies])
-        self.rverts = np.array([b.rverts for b in self.bodies])  # (nb, 8, 3)
-        self.reps = np.array([b.reps for b in self.bodies])
-        self.hull_by_joint = [(j, np.nonzero(self.hjoint == j)[0]) for j in range(7) if np.any(self.hjoint == j)]
-        # per joint: the unpadded hulls (3, P) of its bodies that are checked against the table, where
-        # each body's vertices start (np.minimum.reduceat), the bodies; and its bodies' rverts (3, 8 nb_j)
-        self.table_groups, self.rvert_groups = [], []
-        for j in range(7):
-            bis = [bi for bi, b in enumerate(self.bodies) if b.joint == j and self.pair_ok[bi, -1]]
-            if bis:
-                starts = np.cumsum([0] + [len(self.bodies[bi].hull) for bi in bis[:-1]])
-                self.table_groups.append((j, np.ascontiguousarray(np.concatenate([self.bodies[bi].hull for bi in bis]).T),
-                                          starts, np.array(bis)))
-            bis = [bi for bi, b in enumerate(self.bodies) if b.joint == j]
-            if j and bis:
-                self.rvert_groups.append((j, np.array(bis), np.ascontiguousarray(self.rverts[bis].reshape(-1, 3).T)))
+        self.pair_ok[self.bjoint == 0, -1] = False  # base_link stands on the table
         self.Rflat = np.ascontiguousarray(self.R.transpose(1, 0, 2).reshape(3, -1))  # (3, 3K)
         self.oR = np.einsum("ki,kij->kj", self.o, self.R).reshape(-1)  # (3K,)
-        geo = robot_geometry(scene.tool)
-        w2b = load_ur5().chain.world_to_base
-        self._place = [(w2b @ b.placement) if b.joint == 0 else np.asarray(b.placement) for b in geo.bodies]
-        self._geoms = [b.geometry for b in geo.bodies]
-        self._objs = [fcl.CollisionObject(b.geometry, fcl.Transform()) for b in geo.bodies]
         self._box_geoms = [fcl.Box(*bx.size) for bx in boxes]
         self._box_objs = [fcl.CollisionObject(g, fcl.Transform(bx.rotation, bx.center))
                           for g, bx in zip(self._box_geoms, boxes)]
         self.n_exact = 0
+
+    @staticmethod
+    def _of_tool(tool: str) -> dict:
+        """The bodies' part of a world for ``tool`` (read-only arrays; python-fcl objects that are posed
+        per query, hence per thread)."""
+        cache = _WORLDS.__dict__.setdefault("tools", {})
+        hit = cache.get(tool)
+        if hit is not None:
+            return hit
+        import fcl
+
+        bodies = body_models(tool)
+        d = {"bodies": bodies}
+        # every body padded to N_FILTER vertices (repeating one) so that reductions are reshapes
+        d["verts"] = np.array([np.concatenate([b.verts, np.repeat(b.verts[:1], N_FILTER - len(b.verts), 0)])
+                               for b in bodies])  # (nb, N_FILTER, 3)
+        d["eps"] = np.array([b.eps for b in bodies])
+        nh = max(len(b.hull) for b in bodies)  # full hulls, padded, for the exact table distance
+        d["hull"] = np.concatenate([np.concatenate([b.hull, np.repeat(b.hull[:1], nh - len(b.hull), 0)])
+                                    for b in bodies])
+        d["hjoint"] = np.repeat([b.joint for b in bodies], nh)
+        d["hull_eps"] = np.array([b.hull_eps for b in bodies])
+        d["nh"] = nh
+        d["bjoint"] = np.array([b.joint for b in bodies])
+        d["mradii"] = np.array([b.motion_radii for b in bodies])
+        d["moved"] = np.arange(1, 7)[None, :] <= d["bjoint"][:, None]  # (nb, 6)
+        d["axes"] = np.asarray(load_ur5().chain.axes, float)
+        d["centres"] = np.array([b.centre for b in bodies])
+        d["radii"] = np.array([np.linalg.norm(b.hull - b.centre, axis=1).max() + b.hull_eps for b in bodies])
+        d["rverts"] = np.array([b.rverts for b in bodies])  # (nb, 8, 3)
+        d["reps"] = np.array([b.reps for b in bodies])
+        d["hull_by_joint"] = [(j, np.nonzero(d["hjoint"] == j)[0]) for j in range(7) if np.any(d["hjoint"] == j)]
+        # per joint: the unpadded hulls (3, P) of its bodies that are checked against the table (every
+        # body but the fixed ones: base_link stands on it), where each body's vertices start
+        # (np.minimum.reduceat), the bodies; and its bodies' rverts (3, 8 nb_j)
+        d["table_groups"], d["rvert_groups"] = [], []
+        for j in range(7):
+            bis = [bi for bi, b in enumerate(bodies) if b.joint == j and b.joint != 0]
+            if bis:
+                starts = np.cumsum([0] + [len(bodies[bi].hull) for bi in bis[:-1]])
+                d["table_groups"].append((j, np.ascontiguousarray(np.concatenate([bodies[bi].hull for bi in bis]).T),
+                                          starts, np.array(bis)))
+            bis = [bi for bi, b in enumerate(bodies) if b.joint == j]
+            if j and bis:
+                d["rvert_groups"].append((j, np.array(bis), np.ascontiguousarray(d["rverts"][bis].reshape(-1, 3).T)))
+        geo = robot_geometry(tool)
+        w2b = load_ur5().chain.world_to_base
+        d["_place"] = [(w2b @ b.placement) if b.joint == 0 else np.asarray(b.placement) for b in geo.bodies]
+        d["_geoms"] = [b.geometry for b in geo.bodies]
+        d["_objs"] = [fcl.CollisionObject(b.geometry, fcl.Transform()) for b in geo.bodies]
+        for v in d.values():
+            if isinstance(v, np.ndarray):
+                v.setflags(write=False)
+        cache[tool] = d
+        return d
 
     def exact(self, F: np.ndarray, bi: int, k: int) -> tuple[float, np.ndarray]:
         """python-fcl signed distance [m] of body bi to box k at frames F (7, 4, 4), and the unit
@@ -520,6 +544,26 @@ class _World:
     def box_support(self, k: int, u: np.ndarray) -> float:
         """max over box k of u . y [m]."""
         return float(u @ self.o[k] + np.abs(u @ self.R[k]) @ self.H[k])
+
+
+def _world(scene: Scene) -> _World:
+    """The :class:`_World` of ``scene``, kept per thread for the last few scenes (keyed by the tool and
+    the boxes' names, centres, sizes and angles): building one (python-fcl objects, stacked bounds)
+    costs more than a warm nudge's certification. Its python-fcl objects are posed per query, so a
+    world is never shared between threads."""
+    key = (scene.tool, tuple((b.name, np.asarray(b.center, float).tobytes(), np.asarray(b.size, float).tobytes(),
+                              np.asarray(b.rpy, float).tobytes()) for b in scene.obstacles))
+    cache = _WORLDS.__dict__.setdefault("worlds", {})
+    w = cache.get(key)
+    if w is None:
+        w = _World(scene)
+        if len(cache) >= 8:
+            cache.pop(next(iter(cache)))
+        cache[key] = w
+    return w
+
+
+_WORLDS = threading.local()
 
 
 def _frames(Q: np.ndarray) -> np.ndarray:
@@ -779,7 +823,7 @@ def certify_path(path: JointPath, scene: Scene, margin: float, per_segment: int 
     """
     if not isinstance(path, JointPath):
         raise InvalidInputError("path", "a JointPath", type(path).__name__)
-    c = _certify(_World(scene), path, _pos("margin", margin, allow_zero=True), int(per_segment))
+    c = _certify(_world(scene), path, _pos("margin", margin, allow_zero=True), int(per_segment))
     return c.ok, c.min_clearance, c.reason
 
 
@@ -1383,7 +1427,7 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
     robot = load_ur5()
     Ftcp = robot.chain.flange @ get_tool(scene.tool).tcp
     margin = spec.margin
-    w = _World(scene)
+    w = _world(scene)
     path_raw = JointPath(W_raw)
     knots = path_raw.knots
     pp = nlp.plane_points

@@ -68,24 +68,37 @@ def _hull2d(P: np.ndarray) -> np.ndarray:
 
 def footprint(tool, rotation: np.ndarray) -> tuple[np.ndarray, tuple[float, float]]:
     """The footprint (j, 2) [m] of ``tool`` (a :class:`safety.Tool`) at TCP rotation (3, 3), relative
-    to the TCP, and the z range (lo, hi) [m] of its bodies relative to the TCP."""
+    to the TCP, and the z range (lo, hi) [m] of its bodies relative to the TCP (cached per tool and
+    rotation; the array is read-only)."""
     R = np.asarray(rotation, float)
+    key = (id(tool), R.tobytes())
+    hit = _FOOTPRINTS.get(key)
+    if hit is not None and hit[0] is tool:  # the tool itself kept: an id is reused once it is gone
+        return hit[1]
     tcp = np.asarray(tool.tcp, float)
     R0 = R @ tcp[:3, :3].T  # tool0's rotation
     p0 = -R0 @ tcp[:3, 3]  # tool0's origin relative to the TCP
     if not tool.shapes:  # no body: the TCP itself
-        return np.zeros((1, 2)), (0.0, 0.0)
-    pts = np.concatenate([s.surface_points() for s in tool.shapes]) @ R0.T + p0
-    return _hull2d(pts[:, :2]), (float(pts[:, 2].min()), float(pts[:, 2].max()))
+        out = np.zeros((1, 2)), (0.0, 0.0)
+    else:
+        pts = np.concatenate([s.surface_points() for s in tool.shapes]) @ R0.T + p0
+        out = _hull2d(pts[:, :2]), (float(pts[:, 2].min()), float(pts[:, 2].max()))
+    out[0].setflags(write=False)
+    if len(_FOOTPRINTS) >= 64:
+        _FOOTPRINTS.clear()
+    _FOOTPRINTS[key] = (tool, out)
+    return out
+
+
+_FOOTPRINTS: dict = {}
 
 
 def shadows(boxes, z_range: tuple[float, float]) -> list[tuple[str, np.ndarray]]:
     """(name, shadow (4..8, 2)) of the boxes whose height range meets ``z_range`` [m]."""
     out = []
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
     for b in boxes:
-        h = np.asarray(b.size, float) / 2
-        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
-        C = corners @ b.rotation.T + np.asarray(b.center, float)
+        C = (corners * (np.asarray(b.size, float) / 2)) @ b.rotation.T + np.asarray(b.center, float)
         if C[:, 2].max() < z_range[0] or C[:, 2].min() > z_range[1]:
             continue
         out.append((b.name, _hull2d(C[:, :2])))
@@ -99,6 +112,24 @@ def _normals(poly: np.ndarray) -> np.ndarray:
     n = np.stack([e[:, 1], -e[:, 0]], 1)
     L = np.linalg.norm(n, axis=1)
     return n[L > 1e-15] / L[L > 1e-15, None]
+
+
+def _hull_normals(P: np.ndarray) -> np.ndarray:
+    """``_normals(_hull2d(P))``, cached by the points' bytes (the same footprint and shadows come again
+    in every round and for every segment); read-only."""
+    P = np.ascontiguousarray(P, float)
+    key = (P.shape, P.tobytes())
+    n = _NORMALS.get(key)
+    if n is None:
+        n = _normals(_hull2d(P))
+        n.setflags(write=False)
+        if len(_NORMALS) >= 256:
+            _NORMALS.clear()
+        _NORMALS[key] = n
+    return n
+
+
+_NORMALS: dict = {}
 
 
 def polygon_distance(A: np.ndarray, B: np.ndarray, normals: np.ndarray | None = None) -> tuple[float, np.ndarray]:
@@ -125,12 +156,67 @@ def _pair_table(P: np.ndarray, F: np.ndarray, obstacles, fixed=()) -> tuple[np.n
 
     A segment that overlaps an obstacle is pushed sideways: its direction is the segment's normal
     on the side away from the obstacle's centre (the least penetration may point along the segment,
-    which no move of its ends can mend without the neighbours running into the obstacle)."""
+    which no move of its ends can mend without the neighbours running into the obstacle).
+
+    Every (segment, obstacle) pair at once: :func:`polygon_distance`'s directions for each pair (the
+    swept footprint's edge normals, F's and the segment's; the obstacle's; the vertex-pair directions,
+    then all of them negated) in its order, the obstacles padded to one vertex count by repeating
+    their last vertex and normal (a repeat comes after what it repeats: the gap and the first
+    direction that attains it are polygon_distance's)."""
+    P = np.asarray(P, float)
+    S, K = len(P) - 1, len(obstacles)
+    D = np.empty((S, K))
+    U = np.empty((S, K, 2))
+    if S <= 0 or not K:
+        return D, U
+    # edge normals, once: the swept footprint's hull (F's hull plus the segment) has F's edges and two
+    # edges along the segment; an obstacle's are its hull's
+    nF = _hull_normals(F)
+    nO = [_hull_normals(O) for _, O in obstacles]
+    Os = [np.asarray(O, float) for _, O in obstacles]
+    mo, mn = max(len(O) for O in Os), max(len(n) for n in nO)
+    Ob = np.array([np.concatenate([O, np.repeat(O[-1:], mo - len(O), 0)]) for O in Os])  # (K, mo, 2)
+    nOb = np.array([np.concatenate([n, np.repeat(n[-1:], mn - len(n), 0)]) if len(n) else
+                    np.repeat(nF[:1], mn, 0) for n in nO])  # (K, mn, 2)
+    d = P[1:] - P[:-1]
+    L = np.linalg.norm(d, axis=1)
+    has_nd = L > 1e-15
+    nd = np.where(has_nd[:, None], np.stack([-d[:, 1], d[:, 0]], 1) / np.where(has_nd, L, 1.0)[:, None],
+                  nF[0])  # no segment normal: a repeat of F's first (changes nothing)
+    swept = np.concatenate([P[:-1, None, :] + F[None], P[1:, None, :] + F[None]], axis=1)  # (S, 2f, 2)
+    diff = (swept[:, None, :, None, :] - Ob[None, :, None, :, :]).reshape(S, K, -1, 2)  # (S, K, 2f mo, 2)
+    Ld = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
+    ok = Ld > 1e-12
+    vp = np.where(ok[..., None], diff / np.where(ok, Ld, 1.0)[..., None], nF[0])
+    Uall = np.concatenate([np.broadcast_to(nF, (S, K) + nF.shape), np.broadcast_to(nd[:, None, None, :], (S, K, 1, 2)),
+                           np.broadcast_to(nOb[None], (S,) + nOb.shape), vp], axis=2)
+    Uall = np.concatenate([Uall, -Uall], axis=2)  # (S, K, M, 2)
+    Ut = np.swapaxes(Uall, -1, -2)  # (S, K, 2, M)
+    gA = (swept[:, None] @ Ut).min(axis=2)
+    gB = (Ob[None] @ Ut).max(axis=2)
+    gap = gA - gB
+    best = np.argmax(gap, axis=2)
+    D[:] = np.take_along_axis(gap, best[..., None], axis=2)[..., 0]
+    U[:] = np.take_along_axis(Uall, best[..., None, None], axis=2)[:, :, 0]
+    for i, k in zip(*np.nonzero((D < 0) & (L[:, None] > 1e-6))):
+        O = Os[k]
+        ends = [j for j in (i, i + 1) if j in fixed]
+        if ends:  # a fixed end: the direction that separates its footprint best
+            dj, uj = polygon_distance(P[ends[0]] + F, O, np.concatenate([nF, nO[k]]))
+            if dj > 0:
+                U[i, k] = uj
+                continue
+        n = np.array([-d[i, 1], d[i, 0]]) / L[i]
+        side = ((P[i] + P[i + 1]) / 2 - O.mean(0)) @ n
+        U[i, k] = n if side >= 0 else -n
+    return D, U
+
+
+def _pair_table_loop(P: np.ndarray, F: np.ndarray, obstacles, fixed=()) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_pair_table` pair by pair (:func:`polygon_distance`): the reference the tests hold it to."""
     S = len(P) - 1
     D = np.empty((S, len(obstacles)))
     U = np.empty((S, len(obstacles), 2))
-    # edge normals, once: the swept footprint's hull (F's hull plus the segment) has F's edges and two
-    # edges along the segment; an obstacle's are its hull's
     nF = _normals(_hull2d(F))
     nO = [_normals(_hull2d(O)) for _, O in obstacles]
     for i in range(S):
@@ -142,7 +228,7 @@ def _pair_table(P: np.ndarray, F: np.ndarray, obstacles, fixed=()) -> tuple[np.n
             D[i, k], U[i, k] = polygon_distance(swept, O, np.concatenate([nF, nd, nO[k]]))
             if D[i, k] < 0 and L > 1e-6:
                 ends = [j for j in (i, i + 1) if j in fixed]
-                if ends:  # a fixed end: the direction that separates its footprint best
+                if ends:
                     dj, uj = polygon_distance(P[ends[0]] + F, O, np.concatenate([nF, nO[k]]))
                     if dj > 0:
                         U[i, k] = uj

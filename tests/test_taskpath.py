@@ -190,6 +190,24 @@ def test_planar_nudge_clears_a_blocked_polyline(rng):
         assert small.status == "failed" and "trust region" in small.reason
 
 
+def test_pair_table_at_once_equals_pair_by_pair(rng):
+    """The vectorised (segment, obstacle) table gives polygon_distance's distance and direction for
+    every pair, with obstacles of different vertex counts, overlapping segments and fixed ends."""
+    from postproc.planar import _hull2d, _pair_table, _pair_table_loop
+
+    F = _hull2d(rng.uniform(-0.03, 0.03, (6, 2)))
+    overlaps = 0
+    for _ in range(20):
+        obstacles = [("box", _box_poly(rng)), ("hex", _hull2d(rng.uniform(-0.05, 0.05, (8, 2)) + rng.uniform(-0.2, 0.2, 2)))]
+        P = rng.uniform(-0.25, 0.25, (int(rng.integers(2, 9)), 2))
+        fixed = {0, len(P) - 1}
+        D1, U1 = _pair_table(P, F, obstacles, fixed)
+        D2, U2 = _pair_table_loop(P, F, obstacles, fixed)
+        assert np.abs(D1 - D2).max() < 1e-12 and np.abs(U1 - U2).max() < 1e-9
+        overlaps += int((D2 < 0).sum())
+    assert overlaps > 0  # the pushed-sideways directions were compared too
+
+
 def test_footprint_of_the_gripper_is_its_box():
     F, (zlo, zhi) = footprint(get_tool("gripper_cube"), DOWN)
     assert np.allclose(np.sort(np.abs(F), axis=0).max(0), [0.03, 0.02])
