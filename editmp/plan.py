@@ -442,7 +442,7 @@ def _nudge(ctx: _Stage, raw: np.ndarray, partial: dict, timings: dict) -> _Shape
             W = task.exact_approach(scene, res.waypoints) if m < len(W_law) else np.array(res.waypoints)
             knots = res.path.knots
             nres = res
-        P = tcp_positions(W, tcp)
+        P = P_law if W is W_law or np.array_equal(W, W_law) else tcp_positions(W, tcp)
         move = float(np.linalg.norm(P[1:] - P_law[1:], axis=1).max())
         jmove = float(np.abs(W - W_law).max())
         figs = {"tcp_move": move, "joint_move": jmove, "trust_tcp": cfg.trust_tcp, "trust_joint": cfg.trust_joint}

@@ -240,12 +240,12 @@ def branches(q: np.ndarray) -> np.ndarray:
 def _branches_of(q: np.ndarray, J: np.ndarray) -> np.ndarray:
     """:func:`branches` of q (n, 6) from its joint poses J (n, 6, 4, 4)."""
     ch = load_ur5().chain
-    # wrist_1's origin in the pan joint's frame: R0^T (p3 - p0) (a rigid inverse, not a 4x4 inverse)
-    p_wc = np.einsum("nji,nj->ni", J[:, 0, :3, :3], J[:, 3, :3, 3] - J[:, 0, :3, 3])
     lift = ch.placements[1, :3, :3] @ ch.axes[1]
     reach = np.cross(lift, ch.axes[0])
+    # wrist_1's origin in the pan joint's frame, along the reach: (R0^T (p3 - p0)) . reach = (p3 - p0) . R0 reach
+    side = ((J[:, 3, :3, 3] - J[:, 0, :3, 3])[:, None, :] @ (J[:, 0, :3, :3] @ reach)[:, :, None])[:, 0, 0]
     sg = lambda v: np.where(v >= 0, 1, -1)  # noqa: E731
-    return np.stack([sg(p_wc @ reach), sg(np.sin(q[:, 2])), sg(np.sin(q[:, 4]))], 1)
+    return np.stack([sg(side), sg(np.sin(q[:, 2])), sg(np.sin(q[:, 4]))], 1)
 
 
 # The UR5's closed-form IK, used as the predictor of the Newton steps (:func:`_ik_solve`): its DH
@@ -262,40 +262,37 @@ def _closed_form(R: np.ndarray, p: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
     positions p (n, 3) in ``base``, each on the branch (:func:`branches`' signs, from the DH angles)
     of q_ref (n, 6) and within 2 pi of it joint by joint (NaN where the pose is out of reach)."""
     d1, a2, a3, d4, d5, d6 = _DH
-    z6 = R[:, :, 2]
-    p5 = p - d6 * z6  # wrist_3's origin
-    s2, c2 = np.sin(q_ref[:, 1]), np.cos(q_ref[:, 1])
-    s23, c23 = np.sin(q_ref[:, 1] + q_ref[:, 2]), np.cos(q_ref[:, 1] + q_ref[:, 2])
-    shoulder = np.where(-(a2 * c2 + a3 * c23) >= 0, 1.0, -1.0)
-    elbow = np.where(np.sin(q_ref[:, 2]) >= 0, 1.0, -1.0)
-    wrist = np.where(np.sin(q_ref[:, 4]) >= 0, 1.0, -1.0)
+    n = len(p)
+    # both shoulder solutions at once: rows 0..n-1 the first, n..2n-1 the second (the branch picks below)
+    R2, q_ref2 = np.concatenate([R, R]), np.concatenate([q_ref, q_ref])
+    z6 = R2[:, :, 2]
+    p5 = np.concatenate([p, p]) - d6 * z6  # wrist_3's origin
+    shoulder = np.where(-(a2 * np.cos(q_ref2[:, 1]) + a3 * np.cos(q_ref2[:, 1] + q_ref2[:, 2])) >= 0, 1.0, -1.0)
+    elbow = np.where(np.sin(q_ref2[:, 2]) >= 0, 1.0, -1.0)
+    wrist = np.where(np.sin(q_ref2[:, 4]) >= 0, 1.0, -1.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         psi = np.arctan2(p5[:, 1], p5[:, 0])
         al = np.arcsin(d4 / np.hypot(p5[:, 0], p5[:, 1]))
-        out = []
-        for q1 in (psi + al, psi + np.pi - al):  # the two shoulder solutions; the branch picks one below
-            s1, c1 = np.sin(q1), np.cos(q1)
-            # R_01^T R_06 = Rz(q2 + q3 + q4) Ry(-q5) Rz(q6): its last row is z1^T R_06, z1 = (s1, -c1, 0)
-            m20 = s1 * R[:, 0, 0] - c1 * R[:, 1, 0]
-            m21 = s1 * R[:, 0, 1] - c1 * R[:, 1, 1]
-            m22 = s1 * R[:, 0, 2] - c1 * R[:, 1, 2]
-            q5 = wrist * np.arccos(np.clip(m22, -1.0, 1.0))
-            s5 = np.sin(q5)
-            q6 = np.arctan2(-m21 / s5, m20 / s5)
-            a = np.arctan2(z6[:, 2] / -s5, (c1 * z6[:, 0] + s1 * z6[:, 1]) / -s5)  # q2 + q3 + q4
-            # wrist_2's origin in frame 1: the wrist_3 origin less d5 along joint 5's axis (sin a, -cos a, 0)
-            px = c1 * p5[:, 0] + s1 * p5[:, 1] - d5 * np.sin(a)
-            py = p5[:, 2] - d1 + d5 * np.cos(a)
-            c3 = (px**2 + py**2 - a2**2 - a3**2) / (2 * a2 * a3)
-            q3 = elbow * np.arccos(np.where(np.abs(c3) <= 1.0, c3, np.nan))
-            q2 = np.arctan2(py, px) - np.arctan2(a3 * np.sin(q3), a2 + a3 * np.cos(q3))
-            q = np.stack([q1, q2, q3, a - q2 - q3, q5, q6], 1)
-            q = q_ref + (q - q_ref + np.pi) % (2 * np.pi) - np.pi  # each joint the turn nearest the reference
-            on = np.where(-px >= 0, 1.0, -1.0) == shoulder
-            out.append((q, np.where(on, np.abs(q - q_ref).max(1), np.inf)))
+        q1 = psi + np.concatenate([al[:n], np.pi - al[n:]])
+        s1, c1 = np.sin(q1), np.cos(q1)
+        # R_01^T R_06 = Rz(q2 + q3 + q4) Ry(-q5) Rz(q6): its last row is z1^T R_06, z1 = (s1, -c1, 0)
+        m2 = s1[:, None] * R2[:, 0, :] - c1[:, None] * R2[:, 1, :]
+        q5 = wrist * np.arccos(np.clip(m2[:, 2], -1.0, 1.0))
+        s5 = np.sin(q5)
+        q6 = np.arctan2(-m2[:, 1] / s5, m2[:, 0] / s5)
+        a = np.arctan2(z6[:, 2] / -s5, (c1 * z6[:, 0] + s1 * z6[:, 1]) / -s5)  # q2 + q3 + q4
+        # wrist_2's origin in frame 1: the wrist_3 origin less d5 along joint 5's axis (sin a, -cos a, 0)
+        px = c1 * p5[:, 0] + s1 * p5[:, 1] - d5 * np.sin(a)
+        py = p5[:, 2] - d1 + d5 * np.cos(a)
+        c3 = (px**2 + py**2 - a2**2 - a3**2) / (2 * a2 * a3)
+        q3 = elbow * np.arccos(np.where(np.abs(c3) <= 1.0, c3, np.nan))
+        q2 = np.arctan2(py, px) - np.arctan2(a3 * np.sin(q3), a2 + a3 * np.cos(q3))
+        q = np.stack([q1, q2, q3, a - q2 - q3, q5, q6], 1)
+        q = q_ref2 + (q - q_ref2 + np.pi) % (2 * np.pi) - np.pi  # each joint the turn nearest the reference
+        dist = np.where(np.where(-px >= 0, 1.0, -1.0) == shoulder, np.abs(q - q_ref2).max(1), np.inf)
     # both solutions can lie on the branch (its shoulder sign is the wrist's side, not the choice of
     # q1): the one nearer the reference
-    (qa, da), (qb, db) = out
+    qa, qb, da, db = q[:n], q[n:], dist[:n], dist[n:]
     return np.where((da <= db)[:, None], qa, np.where(np.isfinite(db)[:, None], qb, np.nan))
 
 
