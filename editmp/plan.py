@@ -439,7 +439,10 @@ def _nudge(ctx: _Stage, raw: np.ndarray, partial: dict, timings: dict) -> _Shape
                                              f"region ({cfg.trust_tcp * 1e3:.0f} mm, {cfg.trust_joint:.2f} rad): "
                                              f"{res.reason}", {**partial, "nudge": res},
                                     {"trust_tcp": cfg.trust_tcp, "trust_joint": cfg.trust_joint})
-            W = task.exact_approach(scene, res.waypoints) if m < len(W_law) else np.array(res.waypoints)
+            if m < len(W_law) and np.array_equal(res.waypoints, W_law[:m]):
+                W = W_law  # the transit as the law put it (already clear): the approach is the law's
+            else:
+                W = task.exact_approach(scene, res.waypoints) if m < len(W_law) else np.array(res.waypoints)
             knots = res.path.knots
             nres = res
         P = P_law if W is W_law or np.array_equal(W, W_law) else tcp_positions(W, tcp)

@@ -52,8 +52,9 @@ clearance >= margin at *every* s, so at every time sample of any time law along 
 "already_clear". Otherwise it solves, certifies the result and, if that fails, solves again from
 there with slots chosen anew (at most ``max_rounds`` solves). Each solve is the SQP's (from
 waypoints near the solution 2-5 iterations, 3-4 ms, against IPOPT's ~10 of ~1.3 ms);
-where it does not succeed (a QP it cannot solve, no step, out of iterations) IPOPT solves that
-round from the same start. The SQP ends on its active bounds, so its goal, plane, orientation and
+where it does not succeed (a QP it cannot solve, no step, out of iterations), its last iterate
+(within the variable bounds) is certified and checked against the spec first, and only where
+either says no does IPOPT solve that round from the same start. The SQP ends on its active bounds, so its goal, plane, orientation and
 TCP rows ask :data:`SQP_INSET` of their normalised band inside. Expected failures are statuses with
 the reason: the start or the fixed base closer than the margin, a spec that contradicts itself (a
 waypoint farther from the plane than it may move), IPOPT's infeasibility or no certified result.
@@ -1507,7 +1508,18 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
     iters, t_solve, ret = 0, 0.0, ""
     cert_new, W_new, path_new, nslots = cert_cur, W_cur, path_cur, 0
     kept: list = []
+
+    def _certified(x):
+        """(W, path, certificate, '') of the iterate x where its path is certified and meets the spec, else None."""
+        W = np.vstack([W_raw[:1], x.reshape(m - 1, 6)])
+        path = JointPath(W, knots)
+        cert = _certify(w, path, margin, spec.samples_per_segment)
+        if cert.ok and not _spec_violation(W, path, spec, Ftcp, W_raw, s_plane, limits, gi):
+            return W, path, cert, ""
+        return None
+
     for rnd in range(1, max_rounds + 1):
+        pre = None
         buffer = SLOT_MOTION * 2 ** (rnd - 1)  # later rounds keep more of the motion bound in hand
         if kept:  # the last round's slots at this path (their sample's motion bound as it was)
             F_kept = _frames(path_cur(np.array([c[2] for c in kept])))
@@ -1535,8 +1547,12 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
             iters += int(st.get("iter_count", 0))
             x = np.asarray(sol["x"]).ravel()
             if not (st.get("success", False) and np.all(np.isfinite(x))):
-                x = None
+                # an SQP out of iterations often ends on a clear path already: the certificate and the
+                # spec decide, as they do for IPOPT's result; IPOPT solves the round only where they say no
+                pre = _certified(np.clip(x, lbx, ubx)) if np.all(np.isfinite(x)) else None
+                x = None if pre is None else pre[0][1:].reshape(-1)
         if x is None:
+            pre = None
             ipopt = nlp.solver
             sol = ipopt(x0=x0, p=p, lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx)
             st = ipopt.stats()
@@ -1544,13 +1560,16 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
             x = np.asarray(sol["x"]).ravel()
         ret = str(st.get("return_status", ""))
         t_solve += time.perf_counter() - t0
-        W_new = np.vstack([W_raw[:1], x.reshape(m - 1, 6)])
-        if not np.all(np.isfinite(W_new)):
-            return result("failed", ret, W_cur, path_cur, cert_cur, iters, rnd, t_solve, nslots,
-                          f"IPOPT: {ret} (non-finite iterate)")
-        path_new = JointPath(W_new, knots)
-        cert_new = _certify(w, path_new, margin, spec.samples_per_segment)
-        why = _spec_violation(W_new, path_new, spec, Ftcp, W_raw, s_plane, limits, gi)
+        if pre is not None:
+            W_new, path_new, cert_new, why = pre
+        else:
+            W_new = np.vstack([W_raw[:1], x.reshape(m - 1, 6)])
+            if not np.all(np.isfinite(W_new)):
+                return result("failed", ret, W_cur, path_cur, cert_cur, iters, rnd, t_solve, nslots,
+                              f"IPOPT: {ret} (non-finite iterate)")
+            path_new = JointPath(W_new, knots)
+            cert_new = _certify(w, path_new, margin, spec.samples_per_segment)
+            why = _spec_violation(W_new, path_new, spec, Ftcp, W_raw, s_plane, limits, gi)
         if cert_new.ok and not why:  # the certificate and the spec decide, whatever IPOPT's status
             return result("solved", ret, W_new, path_new, cert_new, iters, rnd, t_solve, nslots, "")
         # next round from here: slots (and their separating directions) set up again at this path

@@ -324,6 +324,12 @@ def _branch_signs(q: np.ndarray) -> np.ndarray:
                      sg(np.sin(q[:, 4]))], 1)
 
 
+def _branches_fast(q: np.ndarray) -> np.ndarray:
+    """:func:`branches` of q (n, 6), from the DH angles where :func:`_predictor_ok` found them equal
+    (no kinematics), else by :func:`branches`."""
+    return _branch_signs(q) if _predictor_ok() else branches(q)
+
+
 def _predict(R: np.ndarray, P: np.ndarray, seeds: np.ndarray, Ft: np.ndarray) -> tuple[np.ndarray, bool]:
     """Start configurations (n, 6) for Newton: the closed-form solution on each seed's branch where
     it lies within :data:`PREDICT_RADIUS` of the seed, else the seed; and whether any row was predicted."""
@@ -408,9 +414,9 @@ def ik_points(R, P, seeds, tcp, branch_of=None, what: str = "point") -> np.ndarr
             q[j] = qj[0]
         Tj = None
     if branch_of is None:
-        want = branches(seeds)
+        want = _branches_fast(seeds)
     else:
-        want = np.broadcast_to(branches(np.asarray(branch_of, float)[None]), q.shape[:1] + (3,))
+        want = np.broadcast_to(_branches_fast(np.asarray(branch_of, float)[None]), q.shape[:1] + (3,))
     got = branches(q) if Tj is None else _branches_of(q, Tj)
     bad = np.nonzero(np.any(got != want, axis=1))[0]
     if len(bad):
@@ -504,7 +510,7 @@ def _realise_line(line: Line, tcp: np.ndarray, where: str):
                            f"({start_err:.2g} rad off, more than {START_TOL:g})", where)
     q[0] = Q[0]  # exactly where the robot is (a start written with a few decimals is a hair off the law)
     br = branches(q) if Tj is None else _branches_of(q, Tj)
-    br[0] = branches(q[:1])[0]  # the poses were of the IK's own first configuration
+    br[0] = _branches_fast(q[:1])[0]  # the poses were of the IK's own first configuration
     bad = np.nonzero(np.any(br != br[0], axis=1))[0]
     if len(bad):
         raise PathLawError(f"the IK branch changes along the path (from {tuple(br[0])} to {tuple(br[bad[0]])})",
