@@ -15,7 +15,8 @@ The motion rests between consecutive pieces. :func:`realise` turns a law into a
 :class:`~postproc.path.JointPath` that the clearance check, the time law and the certificate all
 work on: a Line is sampled densely along its TCP path (at most :data:`STEP` apart, arcs in steps
 of at most 10 degrees) and each sample is lifted by IK (:func:`ik_along`: batched Newton steps on
-the SE(3) error from the joint-space interpolation of the segment's end configurations, then
+the SE(3) error from the joint-space interpolation of the segment's end configurations, started
+at the UR5's closed-form solution on each seed's branch where it lies near the seed, then
 checked: the residual below 1e-9 m / 1e-9 rad, the UR5 branch (shoulder, elbow, wrist signs) of
 every sample that of the piece's start, no joint step between neighbouring samples above
 :data:`MAX_STEP`); the cubic spline through those samples (knots by TCP arc length) stays on the

@@ -203,6 +203,47 @@ def test_sqp_and_ipopt_alone_both_clear_a_pushed_waypoint(demos, solver, monkeyp
     assert np.all(np.abs(tcp_z - spec.plane.offset) <= spec.plane.tolerance - inset + 1e-6)
 
 
+class _Reporting:
+    """A solver that runs the real one and reports ``success`` as told (for the SQP's fallback)."""
+
+    def __init__(self, real, success, x=None):
+        self.real, self.success, self.x, self.calls = real, success, x, 0
+
+    def __call__(self, **kw):
+        self.calls += 1
+        sol = self.real(**kw)
+        return sol if self.x is None else {**sol, "x": self.x(kw)}
+
+    def stats(self):
+        return {**self.real.stats(), "success": self.success, "return_status": "Maximum_Iterations_Exceeded"}
+
+
+def test_an_sqp_out_of_iterations_on_a_clear_path_needs_no_ipopt(demos):
+    """The SQP's last iterate decides where it is certified and meets the spec (IPOPT is not asked);
+    where it is not (here: the start of the round, the pushed waypoints), IPOPT solves the round."""
+    sc, tau, ch = demos["avoid"][0]
+    W, _ = _push_into_b(sc, tau)
+    spec = get_task("avoid").nudge_spec(sc)
+    nlp = build_clearance_nlp(len(sc.obstacles), sc.tool, spec)
+    ipopt_calls = []
+
+    def no_ipopt():
+        ipopt_calls.append(1)
+        return nlp.ipopt()
+
+    sqp = _Reporting(nlp.sqp, success=False)
+    res = nudge(replace(nlp, sqp=sqp, ipopt=no_ipopt), W, sc, spec)
+    assert res.status == "solved" and res.certified and res.return_status == "Maximum_Iterations_Exceeded"
+    assert not ipopt_calls and sqp.calls == res.rounds
+    assert ch.check_path(res.path(DENSE), spec.margin - 1e-4).ok
+    assert _goal_error(res, spec, sc) <= spec.goal_tolerance + 1e-6
+    # an iterate that is not clear (the SQP "stops" where it started): IPOPT solves the round
+    stuck = _Reporting(nlp.sqp, success=False, x=lambda kw: np.asarray(kw["x0"], float))
+    res2 = nudge(replace(nlp, sqp=stuck, ipopt=no_ipopt), W, sc, spec)
+    assert ipopt_calls and res2.status == "solved" and res2.certified
+    assert ch.check_path(res2.path(DENSE), spec.margin - 1e-4).ok
+
+
 def test_perturbed_chair_movement_is_nudged_clear(demos):
     sc, tau, ch = demos["chair"][0]
     spec = get_task("chair").nudge_spec(sc)
