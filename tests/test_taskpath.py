@@ -47,6 +47,43 @@ def test_ik_along_reaches_random_poses(rng):
     assert np.abs(T2 - T).max() < 1e-8
 
 
+def test_closed_form_ik_solves_every_branch(rng):
+    """The UR5's closed form, on the branch of a reference configuration, gives back a configuration
+    with that pose (by the model's own kinematics) on that branch; where the reference is the
+    configuration itself, that configuration (away from singularities)."""
+    import postproc.taskpath as TP
+
+    assert TP._predictor_ok()
+    q0 = rng.uniform(-3.0, 3.0, (400, 6))
+    T = fk_batch(q0)
+    q = TP._closed_form(T[:, :3, :3], T[:, :3, 3], q0)
+    ok = np.all(np.isfinite(q), axis=1)
+    assert ok.mean() > 0.95  # NaN only where the wrist or shoulder is singular
+    assert np.abs(fk_batch(q[ok]) - T[ok]).max() < 1e-9
+    assert np.array_equal(TP.branches(q[ok]), TP.branches(q0[ok]))
+    regular = ok & (np.abs(np.sin(q0[:, 4])) > 0.1) & (np.abs(np.sin(q0[:, 2])) > 0.1)
+    assert np.abs(q[regular] - q0[regular]).max() < 1e-8
+
+
+def test_ik_along_without_the_closed_form_reaches_the_same_solution(rng, monkeypatch):
+    """Where the closed form does not describe the model (wrong DH numbers here), Newton starts from
+    the seeds and converges to the same configurations."""
+    import postproc.taskpath as TP
+
+    q0 = rng.uniform(-2.0, 2.0, (60, 6))
+    q0 = q0[(np.abs(np.sin(q0[:, 4])) > 0.2) & (np.abs(np.sin(q0[:, 2])) > 0.2)]
+    tcp = get_tool("screwdriver").tcp
+    T = fk_batch(q0, tcp)
+    seeds = q0 + rng.normal(0, 0.02, q0.shape)
+    q1, r1 = ik_along(T[:, :3, :3], T[:, :3, 3], seeds, tcp)
+    monkeypatch.setattr(TP, "_DH", (0.09, -0.43, -0.39, 0.11, 0.095, 0.08))
+    monkeypatch.setattr(TP, "_PREDICTOR", {})
+    assert not TP._predictor_ok()
+    q2, r2 = ik_along(T[:, :3, :3], T[:, :3, 3], seeds, tcp)
+    assert r1 < 1e-9 and r2 < 1e-9
+    assert np.abs(q1 - q0).max() < 1e-7 and np.abs(q2 - q0).max() < 1e-7
+
+
 def _rect_law(scene):
     task = get_task("rectangle")
     W = task.law_waypoints(scene, task.demonstrate(scene, np.random.default_rng(0)))
