@@ -666,9 +666,11 @@ def _motion(w: _World, dq: np.ndarray, rho: np.ndarray, F: np.ndarray) -> tuple[
     return np.einsum("ni,nbi->nb", dq, arm), np.einsum("ni,nbi->nb", dq * tilt, arm)
 
 
-def _dq_cover(path: JointPath, s: np.ndarray) -> np.ndarray:
-    """Dq (n, 6): bound of |q(s') - q(s_j)| over the covering interval of each sample s_j."""
-    q, q2 = path(s), np.abs(path(s, 2))
+def _dq_cover(path: JointPath, s: np.ndarray, q: np.ndarray | None = None, q2: np.ndarray | None = None) -> np.ndarray:
+    """Dq (n, 6): bound of |q(s') - q(s_j)| over the covering interval of each sample s_j (q, q2: the
+    path and the magnitude of its second derivative at s, where already evaluated)."""
+    if q is None:
+        q, q2 = path(s), np.abs(path(s, 2))
     mids = (s[1:] + s[:-1]) / 2
     qm, q2m = path(mids), np.abs(path(mids, 2))
     h = (mids - s[:-1])[:, None]
@@ -741,11 +743,11 @@ class _Samples:
         point keeps min(lb_j, lb_j+1) - M/8 - sum_i E_i R_ib over the interval, and sample j, whose
         cover lies in the two intervals beside it, the smaller of their two bounds.
         """
-        D, Dz = _motion(self.w, _dq_cover(self.path, self.s), self.rho, self.F)
+        q, q2 = self.path(self.s), np.abs(self.path(self.s, 2))
+        D, Dz = _motion(self.w, _dq_cover(self.path, self.s, q, q2), self.rho, self.F)
         out = np.repeat(D[:, :, None], len(self.w.box_names), axis=2)
         out[:, :, -1] = Dz  # the table
         if len(self.s) >= 2:
-            q, q2 = self.path(self.s), np.abs(self.path(self.s, 2))
             dq = np.abs(np.diff(q, axis=0))  # (n-1, 6)
             E = np.diff(self.s)[:, None] ** 2 / 8 * np.maximum(q2[:-1], q2[1:])  # (n-1, 6)
             R = self.w.mradii * self.w.moved  # (nb, 6)
