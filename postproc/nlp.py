@@ -54,8 +54,8 @@ there with slots chosen anew (at most ``max_rounds`` solves). Each solve is the 
 waypoints near the solution 2-5 iterations, 3-4 ms, against IPOPT's ~10 of ~1.3 ms);
 where it does not succeed (a QP it cannot solve, no step, out of iterations), its last iterate
 (within the variable bounds) is certified and checked against the spec first, and only where
-either says no does IPOPT solve that round from the same start. The SQP ends on its active bounds, so its goal, plane, orientation and
-TCP rows ask :data:`SQP_INSET` of their normalised band inside. Expected failures are statuses with
+either says no does IPOPT solve that round from the same start. The SQP ends on its active
+bounds, so its goal, plane, orientation and TCP rows ask :data:`SQP_INSET` of their normalised band inside. Expected failures are statuses with
 the reason: the start or the fixed base closer than the margin, a spec that contradicts itself (a
 waypoint farther from the plane than it may move), IPOPT's infeasibility or no certified result.
 

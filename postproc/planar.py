@@ -174,20 +174,21 @@ def _pair_table(P: np.ndarray, F: np.ndarray, obstacles, fixed=()) -> tuple[np.n
     nF = _hull_normals(F)
     nO = [_hull_normals(O) for _, O in obstacles]
     Os = [np.asarray(O, float) for _, O in obstacles]
+    fill = nF[0] if len(nF) else np.array([1.0, 0.0])  # pads the directions: an extra one never changes the largest gap
     mo, mn = max(len(O) for O in Os), max(len(n) for n in nO)
     Ob = np.array([np.concatenate([O, np.repeat(O[-1:], mo - len(O), 0)]) for O in Os])  # (K, mo, 2)
     nOb = np.array([np.concatenate([n, np.repeat(n[-1:], mn - len(n), 0)]) if len(n) else
-                    np.repeat(nF[:1], mn, 0) for n in nO])  # (K, mn, 2)
+                    np.repeat(fill[None], mn, 0) for n in nO]).reshape(K, mn, 2)  # (K, mn, 2)
     d = P[1:] - P[:-1]
     L = np.linalg.norm(d, axis=1)
     has_nd = L > 1e-15
     nd = np.where(has_nd[:, None], np.stack([-d[:, 1], d[:, 0]], 1) / np.where(has_nd, L, 1.0)[:, None],
-                  nF[0])  # no segment normal: a repeat of F's first (changes nothing)
+                  fill)  # no segment normal: a repeat of F's first (changes nothing)
     swept = np.concatenate([P[:-1, None, :] + F[None], P[1:, None, :] + F[None]], axis=1)  # (S, 2f, 2)
     diff = (swept[:, None, :, None, :] - Ob[None, :, None, :, :]).reshape(S, K, -1, 2)  # (S, K, 2f mo, 2)
     Ld = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
     ok = Ld > 1e-12
-    vp = np.where(ok[..., None], diff / np.where(ok, Ld, 1.0)[..., None], nF[0])
+    vp = np.where(ok[..., None], diff / np.where(ok, Ld, 1.0)[..., None], fill)
     Uall = np.concatenate([np.broadcast_to(nF, (S, K) + nF.shape), np.broadcast_to(nd[:, None, None, :], (S, K, 1, 2)),
                            np.broadcast_to(nOb[None], (S,) + nOb.shape), vp], axis=2)
     Uall = np.concatenate([Uall, -Uall], axis=2)  # (S, K, M, 2)

@@ -235,7 +235,8 @@ def test_pair_table_at_once_equals_pair_by_pair(rng):
     F = _hull2d(rng.uniform(-0.03, 0.03, (6, 2)))
     overlaps = 0
     for _ in range(20):
-        obstacles = [("box", _box_poly(rng)), ("hex", _hull2d(rng.uniform(-0.05, 0.05, (8, 2)) + rng.uniform(-0.2, 0.2, 2)))]
+        hexagon = _hull2d(rng.uniform(-0.05, 0.05, (8, 2)) + rng.uniform(-0.2, 0.2, 2))
+        obstacles = [("box", _box_poly(rng)), ("hex", hexagon)]
         P = rng.uniform(-0.25, 0.25, (int(rng.integers(2, 9)), 2))
         fixed = {0, len(P) - 1}
         D1, U1 = _pair_table(P, F, obstacles, fixed)
