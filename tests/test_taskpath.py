@@ -47,6 +47,43 @@ def test_ik_along_reaches_random_poses(rng):
     assert np.abs(T2 - T).max() < 1e-8
 
 
+def test_closed_form_ik_solves_every_branch(rng):
+    """The UR5's closed form, on the branch of a reference configuration, gives back a configuration
+    with that pose (by the model's own kinematics) on that branch; where the reference is the
+    configuration itself, that configuration (away from singularities)."""
+    import postproc.taskpath as TP
+
+    assert TP._predictor_ok()
+    q0 = rng.uniform(-3.0, 3.0, (400, 6))
+    T = fk_batch(q0)
+    q = TP._closed_form(T[:, :3, :3], T[:, :3, 3], q0)
+    ok = np.all(np.isfinite(q), axis=1)
+    assert ok.mean() > 0.95  # NaN only where the wrist or shoulder is singular
+    assert np.abs(fk_batch(q[ok]) - T[ok]).max() < 1e-9
+    assert np.array_equal(TP.branches(q[ok]), TP.branches(q0[ok]))
+    regular = ok & (np.abs(np.sin(q0[:, 4])) > 0.1) & (np.abs(np.sin(q0[:, 2])) > 0.1)
+    assert np.abs(q[regular] - q0[regular]).max() < 1e-8
+
+
+def test_ik_along_without_the_closed_form_reaches_the_same_solution(rng, monkeypatch):
+    """Where the closed form does not describe the model (wrong DH numbers here), Newton starts from
+    the seeds and converges to the same configurations."""
+    import postproc.taskpath as TP
+
+    q0 = rng.uniform(-2.0, 2.0, (60, 6))
+    q0 = q0[(np.abs(np.sin(q0[:, 4])) > 0.2) & (np.abs(np.sin(q0[:, 2])) > 0.2)]
+    tcp = get_tool("screwdriver").tcp
+    T = fk_batch(q0, tcp)
+    seeds = q0 + rng.normal(0, 0.02, q0.shape)
+    q1, r1 = ik_along(T[:, :3, :3], T[:, :3, 3], seeds, tcp)
+    monkeypatch.setattr(TP, "_DH", (0.09, -0.43, -0.39, 0.11, 0.095, 0.08))
+    monkeypatch.setattr(TP, "_PREDICTOR", {})
+    assert not TP._predictor_ok()
+    q2, r2 = ik_along(T[:, :3, :3], T[:, :3, 3], seeds, tcp)
+    assert r1 < 1e-9 and r2 < 1e-9
+    assert np.abs(q1 - q0).max() < 1e-7 and np.abs(q2 - q0).max() < 1e-7
+
+
 def _rect_law(scene):
     task = get_task("rectangle")
     W = task.law_waypoints(scene, task.demonstrate(scene, np.random.default_rng(0)))
@@ -190,6 +227,25 @@ def test_planar_nudge_clears_a_blocked_polyline(rng):
         assert small.status == "failed" and "trust region" in small.reason
 
 
+def test_pair_table_at_once_equals_pair_by_pair(rng):
+    """The vectorised (segment, obstacle) table gives polygon_distance's distance and direction for
+    every pair, with obstacles of different vertex counts, overlapping segments and fixed ends."""
+    from postproc.planar import _hull2d, _pair_table, _pair_table_loop
+
+    F = _hull2d(rng.uniform(-0.03, 0.03, (6, 2)))
+    overlaps = 0
+    for _ in range(20):
+        hexagon = _hull2d(rng.uniform(-0.05, 0.05, (8, 2)) + rng.uniform(-0.2, 0.2, 2))
+        obstacles = [("box", _box_poly(rng)), ("hex", hexagon)]
+        P = rng.uniform(-0.25, 0.25, (int(rng.integers(2, 9)), 2))
+        fixed = {0, len(P) - 1}
+        D1, U1 = _pair_table(P, F, obstacles, fixed)
+        D2, U2 = _pair_table_loop(P, F, obstacles, fixed)
+        assert np.abs(D1 - D2).max() < 1e-12 and np.abs(U1 - U2).max() < 1e-9
+        overlaps += int((D2 < 0).sum())
+    assert overlaps > 0  # the pushed-sideways directions were compared too
+
+
 def test_footprint_of_the_gripper_is_its_box():
     F, (zlo, zhi) = footprint(get_tool("gripper_cube"), DOWN)
     assert np.allclose(np.sort(np.abs(F), axis=0).max(0), [0.03, 0.02])
@@ -305,14 +361,14 @@ def test_sample_by_sample_ik_when_the_batch_does_not_converge(monkeypatch):
     task = get_task("rectangle")
     sc = task.sample_scene("high", 3)
     law = task.path_law(sc, task.law_waypoints(sc, task.demonstrate(sc, np.random.default_rng(0))))
-    orig, calls = TP.ik_along, []
+    orig, calls = TP._ik_solve, []
 
     def first_fails(*a, **kw):
-        q, res = orig(*a, **kw)
+        q, res, Tj = orig(*a, **kw)
         calls.append(1)
-        return (q, 1.0) if len(calls) == 1 else (q, res)
+        return (q, 1.0, None) if len(calls) == 1 else (q, res, Tj)
 
-    monkeypatch.setattr(TP, "ik_along", first_fails)
+    monkeypatch.setattr(TP, "_ik_solve", first_fails)
     tp = realise(law)
     assert len(calls) > 2
     f = figures(sc.to_dict(), tp.path(np.linspace(0, 1, 2001)))
