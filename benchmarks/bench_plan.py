@@ -49,6 +49,10 @@ SEED0 = 300000
 def worker(tree: str, controller: str, threads: int, trust: str = "") -> int:
     """Plan scenes named on stdin ("task seed" per line, "warm task" to warm up), one JSON line out each."""
     sys.path.insert(0, tree)
+    # this script's own imports (benchmarks._results) loaded this checkout's ``safety``: drop the
+    # project's modules so that every package of the side comes from its own tree
+    for name in [m for m in sys.modules if m.split(".")[0] in ("safety", "postproc", "editmp")]:
+        del sys.modules[name]
     # the answers get their own copy of stdout; whatever a library prints (C level too) goes to stderr
     answers = os.fdopen(os.dup(1), "w")
     os.dup2(2, 1)
@@ -64,6 +68,12 @@ def worker(tree: str, controller: str, threads: int, trust: str = "") -> int:
     if trust:  # "tcp,joint": the trust region [m], [rad] (only for a tree whose PlanConfig has it)
         extra = dict(zip(("trust_tcp", "trust_joint"), map(float, trust.split(","))))
     cfg = PlanConfig(controller=controller, **extra)
+    import postproc
+    import safety
+
+    where = [editmp.__file__, postproc.__file__, safety.__file__]
+    if not all(Path(w).resolve().is_relative_to(Path(tree).resolve()) for w in where):
+        raise RuntimeError(f"a side's packages come from another tree than {tree}: {where}")
     print(json.dumps({"ready": editmp.__file__}), file=answers, flush=True)
     for line in sys.stdin:
         task, seed = line.split()
@@ -97,6 +107,7 @@ class _Side:
     def __init__(self, name: str, tree: Path, controller: str, threads: int, trust: str = ""):
         self.name = name
         env = dict(os.environ, PYTHONPATH=str(tree))
+        env.setdefault("OMP_NUM_THREADS", str(threads))  # numpy's BLAS on as many threads as torch
         self.proc = subprocess.Popen([sys.executable, __file__, "--worker", str(tree), "--controller", controller,
                                       "--threads", str(threads), "--trust", trust], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True, env=env, cwd=str(tree))
