@@ -29,8 +29,11 @@ anchor polyline in the workspace (``R_pj`` is the checker's motion bound of pair
 joint j), so certifying the anchors at ``margin + delta`` certifies the samples at ``margin``.
 ``delta`` is kept under ``thin_tol``. If the thinned check fails, the full sample polyline is
 checked, so thinning never turns a good trajectory into a failed one. The check asks for the
-margin only (``tighten=0``): ``min_clearance`` is a valid lower bound, not the tightest one;
-``min_sample_clearance`` gives the exact distances met.
+margin only (``tighten=0``), with ``second_order=True`` (a body-box pair with exact ends is also
+bounded along its segment by python-fcl's witness directions at the ends, second order in the
+step; a bound within 1 cm of the margin gets exact ends only where it could be the reported
+minimum) and pieces of at most 5 cm of motion bound: ``min_clearance`` is a valid lower bound,
+not the tightest one; ``min_sample_clearance`` gives the exact distances met.
 
 Expected failures are values: the :class:`Certificate` says ``ok=False`` and lists its reasons.
 Misuse (bad shapes, NaN, wrong types) raises :class:`~safety.errors.InvalidInputError`.
@@ -53,6 +56,7 @@ __all__ = ["Certificate", "certify", "thin_samples"]
 
 _PAD = 3
 _RATIO_TOL = 1e-9  # relative slack on the limits for floating-point rounding
+_STEP = 0.05  # [m] check_path's pre-subdivision of the anchors' polyline (its default 0.02)
 
 
 @dataclass(frozen=True, repr=False)
@@ -361,11 +365,11 @@ def certify(t, q, limits: Limits, checker, margin: float = 0.01, dt: float | Non
     pc, anchors, delta = None, np.arange(n), 0.0
     if thin_tol > 0 and n > 2:
         anchors, delta = thin_samples(q, checker.pair_radii, thin_tol)
-        pc = checker.check_path(q[anchors], margin + delta, tighten=0.0)
+        pc = checker.check_path(q[anchors], margin + delta, tighten=0.0, step=_STEP, second_order=True)
         if not pc.ok:  # thinning only ever costs the inflation: decide on the full polyline
             pc, anchors, delta = None, np.arange(n), 0.0
     if pc is None:
-        pc = checker.check_path(q, margin, tighten=0.0)
+        pc = checker.check_path(q, margin, tighten=0.0, step=_STEP, second_order=True)
     seg = int(pc.where[0]) if pc.where and pc.where[0] is not None else 0
     pair = tuple(pc.where[1]) if pc.where else ("", "")
     clearance_where = (time_of(anchors[min(max(seg, 0), len(anchors) - 1)]), pair)

@@ -733,6 +733,7 @@ class CollisionChecker:
         self._box_cR = np.einsum("bj,bjk->bk", self._box_c, self._box_R)
         self._data = self.robot.model.createData()
         self._path_cache: dict = {}
+        self._support = None  # _support_setup's tables, made on first use
         self._init_table()
         # for lower_bounds, the boxes bounded with spheres (all but the table), columns grouped by
         # axis (every box's x, then y, then z): C @ _sph_boxRg - _sph_boxcRg is every sphere centre
@@ -1061,9 +1062,11 @@ class CollisionChecker:
             T = T_bodies[bi]
             self._body_objs[bi].setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
 
-    def _exact_entries(self, T: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    def _exact_entries(self, T: np.ndarray, rows: np.ndarray, cols: np.ndarray, witness=None) -> np.ndarray:
         """Exact distances of pairs cols[k] at body poses T[rows[k]] (rows sorted): one python loop,
-        each body posed once per row."""
+        each body posed once per row. With ``witness`` (len(rows), 3), a body-box entry that is apart
+        also gets python-fcl's direction from the box's nearest point to the body's (unnormalised;
+        NaN elsewhere)."""
         import fcl
 
         out = np.empty(len(rows))
@@ -1079,8 +1082,12 @@ class CollisionChecker:
                     Tb = Tr[bi]
                     objs[bi].setTransform(fcl.Transform(Tb[:3, :3], Tb[:3, 3]))
                     posed.add(bi)
-            out[k] = fcl_signed_distance(objs[a], boxes[b] if kind == 0 else objs[b], geoms[a],
-                                         bgeoms[b] if kind == 0 else geoms[b])[0]
+            d, res = fcl_signed_distance(objs[a], boxes[b] if kind == 0 else objs[b], geoms[a],
+                                         bgeoms[b] if kind == 0 else geoms[b])
+            out[k] = d
+            if witness is not None and kind == 0 and d > 0:
+                p1, p2 = res.nearest_points
+                witness[k] = p1 - p2
         return out
 
     def _pair_distance(self, p: int) -> float:
@@ -1165,7 +1172,7 @@ class CollisionChecker:
 
     # ------------------------------------------------------------------ certified path
     def check_path(self, Q, margin: float = 0.0, max_depth: int = 14, tighten: float = 0.5,
-                   step: float = 0.02) -> PathCheck:
+                   step: float = 0.02, second_order: bool = False) -> PathCheck:
         """Certify the joint-space polyline through Q (m, 6) against collision.
 
         Returns a :class:`PathCheck`; ``ok`` only if every point of every segment is proven to keep
@@ -1182,7 +1189,7 @@ class CollisionChecker:
             raise InvalidInputError("Q", "waypoints of shape (m, 6), m >= 1", f"shape {Q.shape}")
         if not np.all(np.isfinite(Q)):
             raise InvalidInputError("Q", "finite joint angles", "NaN or inf")
-        key = (Q.tobytes(), float(margin), int(max_depth), float(tighten), float(step))
+        key = (Q.tobytes(), float(margin), int(max_depth), float(tighten), float(step), bool(second_order))
         if key in self._path_cache:
             return self._path_cache[key]
         for k2, r2 in self._path_cache.items():  # certified at a larger margin: certified at this one
@@ -1192,20 +1199,88 @@ class CollisionChecker:
         # piece is at most `step`: batched sphere bounds on many points are cheaper than bisection.
         per = np.abs(np.diff(Q, axis=0)) @ self._pair_radii.T  # (m-1, P): delta per segment
         n_sub = np.clip(np.ceil(per.max(axis=1, initial=0.0) / step), 1, 64).astype(int) if len(Q) > 1 else []
-        pieces, seg_of, is_wp = [Q[:1]], [], [0]
-        for k, n in enumerate(n_sub):
-            s_ = np.arange(1, n + 1)[:, None] / n
-            pieces.append(Q[k] + s_ * (Q[k + 1] - Q[k]))
-            seg_of += [k] * n
-            is_wp += [-1] * (n - 1) + [k + 1]
-        R = np.concatenate(pieces)
-        result = self._check_path(R, margin, max_depth, tighten, np.array(seg_of, int), np.array(is_wp, int))
+        # piece i of segment k ends at Q[k] + (i / n_k) (Q[k + 1] - Q[k]), i = 1..n_k (one array operation)
+        n_sub = np.asarray(n_sub, int)
+        kk = np.repeat(np.arange(len(n_sub)), n_sub)
+        ends = np.cumsum(n_sub)
+        ii = np.arange(1, len(kk) + 1) - np.repeat(ends - n_sub, n_sub)
+        R = np.concatenate([Q[:1], Q[kk] + (ii / n_sub[kk])[:, None] * (Q[kk + 1] - Q[kk])])
+        is_wp = np.full(len(kk) + 1, -1)
+        is_wp[0] = 0
+        is_wp[ends] = np.arange(1, len(n_sub) + 1)
+        result = self._check_path(R, margin, max_depth, tighten, kk.astype(int), is_wp, bool(second_order))
         if len(self._path_cache) >= 16:
             self._path_cache.pop(next(iter(self._path_cache)))
         self._path_cache[key] = result
         return result
 
-    def _check_path(self, Q, margin, max_depth, tighten, seg_of, is_wp) -> PathCheck:
+    def _support_setup(self) -> tuple:
+        """Per body, what :meth:`_direction_gaps` needs of its support function: the bodies grouped by
+        kind, (body indices, vertex matrix (3, nv)) for each polytope (an arm link's hull vertices, a
+        tool box's corners: the points its fcl shape is the convex hull of), (body, radius, half
+        length) for each tool cylinder (its fcl shape's axis is the body frame's z)."""
+        if self._support is None:
+            g = self.geometry
+            shapes = {sh.name: sh for sh in g.tool.shapes}
+            poly, cyl = [], []
+            for bi, b in enumerate(g.bodies):
+                sh = shapes.get(b.name) if b.is_tool else None
+                if sh is not None and sh.kind == "cylinder":
+                    cyl.append((bi, float(sh.dims[0]), float(sh.dims[1]) / 2))
+                else:
+                    poly.append((bi, np.ascontiguousarray(np.asarray(b.points, float).T)))
+            self._support = (poly, cyl)
+        return self._support
+
+    def _direction_gaps(self, T: np.ndarray, body: np.ndarray, box: np.ndarray, N: np.ndarray) -> np.ndarray:
+        """Lower bounds (E,) [m] on the distance of body[e] posed at T[e] (E, 4, 4) from box[e], by the
+        separating direction N[e] (E, 3, unit or shorter): the gap between the body's and the box's
+        projections on it, min_x n.x - max_y n.y (at most the distance for any |n| <= 1)."""
+        R, t = T[:, :3, :3], T[:, :3, 3]
+        m = np.einsum("eji,ej->ei", R, N)  # n in each body's frame
+        lo = np.einsum("ej,ej->e", t, N)
+        poly, cyl = self._support_setup()
+        present = set(np.unique(body).tolist())
+        for bi, V in poly:
+            if bi in present:
+                sel = np.flatnonzero(body == bi)
+                lo[sel] += (m[sel] @ V).min(axis=1)
+        for bi, r, h in cyl:
+            if bi in present:
+                sel = np.flatnonzero(body == bi)
+                na = m[sel, 2]  # n along the axis
+                lo[sel] -= h * np.abs(na) + r * np.sqrt(np.maximum((m[sel] * m[sel]).sum(axis=1) - na * na, 0.0))
+        RB = self._box_R[box]  # (E, 3, 3): columns the box's axes
+        hi = np.einsum("ej,ej->e", self._box_c[box], N) + (np.abs(np.einsum("eji,ej->ei", RB, N)) * self._box_h[box]).sum(1)
+        return lo - hi - 1e-12
+
+    def _segment_direction_bounds(self, Tall, Nall, a, b, p, dq) -> np.ndarray:
+        """Second-order lower bounds (E,) [m] on body-box pairs p[e] over the segments a[e]-b[e] (configs
+        into Tall (K, nb, 4, 4), joint steps dq (E, 6)), by the witness directions Nall[a], Nall[b]
+        (K, P, 3; NaN: none) that python-fcl gave at the ends. For a fixed unit n, each body point's
+        projection n.x(s) along the segment has second derivative at most M = (sum_j |dq_j|)^2
+        max_j R_jb (as for the table, see _check_path), so the body's lowest projection, and with it
+        the gap of :meth:`_direction_gaps`, keeps min(gap_a, gap_b) - M/8 over the whole segment;
+        the better of the two ends' directions is taken (-inf where neither end has one)."""
+        E = len(p)
+        m8 = dq.sum(axis=1) ** 2 * self._pair_radii[p].max(axis=1) / 8
+        out = np.full(E, -np.inf)
+        N = np.concatenate([Nall[a, p], Nall[b, p]])  # (2E, 3): each entry's direction at a, then at b
+        nrm = np.sqrt((N * N).sum(axis=1))
+        sel = np.flatnonzero(nrm > 0)  # NaN compares false: entries without a direction drop out
+        if not len(sel):
+            return out
+        N = N[sel] / (nrm[sel] * (1 + 1e-12))[:, None]  # |n| <= 1 after rounding
+        e = sel % E
+        body, box = self.pairs[p[e], 1], self.pairs[p[e], 2]
+        # every direction at both ends of its segment: rows (direction, end a), then (direction, end b)
+        T = np.concatenate([Tall[a[e], body], Tall[b[e], body]])
+        g = self._direction_gaps(T, np.tile(body, 2), np.tile(box, 2), np.concatenate([N, N]))
+        g = np.minimum(g[:len(sel)], g[len(sel):]) - m8[e]
+        np.maximum.at(out, e, g)
+        return out
+
+    def _check_path(self, Q, margin, max_depth, tighten, seg_of, is_wp, second_order=False) -> PathCheck:
         """Certify the polyline Q; seg_of maps its segments, is_wp its points, to the caller's path.
 
         Bisection is level-synchronous: all (sub)segments that need a midpoint at one level get it
@@ -1219,6 +1294,10 @@ class CollisionChecker:
         LB = [self.lower_bounds(Q, F0)]  # bounds, replaced by exact distances where computed
         EX = [np.broadcast_to(self.exact_pairs, (len(Q), P)).copy()]  # which entries are exact
         BP = [F0[..., self._joint_of, :, :] @ self._placements]
+        N0 = np.full((len(Q), P, 3), np.nan) if second_order else None  # python-fcl's witness directions
+        dir_cols = np.zeros(P, bool)
+        if second_order:
+            dir_cols[self._sph_cols] = True  # body-box pairs bounded by spheres (the table's are exact)
         min_sample = np.inf
 
         def label_point(i):
@@ -1227,22 +1306,26 @@ class CollisionChecker:
                     (f"segment {seg_of[i - 1]} (between waypoints)", int(seg_of[i - 1]))
             return None
 
-        def make_exact(Qa, La, Ea, Ta, rows, cols):
-            """Exact distances for entries (rows[k], cols[k]) not yet exact, in place."""
+        def make_exact(Qa, La, Ea, Ta, rows, cols, Na=None):
+            """Exact distances for entries (rows[k], cols[k]) not yet exact, in place (with their witness
+            directions in Na where given)."""
             nonlocal nexact
             todo = ~Ea[rows, cols]
             key = np.unique(rows[todo] * P + cols[todo])  # sorted by row, each entry once
             if len(key):
                 rows, cols = np.divmod(key, P)
-                La[rows, cols] = self._exact_entries(Ta, rows, cols)
+                wit = None if Na is None else np.full((len(rows), 3), np.nan)
+                La[rows, cols] = self._exact_entries(Ta, rows, cols, wit)
                 Ea[rows, cols] = True
+                if Na is not None:
+                    Na[rows, cols] = wit
                 nexact += len(key)
 
         # 1. every sample keeps the margin
         Q0, L0, E0, T0 = cfg[0], LB[0], EX[0], BP[0]
         r, c = np.nonzero(L0 < margin)
         if len(r):
-            make_exact(Q0, L0, E0, T0, r, c)
+            make_exact(Q0, L0, E0, T0, r, c, N0)
             min_sample = float(L0[r, c].min())
             if min_sample < margin:
                 k = int(np.argmin(np.where(L0 < margin, L0, np.inf)))
@@ -1252,13 +1335,15 @@ class CollisionChecker:
                                  f"{text}: clearance {L0[i, j] * 1e3:.1f} mm < margin {margin * 1e3:.1f} mm "
                                  f"({self.pair_names[j][0]} - {self.pair_names[j][1]})", len(Q), nexact)
         # 2. segments: intervals (ia, ib) into the level arrays, with their active pairs
-        Qall, Lall, Eall, Tall = Q0, L0, E0, T0
+        Qall, Lall, Eall, Tall, Nall = Q0, L0, E0, T0, N0
         ia = np.arange(len(Q) - 1)
         ib = ia + 1
         seg = ia.copy()
         active = np.ones((len(ia), P), bool)
         worst, worst_where = np.inf, (0, ("", ""))
         depth = 0
+        defer = second_order and tighten == 0
+        deferred = []
         while len(ia):
             dq = np.abs(Qall[ib] - Qall[ia])
             delta = dq @ self._pair_radii.T  # (K, P)
@@ -1278,15 +1363,26 @@ class CollisionChecker:
                 # a bound within `report` of the margin is accepted on exact end values only, so that
                 # the reported clearance is not the sphere covers' slack
                 exact_ends = Eall[ia] & Eall[ib]
-                return bound, (bound >= need) & ((bound >= margin + report) | exact_ends)
+                good = (bound >= need) & ((bound >= margin + report) | exact_ends)
+                if second_order:  # body-box pairs with exact ends: the witness directions' bound
+                    k, p = np.nonzero(active & ~good & exact_ends & dir_cols)
+                    if len(k):
+                        b2 = self._segment_direction_bounds(Tall, Nall, ia[k], ib[k], p, dq[k])
+                        bound[k, p] = np.maximum(bound[k, p], b2)
+                        good[k, p] = bound[k, p] >= need[k, p]
+                soft = None
+                if defer:  # certified by the bounds, within `report` of the margin: decided after the loop
+                    soft = active & ~good & (bound >= margin)
+                    good = good | soft
+                return bound, good, soft
 
-            bound, good = judge()
+            bound, good, soft = judge()
             fail = active & ~good
             if fail.any():  # tighten with exact distances at both ends
                 k, p = np.nonzero(fail)
-                make_exact(Qall, Lall, Eall, Tall, ia[k], p)
-                make_exact(Qall, Lall, Eall, Tall, ib[k], p)
-                bound, good = judge()
+                make_exact(Qall, Lall, Eall, Tall, ia[k], p, Nall)
+                make_exact(Qall, Lall, Eall, Tall, ib[k], p, Nall)
+                bound, good, soft = judge()
                 if depth >= max_depth:
                     good = bound >= margin  # certified at the margin, if not to the tighter level
                     bad = active & ~good
@@ -1298,6 +1394,10 @@ class CollisionChecker:
                                          f"bisections ({self.pair_names[p][0]} - {self.pair_names[p][1]})",
                                          len(Qall), nexact)
             ok_now = active & good
+            if soft is not None and soft.any():
+                k, p = np.nonzero(soft)
+                deferred.append((ia[k], ib[k], seg[k], p, bound[k, p]))
+                ok_now = ok_now & ~soft
             if ok_now.any():
                 m = np.where(ok_now, bound, np.inf)
                 k = int(np.argmin(m) // P)
@@ -1314,9 +1414,10 @@ class CollisionChecker:
             Lm = self.lower_bounds(qm, Fm)
             Em = np.broadcast_to(self.exact_pairs, Lm.shape).copy()
             Tm = Fm[..., self._joint_of, :, :] @ self._placements
+            Nm = np.full((len(qm), P, 3), np.nan) if second_order else None
             r, c = np.nonzero(fail[rows] & (Lm < margin))
             if len(r):
-                make_exact(qm, Lm, Em, Tm, r, c)
+                make_exact(qm, Lm, Em, Tm, r, c, Nm)
                 vals = Lm[r, c]
                 min_sample = min(min_sample, float(vals.min()))
                 if vals.min() < margin:
@@ -1332,11 +1433,31 @@ class CollisionChecker:
             Lall = np.concatenate([Lall, Lm])
             Eall = np.concatenate([Eall, Em])
             Tall = np.concatenate([Tall, Tm])
+            if second_order:
+                Nall = np.concatenate([Nall, Nm])
             mid = base + np.arange(len(rows))
             ia, ib = np.concatenate([ia[rows], mid]), np.concatenate([mid, ib[rows]])
             seg = np.concatenate([seg[rows], seg[rows]])
             active = np.concatenate([fail[rows], fail[rows]])
             depth += 1
+        if deferred:
+            # a deferred bound at or above the worst certified one cannot be the reported minimum; the
+            # others get exact ends (and the witness directions' bound), as every other bound near the margin
+            a, b, sg, p, bd = (np.concatenate(x) for x in zip(*deferred))
+            low = np.flatnonzero(bd < worst)
+            if len(low):
+                a, b, sg, p, bd = a[low], b[low], sg[low], p[low], bd[low]
+                make_exact(Qall, Lall, Eall, Tall, a, p, Nall)
+                make_exact(Qall, Lall, Eall, Tall, b, p, Nall)
+                dq = np.abs(Qall[b] - Qall[a])
+                delta = (dq * self._pair_radii[p]).sum(axis=1)
+                bd = np.maximum(bd, (Lall[a, p] + Lall[b, p] - delta) / 2)
+                d_ = np.flatnonzero(dir_cols[p])
+                if len(d_):
+                    bd[d_] = np.maximum(bd[d_], self._segment_direction_bounds(Tall, Nall, a[d_], b[d_], p[d_], dq[d_]))
+                i = int(np.argmin(bd))
+                if bd[i] < worst:
+                    worst, worst_where = float(bd[i]), (int(seg_of[sg[i]]), self.pair_names[p[i]])
         if Eall.any():
             min_sample = min(min_sample, float(Lall[Eall].min()))
         return PathCheck(True, worst, min_sample, worst_where, "", len(Qall), nexact)
