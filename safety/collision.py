@@ -1343,7 +1343,7 @@ class CollisionChecker:
         worst, worst_where = np.inf, (0, ("", ""))
         depth = 0
         defer = second_order and tighten == 0
-        deferred = []
+        deferred, near = [], []
         while len(ia):
             dq = np.abs(Qall[ib] - Qall[ia])
             delta = dq @ self._pair_radii.T  # (K, P)
@@ -1398,6 +1398,12 @@ class CollisionChecker:
                 k, p = np.nonzero(soft)
                 deferred.append((ia[k], ib[k], seg[k], p, bound[k, p]))
                 ok_now = ok_now & ~soft
+            if second_order:  # exact ends near the margin: reported with the directions' bound (below)
+                close = ok_now & dir_cols & Eall[ia] & Eall[ib] & (bound < margin + report)
+                if close.any():
+                    k, p = np.nonzero(close)
+                    near.append((ia[k], ib[k], seg[k], p, bound[k, p]))
+                    ok_now = ok_now & ~close
             if ok_now.any():
                 m = np.where(ok_now, bound, np.inf)
                 k = int(np.argmin(m) // P)
@@ -1440,6 +1446,14 @@ class CollisionChecker:
             seg = np.concatenate([seg[rows], seg[rows]])
             active = np.concatenate([fail[rows], fail[rows]])
             depth += 1
+        if near:
+            # certified body-box bounds near the margin: their value is what the check reports, so each
+            # gets the witness directions' second-order bound where that is tighter (one batch)
+            a, b, sg, p, bd = (np.concatenate(x) for x in zip(*near))
+            bd = np.maximum(bd, self._segment_direction_bounds(Tall, Nall, a, b, p, np.abs(Qall[b] - Qall[a])))
+            i = int(np.argmin(bd))
+            if bd[i] < worst:
+                worst, worst_where = float(bd[i]), (int(seg_of[sg[i]]), self.pair_names[p[i]])
         if deferred:
             # a deferred bound at or above the worst certified one cannot be the reported minimum; the
             # others get exact ends (and the witness directions' bound), as every other bound near the margin
