@@ -199,34 +199,48 @@ def thin_samples(q: np.ndarray, pair_radii: np.ndarray, tol: float, max_stride: 
     while h < min(max_stride, n - 1):
         h *= 2
     top = h
-    while h >= 2:
-        a = np.arange(0, n - 1, h)
-        b = np.minimum(a + h, n - 1)
-        k = np.minimum(a[:, None] + np.arange(h + 1)[None, :], b[:, None])  # (W, h+1)
-        lam = (k - a[:, None]) / np.maximum(b - a, 1)[:, None]
-        chord = q[a][:, None, :] + lam[..., None] * (q[b] - q[a])[:, None, :]
-        eps = np.abs(q[k] - chord).max(axis=1)  # (W, 6)
-        levels[h] = (eps @ Rt).max(axis=1)  # (W,)
-        h //= 2
-    anchors = {0, n - 1}
+    # every level's windows at once: window (a, b = min(a + h, n - 1)) of level h covers samples a..b;
+    # their deviations from the chords in one flat gather, the largest per window by one reduceat
+    hs = [top >> i for i in range(top.bit_length() - 1)]  # top, top / 2, ..., 2
+    A = [np.arange(0, n - 1, hh) for hh in hs]
+    a = np.concatenate(A)
+    b = np.minimum(a + np.repeat(hs, [len(x) for x in A]), n - 1)
+    cnt = b - a + 1
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    w = np.repeat(np.arange(len(a)), cnt)
+    k = a[w] + (np.arange(len(w)) - start[w])  # the samples a..b of each window
+    lam = (k - a[w]) / np.maximum(b - a, 1)[w]
+    chord = q[a][w] + lam[:, None] * (q[b] - q[a])[w]
+    eps = np.maximum.reduceat(np.abs(q[k] - chord), start, axis=0)  # (windows, 6)
+    i0 = 0
+    for hh, x in zip(hs, A):
+        levels[hh] = (eps[i0:i0 + len(x)] @ Rt).max(axis=1)  # (W,)
+        i0 += len(x)
+    # descend from the top level, all windows of a level at once: a window within tol is kept (its
+    # two ends become anchors), any other splits into its two halves; at h = 2 a split window keeps
+    # its single intervals (exact, no deviation)
+    marks = np.zeros(n, bool)
+    marks[[0, n - 1]] = True
     delta = 0.0
-    stack = [(top, i) for i in range(len(levels.get(top, [])))] if top >= 2 else []
-    while stack:
-        h, i = stack.pop()
-        if h < 2:
-            continue
-        a = i * h
-        if a >= n - 1:
-            continue
-        infl = levels[h][i]
-        if infl <= tol:
-            anchors.update((a, min(a + h, n - 1)))
-            delta = max(delta, float(infl))
-        else:
-            stack += [(h // 2, 2 * i), (h // 2, 2 * i + 1)]
-            if h == 2:  # single intervals: exact, no deviation
-                anchors.update((a, min(a + 1, n - 1), min(a + 2, n - 1)))
-    return np.array(sorted(anchors)), delta
+    idx = np.arange(len(levels[top])) if top >= 2 else np.zeros(0, int)
+    h = top
+    while h >= 2 and len(idx):
+        idx = idx[idx * h < n - 1]  # windows that start inside the samples
+        infl = levels[h][idx]
+        keep = infl <= tol
+        a = idx[keep] * h
+        marks[a] = True
+        marks[np.minimum(a + h, n - 1)] = True
+        if keep.any():
+            delta = max(delta, float(infl[keep].max()))
+        split = idx[~keep]
+        if h == 2:
+            a = split * 2
+            for j in range(3):
+                marks[np.minimum(a + j, n - 1)] = True
+        idx = np.concatenate([2 * split, 2 * split + 1])
+        h //= 2
+    return np.flatnonzero(marks), delta
 
 
 def certify(t, q, limits: Limits, checker, margin: float = 0.01, dt: float | None = None, start=None,

@@ -26,7 +26,9 @@ of body b moves more than ``delta_b = sum_j |dq_j| R_jb`` along a segment, where
 distance of b's points from joint j's origin for every configuration (for a self pair, the sum runs
 over the joints between its two bodies only: in the frame of the body nearer the base, only those
 move the other); a pair with end clearances d_a, d_b is clear over the whole segment by at least
-``(d_a + d_b - delta) / 2``. Segments that cannot be certified are bisected.
+``(d_a + d_b - delta) / 2``. The table's pairs, and with ``second_order=True`` every body-box pair
+with exact ends (by python-fcl's witness directions), have a second-order bound instead. Segments
+that cannot be certified are bisected.
 """
 
 from __future__ import annotations
@@ -63,6 +65,16 @@ _FLANGE_LINKS = ("wrist_3_link", "ee_link", "wrist_2_link")
 
 
 _REQUESTS: list = []
+
+
+def _requests() -> list:
+    """python-fcl's two distance requests (unsigned, signed), made once per process."""
+    if not _REQUESTS:
+        import fcl
+
+        _REQUESTS.extend([fcl.DistanceRequest(enable_signed_distance=False),
+                          fcl.DistanceRequest(enable_signed_distance=True)])
+    return _REQUESTS
 
 
 class _Witness:
@@ -105,17 +117,15 @@ def fcl_signed_distance(o1, o2, g1=None, g2=None) -> tuple[float, object]:
     """
     import fcl
 
-    if not _REQUESTS:
-        _REQUESTS.extend([fcl.DistanceRequest(enable_signed_distance=False),
-                          fcl.DistanceRequest(enable_signed_distance=True)])
+    requests = _requests()
     res = fcl.DistanceResult()
-    d = float(fcl.distance(o1, o2, _REQUESTS[0], res))
+    d = float(fcl.distance(o1, o2, requests[0], res))
     if d > 0:
         return d, res
     if isinstance(g1, fcl.Box) and isinstance(g2, fcl.Box):
         return _box_box_sat(o1, np.asarray(g1.side, float) / 2, o2, np.asarray(g2.side, float) / 2)
     res = fcl.DistanceResult()
-    return float(fcl.distance(o1, o2, _REQUESTS[1], res)), res
+    return float(fcl.distance(o1, o2, requests[1], res)), res
 
 
 def read_stl(path) -> np.ndarray:
@@ -1072,6 +1082,8 @@ class CollisionChecker:
         out = np.empty(len(rows))
         objs, boxes, pl = self._body_objs, self._box_objs, self._pairs_list
         geoms, bgeoms = self._body_geoms, self._box_geoms
+        req, result, distance, transform = _requests()[0], fcl.DistanceResult, fcl.distance, fcl.Transform
+        wk, wp = [], []
         last, posed = -1, set()
         for k, (r, p) in enumerate(zip(rows.tolist(), cols.tolist())):
             if r != last:
@@ -1080,14 +1092,20 @@ class CollisionChecker:
             for bi in ((a,) if kind == 0 else (a, b)):
                 if bi not in posed:
                     Tb = Tr[bi]
-                    objs[bi].setTransform(fcl.Transform(Tb[:3, :3], Tb[:3, 3]))
+                    objs[bi].setTransform(transform(Tb[:3, :3], Tb[:3, 3]))
                     posed.add(bi)
-            d, res = fcl_signed_distance(objs[a], boxes[b] if kind == 0 else objs[b], geoms[a],
-                                         bgeoms[b] if kind == 0 else geoms[b])
+            o2 = boxes[b] if kind == 0 else objs[b]
+            res = result()
+            d = float(distance(objs[a], o2, req, res))  # apart: fcl_signed_distance's first step
+            if d <= 0:
+                d, res = fcl_signed_distance(objs[a], o2, geoms[a], bgeoms[b] if kind == 0 else geoms[b])
             out[k] = d
             if witness is not None and kind == 0 and d > 0:
-                p1, p2 = res.nearest_points
-                witness[k] = p1 - p2
+                wk.append(k)
+                wp.append(res.nearest_points)
+        if wk:
+            pts = np.array(wp, float)  # (E, 2, 3)
+            witness[wk] = pts[:, 0] - pts[:, 1]
         return out
 
     def _pair_distance(self, p: int) -> float:
@@ -1183,6 +1201,17 @@ class CollisionChecker:
         something about the path and not only that it clears the margin. Segments are first cut
         into pieces (on the same polyline) whose motion bound is at most ``step`` [m].
         ``where`` and ``reason`` name the caller's waypoints and segments.
+
+        ``second_order=True`` (what :func:`safety.certify` uses) adds, for a body-box pair with exact
+        ends, the bound of python-fcl's witness directions at the ends: along a fixed direction n
+        the gap between the body's and the box's projections is a lower bound on their distance
+        (the distance itself along the witness direction) and, the box being fixed, stays above
+        min(gap at a, gap at b) - M/8 over the segment (M = (sum_j |dq_j|)^2 max_j R_jb, as for the
+        table), second order in the step where the motion bound is first order; with ``tighten=0``
+        a bound within 1 cm of the margin that the bounds alone certify gets exact ends only where
+        it could be the reported minimum (below the smallest other certified bound). Both only
+        ever add proven bounds: what the default mode certifies, this one certifies, with a
+        ``clearance_bound`` that may differ slightly (other pieces, other bounds).
         """
         Q = np.asarray(Q, float)
         if Q.ndim != 2 or Q.shape[1] != 6 or len(Q) < 1:

@@ -194,3 +194,22 @@ def test_bad_input(batch):
         certify(tr.t, tr.q, LIMITS, checker, s=tr.s)
     with pytest.raises(InvalidInputError, match="goal"):
         certify(tr.t, tr.q, LIMITS, checker, goal=[0, 1, 2])
+
+
+def test_thinning_contract_on_seeded_noisy_samples(rng):
+    """Anchors first and last, sorted; every sample within the reported delta of its anchors' chord;
+    delta within the tolerance (smooth and noisy motions, every stride limit)."""
+    R = rng.uniform(0.0, 1.0, (30, 6))
+    for _ in range(60):
+        n = int(rng.integers(3, 600))
+        t = np.linspace(0, 1, n)[:, None]
+        q = np.sin(t * rng.uniform(0.5, 8, 6) + rng.uniform(0, 6, 6)) * rng.uniform(0.1, 2, 6)
+        q += rng.normal(scale=10 ** rng.uniform(-7, -3), size=q.shape)
+        tol = 10 ** rng.uniform(-5, -2.5)
+        anchors, delta = thin_samples(q, R, tol, max_stride=int(rng.choice([2, 8, 256])))
+        assert anchors[0] == 0 and anchors[-1] == n - 1 and np.all(np.diff(anchors) > 0)
+        assert 0 <= delta <= tol
+        for a, b in itertools.pairwise(anchors):
+            lam = (np.arange(a, b + 1) - a)[:, None] / (b - a)
+            eps = np.abs(q[a:b + 1] - (q[a] + lam * (q[b] - q[a]))).max(axis=0)
+            assert (R @ eps).max() <= delta + 1e-15
