@@ -1048,18 +1048,23 @@ class CollisionChecker:
         nbox = self._sph_nbox
         env = np.empty(C.shape[:-2] + (self.n_env,))
         if nbox:
-            L = C @ self._sph_boxRg  # (..., S, 3 nbox): x in every box frame, then y, then z
-            L -= self._sph_boxcRg
+            lead, S = C.shape[:-2], C.shape[-2]
+            L = C.reshape(-1, S, 3) @ self._sph_boxRg  # (K, S, 3 nbox): x in every box frame, then y, then z
+            # as (3 nbox, S, K): each axis' block and each box's rows contiguous, every step below one
+            # long loop instead of many of nbox elements (the same operations on the same values)
+            L = np.ascontiguousarray(L.transpose(2, 1, 0))
+            L -= self._sph_boxcRg[:, None, None]
             np.abs(L, out=L)
-            L -= self._sph_boxhg  # |local| - half size
-            lx, ly, lz = L[..., :nbox], L[..., nbox:2 * nbox], L[..., 2 * nbox:]
+            L -= self._sph_boxhg[:, None, None]  # |local| - half size
+            lx, ly, lz = L[:nbox], L[nbox:2 * nbox], L[2 * nbox:]
             P2 = np.maximum(L, 0.0)
             P2 *= P2
-            sb = np.sqrt(P2[..., :nbox] + P2[..., nbox:2 * nbox] + P2[..., 2 * nbox:])  # outside part
+            sb = np.sqrt(P2[:nbox] + P2[nbox:2 * nbox] + P2[2 * nbox:])  # outside part (nbox, S, K)
             sb += np.minimum(np.maximum(np.maximum(lx, ly), lz), 0.0)  # inside part
-            sb -= self._sph_r[:, None]
-            body_box = np.minimum.reduceat(sb, self._sph_starts, axis=-2)
-            env[..., self._sph_cols] = body_box[..., self._env_b[self._sph_cols], self._env_k[self._sph_cols]]
+            sb -= self._sph_r[None, :, None]
+            body_box = np.minimum.reduceat(sb, self._sph_starts, axis=1)  # (nbox, nb, K)
+            c = self._sph_cols
+            env[..., c] = body_box[self._env_k[c], self._env_b[c]].T.reshape(lead + (len(c),))
         if len(self._tab_cols):
             env[..., self._tab_cols] = self._table_distances(F)
         return env
