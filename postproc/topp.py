@@ -152,11 +152,12 @@ class ToppProblem:
 
     Args:
         grid: (N+1,) strictly increasing gridpoints.
-        d1, d2: (N+1, 6) q'(s) and q''(s) at the gridpoints (at a stop: the side of the piece that
-            starts there).
+        d1: (N+1, 6) q'(s) at the gridpoints (at a stop: the side of the piece that starts there).
+        d2: (N+1, 6) q''(s), likewise.
         acc: (6,) joint acceleration limits A_j > 0.
-        d1_left, d2_left: (N+1, 6) the derivatives on the side of the piece that ends at each
-            gridpoint (they differ from d1, d2 only at stops); default d1, d2.
+        d1_left: (N+1, 6) q'(s) on the side of the piece that ends at each gridpoint (it differs
+            from d1 only at stops); default d1.
+        d2_left: (N+1, 6) q''(s) on that side; default d2.
     """
 
     def __init__(self, grid, d1, d2, acc, d1_left=None, d2_left=None):
