@@ -31,17 +31,21 @@ __all__ = ["JointPath", "Spline", "path_knots", "not_a_knot"]
 def _tridiagonal_solve(dl: np.ndarray, d: np.ndarray, du: np.ndarray, b: np.ndarray) -> np.ndarray:
     """x with A x = b for the tridiagonal A (sub-diagonal dl (n-1,), diagonal d (n,), super-diagonal
     du (n-1,)), b (n, k): Gaussian elimination with partial pivoting, in LAPACK ``dgtsv``'s order of
-    operations (what scipy's ``solve_banded((1, 1), ...)`` calls)."""
+    operations (what scipy's ``solve_banded((1, 1), ...)`` calls).
+
+    The rows of b are Python lists of floats: the same IEEE double operations, in the same order,
+    as numpy's on each row (no fused multiply-add), without a numpy call per row."""
     n = len(d)
-    d, du, b = [float(v) for v in d], [float(v) for v in du] + [0.0], np.array(b, dtype=float)
-    dl = [float(v) for v in dl]
+    d, du, dl = [float(v) for v in d], [float(v) for v in du] + [0.0], [float(v) for v in dl]
+    B = np.array(b, dtype=float)
+    rows = B.reshape(n, -1).tolist()
     for i in range(n - 1):
         if abs(d[i]) >= abs(dl[i]):  # no row interchange
             if d[i] == 0.0:
                 raise np.linalg.LinAlgError("singular spline system")
             fact = dl[i] / d[i]
             d[i + 1] = d[i + 1] - fact * du[i]
-            b[i + 1] = b[i + 1] - fact * b[i]
+            rows[i + 1] = [x - fact * y for x, y in zip(rows[i + 1], rows[i])]
             dl[i] = 0.0
         else:  # interchange rows i and i + 1
             fact = d[i] / dl[i]
@@ -52,17 +56,20 @@ def _tridiagonal_solve(dl: np.ndarray, d: np.ndarray, du: np.ndarray, b: np.ndar
                 dl[i] = du[i + 1]
                 du[i + 1] = -fact * dl[i]
             du[i] = temp
-            temp = b[i].copy()
-            b[i] = b[i + 1]
-            b[i + 1] = temp - fact * b[i + 1]
+            old = rows[i]
+            rows[i] = rows[i + 1]
+            rows[i + 1] = [x - fact * y for x, y in zip(old, rows[i])]
     if d[n - 1] == 0.0:
         raise np.linalg.LinAlgError("singular spline system")
-    b[n - 1] = b[n - 1] / d[n - 1]
+    dn = d[n - 1]
+    rows[n - 1] = [x / dn for x in rows[n - 1]]
     if n > 1:
-        b[n - 2] = (b[n - 2] - du[n - 2] * b[n - 1]) / d[n - 2]
+        u, dd = du[n - 2], d[n - 2]
+        rows[n - 2] = [(x - u * y) / dd for x, y in zip(rows[n - 2], rows[n - 1])]
     for i in range(n - 3, -1, -1):
-        b[i] = (b[i] - du[i] * b[i + 1] - dl[i] * b[i + 2]) / d[i]
-    return b
+        u, ll, dd = du[i], dl[i], d[i]
+        rows[i] = [(x - u * y - ll * z) / dd for x, y, z in zip(rows[i], rows[i + 1], rows[i + 2])]
+    return np.array(rows, dtype=float).reshape(B.shape)
 
 
 def not_a_knot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
