@@ -238,3 +238,23 @@ def test_bad_input(task, scenes):
         task.ve(Scene("chair", s.start, s.target, s.obstacles, "screwdriver", {**s.params, "k": (s.params["k"] + 1) % 4}))
     with pytest.raises(SceneError, match="params.widht"):  # not a chair parameter
         task.ve(Scene("chair", s.start, s.target, s.obstacles, "screwdriver", {**s.params, "widht": 1.0}))
+
+
+def test_layout_kept_per_scene_content():
+    """The task keeps the layouts of the last scenes: the same layout as a fresh computation for
+    every scene, and a scene whose content changed (its params dict written to) gets its own."""
+    import dataclasses
+
+    from editmp.tasks import get_task
+    from editmp.tasks.chair import ChairLayout
+
+    task = get_task("chair")
+    rng = np.random.default_rng(5)
+    scenes = [task.sample_scene("high", rng) for _ in range(12)]
+    for s in scenes + scenes[::-1]:  # more scenes than are kept, then again
+        assert task.layout(s) == ChairLayout.from_scene(s)
+    s = scenes[0]
+    lay = task.layout(s)
+    s.params["clearance"] = lay.clearance + 0.01  # a dict inside a frozen scene can still be written
+    assert task.layout(s).clearance == pytest.approx(lay.clearance + 0.01)
+    assert task.layout(s) == dataclasses.replace(lay, clearance=lay.clearance + 0.01)

@@ -120,6 +120,14 @@ def _torch():
     return torch
 
 
+def scene_key(scene: Scene) -> tuple:
+    """Everything of ``scene`` that a task computes from it (task, tool, start, target, every box,
+    params), as a hashable key: equal keys, equal scenes (their arrays compared by their bytes)."""
+    return (scene.task, scene.tool, scene.start.tobytes(), scene.target.tobytes(),
+            tuple((b.name, b.center.tobytes(), b.size.tobytes(), b.rpy.tobytes()) for b in scene.obstacles),
+            tuple(sorted(scene.params.items())))
+
+
 def dense_path(tau: np.ndarray, per_segment: int = 16) -> np.ndarray:
     """Joint-space linear interpolation of (..., m, 6) waypoints: (..., (m-1)*per_segment + 1, 6)."""
     tau = np.asarray(tau, float)

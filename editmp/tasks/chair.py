@@ -120,7 +120,7 @@ from safety import (
 )
 
 from .planning import joint_transit
-from .base import DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, _torch, check_tau
+from .base import DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, _torch, check_tau, scene_key
 
 __all__ = [
     "ChairTask",
@@ -457,7 +457,17 @@ class ChairTask(Task):
         cm = scene.params.get("clearance_max")
         if cm is not None and not 0 < cm <= 0.5:
             raise SceneError("params.clearance_max", "a clearance in (0, 0.5] m", cm)
-        return ChairLayout.from_scene(scene)
+        # one plan asks for its scene's layout several times (check, edit, law, nudge, certificate):
+        # kept for the last scenes, by everything of the scene it is computed from (a frozen result)
+        memo = self.__dict__.setdefault("_layout_memo", {})
+        key = scene_key(scene)
+        lay = memo.get(key)
+        if lay is None:
+            lay = ChairLayout.from_scene(scene)
+            if len(memo) >= 8:
+                memo.pop(next(iter(memo)), None)
+            memo[key] = lay
+        return lay
 
     def goal_configuration(self, scene: Scene, drift: float = 0.0) -> np.ndarray:
         """Goal (6,) [rad]: tip at the target, tool down, by IK from the scene's start, with wrist_3 at
