@@ -679,11 +679,137 @@ def _build_one_config_model(tool: str) -> dict:
     return out
 
 
+_LAYOUT_KEYS = ("pairs", "n_env", "_env_b", "_env_k", "_self_a", "_self_b", "_pair_radii", "_cap_rr", "_ss_r",
+                "_pairs_list", "exact_pairs", "_sph_nbox", "_sph_cols", "_tab_cols", "_tab_rmax", "_tab_top", "_tab_V",
+                "_tab_vjoint", "_tab_owner", "_tab_poly", "_tab_starts", "_tab_cyl", "_tab_jslices")
+
+
+@functools.lru_cache(maxsize=64)
+def _pair_layout(tool: str, tables: tuple, self_collision: bool) -> dict:
+    """What a CollisionChecker of ``tool`` needs of its pairs whatever its boxes' poses, sizes and
+    names: the pairs (one per body and box, the table's ``base_link`` apart, then the self pairs),
+    their motion bounds, and the table's exact distances (see :meth:`CollisionChecker._init_table`).
+    ``tables`` says of each box (in order) whether it is :data:`TABLE`. Built once per key and shared
+    by every checker with that key (arrays read-only, lists as tuples)."""
+    g = robot_geometry(tool)
+    gt = _geometry_tables(tool, bool(self_collision))
+    env = [(bi, k) for k, is_table in enumerate(tables) for bi, b in enumerate(g.bodies)
+           if not (is_table and b.joint == 0)]
+    n_env = len(env)
+    selfp = [tuple(int(v) for v in p) for p in g.self_pairs] if self_collision else []
+    pairs = np.array([(0, a, b) for a, b in env] + [(1, a, b) for a, b in selfp], dtype=int).reshape(-1, 3)
+    t: dict = {"pairs": pairs, "n_env": n_env}
+    # motion bound per pair and unit joint step: (P, 6): a box pair's row is its body's (how far
+    # its points move), a self pair's is fixed by the geometry (see _geometry_tables)
+    t["_pair_radii"] = np.concatenate([g.motion_radii[pairs[:n_env, 1]], gt["self_radii"]])
+    # env pair lower bound: min over spheres of the body; group spheres by body
+    t["_env_b"], t["_env_k"] = pairs[:n_env, 1].copy(), pairs[:n_env, 2].copy()
+    # self pairs: bounded by the bodies' capsules (segment distance less both radii), in joint frames
+    t["_self_a"], t["_self_b"] = pairs[n_env:, 1].copy(), pairs[n_env:, 2].copy()
+    cap = gt["cap"]
+    t["_cap_rr"] = cap[t["_self_a"], 6] + cap[t["_self_b"], 6]
+    t["_ss_r"] = gt["_sph"][gt["_ss_i"], 3] + gt["_sph"][gt["_ss_j"], 3]
+    t["_pairs_list"] = tuple(tuple(int(v) for v in row) for row in pairs)
+    # the table: exact distances for free (see CollisionChecker._init_table)
+    t["_tab_cols"] = np.zeros(0, int)
+    t["exact_pairs"] = np.zeros(len(pairs), bool)  # pairs that lower_bounds gives exactly
+    # the table is the last box when the checker has one (``table=True`` appends it); sphere
+    # bounds are computed for the boxes before it
+    k = len(tables) - 1 if tables and tables[-1] else None
+    t["_sph_nbox"] = len(tables) if k is None else k
+    t["_sph_cols"] = np.nonzero(t["_env_k"] != (-1 if k is None else k))[0]
+    if k is not None:
+        shapes = {sh.name: sh for sh in g.tool.shapes}
+        cols, verts, vjoint, owner, cyl = [], [], [], [], []
+        for p in range(n_env):
+            if t["_env_k"][p] != k:
+                continue
+            b = g.bodies[t["_env_b"][p]]
+            sh = shapes.get(b.name) if b.is_tool else None
+            if sh is not None and sh.kind == "cylinder":
+                cyl.append((len(cols), b.joint, b.placement, sh.dims[0], sh.dims[1] / 2))
+            else:
+                V = b.points @ b.placement[:3, :3].T + b.placement[:3, 3]  # in the joint frame
+                verts.append(V)
+                vjoint += [b.joint] * len(V)
+                owner += [len(cols)] * len(V)
+            cols.append(p)
+        t["_tab_cols"] = np.array(cols, int)
+        # second-order motion bound for the table pairs (see _check_path): max_j R_jb per body
+        t["_tab_rmax"] = g.motion_radii[t["_env_b"][t["_tab_cols"]]].max(axis=1)
+        t["_tab_top"] = float(TABLE.center[2] + TABLE.size[2] / 2)
+        t["_tab_V"] = np.concatenate(verts) if verts else np.zeros((0, 3))
+        t["_tab_vjoint"] = np.array(vjoint, int)
+        t["_tab_owner"] = np.array(owner, int)
+        t["_tab_poly"] = np.unique(t["_tab_owner"])  # table-column indices of the polytope bodies
+        t["_tab_starts"] = np.searchsorted(t["_tab_owner"], t["_tab_poly"])
+        t["_tab_cyl"] = tuple(cyl)
+        js = t["_tab_vjoint"]
+        edges = np.flatnonzero(np.diff(js)) + 1 if len(js) else np.zeros(0, int)
+        bounds = np.concatenate([[0], edges, [len(js)]]) if len(js) else np.zeros(0, int)
+        t["_tab_jslices"] = tuple((int(js[a]), slice(int(a), int(b))) for a, b in zip(bounds[:-1], bounds[1:]))
+        t["exact_pairs"][t["_tab_cols"]] = True
+    for v in t.values():
+        if isinstance(v, np.ndarray):
+            v.setflags(write=False)
+    return t
+
+
+@functools.lru_cache(maxsize=64)
+def _one_layout(tool: str, tables: tuple, self_collision: bool) -> dict:
+    """The layout of :meth:`CollisionChecker._one_setup`'s work vector for a checker of ``tool`` with
+    these boxes (see :func:`_pair_layout`), whatever their poses: where each pair's values lie, the
+    offsets subtracted after the minima, which bounds are exact. Shared, read-only (tuples)."""
+    lay = _pair_layout(tool, tables, self_collision)
+    gt = _geometry_tables(tool, bool(self_collision))
+    pairs, n_env, env_b, env_k, sph_cols = lay["pairs"], lay["n_env"], lay["_env_b"], lay["_env_k"], lay["_sph_cols"]
+    m = _one_config_model(tool)
+    nb, nbx, S = len(robot_geometry(tool).bodies), lay["_sph_nbox"], m["S"]
+    r_body = m["r_body"]
+    tab = {int(env_b[p]): int(p) for p in lay["_tab_cols"]}
+    poly = [tab[b] for b in m["poly"]] if tab else []
+    cyl = [tab[b] for b in m["cyl"]] if tab else []
+    box_pair = -np.ones(nbx * nb, int)  # (box, body) -> its pair
+    box_pair[env_k[sph_cols] * nb + env_b[sph_cols]] = sph_cols
+    ss_start = gt["_ss_start"]
+    nss = len(gt["_ss_i"])
+    n_self = len(pairs) - n_env
+    if n_self != (len(ss_start) if nss else 0):  # pragma: no cover
+        raise AssertionError("min_clearance's self pairs do not match their sphere pairs")
+    perm = box_pair.tolist() + poly + cyl + list(range(n_env, len(pairs)))
+    if sorted(p for p in perm if p >= 0) != list(range(len(pairs))):  # pragma: no cover
+        raise AssertionError("min_clearance's pair layout does not cover every pair once")
+    nv = m["Vt"].shape[1] if poly else 0
+    w_tab = nbx * S
+    w_cyl = w_tab + nv
+    w_self = w_cyl + len(cyl)
+    starts = np.concatenate([(k * S + gt["_sph_starts"]) for k in range(nbx)]
+                            + [w_tab + m["tab_starts"][:len(poly)], w_cyl + np.arange(len(cyl)),
+                               w_self + (ss_start if nss else np.zeros(0, int))]).astype(np.intp)
+    i_self = nbx * nb + len(poly) + len(cyl)
+    # subtracted after the minima: radii (self pairs: both, and 1e-9 m); -inf: no pair (bound +inf)
+    off = np.zeros(len(perm))
+    off[:nbx * nb] = np.tile(r_body, nbx)
+    off[:nbx * nb][box_pair < 0] = -np.inf
+    if nss:
+        off[i_self:] = lay["_ss_r"][ss_start] + 1e-9
+    exact = np.zeros(len(perm), bool)
+    exact[nbx * nb:i_self] = True
+    ss_flat = (gt["_ss_i"] * S + gt["_ss_j"]).astype(np.intp)
+    for a in (starts, off, ss_flat):
+        a.setflags(write=False)
+    return {"m": m, "perm": tuple(perm), "starts": starts, "off": off, "exact_l": tuple(exact.tolist()),
+            "poly": tuple(poly), "cyl": tuple(cyl), "nss": nss, "w_tab": w_tab, "w_cyl": w_cyl, "w_self": w_self,
+            "i_self": i_self, "ss_flat": ss_flat}
+
+
 class CollisionChecker:
     """Distances between the robot (with its tool) and a scene's boxes plus the table.
 
     Build once per scene (``CollisionChecker(scene)`` or ``CollisionChecker.from_boxes``) and
-    query many configurations. Not thread-safe (the fcl objects hold poses).
+    query many configurations. Not thread-safe (the fcl objects hold poses). What does not depend
+    on the boxes' poses, sizes and names (pairs, motion bounds, the table's tables, min_clearance's
+    layout) is built once per tool and number of boxes and shared, read-only, by every checker.
     """
 
     def __init__(self, scene: Scene | None = None, *, tool: str | None = None, boxes=None,
@@ -700,51 +826,35 @@ class CollisionChecker:
         self.robot: Robot = load_ur5()
         self.geometry = g = robot_geometry(tool)
         self._tool_name = tool
+        self._self_collision = bool(self_collision)
         self._one = None  # min_clearance's compiled query (_one_setup), made on its first call
         self.boxes = tuple(boxes)
-        nb = len(g.bodies)
+        self._tables = tuple(bx is TABLE for bx in self.boxes)
         self._body_geoms = [b.geometry for b in g.bodies]
         self._body_objs = [fcl.CollisionObject(b.geometry, fcl.Transform()) for b in g.bodies]
         self._box_geoms = [fcl.Box(*bx.size) for bx in self.boxes]
         self._box_objs = [fcl.CollisionObject(gb, fcl.Transform(bx.rotation, bx.center))
                           for gb, bx in zip(self._box_geoms, self.boxes)]
-        env = [(bi, k) for k, bx in enumerate(self.boxes) for bi, b in enumerate(g.bodies)
-               if not (bx is TABLE and b.joint == 0)]
-        self.n_env = len(env)
-        selfp = [tuple(p) for p in g.self_pairs] if self_collision else []
-        # pairs: (kind 0 env / 1 self, a, b)
-        self.pairs = np.array([(0, a, b) for a, b in env] + [(1, a, b) for a, b in selfp], dtype=int).reshape(-1, 3)
-        self.pair_names = tuple(
-            (g.bodies[a].name, self.boxes[b].name) if k == 0 else (g.bodies[a].name, g.bodies[b].name)
-            for k, a, b in self.pairs)
-        # motion bound per pair and unit joint step: (P, 6): a box pair's row is its body's (how far
-        # its points move), a self pair's is fixed by the geometry (see _geometry_tables)
-        gt = _geometry_tables(tool, bool(self_collision))
-        self._pair_radii = np.concatenate([g.motion_radii[self.pairs[: self.n_env, 1]], gt["self_radii"]])
-        self._pair_radii.setflags(write=False)
+        lay = _pair_layout(tool, self._tables, self._self_collision)
+        for name in _LAYOUT_KEYS:
+            if name in lay:
+                setattr(self, name, lay[name])
+        names, box_names = [b.name for b in g.bodies], [bx.name for bx in self.boxes]
+        self.pair_names = tuple((names[a], box_names[b]) if k == 0 else (names[a], names[b])
+                                for k, a, b in self._pairs_list)
         # sphere tables, capsules and sphere pairs: the tool's (shared by every checker of that tool)
+        gt = _geometry_tables(tool, self._self_collision)
         for name in ("_sph", "_owner", "_joint_of", "_placements", "_cap_p", "_cap_q", "_ss_i", "_ss_j", "_ss_start",
                      "_sph_r", "_sph_joint", "_sph_local", "_sph_starts", "_sph_jslices"):
             setattr(self, name, gt[name])
-        self._box_R = np.array([bx.rotation for bx in self.boxes]).reshape(-1, 3, 3)
-        self._box_c = np.array([bx.center for bx in self.boxes]).reshape(-1, 3)
-        self._box_h = np.array([bx.size / 2 for bx in self.boxes]).reshape(-1, 3)
-        # env pair lower bound: min over spheres of the body; group spheres by body
-        self._env_b = self.pairs[: self.n_env, 1]
-        self._env_k = self.pairs[: self.n_env, 2]
-        # self pairs: bounded by the bodies' capsules (segment distance less both radii), in joint frames
-        self._self_a = self.pairs[self.n_env:, 1].copy()
-        self._self_b = self.pairs[self.n_env:, 2].copy()
-        cap = gt["cap"]
-        self._cap_rr = cap[self._self_a, 6] + cap[self._self_b, 6]
-        self._ss_r = self._sph[self._ss_i, 3] + self._sph[self._ss_j, 3]
-        self._pairs_list = [tuple(int(v) for v in row) for row in self.pairs]
+        self._box_R = np.array([bx.rotation for bx in self.boxes], float).reshape(-1, 3, 3)
+        self._box_c = np.array([bx.center for bx in self.boxes], float).reshape(-1, 3)
+        self._box_h = np.array([bx.size for bx in self.boxes], float).reshape(-1, 3) / 2
         # box frame: local = R^T (c - t)  ->  C @ R - t @ R
         self._box_cR = np.einsum("bj,bjk->bk", self._box_c, self._box_R)
-        self._data = self.robot.model.createData()
+        self._data_ = None  # pinocchio Data of robot.model (self._data), made on first use
         self._path_cache: dict = {}
         self._support = None  # _support_setup's tables, made on first use
-        self._init_table()
         # for lower_bounds, the boxes bounded with spheres (all but the table), columns grouped by
         # axis (every box's x, then y, then z): C @ _sph_boxRg - _sph_boxcRg is every sphere centre
         # in every box frame, each axis a contiguous block
@@ -753,52 +863,25 @@ class CollisionChecker:
         self._sph_boxcRg = self._box_cR[:nb].T.ravel()
         self._sph_boxhg = self._box_h[:nb].T.ravel()
 
+    @property
+    def _data(self):
+        """A pinocchio Data of ``robot.model`` for this checker's one-configuration frames."""
+        if self._data_ is None:
+            self._data_ = self.robot.model.createData()
+        return self._data_
+
     def _init_table(self) -> None:
         """Exact distances to the table for free: the table is a box 4 x 4 m whose top face is the
         plane z = top, so a convex body's signed distance to it is (lowest point's z - top) while the
         body is above it (and a lower bound of it otherwise). The lowest point of a hull is its
         lowest vertex; of a tool cylinder (axis a), c_z - h |a_z| - r sqrt(a_x^2 + a_y^2), which is
-        r sqrt(1 - a_z^2) without its loss of digits near a vertical axis."""
-        self._tab_cols = np.zeros(0, int)
-        self.exact_pairs = np.zeros(len(self.pairs), bool)  # pairs that lower_bounds gives exactly
-        # the table is the last box when the checker has one (``table=True`` appends it); sphere
-        # bounds are computed for the boxes before it
-        k = len(self.boxes) - 1 if self.boxes and self.boxes[-1] is TABLE else None
-        self._sph_nbox = len(self.boxes) if k is None else k
-        self._sph_cols = np.nonzero(self._env_k[: self.n_env] != (-1 if k is None else k))[0]
-        if k is None:
-            return
-        g = self.geometry
-        shapes = {sh.name: sh for sh in g.tool.shapes}
-        cols, verts, vjoint, owner, cyl = [], [], [], [], []
-        for p in range(self.n_env):
-            if self._env_k[p] != k:
-                continue
-            b = g.bodies[self._env_b[p]]
-            sh = shapes.get(b.name) if b.is_tool else None
-            if sh is not None and sh.kind == "cylinder":
-                cyl.append((len(cols), b.joint, b.placement, sh.dims[0], sh.dims[1] / 2))
-            else:
-                V = b.points @ b.placement[:3, :3].T + b.placement[:3, 3]  # in the joint frame
-                verts.append(V)
-                vjoint += [b.joint] * len(V)
-                owner += [len(cols)] * len(V)
-            cols.append(p)
-        self._tab_cols = np.array(cols, int)
-        # second-order motion bound for the table pairs (see _check_path): max_j R_jb per body
-        self._tab_rmax = self.geometry.motion_radii[self._env_b[self._tab_cols]].max(axis=1)
-        self._tab_top = float(TABLE.center[2] + TABLE.size[2] / 2)
-        self._tab_V = np.concatenate(verts) if verts else np.zeros((0, 3))
-        self._tab_vjoint = np.array(vjoint, int)
-        self._tab_owner = np.array(owner, int)
-        self._tab_poly = np.unique(self._tab_owner)  # table-column indices of the polytope bodies
-        self._tab_starts = np.searchsorted(self._tab_owner, self._tab_poly)
-        self._tab_cyl = cyl
-        js = self._tab_vjoint
-        edges = np.flatnonzero(np.diff(js)) + 1 if len(js) else np.zeros(0, int)
-        bounds = np.concatenate([[0], edges, [len(js)]]) if len(js) else np.zeros(0, int)
-        self._tab_jslices = [(int(js[a]), slice(int(a), int(b))) for a, b in zip(bounds[:-1], bounds[1:])]
-        self.exact_pairs[self._tab_cols] = True
+        r sqrt(1 - a_z^2) without its loss of digits near a vertical axis. (Sets this checker's
+        table attributes from :func:`_pair_layout`, where they are built once per tool and boxes.)"""
+        lay = _pair_layout(self._tool_name, self._tables, self._self_collision)
+        for name in _LAYOUT_KEYS:
+            if name.startswith("_tab_") or name in ("exact_pairs", "_sph_nbox", "_sph_cols"):
+                if name in lay:
+                    setattr(self, name, lay[name])
 
     def _table_distances(self, F: np.ndarray) -> np.ndarray:
         """Exact signed distances (..., n_table_pairs) of the bodies to the table (see _init_table)."""
@@ -888,43 +971,18 @@ class CollisionChecker:
         if not len(self.pairs):  # nothing to check: the minimum over no pairs, +inf (or the cap)
             self._one = (lambda q: np.zeros(0), [], lambda q, cap: (min(np.inf, cap), ("", "")), ())
             return
-        m = _one_config_model(self._tool_name)
-        nb, nbx, S = len(self.geometry.bodies), self._sph_nbox, m["S"]
-        r_body = m["r_body"]
-        tab = {int(self._env_b[p]): int(p) for p in self._tab_cols}
-        poly = [tab[b] for b in m["poly"]] if tab else []
-        cyl = [tab[b] for b in m["cyl"]] if tab else []
-        box_pair = -np.ones(nbx * nb, int)  # (box, body) -> its pair
-        box_pair[self._env_k[self._sph_cols] * nb + self._env_b[self._sph_cols]] = self._sph_cols
-        nss = len(self._ss_i)
-        n_self = len(self.pairs) - self.n_env
-        if n_self != (len(self._ss_start) if nss else 0):  # pragma: no cover
-            raise AssertionError("min_clearance's self pairs do not match their sphere pairs")
-        perm = box_pair.tolist() + poly + cyl + list(range(self.n_env, len(self.pairs)))
-        if sorted(p for p in perm if p >= 0) != list(range(len(self.pairs))):  # pragma: no cover
-            raise AssertionError("min_clearance's pair layout does not cover every pair once")
-        nv = m["Vt"].shape[1] if poly else 0
-        w_tab = nbx * S
-        w_cyl = w_tab + nv
-        w_self = w_cyl + len(cyl)
+        lay = _one_layout(self._tool_name, self._tables, self._self_collision)
+        m, perm, starts, exact_l = lay["m"], lay["perm"], lay["starts"], lay["exact_l"]
+        nbx, S, poly, nss = self._sph_nbox, m["S"], lay["poly"], lay["nss"]
+        w_cyl, w_self, w_tab, i_self = lay["w_cyl"], lay["w_self"], lay["w_tab"], lay["i_self"]
+        tab = len(self._tab_cols) > 0
         W = np.empty(w_self + nss)
-        starts = np.concatenate([(k * S + self._sph_starts) for k in range(nbx)]
-                                + [w_tab + m["tab_starts"][:len(poly)], w_cyl + np.arange(len(cyl)),
-                                   w_self + (self._ss_start if nss else np.zeros(0, int))]).astype(np.intp)
         raw, lb = np.empty(len(perm)), np.empty(len(perm))
-        i_self = nbx * nb + len(poly) + len(cyl)
-        # subtracted after the minima: radii (self pairs: both, and 1e-9 m); -inf: no pair (bound +inf)
-        off = np.zeros(len(perm))
-        off[:nbx * nb] = np.tile(r_body, nbx)
-        off[:nbx * nb][box_pair < 0] = -np.inf
-        if nss:
-            off[i_self:] = self._ss_r[self._ss_start] + 1e-9
+        off = lay["off"]
         buf2, post = _one_post_function(i_self, len(perm) - i_self).buffer()
         buf2.set_arg(0, memoryview(raw))
         buf2.set_arg(1, memoryview(off))
         buf2.set_res(0, memoryview(lb))
-        exact = np.zeros(len(perm), bool)
-        exact[nbx * nb:i_self] = True
         # CasADi's low-overhead buffer interface: the Function reads q and writes its outputs in place
         qbuf = np.zeros(6)
         At = np.empty((5, S))  # rows: the centres, 1, the guarded squared norms (A's columns)
@@ -959,7 +1017,7 @@ class CollisionChecker:
             A = At.T
             G = np.empty((S, S))
             Gf = G.reshape(-1)
-            ss_flat = (self._ss_i * S + self._ss_j).astype(np.intp)
+            ss_flat = lay["ss_flat"]
             W_self = W[w_self:]
 
         def query(q):
@@ -988,7 +1046,7 @@ class CollisionChecker:
             post()  # lb = raw - off; the self pairs' entries sqrt(max(raw, 0)) - off
             return lb
 
-        exact_l, pairs_l, names = exact.tolist(), self._pairs_list, self.pair_names
+        pairs_l, names = self._pairs_list, self.pair_names
         joint_of, placements = self._joint_of.tolist(), self._placements
         robot, data = self.robot, self._data
         objs, geoms, box_objs, box_geoms = self._body_objs, self._body_geoms, self._box_objs, self._box_geoms
