@@ -940,7 +940,8 @@ class CollisionChecker:
         """Lower bounds (..., P) on every pair's signed distance [m]: a body-box pair from the body's
         sphere cover, a self pair from the two bodies' capsules (the table's pairs exactly)."""
         F = self.frames(q) if frames is None else frames
-        env = self._env_bounds(self.sphere_centers(q, F), F)
+        # sphere centres only where a box is bounded by spheres (the table's pairs are exact)
+        env = self._env_bounds(self.sphere_centers(q, F) if self._sph_nbox else None, F)
         if len(self._self_a):
             # self pairs: the capsules' distance (every hull lies in its capsule); 19 segment pairs per
             # configuration instead of hundreds of sphere pairs, and tighter than the spheres
@@ -1048,7 +1049,7 @@ class CollisionChecker:
 
         pairs_l, names = self._pairs_list, self.pair_names
         joint_of, placements = self._joint_of.tolist(), self._placements
-        robot, data = self.robot, self._data
+        robot = self.robot
         objs, geoms, box_objs, box_geoms = self._body_objs, self._body_geoms, self._box_objs, self._box_geoms
         inf = np.inf
 
@@ -1067,7 +1068,7 @@ class CollisionChecker:
                     import fcl
 
                     if posed is None:
-                        posed, F = set(), _frames_one(robot, data, q)
+                        posed, F = set(), _frames_one(robot, self._data, q)  # Data made on first use
                     kind, a, b = pairs_l[perm[i]]
                     for bi in ((a,) if kind == 0 else (a, b)):
                         if bi not in posed:
@@ -1100,11 +1101,12 @@ class CollisionChecker:
         return out
 
     def _env_bounds(self, C: np.ndarray, F: np.ndarray) -> np.ndarray:
-        """Body-box lower bounds (..., n_env) from sphere centres C (..., S, 3) and frames F."""
+        """Body-box lower bounds (..., n_env) from sphere centres C (..., S, 3; not used, may be None,
+        without boxes other than the table) and frames F (..., 7, 4, 4)."""
         # spheres vs boxes (the table apart: its pairs are exact, _table_distances): signed point-box
         # distance in each box's frame
         nbox = self._sph_nbox
-        env = np.empty(C.shape[:-2] + (self.n_env,))
+        env = np.empty(F.shape[:-3] + (self.n_env,))
         if nbox:
             lead, S = C.shape[:-2], C.shape[-2]
             L = C.reshape(-1, S, 3) @ self._sph_boxRg  # (K, S, 3 nbox): x in every box frame, then y, then z

@@ -491,3 +491,43 @@ def test_min_clearance_bounds_never_exceed_exact(rng, seeded_demos):
                 assert d.min() - 1e-6 <= lb[p] <= d.min() + 1e-12
                 n_self += 1
     assert n_self > 1000
+
+
+def test_checkers_sharing_a_layout_do_not_disturb_each_other(rng):
+    """Checkers of one tool and box count share their pair layout (built once, read-only): queries
+    interleaved between two checkers with other boxes, and run in two threads at once, give what a
+    checker built and queried alone gives."""
+    import threading
+
+    def boxes(seed):
+        r = np.random.default_rng(seed)
+        return [Box(f"box{seed}_{k}", r.uniform([-0.6, -0.6, 0.05], [0.6, 0.6, 0.6]), r.uniform(0.05, 0.3, 3),
+                    r.uniform(-np.pi, np.pi, 3)) for k in range(3)]
+
+    Q = rng.uniform(-np.pi, np.pi, (12, 6))
+    seeds = (int(rng.integers(1 << 30)), int(rng.integers(1 << 30)) | 1 << 30)  # two different seeds
+    alone = []
+    for s in seeds:
+        cc = CollisionChecker.from_boxes(boxes(s), tool="gripper_cube")
+        alone.append(([cc.min_clearance(q) for q in Q], cc.lower_bounds(Q), cc.check_path(Q[:3], 0.0)))
+    a, b = (CollisionChecker.from_boxes(boxes(s), tool="gripper_cube") for s in seeds)
+    assert a.pairs is b.pairs and not a.pairs.flags.writeable and not a.exact_pairs.flags.writeable
+    assert a.pair_names != b.pair_names  # the names are each checker's own
+    for i, q in enumerate(Q):  # interleaved
+        assert a.min_clearance(q) == alone[0][0][i]
+        assert b.min_clearance(q) == alone[1][0][i]
+    assert np.array_equal(a.lower_bounds(Q), alone[0][1]) and np.array_equal(b.lower_bounds(Q), alone[1][1])
+    out = [None, None]
+
+    def run(k):
+        cc = CollisionChecker.from_boxes(boxes(seeds[k]), tool="gripper_cube")
+        out[k] = ([cc.min_clearance(q) for q in Q for _ in range(5)][::5], cc.check_path(Q[:3], 0.0))
+
+    threads = [threading.Thread(target=run, args=(k,)) for k in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for k in range(2):
+        assert out[k][0] == alone[k][0]
+        assert out[k][1] == alone[k][2]
