@@ -680,7 +680,7 @@ def _build_one_config_model(tool: str) -> dict:
 
 
 _LAYOUT_KEYS = ("pairs", "n_env", "_env_b", "_env_k", "_self_a", "_self_b", "_pair_radii", "_cap_rr", "_ss_r",
-                "_pairs_list", "exact_pairs", "_sph_nbox", "_sph_cols", "_tab_cols", "_tab_rmax", "_tab_top", "_tab_V",
+                "_pairs_list", "exact_pairs", "_sph_nbox", "_sph_cols", "_tab_cols", "_tab_rmax", "_tab_top", "_tab_V", "_tab_Vh",
                 "_tab_vjoint", "_tab_owner", "_tab_poly", "_tab_starts", "_tab_cyl", "_tab_jslices")
 
 
@@ -739,6 +739,8 @@ def _pair_layout(tool: str, tables: tuple, self_collision: bool) -> dict:
         t["_tab_rmax"] = g.motion_radii[t["_env_b"][t["_tab_cols"]]].max(axis=1)
         t["_tab_top"] = float(TABLE.center[2] + TABLE.size[2] / 2)
         t["_tab_V"] = np.concatenate(verts) if verts else np.zeros((0, 3))
+        # homogeneous, column per vertex: a frame's row 2 times it is the vertex's height (one product)
+        t["_tab_Vh"] = np.ascontiguousarray(np.concatenate([t["_tab_V"], np.ones((len(t["_tab_V"]), 1))], 1).T)
         t["_tab_vjoint"] = np.array(vjoint, int)
         t["_tab_owner"] = np.array(owner, int)
         t["_tab_poly"] = np.unique(t["_tab_owner"])  # table-column indices of the polytope bodies
@@ -888,8 +890,8 @@ class CollisionChecker:
         out = np.empty(F.shape[:-3] + (len(self._tab_cols),))
         if len(self._tab_V):
             z = np.empty(F.shape[:-3] + (len(self._tab_V),))
-            for j, sl in self._tab_jslices:  # one matrix product per joint frame
-                z[..., sl] = F[..., j, 2, :3] @ self._tab_V[sl].T + F[..., j, 2, 3:4]
+            for j, sl in self._tab_jslices:  # one matrix product per joint frame: its row 2, [V; 1]
+                np.matmul(F[..., j, 2, :], self._tab_Vh[:, sl], out=z[..., sl])
             out[..., self._tab_poly] = np.minimum.reduceat(z, self._tab_starts, axis=-1) - self._tab_top
         for col, j, P, r, h in self._tab_cyl:
             T = F[..., j, :, :] @ P
@@ -1109,22 +1111,28 @@ class CollisionChecker:
         env = np.empty(F.shape[:-3] + (self.n_env,))
         if nbox:
             lead, S = C.shape[:-2], C.shape[-2]
-            L = C.reshape(-1, S, 3) @ self._sph_boxRg  # (K, S, 3 nbox): x in every box frame, then y, then z
-            # as (3 nbox, S, K): each axis' block and each box's rows contiguous, every step below one
-            # long loop instead of many of nbox elements (the same operations on the same values)
-            L = np.ascontiguousarray(L.transpose(2, 1, 0))
+            K = int(np.prod(lead)) if lead else 1
+            # (3 nbox, K, S): x in every box frame, then y, then z, straight out of one product (each
+            # axis' block and each box's rows contiguous, every step below one long loop instead of
+            # many of nbox elements, spheres last for the minimum over each body's)
+            L = (self._sph_boxRg.T @ C.reshape(-1, 3).T).reshape(3 * nbox, K, S)
             L -= self._sph_boxcRg[:, None, None]
             np.abs(L, out=L)
             L -= self._sph_boxhg[:, None, None]  # |local| - half size
             lx, ly, lz = L[:nbox], L[nbox:2 * nbox], L[2 * nbox:]
             P2 = np.maximum(L, 0.0)
             P2 *= P2
-            sb = np.sqrt(P2[:nbox] + P2[nbox:2 * nbox] + P2[2 * nbox:])  # outside part (nbox, S, K)
-            sb += np.minimum(np.maximum(np.maximum(lx, ly), lz), 0.0)  # inside part
-            sb -= self._sph_r[None, :, None]
-            body_box = np.minimum.reduceat(sb, self._sph_starts, axis=1)  # (nbox, nb, K)
+            sb = P2[:nbox] + P2[nbox:2 * nbox]
+            sb += P2[2 * nbox:]
+            np.sqrt(sb, out=sb)  # outside part (nbox, K, S)
+            inside = np.maximum(lx, ly)
+            np.maximum(inside, lz, out=inside)
+            np.minimum(inside, 0.0, out=inside)
+            sb += inside  # inside part
+            sb -= self._sph_r
+            body_box = np.minimum.reduceat(sb, self._sph_starts, axis=2)  # (nbox, K, nb)
             c = self._sph_cols
-            env[..., c] = body_box[self._env_k[c], self._env_b[c]].T.reshape(lead + (len(c),))
+            env[..., c] = body_box[self._env_k[c], :, self._env_b[c]].T.reshape(lead + (len(c),))
         if len(self._tab_cols):
             env[..., self._tab_cols] = self._table_distances(F)
         return env
