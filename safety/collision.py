@@ -680,8 +680,8 @@ def _build_one_config_model(tool: str) -> dict:
 
 
 _LAYOUT_KEYS = ("pairs", "n_env", "_env_b", "_env_k", "_self_a", "_self_b", "_pair_radii", "_cap_rr", "_ss_r",
-                "_pairs_list", "exact_pairs", "_sph_nbox", "_sph_cols", "_tab_cols", "_tab_rmax", "_tab_top", "_tab_V", "_tab_Vh",
-                "_tab_vjoint", "_tab_owner", "_tab_poly", "_tab_starts", "_tab_cyl", "_tab_jslices")
+                "_pairs_list", "exact_pairs", "_sph_nbox", "_sph_cols", "_tab_cols", "_tab_rmax", "_tab_top", "_tab_V",
+                "_tab_Vh", "_tab_vjoint", "_tab_owner", "_tab_poly", "_tab_starts", "_tab_cyl", "_tab_jslices")
 
 
 @functools.lru_cache(maxsize=64)
