@@ -1450,31 +1450,34 @@ class CollisionChecker:
             dq = np.abs(Qall[ib] - Qall[ia])
             delta = dq @ self._pair_radii.T  # (K, P)
 
-            def judge():
-                la, lb = Lall[ia], Lall[ib]
-                bound = (la + lb - delta) / 2
+            def judge(sel=None):
+                """bound, good, soft of the intervals ``sel`` (index array; None: all), row by row."""
+                ja, jb, dl, dqs, act = (ia, ib, delta, dq, active) if sel is None else \
+                    (ia[sel], ib[sel], delta[sel], dq[sel], active[sel])
+                la, lb = Lall[ja], Lall[jb]
+                bound = (la + lb - dl) / 2
                 if len(self._tab_cols):
                     # Table pairs (exact ends): every point's height along the segment is within
                     # M/8 of its linear interpolation, M = (sum_j |dq_j|)^2 max_j R_jb bounding
                     # |d^2 p / ds^2| on a revolute chain, so the lowest point keeps
                     # min(d_a, d_b) - M/8: second order in the step instead of first.
                     c = self._tab_cols
-                    m2 = dq.sum(axis=1)[:, None] ** 2 * self._tab_rmax[None, :] / 8
+                    m2 = dqs.sum(axis=1)[:, None] ** 2 * self._tab_rmax[None, :] / 8
                     bound[:, c] = np.maximum(bound[:, c], np.minimum(la[:, c], lb[:, c]) - m2)
                 need = margin + tighten * np.clip(np.minimum(la, lb) - margin, 0, None)
                 # a bound within `report` of the margin is accepted on exact end values only, so that
                 # the reported clearance is not the sphere covers' slack
-                exact_ends = Eall[ia] & Eall[ib]
+                exact_ends = Eall[ja] & Eall[jb]
                 good = (bound >= need) & ((bound >= margin + report) | exact_ends)
                 if second_order:  # body-box pairs with exact ends: the witness directions' bound
-                    k, p = np.nonzero(active & ~good & exact_ends & dir_cols)
+                    k, p = np.nonzero(act & ~good & exact_ends & dir_cols)
                     if len(k):
-                        b2 = self._segment_direction_bounds(Tall, Nall, ia[k], ib[k], p, dq[k])
+                        b2 = self._segment_direction_bounds(Tall, Nall, ja[k], jb[k], p, dqs[k])
                         bound[k, p] = np.maximum(bound[k, p], b2)
                         good[k, p] = bound[k, p] >= need[k, p]
                 soft = None
                 if defer:  # certified by the bounds, within `report` of the margin: decided after the loop
-                    soft = active & ~good & (bound >= margin)
+                    soft = act & ~good & (bound >= margin)
                     good = good | soft
                 return bound, good, soft
 
@@ -1484,7 +1487,16 @@ class CollisionChecker:
                 k, p = np.nonzero(fail)
                 make_exact(Qall, Lall, Eall, Tall, ia[k], p, Nall)
                 make_exact(Qall, Lall, Eall, Tall, ib[k], p, Nall)
-                bound, good, soft = judge()
+                # judged again: the intervals with an end among those configurations (the others'
+                # values and flags did not change; judge is row by row)
+                changed = np.zeros(len(Qall), bool)
+                changed[ia[k]] = True
+                changed[ib[k]] = True
+                rows = np.flatnonzero(changed[ia] | changed[ib])
+                b_r, g_r, s_r = judge(rows)
+                bound[rows], good[rows] = b_r, g_r
+                if soft is not None:
+                    soft[rows] = s_r
                 if depth >= max_depth:
                     good = bound >= margin  # certified at the margin, if not to the tighter level
                     bad = active & ~good
