@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from safety import EditMPError, InvalidInputError, joint_poses, load_ur5
+from safety import EditMPError, InvalidInputError, fk_batch, joint_poses, load_ur5
 
 from .path import JointPath
 
@@ -539,9 +539,9 @@ class TaskPath:
     waypoint_s: tuple = field(default=())
 
     def tcp_poses(self, q) -> np.ndarray:
-        """TCP poses (n, 4, 4) of joint samples q (n, 6)."""
-        Ft = load_ur5().chain.flange @ self.law.tcp
-        return joint_poses(np.atleast_2d(np.asarray(q, float)))[:, 5] @ Ft
+        """TCP poses (n, 4, 4) of joint samples q (n, 6) (``fk_batch``: the last joint frame times the
+        flange and the law's TCP, without the other five frames' poses)."""
+        return fk_batch(np.atleast_2d(np.asarray(q, float)), self.law.tcp)
 
     def values(self, q, s) -> list[tuple]:
         """Per-sample figures of the law's checks: one (check, sample indices, values) per

@@ -275,6 +275,18 @@ def test_certified_plans_do_the_task_on_every_sample(plans):
             assert "task" in p.certificate.figures() and "task" in p.certificate.summary()
 
 
+def test_task_checks_tcp_poses_are_the_last_joint_frame_times_flange_and_tcp(plans, rng):
+    """TaskPath.tcp_poses (the task checks' kinematics) against the joint frames' composition, on the
+    plans' samples and on random configurations."""
+    from safety import joint_poses, load_ur5
+
+    for ps in plans.values():
+        tp = ps[0].path
+        Ft = load_ur5().chain.flange @ tp.law.tcp
+        for q in (ps[0].trajectory.q, rng.uniform(-np.pi, np.pi, (50, 6))):
+            assert np.abs(tp.tcp_poses(q) - joint_poses(q)[:, 5] @ Ft).max() <= 1e-14
+
+
 def _ik_near(q, tcp, dp):
     T = fk(q, tcp)
     return ik(pose(T[:3, :3], T[:3, 3] + dp), q, tcp=tcp)
