@@ -679,11 +679,139 @@ def _build_one_config_model(tool: str) -> dict:
     return out
 
 
+_LAYOUT_KEYS = ("pairs", "n_env", "_env_b", "_env_k", "_self_a", "_self_b", "_pair_radii", "_cap_rr", "_ss_r",
+                "_pairs_list", "exact_pairs", "_sph_nbox", "_sph_cols", "_tab_cols", "_tab_rmax", "_tab_top", "_tab_V",
+                "_tab_Vh", "_tab_vjoint", "_tab_owner", "_tab_poly", "_tab_starts", "_tab_cyl", "_tab_jslices")
+
+
+@functools.lru_cache(maxsize=64)
+def _pair_layout(tool: str, tables: tuple, self_collision: bool) -> dict:
+    """What a CollisionChecker of ``tool`` needs of its pairs whatever its boxes' poses, sizes and
+    names: the pairs (one per body and box, the table's ``base_link`` apart, then the self pairs),
+    their motion bounds, and the table's exact distances (see :meth:`CollisionChecker._init_table`).
+    ``tables`` says of each box (in order) whether it is :data:`TABLE`. Built once per key and shared
+    by every checker with that key (arrays read-only, lists as tuples)."""
+    g = robot_geometry(tool)
+    gt = _geometry_tables(tool, bool(self_collision))
+    env = [(bi, k) for k, is_table in enumerate(tables) for bi, b in enumerate(g.bodies)
+           if not (is_table and b.joint == 0)]
+    n_env = len(env)
+    selfp = [tuple(int(v) for v in p) for p in g.self_pairs] if self_collision else []
+    pairs = np.array([(0, a, b) for a, b in env] + [(1, a, b) for a, b in selfp], dtype=int).reshape(-1, 3)
+    t: dict = {"pairs": pairs, "n_env": n_env}
+    # motion bound per pair and unit joint step: (P, 6): a box pair's row is its body's (how far
+    # its points move), a self pair's is fixed by the geometry (see _geometry_tables)
+    t["_pair_radii"] = np.concatenate([g.motion_radii[pairs[:n_env, 1]], gt["self_radii"]])
+    # env pair lower bound: min over spheres of the body; group spheres by body
+    t["_env_b"], t["_env_k"] = pairs[:n_env, 1].copy(), pairs[:n_env, 2].copy()
+    # self pairs: bounded by the bodies' capsules (segment distance less both radii), in joint frames
+    t["_self_a"], t["_self_b"] = pairs[n_env:, 1].copy(), pairs[n_env:, 2].copy()
+    cap = gt["cap"]
+    t["_cap_rr"] = cap[t["_self_a"], 6] + cap[t["_self_b"], 6]
+    t["_ss_r"] = gt["_sph"][gt["_ss_i"], 3] + gt["_sph"][gt["_ss_j"], 3]
+    t["_pairs_list"] = tuple(tuple(int(v) for v in row) for row in pairs)
+    # the table: exact distances for free (see CollisionChecker._init_table)
+    t["_tab_cols"] = np.zeros(0, int)
+    t["exact_pairs"] = np.zeros(len(pairs), bool)  # pairs that lower_bounds gives exactly
+    # the table is the last box when the checker has one (``table=True`` appends it); sphere
+    # bounds are computed for the boxes before it
+    k = len(tables) - 1 if tables and tables[-1] else None
+    t["_sph_nbox"] = len(tables) if k is None else k
+    t["_sph_cols"] = np.nonzero(t["_env_k"] != (-1 if k is None else k))[0]
+    if k is not None:
+        shapes = {sh.name: sh for sh in g.tool.shapes}
+        cols, verts, vjoint, owner, cyl = [], [], [], [], []
+        for p in range(n_env):
+            if t["_env_k"][p] != k:
+                continue
+            b = g.bodies[t["_env_b"][p]]
+            sh = shapes.get(b.name) if b.is_tool else None
+            if sh is not None and sh.kind == "cylinder":
+                cyl.append((len(cols), b.joint, b.placement, sh.dims[0], sh.dims[1] / 2))
+            else:
+                V = b.points @ b.placement[:3, :3].T + b.placement[:3, 3]  # in the joint frame
+                verts.append(V)
+                vjoint += [b.joint] * len(V)
+                owner += [len(cols)] * len(V)
+            cols.append(p)
+        t["_tab_cols"] = np.array(cols, int)
+        # second-order motion bound for the table pairs (see _check_path): max_j R_jb per body
+        t["_tab_rmax"] = g.motion_radii[t["_env_b"][t["_tab_cols"]]].max(axis=1)
+        t["_tab_top"] = float(TABLE.center[2] + TABLE.size[2] / 2)
+        t["_tab_V"] = np.concatenate(verts) if verts else np.zeros((0, 3))
+        # homogeneous, column per vertex: a frame's row 2 times it is the vertex's height (one product)
+        t["_tab_Vh"] = np.ascontiguousarray(np.concatenate([t["_tab_V"], np.ones((len(t["_tab_V"]), 1))], 1).T)
+        t["_tab_vjoint"] = np.array(vjoint, int)
+        t["_tab_owner"] = np.array(owner, int)
+        t["_tab_poly"] = np.unique(t["_tab_owner"])  # table-column indices of the polytope bodies
+        t["_tab_starts"] = np.searchsorted(t["_tab_owner"], t["_tab_poly"])
+        t["_tab_cyl"] = tuple(cyl)
+        js = t["_tab_vjoint"]
+        edges = np.flatnonzero(np.diff(js)) + 1 if len(js) else np.zeros(0, int)
+        bounds = np.concatenate([[0], edges, [len(js)]]) if len(js) else np.zeros(0, int)
+        t["_tab_jslices"] = tuple((int(js[a]), slice(int(a), int(b))) for a, b in zip(bounds[:-1], bounds[1:]))
+        t["exact_pairs"][t["_tab_cols"]] = True
+    for v in t.values():
+        if isinstance(v, np.ndarray):
+            v.setflags(write=False)
+    return t
+
+
+@functools.lru_cache(maxsize=64)
+def _one_layout(tool: str, tables: tuple, self_collision: bool) -> dict:
+    """The layout of :meth:`CollisionChecker._one_setup`'s work vector for a checker of ``tool`` with
+    these boxes (see :func:`_pair_layout`), whatever their poses: where each pair's values lie, the
+    offsets subtracted after the minima, which bounds are exact. Shared, read-only (tuples)."""
+    lay = _pair_layout(tool, tables, self_collision)
+    gt = _geometry_tables(tool, bool(self_collision))
+    pairs, n_env, env_b, env_k, sph_cols = lay["pairs"], lay["n_env"], lay["_env_b"], lay["_env_k"], lay["_sph_cols"]
+    m = _one_config_model(tool)
+    nb, nbx, S = len(robot_geometry(tool).bodies), lay["_sph_nbox"], m["S"]
+    r_body = m["r_body"]
+    tab = {int(env_b[p]): int(p) for p in lay["_tab_cols"]}
+    poly = [tab[b] for b in m["poly"]] if tab else []
+    cyl = [tab[b] for b in m["cyl"]] if tab else []
+    box_pair = -np.ones(nbx * nb, int)  # (box, body) -> its pair
+    box_pair[env_k[sph_cols] * nb + env_b[sph_cols]] = sph_cols
+    ss_start = gt["_ss_start"]
+    nss = len(gt["_ss_i"])
+    n_self = len(pairs) - n_env
+    if n_self != (len(ss_start) if nss else 0):  # pragma: no cover
+        raise AssertionError("min_clearance's self pairs do not match their sphere pairs")
+    perm = box_pair.tolist() + poly + cyl + list(range(n_env, len(pairs)))
+    if sorted(p for p in perm if p >= 0) != list(range(len(pairs))):  # pragma: no cover
+        raise AssertionError("min_clearance's pair layout does not cover every pair once")
+    nv = m["Vt"].shape[1] if poly else 0
+    w_tab = nbx * S
+    w_cyl = w_tab + nv
+    w_self = w_cyl + len(cyl)
+    starts = np.concatenate([(k * S + gt["_sph_starts"]) for k in range(nbx)]
+                            + [w_tab + m["tab_starts"][:len(poly)], w_cyl + np.arange(len(cyl)),
+                               w_self + (ss_start if nss else np.zeros(0, int))]).astype(np.intp)
+    i_self = nbx * nb + len(poly) + len(cyl)
+    # subtracted after the minima: radii (self pairs: both, and 1e-9 m); -inf: no pair (bound +inf)
+    off = np.zeros(len(perm))
+    off[:nbx * nb] = np.tile(r_body, nbx)
+    off[:nbx * nb][box_pair < 0] = -np.inf
+    if nss:
+        off[i_self:] = lay["_ss_r"][ss_start] + 1e-9
+    exact = np.zeros(len(perm), bool)
+    exact[nbx * nb:i_self] = True
+    ss_flat = (gt["_ss_i"] * S + gt["_ss_j"]).astype(np.intp)
+    for a in (starts, off, ss_flat):
+        a.setflags(write=False)
+    return {"m": m, "perm": tuple(perm), "starts": starts, "off": off, "exact_l": tuple(exact.tolist()),
+            "poly": tuple(poly), "cyl": tuple(cyl), "nss": nss, "w_tab": w_tab, "w_cyl": w_cyl, "w_self": w_self,
+            "i_self": i_self, "ss_flat": ss_flat}
+
+
 class CollisionChecker:
     """Distances between the robot (with its tool) and a scene's boxes plus the table.
 
     Build once per scene (``CollisionChecker(scene)`` or ``CollisionChecker.from_boxes``) and
-    query many configurations. Not thread-safe (the fcl objects hold poses).
+    query many configurations. Not thread-safe (the fcl objects hold poses). What does not depend
+    on the boxes' poses, sizes and names (pairs, motion bounds, the table's tables, min_clearance's
+    layout) is built once per tool and number of boxes and shared, read-only, by every checker.
     """
 
     def __init__(self, scene: Scene | None = None, *, tool: str | None = None, boxes=None,
@@ -700,51 +828,35 @@ class CollisionChecker:
         self.robot: Robot = load_ur5()
         self.geometry = g = robot_geometry(tool)
         self._tool_name = tool
+        self._self_collision = bool(self_collision)
         self._one = None  # min_clearance's compiled query (_one_setup), made on its first call
         self.boxes = tuple(boxes)
-        nb = len(g.bodies)
+        self._tables = tuple(bx is TABLE for bx in self.boxes)
         self._body_geoms = [b.geometry for b in g.bodies]
         self._body_objs = [fcl.CollisionObject(b.geometry, fcl.Transform()) for b in g.bodies]
         self._box_geoms = [fcl.Box(*bx.size) for bx in self.boxes]
         self._box_objs = [fcl.CollisionObject(gb, fcl.Transform(bx.rotation, bx.center))
                           for gb, bx in zip(self._box_geoms, self.boxes)]
-        env = [(bi, k) for k, bx in enumerate(self.boxes) for bi, b in enumerate(g.bodies)
-               if not (bx is TABLE and b.joint == 0)]
-        self.n_env = len(env)
-        selfp = [tuple(p) for p in g.self_pairs] if self_collision else []
-        # pairs: (kind 0 env / 1 self, a, b)
-        self.pairs = np.array([(0, a, b) for a, b in env] + [(1, a, b) for a, b in selfp], dtype=int).reshape(-1, 3)
-        self.pair_names = tuple(
-            (g.bodies[a].name, self.boxes[b].name) if k == 0 else (g.bodies[a].name, g.bodies[b].name)
-            for k, a, b in self.pairs)
-        # motion bound per pair and unit joint step: (P, 6): a box pair's row is its body's (how far
-        # its points move), a self pair's is fixed by the geometry (see _geometry_tables)
-        gt = _geometry_tables(tool, bool(self_collision))
-        self._pair_radii = np.concatenate([g.motion_radii[self.pairs[: self.n_env, 1]], gt["self_radii"]])
-        self._pair_radii.setflags(write=False)
+        lay = _pair_layout(tool, self._tables, self._self_collision)
+        for name in _LAYOUT_KEYS:
+            if name in lay:
+                setattr(self, name, lay[name])
+        names, box_names = [b.name for b in g.bodies], [bx.name for bx in self.boxes]
+        self.pair_names = tuple((names[a], box_names[b]) if k == 0 else (names[a], names[b])
+                                for k, a, b in self._pairs_list)
         # sphere tables, capsules and sphere pairs: the tool's (shared by every checker of that tool)
+        gt = _geometry_tables(tool, self._self_collision)
         for name in ("_sph", "_owner", "_joint_of", "_placements", "_cap_p", "_cap_q", "_ss_i", "_ss_j", "_ss_start",
                      "_sph_r", "_sph_joint", "_sph_local", "_sph_starts", "_sph_jslices"):
             setattr(self, name, gt[name])
-        self._box_R = np.array([bx.rotation for bx in self.boxes]).reshape(-1, 3, 3)
-        self._box_c = np.array([bx.center for bx in self.boxes]).reshape(-1, 3)
-        self._box_h = np.array([bx.size / 2 for bx in self.boxes]).reshape(-1, 3)
-        # env pair lower bound: min over spheres of the body; group spheres by body
-        self._env_b = self.pairs[: self.n_env, 1]
-        self._env_k = self.pairs[: self.n_env, 2]
-        # self pairs: bounded by the bodies' capsules (segment distance less both radii), in joint frames
-        self._self_a = self.pairs[self.n_env:, 1].copy()
-        self._self_b = self.pairs[self.n_env:, 2].copy()
-        cap = gt["cap"]
-        self._cap_rr = cap[self._self_a, 6] + cap[self._self_b, 6]
-        self._ss_r = self._sph[self._ss_i, 3] + self._sph[self._ss_j, 3]
-        self._pairs_list = [tuple(int(v) for v in row) for row in self.pairs]
+        self._box_R = np.array([bx.rotation for bx in self.boxes], float).reshape(-1, 3, 3)
+        self._box_c = np.array([bx.center for bx in self.boxes], float).reshape(-1, 3)
+        self._box_h = np.array([bx.size for bx in self.boxes], float).reshape(-1, 3) / 2
         # box frame: local = R^T (c - t)  ->  C @ R - t @ R
         self._box_cR = np.einsum("bj,bjk->bk", self._box_c, self._box_R)
-        self._data = self.robot.model.createData()
+        self._data_ = None  # pinocchio Data of robot.model (self._data), made on first use
         self._path_cache: dict = {}
         self._support = None  # _support_setup's tables, made on first use
-        self._init_table()
         # for lower_bounds, the boxes bounded with spheres (all but the table), columns grouped by
         # axis (every box's x, then y, then z): C @ _sph_boxRg - _sph_boxcRg is every sphere centre
         # in every box frame, each axis a contiguous block
@@ -753,60 +865,33 @@ class CollisionChecker:
         self._sph_boxcRg = self._box_cR[:nb].T.ravel()
         self._sph_boxhg = self._box_h[:nb].T.ravel()
 
+    @property
+    def _data(self):
+        """A pinocchio Data of ``robot.model`` for this checker's one-configuration frames."""
+        if self._data_ is None:
+            self._data_ = self.robot.model.createData()
+        return self._data_
+
     def _init_table(self) -> None:
         """Exact distances to the table for free: the table is a box 4 x 4 m whose top face is the
         plane z = top, so a convex body's signed distance to it is (lowest point's z - top) while the
         body is above it (and a lower bound of it otherwise). The lowest point of a hull is its
         lowest vertex; of a tool cylinder (axis a), c_z - h |a_z| - r sqrt(a_x^2 + a_y^2), which is
-        r sqrt(1 - a_z^2) without its loss of digits near a vertical axis."""
-        self._tab_cols = np.zeros(0, int)
-        self.exact_pairs = np.zeros(len(self.pairs), bool)  # pairs that lower_bounds gives exactly
-        # the table is the last box when the checker has one (``table=True`` appends it); sphere
-        # bounds are computed for the boxes before it
-        k = len(self.boxes) - 1 if self.boxes and self.boxes[-1] is TABLE else None
-        self._sph_nbox = len(self.boxes) if k is None else k
-        self._sph_cols = np.nonzero(self._env_k[: self.n_env] != (-1 if k is None else k))[0]
-        if k is None:
-            return
-        g = self.geometry
-        shapes = {sh.name: sh for sh in g.tool.shapes}
-        cols, verts, vjoint, owner, cyl = [], [], [], [], []
-        for p in range(self.n_env):
-            if self._env_k[p] != k:
-                continue
-            b = g.bodies[self._env_b[p]]
-            sh = shapes.get(b.name) if b.is_tool else None
-            if sh is not None and sh.kind == "cylinder":
-                cyl.append((len(cols), b.joint, b.placement, sh.dims[0], sh.dims[1] / 2))
-            else:
-                V = b.points @ b.placement[:3, :3].T + b.placement[:3, 3]  # in the joint frame
-                verts.append(V)
-                vjoint += [b.joint] * len(V)
-                owner += [len(cols)] * len(V)
-            cols.append(p)
-        self._tab_cols = np.array(cols, int)
-        # second-order motion bound for the table pairs (see _check_path): max_j R_jb per body
-        self._tab_rmax = self.geometry.motion_radii[self._env_b[self._tab_cols]].max(axis=1)
-        self._tab_top = float(TABLE.center[2] + TABLE.size[2] / 2)
-        self._tab_V = np.concatenate(verts) if verts else np.zeros((0, 3))
-        self._tab_vjoint = np.array(vjoint, int)
-        self._tab_owner = np.array(owner, int)
-        self._tab_poly = np.unique(self._tab_owner)  # table-column indices of the polytope bodies
-        self._tab_starts = np.searchsorted(self._tab_owner, self._tab_poly)
-        self._tab_cyl = cyl
-        js = self._tab_vjoint
-        edges = np.flatnonzero(np.diff(js)) + 1 if len(js) else np.zeros(0, int)
-        bounds = np.concatenate([[0], edges, [len(js)]]) if len(js) else np.zeros(0, int)
-        self._tab_jslices = [(int(js[a]), slice(int(a), int(b))) for a, b in zip(bounds[:-1], bounds[1:])]
-        self.exact_pairs[self._tab_cols] = True
+        r sqrt(1 - a_z^2) without its loss of digits near a vertical axis. (Sets this checker's
+        table attributes from :func:`_pair_layout`, where they are built once per tool and boxes.)"""
+        lay = _pair_layout(self._tool_name, self._tables, self._self_collision)
+        for name in _LAYOUT_KEYS:
+            if name.startswith("_tab_") or name in ("exact_pairs", "_sph_nbox", "_sph_cols"):
+                if name in lay:
+                    setattr(self, name, lay[name])
 
     def _table_distances(self, F: np.ndarray) -> np.ndarray:
         """Exact signed distances (..., n_table_pairs) of the bodies to the table (see _init_table)."""
         out = np.empty(F.shape[:-3] + (len(self._tab_cols),))
         if len(self._tab_V):
             z = np.empty(F.shape[:-3] + (len(self._tab_V),))
-            for j, sl in self._tab_jslices:  # one matrix product per joint frame
-                z[..., sl] = F[..., j, 2, :3] @ self._tab_V[sl].T + F[..., j, 2, 3:4]
+            for j, sl in self._tab_jslices:  # one matrix product per joint frame: its row 2, [V; 1]
+                np.matmul(F[..., j, 2, :], self._tab_Vh[:, sl], out=z[..., sl])
             out[..., self._tab_poly] = np.minimum.reduceat(z, self._tab_starts, axis=-1) - self._tab_top
         for col, j, P, r, h in self._tab_cyl:
             T = F[..., j, :, :] @ P
@@ -857,7 +942,8 @@ class CollisionChecker:
         """Lower bounds (..., P) on every pair's signed distance [m]: a body-box pair from the body's
         sphere cover, a self pair from the two bodies' capsules (the table's pairs exactly)."""
         F = self.frames(q) if frames is None else frames
-        env = self._env_bounds(self.sphere_centers(q, F), F)
+        # sphere centres only where a box is bounded by spheres (the table's pairs are exact)
+        env = self._env_bounds(self.sphere_centers(q, F) if self._sph_nbox else None, F)
         if len(self._self_a):
             # self pairs: the capsules' distance (every hull lies in its capsule); 19 segment pairs per
             # configuration instead of hundreds of sphere pairs, and tighter than the spheres
@@ -888,43 +974,18 @@ class CollisionChecker:
         if not len(self.pairs):  # nothing to check: the minimum over no pairs, +inf (or the cap)
             self._one = (lambda q: np.zeros(0), [], lambda q, cap: (min(np.inf, cap), ("", "")), ())
             return
-        m = _one_config_model(self._tool_name)
-        nb, nbx, S = len(self.geometry.bodies), self._sph_nbox, m["S"]
-        r_body = m["r_body"]
-        tab = {int(self._env_b[p]): int(p) for p in self._tab_cols}
-        poly = [tab[b] for b in m["poly"]] if tab else []
-        cyl = [tab[b] for b in m["cyl"]] if tab else []
-        box_pair = -np.ones(nbx * nb, int)  # (box, body) -> its pair
-        box_pair[self._env_k[self._sph_cols] * nb + self._env_b[self._sph_cols]] = self._sph_cols
-        nss = len(self._ss_i)
-        n_self = len(self.pairs) - self.n_env
-        if n_self != (len(self._ss_start) if nss else 0):  # pragma: no cover
-            raise AssertionError("min_clearance's self pairs do not match their sphere pairs")
-        perm = box_pair.tolist() + poly + cyl + list(range(self.n_env, len(self.pairs)))
-        if sorted(p for p in perm if p >= 0) != list(range(len(self.pairs))):  # pragma: no cover
-            raise AssertionError("min_clearance's pair layout does not cover every pair once")
-        nv = m["Vt"].shape[1] if poly else 0
-        w_tab = nbx * S
-        w_cyl = w_tab + nv
-        w_self = w_cyl + len(cyl)
+        lay = _one_layout(self._tool_name, self._tables, self._self_collision)
+        m, perm, starts, exact_l = lay["m"], lay["perm"], lay["starts"], lay["exact_l"]
+        nbx, S, poly, nss = self._sph_nbox, m["S"], lay["poly"], lay["nss"]
+        w_cyl, w_self, w_tab, i_self = lay["w_cyl"], lay["w_self"], lay["w_tab"], lay["i_self"]
+        tab = len(self._tab_cols) > 0
         W = np.empty(w_self + nss)
-        starts = np.concatenate([(k * S + self._sph_starts) for k in range(nbx)]
-                                + [w_tab + m["tab_starts"][:len(poly)], w_cyl + np.arange(len(cyl)),
-                                   w_self + (self._ss_start if nss else np.zeros(0, int))]).astype(np.intp)
         raw, lb = np.empty(len(perm)), np.empty(len(perm))
-        i_self = nbx * nb + len(poly) + len(cyl)
-        # subtracted after the minima: radii (self pairs: both, and 1e-9 m); -inf: no pair (bound +inf)
-        off = np.zeros(len(perm))
-        off[:nbx * nb] = np.tile(r_body, nbx)
-        off[:nbx * nb][box_pair < 0] = -np.inf
-        if nss:
-            off[i_self:] = self._ss_r[self._ss_start] + 1e-9
+        off = lay["off"]
         buf2, post = _one_post_function(i_self, len(perm) - i_self).buffer()
         buf2.set_arg(0, memoryview(raw))
         buf2.set_arg(1, memoryview(off))
         buf2.set_res(0, memoryview(lb))
-        exact = np.zeros(len(perm), bool)
-        exact[nbx * nb:i_self] = True
         # CasADi's low-overhead buffer interface: the Function reads q and writes its outputs in place
         qbuf = np.zeros(6)
         At = np.empty((5, S))  # rows: the centres, 1, the guarded squared norms (A's columns)
@@ -959,7 +1020,7 @@ class CollisionChecker:
             A = At.T
             G = np.empty((S, S))
             Gf = G.reshape(-1)
-            ss_flat = (self._ss_i * S + self._ss_j).astype(np.intp)
+            ss_flat = lay["ss_flat"]
             W_self = W[w_self:]
 
         def query(q):
@@ -988,9 +1049,9 @@ class CollisionChecker:
             post()  # lb = raw - off; the self pairs' entries sqrt(max(raw, 0)) - off
             return lb
 
-        exact_l, pairs_l, names = exact.tolist(), self._pairs_list, self.pair_names
+        pairs_l, names = self._pairs_list, self.pair_names
         joint_of, placements = self._joint_of.tolist(), self._placements
-        robot, data = self.robot, self._data
+        robot = self.robot
         objs, geoms, box_objs, box_geoms = self._body_objs, self._body_geoms, self._box_objs, self._box_geoms
         inf = np.inf
 
@@ -1009,7 +1070,7 @@ class CollisionChecker:
                     import fcl
 
                     if posed is None:
-                        posed, F = set(), _frames_one(robot, data, q)
+                        posed, F = set(), _frames_one(robot, self._data, q)  # Data made on first use
                     kind, a, b = pairs_l[perm[i]]
                     for bi in ((a,) if kind == 0 else (a, b)):
                         if bi not in posed:
@@ -1042,29 +1103,36 @@ class CollisionChecker:
         return out
 
     def _env_bounds(self, C: np.ndarray, F: np.ndarray) -> np.ndarray:
-        """Body-box lower bounds (..., n_env) from sphere centres C (..., S, 3) and frames F."""
+        """Body-box lower bounds (..., n_env) from sphere centres C (..., S, 3; not used, may be None,
+        without boxes other than the table) and frames F (..., 7, 4, 4)."""
         # spheres vs boxes (the table apart: its pairs are exact, _table_distances): signed point-box
         # distance in each box's frame
         nbox = self._sph_nbox
-        env = np.empty(C.shape[:-2] + (self.n_env,))
+        env = np.empty(F.shape[:-3] + (self.n_env,))
         if nbox:
             lead, S = C.shape[:-2], C.shape[-2]
-            L = C.reshape(-1, S, 3) @ self._sph_boxRg  # (K, S, 3 nbox): x in every box frame, then y, then z
-            # as (3 nbox, S, K): each axis' block and each box's rows contiguous, every step below one
-            # long loop instead of many of nbox elements (the same operations on the same values)
-            L = np.ascontiguousarray(L.transpose(2, 1, 0))
+            K = int(np.prod(lead)) if lead else 1
+            # (3 nbox, K, S): x in every box frame, then y, then z, straight out of one product (each
+            # axis' block and each box's rows contiguous, every step below one long loop instead of
+            # many of nbox elements, spheres last for the minimum over each body's)
+            L = (self._sph_boxRg.T @ C.reshape(-1, 3).T).reshape(3 * nbox, K, S)
             L -= self._sph_boxcRg[:, None, None]
             np.abs(L, out=L)
             L -= self._sph_boxhg[:, None, None]  # |local| - half size
             lx, ly, lz = L[:nbox], L[nbox:2 * nbox], L[2 * nbox:]
             P2 = np.maximum(L, 0.0)
             P2 *= P2
-            sb = np.sqrt(P2[:nbox] + P2[nbox:2 * nbox] + P2[2 * nbox:])  # outside part (nbox, S, K)
-            sb += np.minimum(np.maximum(np.maximum(lx, ly), lz), 0.0)  # inside part
-            sb -= self._sph_r[None, :, None]
-            body_box = np.minimum.reduceat(sb, self._sph_starts, axis=1)  # (nbox, nb, K)
+            sb = P2[:nbox] + P2[nbox:2 * nbox]
+            sb += P2[2 * nbox:]
+            np.sqrt(sb, out=sb)  # outside part (nbox, K, S)
+            inside = np.maximum(lx, ly)
+            np.maximum(inside, lz, out=inside)
+            np.minimum(inside, 0.0, out=inside)
+            sb += inside  # inside part
+            sb -= self._sph_r
+            body_box = np.minimum.reduceat(sb, self._sph_starts, axis=2)  # (nbox, K, nb)
             c = self._sph_cols
-            env[..., c] = body_box[self._env_k[c], self._env_b[c]].T.reshape(lead + (len(c),))
+            env[..., c] = body_box[self._env_k[c], :, self._env_b[c]].T.reshape(lead + (len(c),))
         if len(self._tab_cols):
             env[..., self._tab_cols] = self._table_distances(F)
         return env
@@ -1382,31 +1450,34 @@ class CollisionChecker:
             dq = np.abs(Qall[ib] - Qall[ia])
             delta = dq @ self._pair_radii.T  # (K, P)
 
-            def judge():
-                la, lb = Lall[ia], Lall[ib]
-                bound = (la + lb - delta) / 2
+            def judge(sel=None):
+                """bound, good, soft of the intervals ``sel`` (index array; None: all), row by row."""
+                ja, jb, dl, dqs, act = (ia, ib, delta, dq, active) if sel is None else \
+                    (ia[sel], ib[sel], delta[sel], dq[sel], active[sel])
+                la, lb = Lall[ja], Lall[jb]
+                bound = (la + lb - dl) / 2
                 if len(self._tab_cols):
                     # Table pairs (exact ends): every point's height along the segment is within
                     # M/8 of its linear interpolation, M = (sum_j |dq_j|)^2 max_j R_jb bounding
                     # |d^2 p / ds^2| on a revolute chain, so the lowest point keeps
                     # min(d_a, d_b) - M/8: second order in the step instead of first.
                     c = self._tab_cols
-                    m2 = dq.sum(axis=1)[:, None] ** 2 * self._tab_rmax[None, :] / 8
+                    m2 = dqs.sum(axis=1)[:, None] ** 2 * self._tab_rmax[None, :] / 8
                     bound[:, c] = np.maximum(bound[:, c], np.minimum(la[:, c], lb[:, c]) - m2)
                 need = margin + tighten * np.clip(np.minimum(la, lb) - margin, 0, None)
                 # a bound within `report` of the margin is accepted on exact end values only, so that
                 # the reported clearance is not the sphere covers' slack
-                exact_ends = Eall[ia] & Eall[ib]
+                exact_ends = Eall[ja] & Eall[jb]
                 good = (bound >= need) & ((bound >= margin + report) | exact_ends)
                 if second_order:  # body-box pairs with exact ends: the witness directions' bound
-                    k, p = np.nonzero(active & ~good & exact_ends & dir_cols)
+                    k, p = np.nonzero(act & ~good & exact_ends & dir_cols)
                     if len(k):
-                        b2 = self._segment_direction_bounds(Tall, Nall, ia[k], ib[k], p, dq[k])
+                        b2 = self._segment_direction_bounds(Tall, Nall, ja[k], jb[k], p, dqs[k])
                         bound[k, p] = np.maximum(bound[k, p], b2)
                         good[k, p] = bound[k, p] >= need[k, p]
                 soft = None
                 if defer:  # certified by the bounds, within `report` of the margin: decided after the loop
-                    soft = active & ~good & (bound >= margin)
+                    soft = act & ~good & (bound >= margin)
                     good = good | soft
                 return bound, good, soft
 
@@ -1416,7 +1487,16 @@ class CollisionChecker:
                 k, p = np.nonzero(fail)
                 make_exact(Qall, Lall, Eall, Tall, ia[k], p, Nall)
                 make_exact(Qall, Lall, Eall, Tall, ib[k], p, Nall)
-                bound, good, soft = judge()
+                # judged again: the intervals with an end among those configurations (the others'
+                # values and flags did not change; judge is row by row)
+                changed = np.zeros(len(Qall), bool)
+                changed[ia[k]] = True
+                changed[ib[k]] = True
+                rows = np.flatnonzero(changed[ia] | changed[ib])
+                b_r, g_r, s_r = judge(rows)
+                bound[rows], good[rows] = b_r, g_r
+                if soft is not None:
+                    soft[rows] = s_r
                 if depth >= max_depth:
                     good = bound >= margin  # certified at the margin, if not to the tighter level
                     bad = active & ~good
