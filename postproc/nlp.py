@@ -105,7 +105,10 @@ SLOT_MOTION = 5e-4  # [m] and at most this much of its sample's motion bound (ce
 SLOT_SPREAD = 0.004  # [m] violated slots of one pair are spaced so that about this much motion lies between
 ACTIVE = 0.015  # [m] a (sample, body, box) whose clearance - motion is below margin + ACTIVE gets a slot
 PLANE_TOL_SLACK = 1e-5  # [m] plane, goal and hold checks accept this much over the tolerance
-MAX_ITER = 60  # IPOPT iterations per solve
+#: IPOPT iterations per solve (the SQP's: at most :data:`SQP_MAX_ITER`). 20, was 60: on 40 chair scenes
+#: every IPOPT solve that went past 20 iterations either cycled or wandered off (clearance -30 mm at
+#: iteration 60); the next round, with slots chosen at its last iterate, does better from there.
+MAX_ITER = 20
 #: (slots, intermediate plane points): whether their curvature enters the Lagrangian's Hessian. Off:
 #: the Hessian is the objective's (scaled up) plus the waypoint rows', positive definite and cheap;
 #: measured on 29 avoid/chair cases it took as many iterations as the exact one, in half the time.
@@ -124,6 +127,14 @@ SQP_MAX_ITER = 30  # SQP iterations per solve (at most MAX_ITER)
 #: tolerance) must not see a rounding error over
 SQP_INSET = 1e-3
 SOLVER = "sqp"  # "sqp": the SQP first, IPOPT where it fails; "ipopt": IPOPT only
+#: A solve stops early where it has stalled: from iteration :data:`STALL_MIN` on, an objective that
+#: moved less than STALL (relative) over the last two iterations (a two-point cycle or convergence).
+#: There the iterate and the one before are certified and checked against the spec; the one that
+#: passes (of the lower objective) ends the round as solved, else the round ends as if out of
+#: iterations (the SQP's: IPOPT next; IPOPT's: the next round from there). Measured on 40 chair
+#: scenes: the slots' linearisations jump (another hull vertex, the other side of the smooth
+#: minimum) and both solvers cycle between two points for the rest of their iterations.
+STALL, STALL_MIN = 2e-3, 4
 SLOTS_BASE, SLOTS_PER_BOX, SLOTS_MAX = 16, 4, 64  # default slot budget
 STATUS = ("already_clear", "solved", "infeasible", "failed")
 
@@ -565,6 +576,42 @@ def _world(scene: Scene) -> _World:
 
 
 _WORLDS = threading.local()
+_HOOK = threading.local()  # .fn: the running solve's per-iteration function (x, f, g) -> stop
+
+
+@functools.lru_cache(maxsize=4)
+def _iteration_callback(nx: int, ng: int, np_: int):
+    """A CasADi iteration callback for nlpsols with these sizes: it hands (x, f, g) of each iterate
+    to this thread's ``_HOOK.fn`` (none: nothing) and stops the solver where that returns True."""
+    import casadi as ca
+
+    class _Callback(ca.Callback):
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.construct("clearance_nudge_iteration", {})
+
+        def get_n_in(self):
+            return ca.nlpsol_n_out()
+
+        def get_n_out(self):
+            return 1
+
+        def get_name_in(self, i):
+            return ca.nlpsol_out(i)
+
+        def get_name_out(self, i):
+            return "ret"
+
+        def get_sparsity_in(self, i):
+            n = {"f": 1, "x": nx, "lam_x": nx, "g": ng, "lam_g": ng, "lam_p": np_}[ca.nlpsol_out(i)]
+            return ca.Sparsity.dense(n, 1)
+
+        def eval(self, arg):
+            fn = getattr(_HOOK, "fn", None)
+            stop = fn is not None and fn(np.array(arg[0]).ravel(), float(arg[1]), np.array(arg[2]).ravel())
+            return [1 if stop else 0]
+
+    return _Callback()
 
 
 def _frames(Q: np.ndarray) -> np.ndarray:
@@ -1068,7 +1115,8 @@ def _solver(m: int, K: int, pp: int, max_iter: int, shape: tuple):
     H = ca.triu(H)
     jac_g = ca.Function("nlp_jac_g", [x, p], [g, J], ["x", "p"], ["g", "jac_g_x"])
     hess_l = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [H], ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
-    opts = {"print_time": False, "error_on_fail": False, "jac_g": jac_g, "hess_lag": hess_l,
+    cb = _iteration_callback(x.shape[0], g.shape[0], p.shape[0])
+    opts = {"print_time": False, "error_on_fail": False, "jac_g": jac_g, "hess_lag": hess_l, "iteration_callback": cb,
             **{f"ipopt.{k}": v for k, v in IPOPT_OPTIONS.items()}, "ipopt.max_iter": max_iter}
     made: list = []
 
@@ -1089,7 +1137,7 @@ def _solver(m: int, K: int, pp: int, max_iter: int, shape: tuple):
     sqp = ca.nlpsol("clearance_nudge_sqp", "sqpmethod", {"x": x, "p": p, "f": f, "g": g},
                     {"print_time": False, "error_on_fail": False, "jac_fg": jac_fg, "hess_lag": hess_full,
                      "qpsol": "daqp", "qpsol_options": {"error_on_fail": False}, "print_header": False,
-                     "print_iteration": False, "print_status": False, **SQP_OPTIONS,
+                     "print_iteration": False, "print_status": False, "iteration_callback": cb, **SQP_OPTIONS,
                      "max_iter": min(max_iter, SQP_MAX_ITER)})
     return solver, sqp, lay, rows, nP
 
@@ -1511,14 +1559,48 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
     cert_new, W_new, path_new, nslots = cert_cur, W_cur, path_cur, 0
     kept: list = []
 
-    def _certified(x):
-        """(W, path, certificate, '') of the iterate x where its path is certified and meets the spec, else None."""
+    def _judged(x):
+        """(W, path, certificate, why) of the iterate x: why is '' where the spec holds."""
         W = np.vstack([W_raw[:1], x.reshape(m - 1, 6)])
         path = JointPath(W, knots)
         cert = _certify(w, path, margin, spec.samples_per_segment)
-        if cert.ok and not _spec_violation(W, path, spec, Ftcp, W_raw, s_plane, limits, gi):
-            return W, path, cert, ""
-        return None
+        return W, path, cert, _spec_violation(W, path, spec, Ftcp, W_raw, s_plane, limits, gi)
+
+    def _certified(x):
+        """(W, path, certificate, '') of the iterate x where its path is certified and meets the spec, else None."""
+        j = _judged(x)
+        return j if j[2].ok and not j[3] else None
+
+    class _Stall:
+        """The running solve's iteration hook (see :data:`STALL`): found, the certified iterate it
+        stopped at; last, the judged iterate where it stopped without one."""
+
+        def __init__(self):
+            self.fs, self.xs, self.found, self.last = [], [], None, None
+
+        def __call__(self, x, fv, _g):
+            self.fs.append(fv)
+            self.xs.append(x)
+            k = len(self.fs) - 1
+            if k < STALL_MIN or abs(fv - self.fs[k - 2]) > STALL * max(abs(fv), 1e-12):
+                return False
+            for i in (k, k - 1):  # the iterate, else the other point of the cycle
+                if np.all(np.isfinite(self.xs[i])):
+                    j = _judged(np.clip(self.xs[i], lbx, ubx))
+                    if j[2].ok and not j[3]:
+                        self.found = j
+                        break
+                    self.last = self.last or j
+            return True
+
+    def _solve(solver, **args):
+        hook = _Stall()
+        _HOOK.fn = hook
+        try:
+            sol = solver(**args)
+        finally:
+            _HOOK.fn = None
+        return sol, solver.stats(), hook
 
     for rnd in range(1, max_rounds + 1):
         pre = None
@@ -1544,22 +1626,25 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
         t0 = time.perf_counter()
         x = None
         if SOLVER == "sqp" and nlp.sqp is not None:  # the SQP first; IPOPT where it does not succeed
-            sol = nlp.sqp(x0=x0, p=p, lbg=lbg_sqp, ubg=ubg_sqp, lbx=lbx, ubx=ubx)
-            st = nlp.sqp.stats()
+            sol, st, hook = _solve(nlp.sqp, x0=x0, p=p, lbg=lbg_sqp, ubg=ubg_sqp, lbx=lbx, ubx=ubx)
             iters += int(st.get("iter_count", 0))
             x = np.asarray(sol["x"]).ravel()
-            if not (st.get("success", False) and np.all(np.isfinite(x))):
+            if hook.found is not None:  # stalled on a certified iterate
+                pre = hook.found
+                x = pre[0][1:].reshape(-1)
+            elif hook.last is not None:  # stalled on a cycle that is not certified: IPOPT
+                x = None
+            elif not (st.get("success", False) and np.all(np.isfinite(x))):
                 # an SQP out of iterations often ends on a clear path already: the certificate and the
                 # spec decide, as they do for IPOPT's result; IPOPT solves the round only where they say no
                 pre = _certified(np.clip(x, lbx, ubx)) if np.all(np.isfinite(x)) else None
                 x = None if pre is None else pre[0][1:].reshape(-1)
         if x is None:
             pre = None
-            ipopt = nlp.solver
-            sol = ipopt(x0=x0, p=p, lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx)
-            st = ipopt.stats()
+            sol, st, hook = _solve(nlp.solver, x0=x0, p=p, lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx)
             iters += int(st.get("iter_count", 0))
             x = np.asarray(sol["x"]).ravel()
+            pre = hook.found if hook.found is not None else hook.last  # stalled: judged already
         ret = str(st.get("return_status", ""))
         t_solve += time.perf_counter() - t0
         if pre is not None:
