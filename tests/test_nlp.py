@@ -218,9 +218,13 @@ class _Reporting:
         return {**self.real.stats(), "success": self.success, "return_status": "Maximum_Iterations_Exceeded"}
 
 
-def test_an_sqp_out_of_iterations_on_a_clear_path_needs_no_ipopt(demos):
+def test_an_sqp_out_of_iterations_on_a_clear_path_needs_no_ipopt(demos, monkeypatch):
     """The SQP's last iterate decides where it is certified and meets the spec (IPOPT is not asked);
-    where it is not (here: the start of the round, the pushed waypoints), IPOPT solves the round."""
+    where it is not (here: the start of the round, the pushed waypoints), IPOPT solves the round.
+    (The stall stop is off: the real SQP inside would stop on a certified iterate of its own.)"""
+    import postproc.nlp as nlp_mod
+
+    monkeypatch.setattr(nlp_mod, "STALL_MIN", 10**9)
     sc, tau, ch = demos["avoid"][0]
     W, _ = _push_into_b(sc, tau)
     spec = get_task("avoid").nudge_spec(sc)
@@ -242,6 +246,90 @@ def test_an_sqp_out_of_iterations_on_a_clear_path_needs_no_ipopt(demos):
     res2 = nudge(replace(nlp, sqp=stuck, ipopt=no_ipopt), W, sc, spec)
     assert ipopt_calls and res2.status == "solved" and res2.certified
     assert ch.check_path(res2.path(DENSE), spec.margin - 1e-4).ok
+
+
+class _Cycling:
+    """A solver that hands the nudge's iteration hook a two-point cycle (a, b, a, b, ...) from the
+    start x0 and ends on its last point, as a solver stopped by the hook does."""
+
+    def __init__(self, a, b, n=12):
+        self.a, self.b, self.n, self.calls, self.stopped_at = a, b, n, 0, None
+
+    def __call__(self, **kw):
+        import postproc.nlp as nlp_mod
+
+        self.calls += 1
+        xs = [np.asarray(kw["x0"], float)] + [self.a if i % 2 else self.b for i in range(1, self.n)]
+        fs = [0.0] + [1.0 if i % 2 else 1.001 for i in range(1, self.n)]
+        for k, (x, f) in enumerate(zip(xs, fs)):
+            if nlp_mod._HOOK.fn(x, f, np.zeros(0)):
+                self.stopped_at = k
+                break
+        return {"x": x}
+
+    def stats(self):
+        return {"success": False, "return_status": "User_Requested_Stop", "iter_count": self.stopped_at or self.n}
+
+
+def test_a_cycling_solve_stops_on_its_certified_point(demos):
+    """A solve whose objective stalls (a two-point cycle) is stopped by the hook after STALL_MIN
+    iterations: where either cycle point is certified and meets the spec it ends the round (IPOPT is
+    not asked), else IPOPT solves the round."""
+    import postproc.nlp as nlp_mod
+
+    sc, tau, ch = demos["avoid"][0]
+    W, _ = _push_into_b(sc, tau)
+    spec = get_task("avoid").nudge_spec(sc)
+    nlp = build_clearance_nlp(len(sc.obstacles), sc.tool, spec)
+    good = nudge(nlp, W, sc, spec)
+    assert good.status == "solved"
+    clear, stuck = np.asarray(good.waypoints)[1:].reshape(-1), W[1:].reshape(-1)
+    ipopt_calls = []
+
+    def no_ipopt():
+        ipopt_calls.append(1)
+        return nlp.ipopt()
+
+    for a, b in ((clear, stuck), (stuck, clear)):  # the certified point last or the one before
+        cyc = _Cycling(a, b)
+        res = nudge(replace(nlp, sqp=cyc, ipopt=no_ipopt), W, sc, spec)
+        assert cyc.stopped_at == nlp_mod.STALL_MIN and cyc.calls == 1 and not ipopt_calls
+        assert res.status == "solved" and res.certified and np.allclose(res.waypoints, good.waypoints)
+        assert ch.check_path(res.path(DENSE), spec.margin - 1e-4).ok
+    cyc = _Cycling(stuck, stuck)  # neither clear: IPOPT solves the round
+    res = nudge(replace(nlp, sqp=cyc, ipopt=no_ipopt), W, sc, spec)
+    assert ipopt_calls and res.status == "solved" and res.certified
+
+
+def test_the_iteration_hook_stops_both_solvers(demos):
+    """The real solvers call the hook at every iterate and stop where it says so."""
+    import postproc.nlp as nlp_mod
+
+    sc, tau, _ = demos["avoid"][0]
+    W, _ = _push_into_b(sc, tau)
+    spec = get_task("avoid").nudge_spec(sc)
+    nlp = build_clearance_nlp(len(sc.obstacles), sc.tool, spec)
+    asked = []
+
+    class _Recording:
+        def __call__(self, **kw):
+            asked.append(kw)
+            return nlp.sqp(**kw)
+
+        def stats(self):
+            return nlp.sqp.stats()
+
+    nudge(replace(nlp, sqp=_Recording()), W, sc, spec)  # the arguments of a real solve
+    seen = []
+    for solver in (nlp.sqp, nlp.solver):
+        seen.clear()
+        nlp_mod._HOOK.fn = lambda x, f, g: seen.append(x) or len(seen) > 2
+        try:
+            solver(**asked[0])
+        finally:
+            nlp_mod._HOOK.fn = None
+        assert len(seen) == 3 and solver.stats()["return_status"] == "User_Requested_Stop"
+        assert all(x.shape == (6 * (len(W) - 1),) for x in seen)
 
 
 def test_perturbed_chair_movement_is_nudged_clear(demos):
