@@ -135,6 +135,8 @@ SOLVER = "sqp"  # "sqp": the SQP first, IPOPT where it fails; "ipopt": IPOPT onl
 #: scenes: the slots' linearisations jump (another hull vertex, the other side of the smooth
 #: minimum) and both solvers cycle between two points for the rest of their iterations.
 STALL, STALL_MIN = 2e-3, 4
+SQP_CYCLE_NEXT_ROUND = True
+SQP_NEAREST = True
 SLOTS_BASE, SLOTS_PER_BOX, SLOTS_MAX = 16, 4, 64  # default slot budget
 STATUS = ("already_clear", "solved", "infeasible", "failed")
 
@@ -1575,12 +1577,16 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
         """The running solve's iteration hook (see :data:`STALL`): found, the certified iterate it
         stopped at; last, the judged iterate where it stopped without one."""
 
-        def __init__(self):
-            self.fs, self.xs, self.found, self.last = [], [], None, None
+        def __init__(self, lo, hi):
+            self.lo, self.hi = lo, hi
+            self.fs, self.xs, self.viol, self.found, self.last = [], [], [], None, None
 
-        def __call__(self, x, fv, _g):
+        def __call__(self, x, fv, g):
             self.fs.append(fv)
             self.xs.append(x)
+            with np.errstate(invalid="ignore"):
+                v = float(np.max(np.maximum(self.lo - g, g - self.hi), initial=0.0))
+            self.viol.append(v if np.isfinite(v) and np.isfinite(fv) else np.inf)
             k = len(self.fs) - 1
             if k < STALL_MIN or abs(fv - self.fs[k - 2]) > STALL * max(abs(fv), 1e-12):
                 return False
@@ -1594,7 +1600,7 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
             return True
 
     def _solve(solver, **args):
-        hook = _Stall()
+        hook = _Stall(args["lbg"], args["ubg"])
         _HOOK.fn = hook
         try:
             sol = solver(**args)
@@ -1632,12 +1638,20 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
             if hook.found is not None:  # stalled on a certified iterate
                 pre = hook.found
                 x = pre[0][1:].reshape(-1)
-            elif hook.last is not None:  # stalled on a cycle that is not certified: IPOPT
-                x = None
+            elif hook.last is not None:  # stalled on a cycle that is not certified
+                if SQP_CYCLE_NEXT_ROUND and rnd < max_rounds:  # the next round, slots chosen there
+                    pre = hook.last
+                    x = pre[0][1:].reshape(-1)
+                else:  # IPOPT
+                    x = None
             elif not (st.get("success", False) and np.all(np.isfinite(x))):
                 # an SQP out of iterations often ends on a clear path already: the certificate and the
                 # spec decide, as they do for IPOPT's result; IPOPT solves the round only where they say no
                 pre = _certified(np.clip(x, lbx, ubx)) if np.all(np.isfinite(x)) else None
+                if SQP_NEAREST and pre is None and len(hook.viol) > 1:  # else the iterate that came nearest the constraints
+                    k = 1 + int(np.argmin(hook.viol[1:]))
+                    if np.isfinite(hook.viol[k]) and not np.array_equal(hook.xs[k], x):
+                        pre = _certified(np.clip(hook.xs[k], lbx, ubx))
                 x = None if pre is None else pre[0][1:].reshape(-1)
         if x is None:
             pre = None

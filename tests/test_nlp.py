@@ -221,10 +221,12 @@ class _Reporting:
 def test_an_sqp_out_of_iterations_on_a_clear_path_needs_no_ipopt(demos, monkeypatch):
     """The SQP's last iterate decides where it is certified and meets the spec (IPOPT is not asked);
     where it is not (here: the start of the round, the pushed waypoints), IPOPT solves the round.
-    (The stall stop is off: the real SQP inside would stop on a certified iterate of its own.)"""
+    (The stall stop and the nearest iterate are off: the real SQP inside would give a certified
+    iterate of its own; see the next test.)"""
     import postproc.nlp as nlp_mod
 
     monkeypatch.setattr(nlp_mod, "STALL_MIN", 10**9)
+    monkeypatch.setattr(nlp_mod, "SQP_NEAREST", False)
     sc, tau, ch = demos["avoid"][0]
     W, _ = _push_into_b(sc, tau)
     spec = get_task("avoid").nudge_spec(sc)
@@ -262,7 +264,7 @@ class _Cycling:
         xs = [np.asarray(kw["x0"], float)] + [self.a if i % 2 else self.b for i in range(1, self.n)]
         fs = [0.0] + [1.0 if i % 2 else 1.001 for i in range(1, self.n)]
         for k, (x, f) in enumerate(zip(xs, fs)):
-            if nlp_mod._HOOK.fn(x, f, np.zeros(0)):
+            if nlp_mod._HOOK.fn(x, f, np.zeros(len(kw["lbg"]))):
                 self.stopped_at = k
                 break
         return {"x": x}
@@ -274,7 +276,7 @@ class _Cycling:
 def test_a_cycling_solve_stops_on_its_certified_point(demos):
     """A solve whose objective stalls (a two-point cycle) is stopped by the hook after STALL_MIN
     iterations: where either cycle point is certified and meets the spec it ends the round (IPOPT is
-    not asked), else IPOPT solves the round."""
+    not asked), else the next round starts there (in the last round: IPOPT solves it)."""
     import postproc.nlp as nlp_mod
 
     sc, tau, ch = demos["avoid"][0]
@@ -296,9 +298,10 @@ def test_a_cycling_solve_stops_on_its_certified_point(demos):
         assert cyc.stopped_at == nlp_mod.STALL_MIN and cyc.calls == 1 and not ipopt_calls
         assert res.status == "solved" and res.certified and np.allclose(res.waypoints, good.waypoints)
         assert ch.check_path(res.path(DENSE), spec.margin - 1e-4).ok
-    cyc = _Cycling(stuck, stuck)  # neither clear: IPOPT solves the round
-    res = nudge(replace(nlp, sqp=cyc, ipopt=no_ipopt), W, sc, spec)
-    assert ipopt_calls and res.status == "solved" and res.certified
+    cyc = _Cycling(stuck, stuck)  # neither clear: the next round from there; in the last round IPOPT
+    res = nudge(replace(nlp, sqp=cyc, ipopt=no_ipopt), W, sc, spec, max_rounds=2)
+    assert cyc.calls == 2 and len(ipopt_calls) == 1 and res.status == "solved" and res.certified
+    assert ch.check_path(res.path(DENSE), spec.margin - 1e-4).ok
 
 
 def test_the_iteration_hook_stops_both_solvers(demos):
@@ -330,6 +333,30 @@ def test_the_iteration_hook_stops_both_solvers(demos):
             nlp_mod._HOOK.fn = None
         assert len(seen) == 3 and solver.stats()["return_status"] == "User_Requested_Stop"
         assert all(x.shape == (6 * (len(W) - 1),) for x in seen)
+
+
+def test_a_failed_sqp_falls_back_on_its_iterate_nearest_the_constraints(demos, monkeypatch):
+    """An SQP that fails on an iterate that is not clear (here: told to end where it started) gives
+    the iterate of its run nearest the constraints to the certificate before IPOPT is asked."""
+    import postproc.nlp as nlp_mod
+
+    monkeypatch.setattr(nlp_mod, "STALL_MIN", 10**9)
+    sc, tau, ch = demos["avoid"][0]
+    W, _ = _push_into_b(sc, tau)
+    spec = get_task("avoid").nudge_spec(sc)
+    nlp = build_clearance_nlp(len(sc.obstacles), sc.tool, spec)
+    ipopt_calls = []
+
+    def no_ipopt():
+        ipopt_calls.append(1)
+        return nlp.ipopt()
+
+    stuck = _Reporting(nlp.sqp, success=False, x=lambda kw: np.asarray(kw["x0"], float))
+    res = nudge(replace(nlp, sqp=stuck, ipopt=no_ipopt), W, sc, spec)
+    assert not ipopt_calls and res.status == "solved" and res.certified
+    assert not np.array_equal(res.waypoints, W)
+    assert ch.check_path(res.path(DENSE), spec.margin - 1e-4).ok
+    assert _goal_error(res, spec, sc) <= spec.goal_tolerance + 1e-6
 
 
 def test_perturbed_chair_movement_is_nudged_clear(demos):
