@@ -53,8 +53,12 @@ clearance >= margin at *every* s, so at every time sample of any time law along 
 there with slots chosen anew (at most ``max_rounds`` solves). Each solve is the SQP's (from
 waypoints near the solution 2-5 iterations, 3-4 ms, against IPOPT's ~10 of ~1.3 ms);
 where it does not succeed (a QP it cannot solve, no step, out of iterations), its last iterate
-(within the variable bounds) is certified and checked against the spec first, and only where
-either says no does IPOPT solve that round from the same start. The SQP ends on its active
+(within the variable bounds), else the iterate of its run nearest the constraints, is certified
+and checked against the spec first, and only where both say no does IPOPT solve that round from
+the same start. A solve whose objective stalls (a two-point cycle: the slots' linearisations jump
+between hull vertices) is stopped by an iteration callback (:data:`STALL`): a certified cycle
+point ends the round; an SQP cycle that is not certified starts the next round there (slots chosen
+anew), IPOPT in the last round. The SQP ends on its active
 bounds, so its goal, plane, orientation and TCP rows ask :data:`SQP_INSET` of their normalised band inside. Expected failures are statuses with
 the reason: the start or the fixed base closer than the margin, a spec that contradicts itself (a
 waypoint farther from the plane than it may move), IPOPT's infeasibility or no certified result.
@@ -135,7 +139,12 @@ SOLVER = "sqp"  # "sqp": the SQP first, IPOPT where it fails; "ipopt": IPOPT onl
 #: scenes: the slots' linearisations jump (another hull vertex, the other side of the smooth
 #: minimum) and both solvers cycle between two points for the rest of their iterations.
 STALL, STALL_MIN = 2e-3, 4
+#: an SQP stalled on a cycle that is not certified: True, the next round starts at its iterate
+#: (slots chosen there; IPOPT in the last round); False, IPOPT solves the round from its start
 SQP_CYCLE_NEXT_ROUND = True
+#: an SQP that fails (no step, out of iterations) on an iterate that is not certified: True, the
+#: iterate of its run nearest the constraints (largest bound violation smallest) is certified too
+#: before IPOPT is asked (it is often the first step, before the SQP wandered off)
 SQP_NEAREST = True
 SLOTS_BASE, SLOTS_PER_BOX, SLOTS_MAX = 16, 4, 64  # default slot budget
 STATUS = ("already_clear", "solved", "infeasible", "failed")
@@ -1226,7 +1235,7 @@ class NudgeResult:
     status: "already_clear" (the given path passed; nothing solved), "solved", "infeasible" (IPOPT,
         or a fixed body such as the start, says no) or "failed" (no certified solution within the
         rounds); return_status: the last solver's return status, the SQP's or IPOPT's ('' when
-        nothing was solved);
+        nothing was solved; "User_Requested_Stop" where the solve stalled, :data:`STALL`);
         waypoints: (m, 6) [rad], the nudged ones (on failure: the last iterate, not for use);
         path: :class:`JointPath` through them at the given waypoints' knots;
         moved_joint: largest joint change [rad]; moved_tcp: largest TCP displacement of a waypoint [m];
@@ -1570,8 +1579,12 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
 
     def _certified(x):
         """(W, path, certificate, '') of the iterate x where its path is certified and meets the spec, else None."""
-        j = _judged(x)
-        return j if j[2].ok and not j[3] else None
+        W = np.vstack([W_raw[:1], x.reshape(m - 1, 6)])
+        path = JointPath(W, knots)
+        if _spec_violation(W, path, spec, Ftcp, W_raw, s_plane, limits, gi):  # cheap: before the certificate
+            return None
+        cert = _certify(w, path, margin, spec.samples_per_segment)
+        return (W, path, cert, "") if cert.ok else None
 
     class _Stall:
         """The running solve's iteration hook (see :data:`STALL`): found, the certified iterate it
