@@ -133,11 +133,12 @@ SQP_INSET = 1e-3
 SOLVER = "sqp"  # "sqp": the SQP first, IPOPT where it fails; "ipopt": IPOPT only
 #: A solve stops early where it has stalled: from iteration :data:`STALL_MIN` on, an objective that
 #: moved less than STALL (relative) over the last two iterations (a two-point cycle or convergence).
-#: There the iterate and the one before are certified and checked against the spec; the one that
-#: passes (of the lower objective) ends the round as solved, else the round ends as if out of
-#: iterations (the SQP's: IPOPT next; IPOPT's: the next round from there). Measured on 40 chair
-#: scenes: the slots' linearisations jump (another hull vertex, the other side of the smooth
-#: minimum) and both solvers cycle between two points for the rest of their iterations.
+#: There the iterate, else the one before (the cycle's other point), is certified and checked
+#: against the spec; one that passes ends the round as solved, else the round ends at the iterate
+#: (the SQP's: see :data:`SQP_CYCLE_NEXT_ROUND`; IPOPT's: as if out of iterations, the next round
+#: from there). Measured on 40 chair scenes: the slots' linearisations jump (another hull vertex,
+#: the other side of the smooth minimum) and both solvers cycled between two points for the rest
+#: of their iterations (docs/design_notes.md, "The NLP's solves stop where they stall").
 STALL, STALL_MIN = 2e-3, 4
 #: an SQP stalled on a cycle that is not certified: True, the next round starts at its iterate
 #: (slots chosen there; IPOPT in the last round); False, IPOPT solves the round from its start
