@@ -1,7 +1,6 @@
 """The clearance NLP: conservative clearance, covers that contain the bodies, nudges that clear and
 keep the goal, honest failures, typed errors on bad input. Seeded; no timing assertions."""
 
-import math
 from dataclasses import replace
 
 import numpy as np
@@ -218,6 +217,22 @@ class _Reporting:
         return {**self.real.stats(), "success": self.success, "return_status": "Maximum_Iterations_Exceeded"}
 
 
+def _pushed_avoid_with_counted_ipopt(demos):
+    """The pushed avoid movement, its spec and NLP, and an IPOPT that counts its calls:
+    (scene, W, checker, spec, nlp, ipopt_calls, counted_ipopt)."""
+    sc, tau, ch = demos["avoid"][0]
+    W, _ = _push_into_b(sc, tau)
+    spec = get_task("avoid").nudge_spec(sc)
+    nlp = build_clearance_nlp(len(sc.obstacles), sc.tool, spec)
+    ipopt_calls = []
+
+    def counted_ipopt():
+        ipopt_calls.append(1)
+        return nlp.ipopt()
+
+    return sc, W, ch, spec, nlp, ipopt_calls, counted_ipopt
+
+
 def test_an_sqp_out_of_iterations_on_a_clear_path_needs_no_ipopt(demos, monkeypatch):
     """The SQP's last iterate decides where it is certified and meets the spec (IPOPT is not asked);
     where it is not (here: the start of the round, the pushed waypoints), IPOPT solves the round.
@@ -227,16 +242,7 @@ def test_an_sqp_out_of_iterations_on_a_clear_path_needs_no_ipopt(demos, monkeypa
 
     monkeypatch.setattr(nlp_mod, "STALL_MIN", 10**9)
     monkeypatch.setattr(nlp_mod, "SQP_NEAREST", False)
-    sc, tau, ch = demos["avoid"][0]
-    W, _ = _push_into_b(sc, tau)
-    spec = get_task("avoid").nudge_spec(sc)
-    nlp = build_clearance_nlp(len(sc.obstacles), sc.tool, spec)
-    ipopt_calls = []
-
-    def no_ipopt():
-        ipopt_calls.append(1)
-        return nlp.ipopt()
-
+    sc, W, ch, spec, nlp, ipopt_calls, no_ipopt = _pushed_avoid_with_counted_ipopt(demos)
     sqp = _Reporting(nlp.sqp, success=False)
     res = nudge(replace(nlp, sqp=sqp, ipopt=no_ipopt), W, sc, spec)
     assert res.status == "solved" and res.certified and res.return_status == "Maximum_Iterations_Exceeded"
@@ -341,16 +347,7 @@ def test_a_failed_sqp_falls_back_on_its_iterate_nearest_the_constraints(demos, m
     import postproc.nlp as nlp_mod
 
     monkeypatch.setattr(nlp_mod, "STALL_MIN", 10**9)
-    sc, tau, ch = demos["avoid"][0]
-    W, _ = _push_into_b(sc, tau)
-    spec = get_task("avoid").nudge_spec(sc)
-    nlp = build_clearance_nlp(len(sc.obstacles), sc.tool, spec)
-    ipopt_calls = []
-
-    def no_ipopt():
-        ipopt_calls.append(1)
-        return nlp.ipopt()
-
+    sc, W, ch, spec, nlp, ipopt_calls, no_ipopt = _pushed_avoid_with_counted_ipopt(demos)
     stuck = _Reporting(nlp.sqp, success=False, x=lambda kw: np.asarray(kw["x0"], float))
     res = nudge(replace(nlp, sqp=stuck, ipopt=no_ipopt), W, sc, spec)
     assert not ipopt_calls and res.status == "solved" and res.certified
