@@ -445,7 +445,7 @@ def _nudge(ctx: _Stage, raw: np.ndarray, partial: dict, timings: dict) -> _Shape
                 W = task.exact_approach(scene, res.waypoints) if m < len(W_law) else np.array(res.waypoints)
             knots = res.path.knots
             nres = res
-        P = P_law if W is W_law or np.array_equal(W, W_law) else tcp_positions(W, tcp)
+        P = P_law if np.array_equal(W, W_law) else tcp_positions(W, tcp)
         move = float(np.linalg.norm(P[1:] - P_law[1:], axis=1).max())
         jmove = float(np.abs(W - W_law).max())
         figs = {"tcp_move": move, "joint_move": jmove, "trust_tcp": cfg.trust_tcp, "trust_joint": cfg.trust_joint}
@@ -498,29 +498,16 @@ def _nudge_planar(ctx: _Stage, W_law, P_law, tcp, t0, partial):
     return W, _nudge_result(pr.status, W, t0, (pr.clearance_before, pr.clearance_after), pr.rounds, pr.reason), via
 
 
-_REACH: dict = {}
-
-
-def _arm_reach(robot) -> tuple[float, np.ndarray]:
-    """The arm's part of :func:`_check_reach`'s bound (joint 1 on, to the flange) [m] and joint 1's
-    origin in ``base`` (3,), computed once per robot."""
-    hit = _REACH.get(id(robot))
-    if hit is None or hit[0] is not robot:  # the robot itself kept: an id is reused once it is gone
-        ch = robot.chain
-        links = np.linalg.norm(ch.placements[1:, :3, 3], axis=1).sum()
-        hit = _REACH[id(robot)] = (robot, links + np.linalg.norm(ch.flange[:3, 3]),
-                                   (ch.world_to_base @ ch.placements[0])[:3, 3])
-    return hit[1], hit[2]
-
-
 def _check_reach(scene: Scene) -> None:
     """UnreachableError when the target lies beyond any reach of the arm with its tool.
 
     Bound: the distance from joint 1's origin to the TCP is at most the sum of the distances between
     consecutive joint origins from joint 1 on, plus the flange and the tool's TCP offsets.
     """
-    arm, origin = _arm_reach(load_ur5())
-    reach = arm + np.linalg.norm(np.asarray(get_tool(scene.tool).tcp)[:3, 3])
+    ch = load_ur5().chain
+    links = np.linalg.norm(ch.placements[1:, :3, 3], axis=1).sum()
+    reach = links + np.linalg.norm(ch.flange[:3, 3]) + np.linalg.norm(np.asarray(get_tool(scene.tool).tcp)[:3, 3])
+    origin = (ch.world_to_base @ ch.placements[0])[:3, 3]
     d = float(np.linalg.norm(np.asarray(scene.target, float) - origin))
     if d > reach:
         raise UnreachableError(f"scene.target {np.round(scene.target, 4).tolist()} is {d:.3f} m from the shoulder, "
