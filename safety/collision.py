@@ -607,9 +607,8 @@ def _build_one_config_model(tool: str) -> dict:
     ``Vt`` (4 nj, nv): column v is [V_v, 1] of a polytope body's hull vertex V_v (in its joint's
     frame) in that joint's four rows, so that ``frames_z @ Vt`` is every vertex's height above the
     table; ``tab_starts`` where each polytope body's columns begin; ``r_body`` each body's sphere
-    radius. Built once per tool and kept in the cache by :func:`_one_config_model` (1,200-1,700 SX
-    instructions by tool);
-    through CasADi's buffer interface an evaluation costs a few microseconds.
+    radius. Built once per tool and kept in the cache by :func:`_one_config_model`; evaluated
+    through CasADi's buffer interface into preallocated arrays.
     """
     import casadi as ca
 
@@ -688,7 +687,7 @@ _LAYOUT_KEYS = ("pairs", "n_env", "_env_b", "_env_k", "_self_a", "_self_b", "_pa
 def _pair_layout(tool: str, tables: tuple, self_collision: bool) -> dict:
     """What a CollisionChecker of ``tool`` needs of its pairs whatever its boxes' poses, sizes and
     names: the pairs (one per body and box, the table's ``base_link`` apart, then the self pairs),
-    their motion bounds, and the table's exact distances (see :meth:`CollisionChecker._init_table`).
+    their motion bounds, and the table's exact distances (see :meth:`CollisionChecker._table_distances`).
     ``tables`` says of each box (in order) whether it is :data:`TABLE`. Built once per key and shared
     by every checker with that key (arrays read-only, lists as tuples)."""
     g = robot_geometry(tool)
@@ -710,7 +709,7 @@ def _pair_layout(tool: str, tables: tuple, self_collision: bool) -> dict:
     t["_cap_rr"] = cap[t["_self_a"], 6] + cap[t["_self_b"], 6]
     t["_ss_r"] = gt["_sph"][gt["_ss_i"], 3] + gt["_sph"][gt["_ss_j"], 3]
     t["_pairs_list"] = tuple(tuple(int(v) for v in row) for row in pairs)
-    # the table: exact distances for free (see CollisionChecker._init_table)
+    # the table: exact distances for free (see CollisionChecker._table_distances)
     t["_tab_cols"] = np.zeros(0, int)
     t["exact_pairs"] = np.zeros(len(pairs), bool)  # pairs that lower_bounds gives exactly
     # the table is the last box when the checker has one (``table=True`` appends it); sphere
@@ -872,21 +871,13 @@ class CollisionChecker:
             self._data_ = self.robot.model.createData()
         return self._data_
 
-    def _init_table(self) -> None:
-        """Exact distances to the table for free: the table is a box 4 x 4 m whose top face is the
-        plane z = top, so a convex body's signed distance to it is (lowest point's z - top) while the
-        body is above it (and a lower bound of it otherwise). The lowest point of a hull is its
-        lowest vertex; of a tool cylinder (axis a), c_z - h |a_z| - r sqrt(a_x^2 + a_y^2), which is
-        r sqrt(1 - a_z^2) without its loss of digits near a vertical axis. (Sets this checker's
-        table attributes from :func:`_pair_layout`, where they are built once per tool and boxes.)"""
-        lay = _pair_layout(self._tool_name, self._tables, self._self_collision)
-        for name in _LAYOUT_KEYS:
-            if name.startswith("_tab_") or name in ("exact_pairs", "_sph_nbox", "_sph_cols"):
-                if name in lay:
-                    setattr(self, name, lay[name])
-
     def _table_distances(self, F: np.ndarray) -> np.ndarray:
-        """Exact signed distances (..., n_table_pairs) of the bodies to the table (see _init_table)."""
+        """Exact signed distances (..., n_table_pairs) of the bodies to the table, for free: the table
+        is a box 4 x 4 m whose top face is the plane z = top, so a convex body's signed distance to it
+        is (lowest point's z - top) while the body is above it (and a lower bound of it otherwise).
+        The lowest point of a hull is its lowest vertex; of a tool cylinder (axis a),
+        c_z - h |a_z| - r sqrt(a_x^2 + a_y^2), which is r sqrt(1 - a_z^2) without its loss of digits
+        near a vertical axis. The tables come from :func:`_pair_layout`."""
         out = np.empty(F.shape[:-3] + (len(self._tab_cols),))
         if len(self._tab_V):
             z = np.empty(F.shape[:-3] + (len(self._tab_V),))
@@ -1012,7 +1003,7 @@ class CollisionChecker:
             L = np.empty((3 * nbx, S))
             Lx, Ly, Lz = L[:nbx], L[nbx:2 * nbx], L[2 * nbx:]
             ins = np.empty((nbx, S))
-            zero_L, zero_ins = np.zeros_like(L), np.zeros_like(ins)  # array operands: cheaper than 0.0
+            zero_L, zero_ins = np.zeros_like(L), np.zeros_like(ins)
             W_box = W[:w_tab].reshape(nbx, S)
         if poly:
             Vt, W_tab = m["Vt"], W[w_tab:w_cyl]
@@ -1029,7 +1020,7 @@ class CollisionChecker:
             if nbx:
                 # signed point-box distance of each centre: |l| - h per axis; outside the box the norm
                 # of its positive part, inside the largest (negative) component
-                np.dot(BM, Ch, out=Y)  # np.dot: less call overhead than np.matmul
+                np.dot(BM, Ch, out=Y)
                 np.maximum(Yp, Ym, out=L)
                 np.maximum(Lx, Ly, out=ins)
                 np.maximum(ins, Lz, out=ins)
@@ -1155,7 +1146,7 @@ class CollisionChecker:
         out = np.empty(len(rows))
         objs, boxes, pl = self._body_objs, self._box_objs, self._pairs_list
         geoms, bgeoms = self._body_geoms, self._box_geoms
-        req, result, distance, transform = _requests()[0], fcl.DistanceResult, fcl.distance, fcl.Transform
+        transform = fcl.Transform
         wk, wp = [], []
         last, posed = -1, set()
         for k, (r, p) in enumerate(zip(rows.tolist(), cols.tolist())):
@@ -1167,11 +1158,8 @@ class CollisionChecker:
                     Tb = Tr[bi]
                     objs[bi].setTransform(transform(Tb[:3, :3], Tb[:3, 3]))
                     posed.add(bi)
-            o2 = boxes[b] if kind == 0 else objs[b]
-            res = result()
-            d = float(distance(objs[a], o2, req, res))  # apart: fcl_signed_distance's first step
-            if d <= 0:
-                d, res = fcl_signed_distance(objs[a], o2, geoms[a], bgeoms[b] if kind == 0 else geoms[b])
+            d, res = fcl_signed_distance(objs[a], boxes[b] if kind == 0 else objs[b], geoms[a],
+                                         bgeoms[b] if kind == 0 else geoms[b])
             out[k] = d
             if witness is not None and kind == 0 and d > 0:
                 wk.append(k)
