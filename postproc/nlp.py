@@ -109,9 +109,9 @@ SLOT_MOTION = 5e-4  # [m] and at most this much of its sample's motion bound (ce
 SLOT_SPREAD = 0.004  # [m] violated slots of one pair are spaced so that about this much motion lies between
 ACTIVE = 0.015  # [m] a (sample, body, box) whose clearance - motion is below margin + ACTIVE gets a slot
 PLANE_TOL_SLACK = 1e-5  # [m] plane, goal and hold checks accept this much over the tolerance
-#: IPOPT iterations per solve (the SQP's: at most :data:`SQP_MAX_ITER`). 20, was 60: on 40 chair scenes
-#: every IPOPT solve that went past 20 iterations either cycled or wandered off (clearance -30 mm at
-#: iteration 60); the next round, with slots chosen at its last iterate, does better from there.
+#: IPOPT iterations per solve (the SQP's: at most :data:`SQP_MAX_ITER`). 20, was 60: the IPOPT solves
+#: that went past 20 iterations cycled or wandered off; the next round, with slots chosen at its last
+#: iterate, does better from there (docs/design_notes.md, "The NLP's solves stop where they stall").
 MAX_ITER = 20
 #: (slots, intermediate plane points): whether their curvature enters the Lagrangian's Hessian. Off:
 #: the Hessian is the objective's (scaled up) plus the waypoint rows', positive definite and cheap;
@@ -136,9 +136,9 @@ SOLVER = "sqp"  # "sqp": the SQP first, IPOPT where it fails; "ipopt": IPOPT onl
 #: There the iterate, else the one before (the cycle's other point), is certified and checked
 #: against the spec; one that passes ends the round as solved, else the round ends at the iterate
 #: (the SQP's: see :data:`SQP_CYCLE_NEXT_ROUND`; IPOPT's: as if out of iterations, the next round
-#: from there). Measured on 40 chair scenes: the slots' linearisations jump (another hull vertex,
-#: the other side of the smooth minimum) and both solvers cycled between two points for the rest
-#: of their iterations (docs/design_notes.md, "The NLP's solves stop where they stall").
+#: from there). The slots' linearisations jump (another hull vertex, the other side of the smooth
+#: minimum), and both solvers can cycle between two points for the rest of their iterations
+#: (docs/design_notes.md, "The NLP's solves stop where they stall").
 STALL, STALL_MIN = 2e-3, 4
 #: an SQP stalled on a cycle that is not certified: True, the next round starts at its iterate
 #: (slots chosen there; IPOPT in the last round); False, IPOPT solves the round from its start
@@ -463,10 +463,6 @@ def body_models(tool: str = "none") -> tuple[BodyModel, ...]:
 class _World:
     """Bodies, boxes and python-fcl objects of one scene, stacked for vectorised bounds."""
 
-    #: what depends on the tool only, built once per tool and thread (:meth:`_of_tool`)
-    _BODY_FIELDS = ("bodies", "verts", "eps", "hull", "hjoint", "hull_eps", "nh", "bjoint", "mradii", "moved", "axes",
-                    "centres", "radii", "rverts", "reps", "hull_by_joint", "table_groups", "rvert_groups", "_place",
-                    "_geoms", "_objs")
 
     def __init__(self, scene: Scene):
         import fcl
@@ -486,7 +482,6 @@ class _World:
         self._box_geoms = [fcl.Box(*bx.size) for bx in boxes]
         self._box_objs = [fcl.CollisionObject(g, fcl.Transform(bx.rotation, bx.center))
                           for g, bx in zip(self._box_geoms, boxes)]
-        self.n_exact = 0
 
     @staticmethod
     def _of_tool(tool: str) -> dict:
@@ -553,7 +548,6 @@ class _World:
         obj = self._objs[bi]
         obj.setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
         d, res = fcl_signed_distance(obj, self._box_objs[k], self._geoms[bi], self._box_geoms[k])
-        self.n_exact += 1
         p1, p2 = (np.asarray(p, float) for p in res.nearest_points)
         v = (p1 - p2) * (1.0 if d >= 0 else -1.0)
         nv = np.linalg.norm(v)

@@ -211,13 +211,6 @@ def _log_so3(R: np.ndarray) -> np.ndarray:
     return w * k[..., None]
 
 
-def _tcp_and_jacobian(q: np.ndarray, Ft: np.ndarray):
-    """TCP poses (n, 4, 4) and base-frame geometric Jacobians (n, 6, 6) (rows: v, w) of q (n, 6)."""
-    Tj = joint_poses(q)
-    T = Tj[:, 5] @ Ft
-    return T, _jacobian(Tj, T), Tj
-
-
 def _jacobian(Tj: np.ndarray, T: np.ndarray) -> np.ndarray:
     """Base-frame geometric Jacobians (n, 6, 6) (rows: v, w) from the joint poses Tj (n, 6, 4, 4) and
     the TCP poses T (n, 4, 4) of the same configurations."""
@@ -369,14 +362,14 @@ def ik_along(R, P, seeds, tcp, max_iter: int = 30, tol: float = IK_TOL) -> tuple
     return q, res
 
 
-def _ik_solve(R, P, seeds, tcp, max_iter: int = 30, tol: float = IK_TOL, predict: bool = True):
+def _ik_solve(R, P, seeds, tcp, max_iter: int = 30, tol: float = IK_TOL):
     """:func:`ik_along`, and the joint poses (n, 6, 4, 4) of the returned q when it converged (else None)."""
     P = np.asarray(P, float)
     R = np.broadcast_to(np.asarray(R, float), (len(P), 3, 3))
     q = np.array(seeds, float)
     Ft = load_ur5().chain.flange @ np.asarray(tcp, float)
     polish = False
-    if predict and len(P):
+    if len(P):
         q, polish = _predict(R, P, q, Ft)  # a predicted start: one Newton step from it before the check
     res = np.inf
     for it in range(max_iter):

@@ -9,7 +9,7 @@ The geometry is fixed: every sample is ``q[k] = path(s[k])`` exactly, and only t
    (``|q_sss,j| sd^3 <= jerk_share * J_j``, the jerk that the path's shape alone would cause). With
    only these two constraint kinds every stage problem of TOPP-RA has a closed form, solved by
    :class:`postproc.topp.ToppProblem` (the same speeds as the ``toppra`` package's Seidel solver
-   to rounding, about 1e-12 of the largest; ``TimeLawConfig(topp_solver="toppra")`` runs
+   to rounding: within 1e-9 of the largest in ``tests/test_topp.py``; ``TimeLawConfig(topp_solver="toppra")`` runs
    ``toppra`` itself). Its ``s(t)`` is piecewise quadratic in time (constant ``sdd`` between
    gridpoints: the law of toppra's ``ParametrizeConstAccel``, rebuilt here in closed form from the
    gridpoint speeds).
@@ -355,12 +355,9 @@ class _Profile:
         self.S0 = np.concatenate([[0.0], np.cumsum(s0 * h + v0 * h2 / 2 + a * h3 / 6)])
         self.SS0 = np.concatenate([[0.0], np.cumsum(self.S0[:-1] * h + s0 * h2 / 2 + v0 * h3 / 6 + a * h**4 / 24)])
 
-    def eval(self, t: np.ndarray):
-        """s, sd, sdd, S = int_0^t s and SS = int_0^t S at times t (any real values)."""
-        return self._eval(t, True, True, True)
-
     def _eval(self, t: np.ndarray, want_s: bool, want_a: bool, want_SS: bool) -> list:
-        """[s, sd, sdd, S, SS] at times t, with None for those not wanted (s and sdd, SS)."""
+        """[s, sd, sdd, S = int_0^t s, SS = int_0^t S] at times t (any real values), with None for
+        those not wanted (s and sdd, SS)."""
         T = self.T
         tc = np.clip(t, 0.0, T)
         i = np.clip(np.searchsorted(self.tau, tc, side="right") - 1, 0, len(self.a) - 1)

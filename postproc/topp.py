@@ -41,7 +41,7 @@ stage problems (linear programs in ``(u, x)``) have closed forms:
   retries).
 
 Of a stage's lines only those that can give the minimum for some ``H_{i+1}`` in ``[0, X_{i+1}]``
-(backward) or some ``x_i`` in ``[0, H_i]`` (forward) enter the loops (about 2 to 3 of 12); a
+(backward) or some ``x_i`` in ``[0, H_i]`` (forward) enter the loops (a few of the 12); a
 problem keeps them while the caps only go down (the time law's refinements), as they then still
 hold every line that can.
 
