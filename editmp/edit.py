@@ -196,38 +196,48 @@ _BANKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 @dataclass(frozen=True)
 class _Bank:
-    z: np.ndarray  # (N, latent)
-    features: np.ndarray  # (N, k, 3)
+    z: np.ndarray  # (N, latent) float32: the generator decodes in float32, so these are its inputs exactly
+    features: np.ndarray  # (N, k, 3) float32, the task's features of tau (computed in float64, then rounded)
     tau: np.ndarray  # (N, 8, 6) float32, the generator's output (a search starts from these)
 
 
 def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
     """n seeded latent samples of ``model`` with their decoded movements and task features (kept
     per model object, and for a model read from a file in the on-disk cache, :mod:`safety.cache`);
-    fast editing starts from these without decoding them again."""
+    fast editing starts from these without decoding them again.
+
+    Everything is kept in float32: the codes are the generator's float32 inputs, and the features
+    (TCP positions, rounded to about 3e-8 m) only choose the candidates and give their first
+    residuals, which the search replaces by float64 ones at its first step. Half the bytes of
+    float64 is what a process's first edit reads from the cache (avoid's 113 dense TCP points per
+    movement made its bank 12 MB).
+    """
     per = _BANKS.setdefault(model, {})
     key = (n, seed)
     if key not in per:
         from safety import cache
 
         task = model.task_object
-        ckey = cache.key_of("bank", model=model.digest, n=int(n), seed=int(seed)) if model.digest else None
+        ckey = cache.key_of("bank", model=model.digest, n=int(n), seed=int(seed), dtype="float32") \
+            if model.digest else None
 
         def check(a):
             if a["z"].shape != (n, model.latent) or a["tau"].shape != (n, 8, 6) or len(a["features"]) != n:
                 raise ValueError("arrays of the wrong shape")
+            if any(a[k].dtype != np.float32 for k in ("z", "features", "tau")):
+                raise ValueError("arrays not in float32")
 
         a = cache.load(ckey, check) if ckey else None
         if a is not None:
             per[key] = _Bank(a["z"], a["features"], a["tau"])
         else:
-            z = np.random.default_rng(seed).standard_normal((n, model.latent))
+            z = np.random.default_rng(seed).standard_normal((n, model.latent)).astype(np.float32)
             feats, taus = [], []
             with _one_blas_thread():
                 for i in range(0, n, 1024):
                     tau = model.decode_np(z[i:i + 1024])
                     taus.append(tau)
-                    feats.append(task.features(tau.astype(np.float64)))
+                    feats.append(task.features(tau.astype(np.float64)).astype(np.float32))
             per[key] = _Bank(z, np.concatenate(feats), np.concatenate(taus))
             if ckey:
                 b = per[key]
@@ -449,7 +459,7 @@ def _edit_fast_1(model, task, scene, ve, config, checker):
     n_err = len(task.err_names)
     K = min(config.candidates, len(bank.z))
     idx = _preselect(task, bank.features, ve, target, w, n_err, K)
-    z = np.asarray(bank.z[idx], np.float32).astype(np.float64)
+    z = bank.z[idx].astype(np.float64)
     h = config.fd_step
     nz = model.latent
     eye = np.eye(nz) * h
@@ -474,7 +484,7 @@ def _edit_fast_1(model, task, scene, ve, config, checker):
     want = min(config.want, K) if config.select == "clearance" else 1
     # the bank's own movements and features: no decode before the first step
     tau = bank.tau[idx]
-    r = _residuals(task, bank.features[idx], ve, target, w)
+    r = _residuals(task, bank.features[idx].astype(np.float64), ve, target, w)
     J = None
     f = None
     it, best_f, stall = 0, float("inf"), 0
