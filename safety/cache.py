@@ -123,15 +123,17 @@ def write_entry(f, key: str, arrays: dict) -> None:
 
 def read_entry(path) -> tuple[str, dict]:
     """(key, arrays) of an entry file; ValueError where it is not a complete, intact entry."""
-    with open(path, "rb") as f:  # into a bytearray: the arrays are writable views of it
-        raw = bytearray(os.fstat(f.fileno()).st_size)
-        got = f.readinto(raw)
+    with open(path, "rb") as f:
+        # into an uninitialised numpy buffer (the arrays are writable views of it): a bytearray
+        # would first be zero-filled, a pass over fresh memory that the read then makes again
+        raw = np.empty(os.fstat(f.fileno()).st_size, np.uint8)
+        got = f.readinto(memoryview(raw))
     if got != len(raw):
         raise ValueError("the file changed while it was read")
-    if bytes(raw[:8]) != MAGIC or len(raw) < 16:
+    if len(raw) < 16 or raw[:8].tobytes() != MAGIC:
         raise ValueError("not an editmp cache entry")
-    (n,) = struct.unpack("<Q", raw[8:16])
-    head = json.loads(bytes(raw[16:16 + n]).decode())
+    (n,) = struct.unpack("<Q", raw[8:16].tobytes())
+    head = json.loads(raw[16:16 + n].tobytes().decode())
     buf = memoryview(raw)[16 + n:]
     if len(buf) != head["size"]:
         raise ValueError(f"truncated: {len(buf)} of {head['size']} bytes")
