@@ -90,8 +90,8 @@ def _preload() -> None:
     generator, the cache, and the standard modules a first plan would otherwise load: numpy's
     random and masked arrays, hashlib, the XML parser, the package metadata) with ``import
     editmp``, so that the first plan of a process costs what a later one does, not a second of
-    imports; and the arm's collision bodies, read from the on-disk cache (not where it is off: then
-    they are built from the meshes on first use). torch is not among them: planning decodes in
+    imports; and the arm's collision bodies with each built-in tool's bodies and ``min_clearance``
+    query, read from the on-disk cache (not where it is off: then they are built on first use). torch is not among them: planning decodes in
     numpy (:mod:`editmp.infer`), nor scipy.interpolate (the path's spline is postproc's own), nor
     toppra (the time law solves its stage problems in closed form, :mod:`postproc.topp`; toppra is
     imported only for ``TimeLawConfig(topp_solver="toppra")``).
@@ -118,10 +118,15 @@ def _preload() -> None:
     from .edit import _blas_controller
 
     cache.library_version()  # the package metadata, read once
-    if cache.enabled():  # the arm's collision bodies, from the cache (built there on a machine's first run)
-        from safety.collision import arm_bodies
+    if cache.enabled():  # from the cache (built there on a machine's first run): the arm's collision
+        # bodies, and each built-in tool's bodies and min_clearance query (a few ms in all)
+        from safety.collision import _one_config_model, arm_bodies, robot_geometry
+        from safety.tools import TOOLS
 
         arm_bodies()
+        for tool in TOOLS:
+            robot_geometry(tool)
+            _one_config_model(tool)
     _blas_controller()  # threadpoolctl's look at the loaded BLAS libraries (tens of ms), once
 
 

@@ -215,22 +215,26 @@ print(json.dumps([[b.name, b.joint, np.asarray(b.points).tolist(), b.spheres.tol
 
 def test_import_and_plan_without_torch(cdir):
     """``import editmp`` and a plan from a filled cache never load torch (its import alone is about
-    a second of a cold start), scipy.interpolate, scipy.sparse or toppra."""
+    a second of a cold start), scipy.interpolate, scipy.sparse or toppra; the import has every
+    built-in tool's collision bodies and min_clearance query in memory."""
     code = """
 import json, sys
 import editmp
+from safety.collision import _one_config_model, robot_geometry
+from safety.tools import TOOLS
 before = "torch" in sys.modules
+loaded = [robot_geometry.cache_info().currsize, _one_config_model.cache_info().currsize]
 p = editmp.plan(editmp.sample_scene("rectangle", "high", 3))
 print(json.dumps({"at_import": before, "after_plan": "torch" in sys.modules, "ok": p.certificate.ok,
                   "scipy": sorted(m for m in ("scipy.interpolate", "scipy.sparse") if m in sys.modules),
-                  "toppra": "toppra" in sys.modules}))
+                  "toppra": "toppra" in sys.modules, "preloaded": loaded == [len(TOOLS)] * 2}))
 """
     _run(code, cdir)  # fills the cache (the model file is read with torch once)
     r = _run(code, cdir)
     # nor scipy.interpolate and scipy.sparse (3/4 of a second with what they import): the path's
     # spline is postproc's own, toppra's ECOS wrapper is never used; nor toppra itself: the time
     # law's closed form (postproc.topp) is the default
-    assert r == {"at_import": False, "after_plan": False, "ok": True, "scipy": [], "toppra": False}
+    assert r == {"at_import": False, "after_plan": False, "ok": True, "scipy": [], "toppra": False, "preloaded": True}
 
 
 def test_blas_threads_are_limited_only_while_editing():
@@ -262,8 +266,9 @@ print(json.dumps([[c.distance, list(c.pair)] for c in map(cc.min_clearance, Q)])
 
 def test_min_clearance_query_from_the_cache_gives_the_same_answers(cdir):
     """min_clearance's compiled query (a serialised CasADi Function): built by the first process,
-    read by the next, rebuilt where the entry is damaged; the same distances and pairs each time."""
-    env = dict(os.environ, EDITMP_CACHE_DIR=str(cdir), PYTHONPATH=str(ROOT))
+    read by the next, rebuilt where the entry is damaged; the same distances and pairs each time.
+    (``EDITMP_PRELOAD=0``: ``import editmp`` would read or build every built-in tool's query.)"""
+    env = dict(os.environ, EDITMP_CACHE_DIR=str(cdir), PYTHONPATH=str(ROOT), EDITMP_PRELOAD="0")
 
     def run():
         r = subprocess.run([sys.executable, "-c", CLEARANCE], capture_output=True, text=True, env=env, cwd=ROOT,
