@@ -509,6 +509,9 @@ class _World:
         d["mradii"] = np.array([b.motion_radii for b in bodies])
         d["moved"] = np.arange(1, 7)[None, :] <= d["bjoint"][:, None]  # (nb, 6)
         d["axes"] = np.asarray(load_ur5().chain.axes, float)
+        # each joint axis as (column, sign) where it is a coordinate axis of its frame (the UR5's are):
+        # R a is then that column of R, which is what the product gives (the other terms are zeros)
+        d["axis_cols"] = _axis_columns(d["axes"])
         d["centres"] = np.array([b.centre for b in bodies])
         d["radii"] = np.array([np.linalg.norm(b.hull - b.centre, axis=1).max() + b.hull_eps for b in bodies])
         d["rverts"] = np.array([b.rverts for b in bodies])  # (nb, 8, 3)
@@ -541,13 +544,8 @@ class _World:
     def exact(self, F: np.ndarray, bi: int, k: int) -> tuple[float, np.ndarray]:
         """python-fcl signed distance [m] of body bi to box k at frames F (7, 4, 4), and the unit
         direction u that separates them (from the box towards the body)."""
-        import fcl
-
         b = self.bodies[bi]
-        T = F[b.joint] @ self._place[bi]
-        obj = self._objs[bi]
-        obj.setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
-        d, res = fcl_signed_distance(obj, self._box_objs[k], self._geoms[bi], self._box_geoms[k])
+        d, res = self._distance(F, bi, k)
         p1, p2 = (np.asarray(p, float) for p in res.nearest_points)
         v = (p1 - p2) * (1.0 if d >= 0 else -1.0)
         nv = np.linalg.norm(v)
@@ -559,9 +557,29 @@ class _World:
             nv = 1.0
         return d, v / nv
 
+    def _distance(self, F: np.ndarray, bi: int, k: int) -> tuple[float, object]:
+        """python-fcl signed distance [m] of body bi to box k at frames F (7, 4, 4), and its result."""
+        import fcl
+
+        T = F[self.bodies[bi].joint] @ self._place[bi]
+        obj = self._objs[bi]
+        obj.setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
+        return fcl_signed_distance(obj, self._box_objs[k], self._geoms[bi], self._box_geoms[k])
+
     def box_support(self, k: int, u: np.ndarray) -> float:
         """max over box k of u . y [m]."""
         return float(u @ self.o[k] + np.abs(u @ self.R[k]) @ self.H[k])
+
+
+def _axis_columns(axes: np.ndarray):
+    """((column, sign), ...) of the axes (6, 3) where every one is +-1 times a unit coordinate vector, else None."""
+    out = []
+    for a in axes:
+        c = int(np.argmax(np.abs(a)))
+        if abs(a[c]) != 1.0 or np.count_nonzero(a) != 1:
+            return None
+        out.append((c, float(a[c])))
+    return tuple(out)
 
 
 def _world(scene: Scene) -> _World:
@@ -634,9 +652,21 @@ def _sphere_bounds(w: _World, F: np.ndarray) -> np.ndarray:
     T = F[:, w.bjoint]  # (n, nb, 4, 4)
     C = np.matmul(T[..., :3, :3], w.centres[None, :, :, None])[..., 0] + T[..., :3, 3]  # (n, nb, 3)
     loc = np.abs((C @ w.Rflat - w.oR).reshape(n, nb, K, 3)) - w.H
-    lb = np.sqrt(np.square(np.maximum(loc, 0)).sum(-1)) + np.minimum(loc.max(-1), 0) - w.radii[None, :, None]
+    lb = _box_gap(loc) - w.radii[None, :, None]
     lb[:, :, -1] = _table_distance(w, F)
     return np.where(w.pair_ok[None], lb, np.inf)
+
+
+def _box_gap(g: np.ndarray) -> np.ndarray:
+    """|max(g, 0)| where some g_i > 0, else max_i g_i (here: their sum, one of them 0), over the last
+    axis (3) of g [m]: the distance of a point from a box given its per-axis gaps g_i = |x_i| - H_i.
+
+    Element-wise over the three components (a reduction over a last axis of 3 costs numpy a loop
+    per row); bit for bit ``sqrt(square(max(g, 0)).sum(-1)) + min(g.max(-1), 0)``.
+    """
+    g0, g1, g2 = g[..., 0], g[..., 1], g[..., 2]
+    p0, p1, p2 = np.maximum(g0, 0), np.maximum(g1, 0), np.maximum(g2, 0)
+    return np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) + np.minimum(np.maximum(np.maximum(g0, g1), g2), 0)
 
 
 def _vertex_bounds(w: _World, F: np.ndarray, j: np.ndarray, b: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -649,8 +679,10 @@ def _vertex_bounds(w: _World, F: np.ndarray, j: np.ndarray, b: np.ndarray, k: np
     hi = local.max(axis=2) + w.eps[b][:, None]
     lo = local.min(axis=2) - w.eps[b][:, None]
     g = np.maximum(lo - w.H[k], -w.H[k] - hi)
-    gmax = g.max(-1)
-    return np.where(gmax > 0, np.sqrt(np.square(np.maximum(g, 0)).sum(-1)), gmax)
+    g0, g1, g2 = g[:, 0], g[:, 1], g[:, 2]  # the reductions over 3 element-wise (bit for bit the same)
+    gmax = np.maximum(np.maximum(g0, g1), g2)
+    p0, p1, p2 = np.maximum(g0, 0), np.maximum(g1, 0), np.maximum(g2, 0)
+    return np.where(gmax > 0, np.sqrt(p0 * p0 + p1 * p1 + p2 * p2), gmax)
 
 
 def _cheap_bounds(w: _World, F: np.ndarray) -> np.ndarray:
@@ -691,17 +723,30 @@ def _axis_radii(w: _World, F: np.ndarray) -> np.ndarray:
     (8 vertices grown by a containing ball; 0 where the joint does not move the body)."""
     n = F.shape[0]
     o = F[:, 1:, :3, 3]  # (n, 6, 3)
-    a = np.einsum("nkij,kj->nki", F[:, 1:, :3, :3], w.axes)  # (n, 6, 3)
+    a = _joint_axes(w, F)  # (n, 6, 3)
     oa = np.einsum("nki,nki->nk", o, a)
     oo = np.einsum("nki,nki->nk", o, o)
     rho = np.zeros((n, len(w.bodies), 6))
     for j, bis, P in w.rvert_groups:  # the bodies on joint j, moved by joints 1..j
         X = F[:, j, :3, :3] @ P + F[:, j, :3, 3:4]  # (n, 3, 8 nb_j)
-        r2 = np.einsum("nip,nip->np", X, X)[:, None, :] - 2 * (o[:, :j] @ X) + oo[:, :j, None]  # (n, j, 8 nb_j)
+        xx = X[:, 0] * X[:, 0] + X[:, 1] * X[:, 1] + X[:, 2] * X[:, 2]  # |X|^2, as einsum sums it
+        r2 = xx[:, None, :] - 2 * (o[:, :j] @ X) + oo[:, :j, None]  # (n, j, 8 nb_j)
         along = a[:, :j] @ X - oa[:, :j, None]
-        d = np.sqrt(np.maximum(r2 - along**2, 0)).reshape(n, j, len(bis), 8).max(axis=3)  # (n, j, nb_j)
+        v = (r2 - along**2).reshape(n, j, len(bis), 8)
+        # the largest of each body's 8 (sqrt and max(., 0) are monotone: the max first, then one sqrt)
+        v = np.maximum(v[..., :4], v[..., 4:])
+        v = np.maximum(v[..., :2], v[..., 2:])
+        d = np.sqrt(np.maximum(np.maximum(v[..., 0], v[..., 1]), 0))  # (n, j, nb_j)
         rho[:, bis, :j] = np.swapaxes(d, 1, 2) + w.reps[bis][None, :, None]
     return rho
+
+
+def _joint_axes(w: _World, F: np.ndarray) -> np.ndarray:
+    """(n, 6, 3): each joint's axis in ``base`` at frames F (n, 7, 4, 4)."""
+    if w.axis_cols is None:
+        return np.einsum("nkij,kj->nki", F[:, 1:, :3, :3], w.axes)
+    return np.stack([F[:, i + 1, :3, c] if sg > 0 else -F[:, i + 1, :3, c] for i, (c, sg) in enumerate(w.axis_cols)],
+                    axis=1)
 
 
 def _motion(w: _World, dq: np.ndarray, rho: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -712,27 +757,15 @@ def _motion(w: _World, dq: np.ndarray, rho: np.ndarray, F: np.ndarray) -> tuple[
     vertically at most |e_z x a_i| times its distance from the axis.
     """
     contrib = dq[:, None, :] * w.mradii[None] * w.moved[None]  # (n, nb, 6)
-    distal = np.cumsum(contrib[..., ::-1], axis=-1)[..., ::-1] - contrib  # sum over i' > i
+    cum = np.empty_like(contrib)  # the sums over i' >= i, from the last joint (np.cumsum's order)
+    cum[..., 5] = contrib[..., 5]
+    for i in range(4, -1, -1):
+        np.add(cum[..., i + 1], contrib[..., i], out=cum[..., i])
+    distal = cum - contrib  # sum over i' > i
     arm = (rho + distal) * w.moved[None]  # (n, nb, 6)
-    az = np.einsum("nki,ki->nk", F[:, 1:, 2, :3], w.axes)  # (n, 6): z of each joint axis in base
+    az = _joint_axes(w, F)[:, :, 2]  # (n, 6): z of each joint axis in base
     tilt = np.sqrt(np.maximum(1 - az**2, 0))  # |e_z x a_i|
     return np.einsum("ni,nbi->nb", dq, arm), np.einsum("ni,nbi->nb", dq * tilt, arm)
-
-
-def _dq_cover(path: JointPath, s: np.ndarray, q: np.ndarray | None = None, q2: np.ndarray | None = None) -> np.ndarray:
-    """Dq (n, 6): bound of |q(s') - q(s_j)| over the covering interval of each sample s_j (q, q2: the
-    path and the magnitude of its second derivative at s, where already evaluated)."""
-    if q is None:
-        q, q2 = path(s), np.abs(path(s, 2))
-    mids = (s[1:] + s[:-1]) / 2
-    qm, q2m = path(mids), np.abs(path(mids, 2))
-    h = (mids - s[:-1])[:, None]
-    right = np.abs(qm - q[:-1]) + h**2 / 8 * np.maximum(q2[:-1], q2m)  # side [s_j, mid_j]
-    left = np.abs(q[1:] - qm) + h**2 / 8 * np.maximum(q2[1:], q2m)  # side [mid_j, s_j+1]
-    dq = np.zeros_like(q)
-    dq[:-1] = right
-    dq[1:] = np.maximum(dq[1:], left)
-    return dq
 
 
 def _grid(knots: np.ndarray, per_segment: int) -> np.ndarray:
@@ -758,31 +791,92 @@ class _Samples:
 
     lb holds, per (sample, body, box), the best lower bound known: the bounding sphere's at first,
     the vertex bound or python-fcl's distance once asked for (``tighten``); level says which.
+    Per sample also q and |q''| (n, 6); per interval between neighbouring samples the path and |q''|
+    at its midpoint (qm, q2m) and the bounds of |q(s') - q(s_j)| over its two halves (right: the
+    half beside its first sample, left: the half beside its second). A refinement computes all of
+    these for its new samples and intervals only; a new sample at an interval's midpoint takes that
+    midpoint's values.
     """
 
     def __init__(self, w: _World, path: JointPath, s: np.ndarray):
         self.w, self.path = w, path
-        self.s = np.zeros(0)
-        self.F = np.zeros((0, 7, 4, 4))
         nb, K = len(w.bodies), len(w.box_names)
+        self.s = np.zeros(0)
+        self.q, self.q2 = np.zeros((0, 6)), np.zeros((0, 6))
+        self.F = np.zeros((0, 7, 4, 4))
         self.lb, self.level = np.zeros((0, nb, K)), np.zeros((0, nb, K), np.int8)  # 0 sphere, 1 vertex, 2 exact
         self.rho = np.zeros((0, nb, 6))
+        self.qm, self.q2m, self.right, self.left = (np.zeros((0, 6)) for _ in range(4))
         self.add(s)
 
     def add(self, s_new: np.ndarray) -> None:
+        """Add the samples s_new (those not there yet)."""
         s_new = np.setdiff1d(np.asarray(s_new, float), self.s)
-        if not len(s_new):
-            return
-        F = _frames(self.path(s_new))
-        s = np.concatenate([self.s, s_new])
-        order = np.argsort(s, kind="stable")
-        self.s = s[order]
-        self.F = np.concatenate([self.F, F])[order]
-        self.lb = np.concatenate([self.lb, _sphere_bounds(self.w, F)])[order]
+        if len(s_new):
+            q, q2 = self.path.evaluate(s_new, (0, 2))  # bit for bit path(s_new), path(s_new, 2)
+            self._insert(s_new, q, np.abs(q2))
+
+    def split(self, iv: np.ndarray) -> None:
+        """Add the midpoints of the intervals iv (indices into the intervals: [s[i], s[i + 1]])."""
+        iv = np.unique(iv)
+        m = (self.s[iv + 1] + self.s[iv]) / 2
+        keep = (m != self.s[iv]) & (m != self.s[iv + 1])  # an interval too short to halve keeps its ends
+        if np.any(keep):
+            self._insert(m[keep], self.qm[iv[keep]], self.q2m[iv[keep]])
+
+    def _insert(self, s_new: np.ndarray, q: np.ndarray, q2: np.ndarray) -> None:
+        """Insert samples s_new (sorted, none there yet) with their q, |q''|; merge by position."""
+        w = self.w
+        F = _frames(q)
+        new = {"s": s_new, "q": q, "q2": q2, "F": F, "lb": _sphere_bounds(w, F), "rho": _axis_radii(w, F)}
         lev = np.zeros((len(s_new),) + self.level.shape[1:], np.int8)
         lev[:, :, -1] = 2  # the table's distance is exact
-        self.level = np.concatenate([self.level, lev])[order]
-        self.rho = np.concatenate([self.rho, _axis_radii(self.w, F)])[order]
+        new["level"] = lev
+        n0, n = len(self.s), len(self.s) + len(s_new)
+        if n0 == 0:
+            for name, v in new.items():
+                setattr(self, name, v)
+            is_new = np.ones(n, bool)
+            old_iv = np.zeros(0, int)
+        else:
+            pos = np.searchsorted(self.s, s_new) + np.arange(len(s_new))
+            is_new = np.zeros(n, bool)
+            is_new[pos] = True
+            for name, v in new.items():
+                cur = getattr(self, name)
+                out = np.empty((n,) + cur.shape[1:], cur.dtype)
+                out[~is_new] = cur
+                out[pos] = v
+                setattr(self, name, out)
+            old_iv = np.cumsum(~is_new)[:-1] - 1  # per interval: the old index of its first sample
+        # the intervals: those between two old neighbours keep their values, the others are computed
+        stale = is_new[:-1] | is_new[1:]
+        t = np.nonzero(stale)[0]
+        per = {name: np.empty((n - 1, 6)) for name in ("qm", "q2m", "right", "left")}
+        if n0:
+            kept = np.nonzero(~stale)[0]
+            for name, arr in per.items():
+                arr[kept] = getattr(self, name)[old_iv[kept]]
+        if len(t):
+            s, q, q2 = self.s, self.q, self.q2
+            mids = (s[t + 1] + s[t]) / 2
+            qm, q2m = self.path.evaluate(mids, (0, 2))
+            q2m = np.abs(q2m)
+            h = (mids - s[t])[:, None]
+            per["qm"][t], per["q2m"][t] = qm, q2m
+            per["right"][t] = np.abs(qm - q[t]) + h**2 / 8 * np.maximum(q2[t], q2m)  # half [s_j, mid_j]
+            per["left"][t] = np.abs(q[t + 1] - qm) + h**2 / 8 * np.maximum(q2[t + 1], q2m)  # half [mid_j, s_j+1]
+        for name, arr in per.items():
+            setattr(self, name, arr)
+
+    def cover(self) -> np.ndarray:
+        """Dq (n, 6): bound of |q(s') - q(s_j)| over the covering interval of each sample s_j (the
+        halves of the intervals beside it): |q(mid) - q(s_j)| plus h^2/8 max|q''| on each half
+        (q'' is linear between samples, which never straddle a knot)."""
+        dq = np.zeros_like(self.q)
+        dq[:-1] = self.right
+        dq[1:] = np.maximum(dq[1:], self.left)
+        return dq
 
     def motion(self) -> np.ndarray:
         """(n, nb, K) motion bound of each pair over each sample's covering interval [m].
@@ -796,8 +890,8 @@ class _Samples:
         point keeps min(lb_j, lb_j+1) - M/8 - sum_i E_i R_ib over the interval, and sample j, whose
         cover lies in the two intervals beside it, the smaller of their two bounds.
         """
-        q, q2 = self.path(self.s), np.abs(self.path(self.s, 2))
-        D, Dz = _motion(self.w, _dq_cover(self.path, self.s, q, q2), self.rho, self.F)
+        q, q2 = self.q, self.q2
+        D, Dz = _motion(self.w, self.cover(), self.rho, self.F)
         out = np.repeat(D[:, :, None], len(self.w.box_names), axis=2)
         out[:, :, -1] = Dz  # the table
         if len(self.s) >= 2:
@@ -823,10 +917,19 @@ class _Samples:
 
     def make_exact(self, mask: np.ndarray) -> None:
         """Replace the bound by python-fcl's distance where ``mask`` (n, nb, K) and not yet exact."""
-        for j, bi, k in zip(*np.nonzero(mask & (self.level < 2))):
-            d, _ = self.w.exact(self.F[j], int(bi), int(k))
-            self.lb[j, bi, k] = max(self.lb[j, bi, k], d)
-            self.level[j, bi, k] = 2
+        j, b, k = np.nonzero(mask & (self.level < 2))
+        if len(j):
+            dist, F = self.w._distance, self.F
+            d = np.array([dist(F[jj], bi, kk)[0] for jj, bi, kk in zip(j.tolist(), b.tolist(), k.tolist())])
+            self.lb[j, b, k] = np.maximum(self.lb[j, b, k], d)
+            self.level[j, b, k] = 2
+
+    def exact_at(self, i: tuple) -> float:
+        """python-fcl's distance at the entry i = (sample, body, box), made exact; the entry's new bound."""
+        if self.level[i] < 2:
+            self.lb[i] = max(self.lb[i], self.w._distance(self.F[i[0]], int(i[1]), int(i[2]))[0])
+            self.level[i] = 2
+        return float(self.lb[i])
 
 
 def _min_exact(S: _Samples) -> float:
@@ -836,10 +939,7 @@ def _min_exact(S: _Samples) -> float:
         i = np.unravel_index(int(np.argmin(lb)), lb.shape)
         if S.level[i] == 2 or not np.isfinite(lb[i]):
             break
-        mask = np.zeros(lb.shape, bool)
-        mask[i] = True
-        S.make_exact(mask)
-        lb[i] = S.lb[i]
+        lb[i] = S.exact_at(i)
     return float(lb.min())
 
 
@@ -864,9 +964,8 @@ def _certify(w: _World, path: JointPath, margin: float, per_segment: int, depth:
                       f"margin {margin * 1e3:.1f} mm: {what}")
             return _Cert(False, reason, _min_exact(S), S.s, S.F, S.lb, D,
                          (float(S.s[j]), w.bodies[bi].name, w.box_names[k]), S)
-        j = np.nonzero(bad)[0]
-        lo_, hi_ = j[j > 0], j[j < len(S.s) - 1]
-        S.add(np.concatenate([(S.s[lo_] + S.s[lo_ - 1]) / 2, (S.s[hi_] + S.s[hi_ + 1]) / 2]))
+        j = np.nonzero(bad)[0]  # halve the intervals on both sides of each sample whose cover is not certified
+        S.split(np.concatenate([j[j > 0] - 1, j[j < len(S.s) - 1]]))
     raise AssertionError("unreachable")  # pragma: no cover
 
 
