@@ -530,6 +530,9 @@ class _World:
             bis = [bi for bi, b in enumerate(bodies) if b.joint == j]
             if j and bis:
                 d["rvert_groups"].append((j, np.array(bis), np.ascontiguousarray(d["rverts"][bis].reshape(-1, 3).T)))
+        # the moving bodies in the order of rvert_groups, and whether joint i moves each (6, nb_moving)
+        d["rvert_bodies"] = np.concatenate([bis for _, bis, _ in d["rvert_groups"]])
+        d["rvert_moved"] = d["moved"][d["rvert_bodies"]].T
         geo = robot_geometry(tool)
         w2b = load_ur5().chain.world_to_base
         d["_place"] = [(w2b @ b.placement) if b.joint == 0 else np.asarray(b.placement) for b in geo.bodies]
@@ -726,18 +729,22 @@ def _axis_radii(w: _World, F: np.ndarray) -> np.ndarray:
     a = _joint_axes(w, F)  # (n, 6, 3)
     oa = np.einsum("nki,nki->nk", o, a)
     oo = np.einsum("nki,nki->nk", o, o)
+    # the 8 vertices of the bodies on each joint j in base, (n, 3, 8 nb_j), each one matrix product
+    # (3 n, 3) @ (3, 8 nb_j), then all of them (n, 3, 8 nb_moving); a product's entries do not depend
+    # on how many rows or columns it has, so each is what the per-joint products (n, j, 3) @ (n, 3, 8 nb_j) give
+    Fr = np.ascontiguousarray(F[:, :, :3, :3])
+    X = np.concatenate([(Fr[:, j].reshape(3 * n, 3) @ P).reshape(n, 3, -1) + F[:, j, :3, 3:4]
+                        for j, _, P in w.rvert_groups], axis=2)
+    xx = X[:, 0] * X[:, 0] + X[:, 1] * X[:, 1] + X[:, 2] * X[:, 2]  # |X|^2 (n, 8 nb_moving), as einsum sums it
+    r2 = xx[:, None, :] - 2 * (o @ X) + oo[:, :, None]  # (n, 6, 8 nb_moving): squared distance from each joint's origin
+    along = a @ X - oa[:, :, None]
+    v = (r2 - along**2).reshape(n, 6, -1, 8)
+    # the largest of each body's 8 (sqrt and max(., 0) are monotone: the max first, then one sqrt)
+    v = np.maximum(v[..., :4], v[..., 4:])
+    v = np.maximum(v[..., :2], v[..., 2:])
+    d = np.sqrt(np.maximum(np.maximum(v[..., 0], v[..., 1]), 0))  # (n, 6, nb_moving)
     rho = np.zeros((n, len(w.bodies), 6))
-    for j, bis, P in w.rvert_groups:  # the bodies on joint j, moved by joints 1..j
-        X = F[:, j, :3, :3] @ P + F[:, j, :3, 3:4]  # (n, 3, 8 nb_j)
-        xx = X[:, 0] * X[:, 0] + X[:, 1] * X[:, 1] + X[:, 2] * X[:, 2]  # |X|^2, as einsum sums it
-        r2 = xx[:, None, :] - 2 * (o[:, :j] @ X) + oo[:, :j, None]  # (n, j, 8 nb_j)
-        along = a[:, :j] @ X - oa[:, :j, None]
-        v = (r2 - along**2).reshape(n, j, len(bis), 8)
-        # the largest of each body's 8 (sqrt and max(., 0) are monotone: the max first, then one sqrt)
-        v = np.maximum(v[..., :4], v[..., 4:])
-        v = np.maximum(v[..., :2], v[..., 2:])
-        d = np.sqrt(np.maximum(np.maximum(v[..., 0], v[..., 1]), 0))  # (n, j, nb_j)
-        rho[:, bis, :j] = np.swapaxes(d, 1, 2) + w.reps[bis][None, :, None]
+    rho[:, w.rvert_bodies] = np.swapaxes(np.where(w.rvert_moved, d + w.reps[w.rvert_bodies], 0.0), 1, 2)
     return rho
 
 
