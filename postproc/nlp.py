@@ -533,6 +533,12 @@ class _World:
         # the moving bodies in the order of rvert_groups, and whether joint i moves each (6, nb_moving)
         d["rvert_bodies"] = np.concatenate([bis for _, bis, _ in d["rvert_groups"]])
         d["rvert_moved"] = d["moved"][d["rvert_bodies"]].T
+        # all of them side by side: where each body's vertices start in the concatenated heights, the
+        # bodies in that order and their joints
+        tg = d["table_groups"]
+        d["table_starts"] = np.cumsum([0] + [len(bodies[bi].hull) for _, _, _, bis in tg for bi in bis])[:-1]
+        d["table_bodies"] = np.concatenate([bis for _, _, _, bis in tg])
+        d["table_joints"] = d["bjoint"][d["table_bodies"]]
         geo = robot_geometry(tool)
         w2b = load_ur5().chain.world_to_base
         d["_place"] = [(w2b @ b.placement) if b.joint == 0 else np.asarray(b.placement) for b in geo.bodies]
@@ -568,6 +574,22 @@ class _World:
         obj = self._objs[bi]
         obj.setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
         return fcl_signed_distance(obj, self._box_objs[k], self._geoms[bi], self._box_geoms[k])
+
+    def distances(self, F: np.ndarray, j, b, k) -> np.ndarray:
+        """python-fcl signed distances (p,) [m] of body b[i] to box k[i] at frames F[j[i]] (F: (n, 7, 4, 4));
+        each body posed once for a run of entries with the same sample and body."""
+        import fcl
+
+        out = np.empty(len(j))
+        last = None
+        for i, (jj, bi, kk) in enumerate(zip(j.tolist(), b.tolist(), k.tolist())):
+            obj = self._objs[bi]
+            if (jj, bi) != last:
+                T = F[jj, self.bodies[bi].joint] @ self._place[bi]
+                obj.setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
+                last = (jj, bi)
+            out[i] = fcl_signed_distance(obj, self._box_objs[kk], self._geoms[bi], self._box_geoms[kk])[0]
+        return out
 
     def box_support(self, k: int, u: np.ndarray) -> float:
         """max over box k of u . y [m]."""
@@ -704,9 +726,10 @@ def _table_distance(w: _World, F: np.ndarray) -> np.ndarray:
     (the table is a box 4 m wide whose top is z = 0; the robot reaches less than 1 m); inf for a
     body not checked against the table (``base_link``)."""
     out = np.full((F.shape[0], len(w.bodies)), np.inf)
-    for j, V, starts, bis in w.table_groups:
-        z = F[:, j, 2, :3] @ V  # (n, P): heights of the bodies' hull vertices less the frame's
-        out[:, bis] = np.minimum.reduceat(z, starts, axis=1) + F[:, j, 2, 3:4] - w.hull_eps[bis]
+    # (n, P): heights of the bodies' hull vertices less their frame's, each joint's one matrix product
+    z = np.concatenate([F[:, j, 2, :3] @ V for j, V, _, _ in w.table_groups], axis=1)
+    bis = w.table_bodies
+    out[:, bis] = np.minimum.reduceat(z, w.table_starts, axis=1) + F[:, w.table_joints, 2, 3] - w.hull_eps[bis]
     return out
 
 
@@ -926,9 +949,7 @@ class _Samples:
         """Replace the bound by python-fcl's distance where ``mask`` (n, nb, K) and not yet exact."""
         j, b, k = np.nonzero(mask & (self.level < 2))
         if len(j):
-            dist, F = self.w._distance, self.F
-            d = np.array([dist(F[jj], bi, kk)[0] for jj, bi, kk in zip(j.tolist(), b.tolist(), k.tolist())])
-            self.lb[j, b, k] = np.maximum(self.lb[j, b, k], d)
+            self.lb[j, b, k] = np.maximum(self.lb[j, b, k], self.w.distances(self.F, j, b, k))
             self.level[j, b, k] = 2
 
     def exact_at(self, i: tuple) -> float:
