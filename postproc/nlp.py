@@ -858,7 +858,8 @@ class _Samples:
         """Insert samples s_new (sorted, none there yet) with their q, |q''|; merge by position."""
         w = self.w
         F = _frames(q)
-        new = {"s": s_new, "q": q, "q2": q2, "F": F, "lb": _sphere_bounds(w, F), "rho": _axis_radii(w, F)}
+        lb = _sphere_bounds(w, F)
+        new = {"s": s_new, "q": q, "q2": q2, "F": F, "lb": lb, "rho": _axis_radii(w, F), "D": np.empty_like(lb)}
         lev = np.zeros((len(s_new),) + self.level.shape[1:], np.int8)
         lev[:, :, -1] = 2  # the table's distance is exact
         new["level"] = lev
@@ -883,6 +884,7 @@ class _Samples:
         stale = is_new[:-1] | is_new[1:]
         t = np.nonzero(stale)[0]
         per = {name: np.empty((n - 1, 6)) for name in ("qm", "q2m", "right", "left")}
+        per["L"] = np.empty((n - 1, len(w.bodies)))
         if n0:
             kept = np.nonzero(~stale)[0]
             for name, arr in per.items():
@@ -896,8 +898,19 @@ class _Samples:
             per["qm"][t], per["q2m"][t] = qm, q2m
             per["right"][t] = np.abs(qm - q[t]) + h**2 / 8 * np.maximum(q2[t], q2m)  # half [s_j, mid_j]
             per["left"][t] = np.abs(q[t + 1] - qm) + h**2 / 8 * np.maximum(q2[t + 1], q2m)  # half [mid_j, s_j+1]
+            # the table's second-order bound over the interval (see motion)
+            dq = np.abs(q[t + 1] - q[t])  # (p, 6)
+            E = (s[t + 1] - s[t])[:, None] ** 2 / 8 * np.maximum(q2[t], q2[t + 1])  # (p, 6)
+            R = w.mradii * w.moved  # (nb, 6)
+            ht = self.lb[:, :, -1]  # (n, nb)
+            per["L"][t] = np.minimum(ht[t], ht[t + 1]) - dq.sum(1)[:, None] ** 2 * R.max(axis=1)[None] / 8 - E @ R.T
         for name, arr in per.items():
             setattr(self, name, arr)
+        # the samples whose motion bound is to be computed (again): the ends of the new intervals
+        self.stale = np.zeros(n, bool)
+        self.stale[t] = True
+        self.stale[t + 1] = True
+        self.stale |= is_new
 
     def cover(self) -> np.ndarray:
         """Dq (n, 6): bound of |q(s') - q(s_j)| over the covering interval of each sample s_j (the
@@ -919,20 +932,28 @@ class _Samples:
         |d^2 p/dt^2| on a revolute chain; e moves a point by at most sum_i |e_i| R_ib. So the lowest
         point keeps min(lb_j, lb_j+1) - M/8 - sum_i E_i R_ib over the interval, and sample j, whose
         cover lies in the two intervals beside it, the smaller of their two bounds.
+
+        The bounds are kept: a refinement computes them for its new samples and their neighbours
+        only (a sample's bound depends on the intervals beside it alone).
         """
-        q, q2 = self.q, self.q2
-        D, Dz = _motion(self.w, self.cover(), self.rho, self.F)
+        r = np.nonzero(self.stale)[0]
+        if len(r):
+            self.D[r] = self._motion_at(r)
+            self.stale[:] = False
+        return self.D
+
+    def _motion_at(self, r: np.ndarray) -> np.ndarray:
+        """The motion bounds (len(r), nb, K) of the samples r (see :meth:`motion`)."""
+        n = len(self.s)
+        D, Dz = _motion(self.w, self.cover()[r], self.rho[r], self.F[r])
         out = np.repeat(D[:, :, None], len(self.w.box_names), axis=2)
         out[:, :, -1] = Dz  # the table
-        if len(self.s) >= 2:
-            dq = np.abs(np.diff(q, axis=0))  # (n-1, 6)
-            E = np.diff(self.s)[:, None] ** 2 / 8 * np.maximum(q2[:-1], q2[1:])  # (n-1, 6)
-            R = self.w.mradii * self.w.moved  # (nb, 6)
-            h = self.lb[:, :, -1]  # (n, nb)
-            L = np.minimum(h[:-1], h[1:]) - dq.sum(1)[:, None] ** 2 * R.max(axis=1)[None] / 8 - E @ R.T
+        if n >= 2:
+            h = self.lb[r, :, -1]  # (p, nb)
             Lj = np.full_like(h, np.inf)
-            Lj[:-1] = L
-            Lj[1:] = np.minimum(Lj[1:], L)
+            left, right = r > 0, r < n - 1  # the intervals beside each sample: r - 1 and r
+            Lj[right] = self.L[r[right]]
+            Lj[left] = np.minimum(Lj[left], self.L[r[left] - 1])
             with np.errstate(invalid="ignore"):
                 out[:, :, -1] = np.minimum(out[:, :, -1], np.where(np.isfinite(h), h - Lj, np.inf))
         return out
