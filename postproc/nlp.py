@@ -533,6 +533,8 @@ class _World:
         # the moving bodies in the order of rvert_groups, and whether joint i moves each (6, nb_moving)
         d["rvert_bodies"] = np.concatenate([bis for _, bis, _ in d["rvert_groups"]])
         d["rvert_moved"] = d["moved"][d["rvert_bodies"]].T
+        nbm = len(d["rvert_bodies"])  # their 8 nbm columns ordered by vertex, then body
+        d["rvert_order"] = (np.arange(nbm)[None, :] * 8 + np.arange(8)[:, None]).reshape(-1)
         # all of them side by side: where each body's vertices start in the concatenated heights, the
         # bodies in that order and their joints
         tg = d["table_groups"]
@@ -761,11 +763,9 @@ def _axis_radii(w: _World, F: np.ndarray) -> np.ndarray:
     xx = X[:, 0] * X[:, 0] + X[:, 1] * X[:, 1] + X[:, 2] * X[:, 2]  # |X|^2 (n, 8 nb_moving), as einsum sums it
     r2 = xx[:, None, :] - 2 * (o @ X) + oo[:, :, None]  # (n, 6, 8 nb_moving): squared distance from each joint's origin
     along = a @ X - oa[:, :, None]
-    v = (r2 - along**2).reshape(n, 6, -1, 8)
+    v = (r2 - along**2)[:, :, w.rvert_order].reshape(n, 6, 8, -1)  # (n, 6, 8, nb_moving)
     # the largest of each body's 8 (sqrt and max(., 0) are monotone: the max first, then one sqrt)
-    v = np.maximum(v[..., :4], v[..., 4:])
-    v = np.maximum(v[..., :2], v[..., 2:])
-    d = np.sqrt(np.maximum(np.maximum(v[..., 0], v[..., 1]), 0))  # (n, 6, nb_moving)
+    d = np.sqrt(np.maximum(v.max(axis=2), 0))  # (n, 6, nb_moving)
     rho = np.zeros((n, len(w.bodies), 6))
     rho[:, w.rvert_bodies] = np.swapaxes(np.where(w.rvert_moved, d + w.reps[w.rvert_bodies], 0.0), 1, 2)
     return rho
