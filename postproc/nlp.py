@@ -508,6 +508,8 @@ class _World:
         d["bjoint"] = np.array([b.joint for b in bodies])
         d["mradii"] = np.array([b.motion_radii for b in bodies])
         d["moved"] = np.arange(1, 7)[None, :] <= d["bjoint"][:, None]  # (nb, 6)
+        d["rmoved"] = d["mradii"] * d["moved"]  # (nb, 6)
+        d["rmax"] = d["rmoved"].max(axis=1)
         d["axes"] = np.asarray(load_ur5().chain.axes, float)
         # each joint axis as (column, sign) where it is a coordinate axis of its frame (the UR5's are):
         # R a is then that column of R, which is what the product gives (the other terms are zeros)
@@ -836,7 +838,8 @@ class _Samples:
         self.F = np.zeros((0, 7, 4, 4))
         self.lb, self.level = np.zeros((0, nb, K)), np.zeros((0, nb, K), np.int8)  # 0 sphere, 1 vertex, 2 exact
         self.rho = np.zeros((0, nb, 6))
-        self.qm, self.q2m, self.right, self.left = (np.zeros((0, 6)) for _ in range(4))
+        self._ivs = np.zeros((0, 4, 6))
+        self.qm, self.q2m, self.right, self.left = (self._ivs[:, i] for i in range(4))
         self.add(s)
 
     def add(self, s_new: np.ndarray) -> None:
@@ -844,73 +847,82 @@ class _Samples:
         s_new = np.setdiff1d(np.asarray(s_new, float), self.s)
         if len(s_new):
             q, q2 = self.path.evaluate(s_new, (0, 2))  # bit for bit path(s_new), path(s_new, 2)
-            self._insert(s_new, q, np.abs(q2))
+            self._insert(s_new, self._rows(q, np.abs(q2)))
 
     def split(self, iv: np.ndarray) -> None:
-        """Add the midpoints of the intervals iv (indices into the intervals: [s[i], s[i + 1]])."""
-        iv = np.unique(iv)
-        m = (self.s[iv + 1] + self.s[iv]) / 2
-        keep = (m != self.s[iv]) & (m != self.s[iv + 1])  # an interval too short to halve keeps its ends
-        if np.any(keep):
-            self._insert(m[keep], self.qm[iv[keep]], self.q2m[iv[keep]])
+        """Add the midpoints of the intervals iv (indices into the intervals: [s[i], s[i + 1]]), whose
+        path values are known.
 
-    def _insert(self, s_new: np.ndarray, q: np.ndarray, q2: np.ndarray) -> None:
-        """Insert samples s_new (sorted, none there yet) with their q, |q''|; merge by position."""
+        (Computing them ahead, with the midpoints of their halves, would save a batch where the next
+        refinement adds those; but a batch's size changes the last bits of some bounds (the table's
+        distance through its matrix product), and the certificate stays what it was bit for bit.)
+        """
+        iv = np.unique(iv)
+        lo, hi = self.s[iv], self.s[iv + 1]
+        m = (hi + lo) / 2
+        keep = (m != lo) & (m != hi)  # an interval too short to halve keeps its ends
+        if np.any(keep):
+            iv = iv[keep]
+            self._insert(m[keep], self._rows(self.qm[iv], self.q2m[iv]))
+
+    def _rows(self, q: np.ndarray, q2: np.ndarray) -> dict:
+        """The per-sample values of new samples with path values q and |q''| (p, 6)."""
         w = self.w
         F = _frames(q)
-        lb = _sphere_bounds(w, F)
-        new = {"s": s_new, "q": q, "q2": q2, "F": F, "lb": lb, "rho": _axis_radii(w, F), "D": np.empty_like(lb)}
-        lev = np.zeros((len(s_new),) + self.level.shape[1:], np.int8)
+        return {"q": q, "q2": q2, "F": F, "lb": _sphere_bounds(w, F), "rho": _axis_radii(w, F)}
+
+    def _insert(self, s_new: np.ndarray, new: dict) -> None:
+        """Insert samples s_new (sorted, none there yet) with their rows (:meth:`_rows`); merge by position."""
+        w = self.w
+        lev = np.zeros(new["lb"].shape, np.int8)
         lev[:, :, -1] = 2  # the table's distance is exact
-        new["level"] = lev
+        new = dict(new, s=s_new, D=np.empty_like(new["lb"]), level=lev)
         n0, n = len(self.s), len(self.s) + len(s_new)
         if n0 == 0:
             for name, v in new.items():
                 setattr(self, name, v)
             is_new = np.ones(n, bool)
-            old_iv = np.zeros(0, int)
         else:
             pos = np.searchsorted(self.s, s_new) + np.arange(len(s_new))
             is_new = np.zeros(n, bool)
             is_new[pos] = True
+            old = np.nonzero(~is_new)[0]
             for name, v in new.items():
                 cur = getattr(self, name)
                 out = np.empty((n,) + cur.shape[1:], cur.dtype)
-                out[~is_new] = cur
+                out[old] = cur
                 out[pos] = v
                 setattr(self, name, out)
-            old_iv = np.cumsum(~is_new)[:-1] - 1  # per interval: the old index of its first sample
         # the intervals: those between two old neighbours keep their values, the others are computed
         stale = is_new[:-1] | is_new[1:]
         t = np.nonzero(stale)[0]
-        per = {name: np.empty((n - 1, 6)) for name in ("qm", "q2m", "right", "left")}
-        per["L"] = np.empty((n - 1, len(w.bodies)))
+        ivs = np.empty((n - 1, 4, 6))  # per interval: q and |q''| at its midpoint, the bounds of its halves
+        L = np.empty((n - 1, len(w.bodies)))
         if n0:
             kept = np.nonzero(~stale)[0]
-            for name, arr in per.items():
-                arr[kept] = getattr(self, name)[old_iv[kept]]
+            old_iv = np.cumsum(~is_new)[kept] - 1  # the old index of their first sample
+            ivs[kept] = self._ivs[old_iv]
+            L[kept] = self.L[old_iv]
         if len(t):
             s, q, q2 = self.s, self.q, self.q2
             mids = (s[t + 1] + s[t]) / 2
             qm, q2m = self.path.evaluate(mids, (0, 2))
             q2m = np.abs(q2m)
             h = (mids - s[t])[:, None]
-            per["qm"][t], per["q2m"][t] = qm, q2m
-            per["right"][t] = np.abs(qm - q[t]) + h**2 / 8 * np.maximum(q2[t], q2m)  # half [s_j, mid_j]
-            per["left"][t] = np.abs(q[t + 1] - qm) + h**2 / 8 * np.maximum(q2[t + 1], q2m)  # half [mid_j, s_j+1]
+            qa, qb, q2a, q2b = q[t], q[t + 1], q2[t], q2[t + 1]
+            ivs[t, 0], ivs[t, 1] = qm, q2m
+            ivs[t, 2] = np.abs(qm - qa) + h**2 / 8 * np.maximum(q2a, q2m)  # half [s_j, mid_j]
+            ivs[t, 3] = np.abs(qb - qm) + h**2 / 8 * np.maximum(q2b, q2m)  # half [mid_j, s_j+1]
             # the table's second-order bound over the interval (see motion)
-            dq = np.abs(q[t + 1] - q[t])  # (p, 6)
-            E = (s[t + 1] - s[t])[:, None] ** 2 / 8 * np.maximum(q2[t], q2[t + 1])  # (p, 6)
-            R = w.mradii * w.moved  # (nb, 6)
+            E = (s[t + 1] - s[t])[:, None] ** 2 / 8 * np.maximum(q2a, q2b)  # (p, 6)
             ht = self.lb[:, :, -1]  # (n, nb)
-            per["L"][t] = np.minimum(ht[t], ht[t + 1]) - dq.sum(1)[:, None] ** 2 * R.max(axis=1)[None] / 8 - E @ R.T
-        for name, arr in per.items():
-            setattr(self, name, arr)
+            L[t] = np.minimum(ht[t], ht[t + 1]) - np.abs(qb - qa).sum(1)[:, None] ** 2 * w.rmax[None] / 8 - E @ w.rmoved.T
+        self._ivs, self.L = ivs, L
+        self.qm, self.q2m, self.right, self.left = ivs[:, 0], ivs[:, 1], ivs[:, 2], ivs[:, 3]
         # the samples whose motion bound is to be computed (again): the ends of the new intervals
-        self.stale = np.zeros(n, bool)
-        self.stale[t] = True
-        self.stale[t + 1] = True
-        self.stale |= is_new
+        self.stale = is_new
+        is_new[t] = True
+        is_new[t + 1] = True
 
     def cover(self) -> np.ndarray:
         """Dq (n, 6): bound of |q(s') - q(s_j)| over the covering interval of each sample s_j (the
