@@ -546,6 +546,7 @@ class _World:
         geo = robot_geometry(tool)
         w2b = load_ur5().chain.world_to_base
         d["_place"] = [(w2b @ b.placement) if b.joint == 0 else np.asarray(b.placement) for b in geo.bodies]
+        d["place"] = np.array(d["_place"])  # (nb, 4, 4)
         d["_geoms"] = [b.geometry for b in geo.bodies]
         d["_objs"] = [fcl.CollisionObject(b.geometry, fcl.Transform()) for b in geo.bodies]
         for v in d.values():
@@ -585,13 +586,17 @@ class _World:
         import fcl
 
         out = np.empty(len(j))
-        last = None
-        for i, (jj, bi, kk) in enumerate(zip(j.tolist(), b.tolist(), k.tolist())):
+        first = np.ones(len(j), bool)  # the first entry of each run of one sample and body
+        first[1:] = (j[1:] != j[:-1]) | (b[1:] != b[:-1])
+        f = np.nonzero(first)[0]
+        T = np.matmul(F[j[f], self.bjoint[b[f]]], self.place[b[f]])  # each what F[j, joint] @ placement gives
+        R, t = T[:, :3, :3], T[:, :3, 3]
+        p = -1
+        for i, (new, bi, kk) in enumerate(zip(first.tolist(), b.tolist(), k.tolist())):
             obj = self._objs[bi]
-            if (jj, bi) != last:
-                T = F[jj, self.bodies[bi].joint] @ self._place[bi]
-                obj.setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
-                last = (jj, bi)
+            if new:
+                p += 1
+                obj.setTransform(fcl.Transform(R[p], t[p]))
             out[i] = fcl_signed_distance(obj, self._box_objs[kk], self._geoms[bi], self._box_geoms[kk])[0]
         return out
 
@@ -600,15 +605,21 @@ class _World:
         return float(u @ self.o[k] + np.abs(u @ self.R[k]) @ self.H[k])
 
 
+_JOINTS = np.arange(1, 7)[:, None]  # the joint frames' indices in _frames, as a column
+_ROWS = np.arange(3)[None, :]
+
+
 def _axis_columns(axes: np.ndarray):
-    """((column, sign), ...) of the axes (6, 3) where every one is +-1 times a unit coordinate vector, else None."""
-    out = []
+    """(columns (6, 1), signs (6, 1)) where every axis of axes (6, 3) is +-1 times a unit coordinate
+    vector (joint i's axis in base is then that column of its rotation, times the sign), else None."""
+    cols, signs = [], []
     for a in axes:
         c = int(np.argmax(np.abs(a)))
         if abs(a[c]) != 1.0 or np.count_nonzero(a) != 1:
             return None
-        out.append((c, float(a[c])))
-    return tuple(out)
+        cols.append(c)
+        signs.append(float(a[c]))
+    return np.array(cols)[:, None], np.array(signs)[:, None]
 
 
 def _world(scene: Scene) -> _World:
@@ -777,8 +788,8 @@ def _joint_axes(w: _World, F: np.ndarray) -> np.ndarray:
     """(n, 6, 3): each joint's axis in ``base`` at frames F (n, 7, 4, 4)."""
     if w.axis_cols is None:
         return np.einsum("nkij,kj->nki", F[:, 1:, :3, :3], w.axes)
-    return np.stack([F[:, i + 1, :3, c] if sg > 0 else -F[:, i + 1, :3, c] for i, (c, sg) in enumerate(w.axis_cols)],
-                    axis=1)
+    cols, signs = w.axis_cols
+    return F[:, _JOINTS, _ROWS, cols] * signs  # (n, 6, 3): +-1 times a column, exactly
 
 
 def _motion(w: _World, dq: np.ndarray, rho: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
