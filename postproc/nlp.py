@@ -767,9 +767,12 @@ def _axis_radii(w: _World, F: np.ndarray) -> np.ndarray:
     a = _joint_axes(w, F)  # (n, 6, 3)
     oa = np.einsum("nki,nki->nk", o, a)
     oo = np.einsum("nki,nki->nk", o, o)
-    # the 8 vertices of the bodies on each joint j in base, (n, 3, 8 nb_j), each one matrix product
-    # (3 n, 3) @ (3, 8 nb_j), then all of them (n, 3, 8 nb_moving); a product's entries do not depend
-    # on how many rows or columns it has, so each is what the per-joint products (n, j, 3) @ (n, 3, 8 nb_j) give
+    # the 8 vertices of the bodies on each joint j in base, (n, 3, 8 nb_j), each joint's one matrix
+    # product (3 n, 3) @ (3, 8 nb_j), then all of them (n, 3, 8 nb_moving), and their distances from
+    # all six axes at once (the pairs a joint does not move are dropped at the end): fewer, larger
+    # products than one per joint and sample, with the same entries bit for bit where tested
+    # (tests/test_nlp_certificate.py compares with the per-joint form; a BLAS kernel could round a
+    # product's last bit differently with its shape, as the table's product does with its rows)
     Fr = np.ascontiguousarray(F[:, :, :3, :3])
     X = np.concatenate([(Fr[:, j].reshape(3 * n, 3) @ P).reshape(n, 3, -1) + F[:, j, :3, 3:4]
                         for j, _, P in w.rvert_groups], axis=2)
