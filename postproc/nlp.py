@@ -815,8 +815,11 @@ def _motion(w: _World, dq: np.ndarray, rho: np.ndarray, F: np.ndarray) -> tuple[
 
 
 def _grid(knots: np.ndarray, per_segment: int) -> np.ndarray:
-    pieces = [np.linspace(knots[i], knots[i + 1], per_segment + 1)[:-1] for i in range(len(knots) - 1)]
-    return np.concatenate(pieces + [[1.0]])
+    """per_segment equal steps on each knot interval, then 1: bit for bit the concatenated
+    ``np.linspace(knots[i], knots[i + 1], per_segment + 1)[:-1]`` (i * step + start, step = delta / per_segment)."""
+    step = (knots[1:] - knots[:-1]) / per_segment
+    y = np.arange(per_segment, dtype=float)[None, :] * step[:, None] + knots[:-1, None]
+    return np.concatenate([y.reshape(-1), [1.0]])
 
 
 @dataclass
