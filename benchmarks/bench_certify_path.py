@@ -1,6 +1,7 @@
 """Benchmark of the clearance NLP's path certificate (``postproc.nlp._certify``) against another revision.
 
-    python benchmarks/bench_certify_path.py --against REV [--n 30] [--reps 3] [--results benchmarks/results/certify_path.json]
+    python benchmarks/bench_certify_path.py --against REV [--n 30] [--reps 3]
+        [--results benchmarks/results/certify_path.json]
 
 Captures every certification chair's nudge makes in warm ``plan()`` calls of ``--n`` scenes
 (``sample_scene("chair", "high", seed=300000 + i)``, after 3 warm-up plans), then certifies each
@@ -52,7 +53,7 @@ def _load(rev: str):
 
 
 def _capture(n: int, tqdm) -> list:
-    """(scene, waypoints, knots, breaks, margin, per_segment) of every _certify call of the nudges of n warm chair plans."""
+    """(scene, waypoints, knots, breaks, margin, per_segment) of each _certify call in n warm chair plans."""
     import editmp
     import postproc.nlp as N
 

@@ -933,7 +933,8 @@ class _Samples:
             # the table's second-order bound over the interval (see motion)
             E = (s[t + 1] - s[t])[:, None] ** 2 / 8 * np.maximum(q2a, q2b)  # (p, 6)
             ht = self.lb[:, :, -1]  # (n, nb)
-            L[t] = np.minimum(ht[t], ht[t + 1]) - np.abs(qb - qa).sum(1)[:, None] ** 2 * w.rmax[None] / 8 - E @ w.rmoved.T
+            L[t] = (np.minimum(ht[t], ht[t + 1]) - np.abs(qb - qa).sum(1)[:, None] ** 2 * w.rmax[None] / 8
+                    - E @ w.rmoved.T)
         self._ivs, self.L = ivs, L
         self.qm, self.q2m, self.right, self.left = ivs[:, 0], ivs[:, 1], ivs[:, 2], ivs[:, 3]
         # the samples whose motion bound is to be computed (again): the ends of the new intervals

@@ -101,8 +101,8 @@ class _RefSamples:
         if len(s) >= 2:
             E = np.diff(s)[:, None] ** 2 / 8 * np.maximum(q2[:-1], q2[1:])
             R, ht = w.mradii * w.moved, self.lb[:, :, -1]
-            L = np.minimum(ht[:-1], ht[1:]) - np.abs(np.diff(q, axis=0)).sum(1)[:, None] ** 2 * R.max(axis=1)[None] / 8 \
-                - E @ R.T
+            dqs = np.abs(np.diff(q, axis=0)).sum(1)
+            L = np.minimum(ht[:-1], ht[1:]) - dqs[:, None] ** 2 * R.max(axis=1)[None] / 8 - E @ R.T
             Lj = np.full_like(ht, np.inf)
             Lj[:-1] = L
             Lj[1:] = np.minimum(Lj[1:], L)
@@ -148,7 +148,8 @@ def _reference_certify(w, path, margin, per_segment, depth=N.REFINE_DEPTH):
         if hard.any() or level == depth:
             j = int(np.argmax(hard)) if hard.any() else int(np.argmax(bad))
             bi, k = np.unravel_index(int(np.argmin(slack[j])), slack[j].shape)
-            what = "clearance below the margin" if hard.any() else f"not certified between samples after {depth} halvings"
+            what = ("clearance below the margin" if hard.any()
+                    else f"not certified between samples after {depth} halvings")
             reason = (f"s = {S.s[j]:.4f}: {w.bodies[bi].name} - {w.box_names[k]}: clearance "
                       f"{S.lb[j, bi, k] * 1e3:.2f} mm, motion bound {D[j, bi, k] * 1e3:.2f} mm, "
                       f"margin {margin * 1e3:.1f} mm: {what}")
