@@ -619,7 +619,10 @@ def _axis_columns(axes: np.ndarray):
             return None
         cols.append(c)
         signs.append(float(a[c]))
-    return np.array(cols)[:, None], np.array(signs)[:, None]
+    out = np.array(cols)[:, None], np.array(signs)[:, None]
+    for arr in out:
+        arr.setflags(write=False)
+    return out
 
 
 def _world(scene: Scene) -> _World:
