@@ -508,7 +508,12 @@ class _World:
         d["bjoint"] = np.array([b.joint for b in bodies])
         d["mradii"] = np.array([b.motion_radii for b in bodies])
         d["moved"] = np.arange(1, 7)[None, :] <= d["bjoint"][:, None]  # (nb, 6)
+        d["rmoved"] = d["mradii"] * d["moved"]  # (nb, 6)
+        d["rmax"] = d["rmoved"].max(axis=1)
         d["axes"] = np.asarray(load_ur5().chain.axes, float)
+        # each joint axis as (column, sign) where it is a coordinate axis of its frame (the UR5's are):
+        # R a is then that column of R, which is what the product gives (the other terms are zeros)
+        d["axis_cols"] = _axis_columns(d["axes"])
         d["centres"] = np.array([b.centre for b in bodies])
         d["radii"] = np.array([np.linalg.norm(b.hull - b.centre, axis=1).max() + b.hull_eps for b in bodies])
         d["rverts"] = np.array([b.rverts for b in bodies])  # (nb, 8, 3)
@@ -527,9 +532,21 @@ class _World:
             bis = [bi for bi, b in enumerate(bodies) if b.joint == j]
             if j and bis:
                 d["rvert_groups"].append((j, np.array(bis), np.ascontiguousarray(d["rverts"][bis].reshape(-1, 3).T)))
+        # the moving bodies in the order of rvert_groups, and whether joint i moves each (6, nb_moving)
+        d["rvert_bodies"] = np.concatenate([bis for _, bis, _ in d["rvert_groups"]])
+        d["rvert_moved"] = d["moved"][d["rvert_bodies"]].T
+        nbm = len(d["rvert_bodies"])  # their 8 nbm columns ordered by vertex, then body
+        d["rvert_order"] = (np.arange(nbm)[None, :] * 8 + np.arange(8)[:, None]).reshape(-1)
+        # all of them side by side: where each body's vertices start in the concatenated heights, the
+        # bodies in that order and their joints
+        tg = d["table_groups"]
+        d["table_starts"] = np.cumsum([0] + [len(bodies[bi].hull) for _, _, _, bis in tg for bi in bis])[:-1]
+        d["table_bodies"] = np.concatenate([bis for _, _, _, bis in tg])
+        d["table_joints"] = d["bjoint"][d["table_bodies"]]
         geo = robot_geometry(tool)
         w2b = load_ur5().chain.world_to_base
         d["_place"] = [(w2b @ b.placement) if b.joint == 0 else np.asarray(b.placement) for b in geo.bodies]
+        d["place"] = np.array(d["_place"])  # (nb, 4, 4)
         d["_geoms"] = [b.geometry for b in geo.bodies]
         d["_objs"] = [fcl.CollisionObject(b.geometry, fcl.Transform()) for b in geo.bodies]
         for v in d.values():
@@ -541,13 +558,8 @@ class _World:
     def exact(self, F: np.ndarray, bi: int, k: int) -> tuple[float, np.ndarray]:
         """python-fcl signed distance [m] of body bi to box k at frames F (7, 4, 4), and the unit
         direction u that separates them (from the box towards the body)."""
-        import fcl
-
         b = self.bodies[bi]
-        T = F[b.joint] @ self._place[bi]
-        obj = self._objs[bi]
-        obj.setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
-        d, res = fcl_signed_distance(obj, self._box_objs[k], self._geoms[bi], self._box_geoms[k])
+        d, res = self._distance(F, bi, k)
         p1, p2 = (np.asarray(p, float) for p in res.nearest_points)
         v = (p1 - p2) * (1.0 if d >= 0 else -1.0)
         nv = np.linalg.norm(v)
@@ -559,9 +571,58 @@ class _World:
             nv = 1.0
         return d, v / nv
 
+    def _distance(self, F: np.ndarray, bi: int, k: int) -> tuple[float, object]:
+        """python-fcl signed distance [m] of body bi to box k at frames F (7, 4, 4), and its result."""
+        import fcl
+
+        T = F[self.bodies[bi].joint] @ self._place[bi]
+        obj = self._objs[bi]
+        obj.setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
+        return fcl_signed_distance(obj, self._box_objs[k], self._geoms[bi], self._box_geoms[k])
+
+    def distances(self, F: np.ndarray, j, b, k) -> np.ndarray:
+        """python-fcl signed distances (p,) [m] of body b[i] to box k[i] at frames F[j[i]] (F: (n, 7, 4, 4));
+        each body posed once for a run of entries with the same sample and body."""
+        import fcl
+
+        out = np.empty(len(j))
+        first = np.ones(len(j), bool)  # the first entry of each run of one sample and body
+        first[1:] = (j[1:] != j[:-1]) | (b[1:] != b[:-1])
+        f = np.nonzero(first)[0]
+        T = np.matmul(F[j[f], self.bjoint[b[f]]], self.place[b[f]])  # each what F[j, joint] @ placement gives
+        R, t = T[:, :3, :3], T[:, :3, 3]
+        p = -1
+        for i, (new, bi, kk) in enumerate(zip(first.tolist(), b.tolist(), k.tolist())):
+            obj = self._objs[bi]
+            if new:
+                p += 1
+                obj.setTransform(fcl.Transform(R[p], t[p]))
+            out[i] = fcl_signed_distance(obj, self._box_objs[kk], self._geoms[bi], self._box_geoms[kk])[0]
+        return out
+
     def box_support(self, k: int, u: np.ndarray) -> float:
         """max over box k of u . y [m]."""
         return float(u @ self.o[k] + np.abs(u @ self.R[k]) @ self.H[k])
+
+
+_JOINTS = np.arange(1, 7)[:, None]  # the joint frames' indices in _frames, as a column
+_ROWS = np.arange(3)[None, :]
+
+
+def _axis_columns(axes: np.ndarray):
+    """(columns (6, 1), signs (6, 1)) where every axis of axes (6, 3) is +-1 times a unit coordinate
+    vector (joint i's axis in base is then that column of its rotation, times the sign), else None."""
+    cols, signs = [], []
+    for a in axes:
+        c = int(np.argmax(np.abs(a)))
+        if abs(a[c]) != 1.0 or np.count_nonzero(a) != 1:
+            return None
+        cols.append(c)
+        signs.append(float(a[c]))
+    out = np.array(cols)[:, None], np.array(signs)[:, None]
+    for arr in out:
+        arr.setflags(write=False)
+    return out
 
 
 def _world(scene: Scene) -> _World:
@@ -634,9 +695,21 @@ def _sphere_bounds(w: _World, F: np.ndarray) -> np.ndarray:
     T = F[:, w.bjoint]  # (n, nb, 4, 4)
     C = np.matmul(T[..., :3, :3], w.centres[None, :, :, None])[..., 0] + T[..., :3, 3]  # (n, nb, 3)
     loc = np.abs((C @ w.Rflat - w.oR).reshape(n, nb, K, 3)) - w.H
-    lb = np.sqrt(np.square(np.maximum(loc, 0)).sum(-1)) + np.minimum(loc.max(-1), 0) - w.radii[None, :, None]
+    lb = _box_gap(loc) - w.radii[None, :, None]
     lb[:, :, -1] = _table_distance(w, F)
     return np.where(w.pair_ok[None], lb, np.inf)
+
+
+def _box_gap(g: np.ndarray) -> np.ndarray:
+    """|max(g, 0)| where some g_i > 0, else max_i g_i (here: their sum, one of them 0), over the last
+    axis (3) of g [m]: the distance of a point from a box given its per-axis gaps g_i = |x_i| - H_i.
+
+    Element-wise over the three components (a reduction over a last axis of 3 costs numpy a loop
+    per row); bit for bit ``sqrt(square(max(g, 0)).sum(-1)) + min(g.max(-1), 0)``.
+    """
+    g0, g1, g2 = g[..., 0], g[..., 1], g[..., 2]
+    p0, p1, p2 = np.maximum(g0, 0), np.maximum(g1, 0), np.maximum(g2, 0)
+    return np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) + np.minimum(np.maximum(np.maximum(g0, g1), g2), 0)
 
 
 def _vertex_bounds(w: _World, F: np.ndarray, j: np.ndarray, b: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -649,8 +722,10 @@ def _vertex_bounds(w: _World, F: np.ndarray, j: np.ndarray, b: np.ndarray, k: np
     hi = local.max(axis=2) + w.eps[b][:, None]
     lo = local.min(axis=2) - w.eps[b][:, None]
     g = np.maximum(lo - w.H[k], -w.H[k] - hi)
-    gmax = g.max(-1)
-    return np.where(gmax > 0, np.sqrt(np.square(np.maximum(g, 0)).sum(-1)), gmax)
+    g0, g1, g2 = g[:, 0], g[:, 1], g[:, 2]  # the reductions over 3 element-wise (bit for bit the same)
+    gmax = np.maximum(np.maximum(g0, g1), g2)
+    p0, p1, p2 = np.maximum(g0, 0), np.maximum(g1, 0), np.maximum(g2, 0)
+    return np.where(gmax > 0, np.sqrt(p0 * p0 + p1 * p1 + p2 * p2), gmax)
 
 
 def _cheap_bounds(w: _World, F: np.ndarray) -> np.ndarray:
@@ -669,9 +744,10 @@ def _table_distance(w: _World, F: np.ndarray) -> np.ndarray:
     (the table is a box 4 m wide whose top is z = 0; the robot reaches less than 1 m); inf for a
     body not checked against the table (``base_link``)."""
     out = np.full((F.shape[0], len(w.bodies)), np.inf)
-    for j, V, starts, bis in w.table_groups:
-        z = F[:, j, 2, :3] @ V  # (n, P): heights of the bodies' hull vertices less the frame's
-        out[:, bis] = np.minimum.reduceat(z, starts, axis=1) + F[:, j, 2, 3:4] - w.hull_eps[bis]
+    # (n, P): heights of the bodies' hull vertices less their frame's, each joint's one matrix product
+    z = np.concatenate([F[:, j, 2, :3] @ V for j, V, _, _ in w.table_groups], axis=1)
+    bis = w.table_bodies
+    out[:, bis] = np.minimum.reduceat(z, w.table_starts, axis=1) + F[:, w.table_joints, 2, 3] - w.hull_eps[bis]
     return out
 
 
@@ -691,17 +767,35 @@ def _axis_radii(w: _World, F: np.ndarray) -> np.ndarray:
     (8 vertices grown by a containing ball; 0 where the joint does not move the body)."""
     n = F.shape[0]
     o = F[:, 1:, :3, 3]  # (n, 6, 3)
-    a = np.einsum("nkij,kj->nki", F[:, 1:, :3, :3], w.axes)  # (n, 6, 3)
+    a = _joint_axes(w, F)  # (n, 6, 3)
     oa = np.einsum("nki,nki->nk", o, a)
     oo = np.einsum("nki,nki->nk", o, o)
+    # the 8 vertices of the bodies on each joint j in base, (n, 3, 8 nb_j), each joint's one matrix
+    # product (3 n, 3) @ (3, 8 nb_j), then all of them (n, 3, 8 nb_moving), and their distances from
+    # all six axes at once (the pairs a joint does not move are dropped at the end): fewer, larger
+    # products than one per joint and sample, with the same entries bit for bit where tested
+    # (tests/test_nlp_certificate.py compares with the per-joint form; a BLAS kernel could round a
+    # product's last bit differently with its shape, as the table's product does with its rows)
+    Fr = np.ascontiguousarray(F[:, :, :3, :3])
+    X = np.concatenate([(Fr[:, j].reshape(3 * n, 3) @ P).reshape(n, 3, -1) + F[:, j, :3, 3:4]
+                        for j, _, P in w.rvert_groups], axis=2)
+    xx = X[:, 0] * X[:, 0] + X[:, 1] * X[:, 1] + X[:, 2] * X[:, 2]  # |X|^2 (n, 8 nb_moving), as einsum sums it
+    r2 = xx[:, None, :] - 2 * (o @ X) + oo[:, :, None]  # (n, 6, 8 nb_moving): squared distance from each joint's origin
+    along = a @ X - oa[:, :, None]
+    v = (r2 - along**2)[:, :, w.rvert_order].reshape(n, 6, 8, -1)  # (n, 6, 8, nb_moving)
+    # the largest of each body's 8 (sqrt and max(., 0) are monotone: the max first, then one sqrt)
+    d = np.sqrt(np.maximum(v.max(axis=2), 0))  # (n, 6, nb_moving)
     rho = np.zeros((n, len(w.bodies), 6))
-    for j, bis, P in w.rvert_groups:  # the bodies on joint j, moved by joints 1..j
-        X = F[:, j, :3, :3] @ P + F[:, j, :3, 3:4]  # (n, 3, 8 nb_j)
-        r2 = np.einsum("nip,nip->np", X, X)[:, None, :] - 2 * (o[:, :j] @ X) + oo[:, :j, None]  # (n, j, 8 nb_j)
-        along = a[:, :j] @ X - oa[:, :j, None]
-        d = np.sqrt(np.maximum(r2 - along**2, 0)).reshape(n, j, len(bis), 8).max(axis=3)  # (n, j, nb_j)
-        rho[:, bis, :j] = np.swapaxes(d, 1, 2) + w.reps[bis][None, :, None]
+    rho[:, w.rvert_bodies] = np.swapaxes(np.where(w.rvert_moved, d + w.reps[w.rvert_bodies], 0.0), 1, 2)
     return rho
+
+
+def _joint_axes(w: _World, F: np.ndarray) -> np.ndarray:
+    """(n, 6, 3): each joint's axis in ``base`` at frames F (n, 7, 4, 4)."""
+    if w.axis_cols is None:
+        return np.einsum("nkij,kj->nki", F[:, 1:, :3, :3], w.axes)
+    cols, signs = w.axis_cols
+    return F[:, _JOINTS, _ROWS, cols] * signs  # (n, 6, 3): +-1 times a column, exactly
 
 
 def _motion(w: _World, dq: np.ndarray, rho: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -712,32 +806,23 @@ def _motion(w: _World, dq: np.ndarray, rho: np.ndarray, F: np.ndarray) -> tuple[
     vertically at most |e_z x a_i| times its distance from the axis.
     """
     contrib = dq[:, None, :] * w.mradii[None] * w.moved[None]  # (n, nb, 6)
-    distal = np.cumsum(contrib[..., ::-1], axis=-1)[..., ::-1] - contrib  # sum over i' > i
+    cum = np.empty_like(contrib)  # the sums over i' >= i, from the last joint (np.cumsum's order)
+    cum[..., 5] = contrib[..., 5]
+    for i in range(4, -1, -1):
+        np.add(cum[..., i + 1], contrib[..., i], out=cum[..., i])
+    distal = cum - contrib  # sum over i' > i
     arm = (rho + distal) * w.moved[None]  # (n, nb, 6)
-    az = np.einsum("nki,ki->nk", F[:, 1:, 2, :3], w.axes)  # (n, 6): z of each joint axis in base
+    az = _joint_axes(w, F)[:, :, 2]  # (n, 6): z of each joint axis in base
     tilt = np.sqrt(np.maximum(1 - az**2, 0))  # |e_z x a_i|
     return np.einsum("ni,nbi->nb", dq, arm), np.einsum("ni,nbi->nb", dq * tilt, arm)
 
 
-def _dq_cover(path: JointPath, s: np.ndarray, q: np.ndarray | None = None, q2: np.ndarray | None = None) -> np.ndarray:
-    """Dq (n, 6): bound of |q(s') - q(s_j)| over the covering interval of each sample s_j (q, q2: the
-    path and the magnitude of its second derivative at s, where already evaluated)."""
-    if q is None:
-        q, q2 = path(s), np.abs(path(s, 2))
-    mids = (s[1:] + s[:-1]) / 2
-    qm, q2m = path(mids), np.abs(path(mids, 2))
-    h = (mids - s[:-1])[:, None]
-    right = np.abs(qm - q[:-1]) + h**2 / 8 * np.maximum(q2[:-1], q2m)  # side [s_j, mid_j]
-    left = np.abs(q[1:] - qm) + h**2 / 8 * np.maximum(q2[1:], q2m)  # side [mid_j, s_j+1]
-    dq = np.zeros_like(q)
-    dq[:-1] = right
-    dq[1:] = np.maximum(dq[1:], left)
-    return dq
-
-
 def _grid(knots: np.ndarray, per_segment: int) -> np.ndarray:
-    pieces = [np.linspace(knots[i], knots[i + 1], per_segment + 1)[:-1] for i in range(len(knots) - 1)]
-    return np.concatenate(pieces + [[1.0]])
+    """per_segment equal steps on each knot interval, then 1: bit for bit the concatenated
+    ``np.linspace(knots[i], knots[i + 1], per_segment + 1)[:-1]`` (i * step + start, step = delta / per_segment)."""
+    step = (knots[1:] - knots[:-1]) / per_segment
+    y = np.arange(per_segment, dtype=float)[None, :] * step[:, None] + knots[:-1, None]
+    return np.concatenate([y.reshape(-1), [1.0]])
 
 
 @dataclass
@@ -758,31 +843,116 @@ class _Samples:
 
     lb holds, per (sample, body, box), the best lower bound known: the bounding sphere's at first,
     the vertex bound or python-fcl's distance once asked for (``tighten``); level says which.
+    Per sample also q and |q''| (n, 6); per interval between neighbouring samples the path and |q''|
+    at its midpoint (qm, q2m) and the bounds of |q(s') - q(s_j)| over its two halves (right: the
+    half beside its first sample, left: the half beside its second). A refinement computes all of
+    these for its new samples and intervals only; a new sample at an interval's midpoint takes that
+    midpoint's values.
     """
 
     def __init__(self, w: _World, path: JointPath, s: np.ndarray):
         self.w, self.path = w, path
-        self.s = np.zeros(0)
-        self.F = np.zeros((0, 7, 4, 4))
         nb, K = len(w.bodies), len(w.box_names)
+        self.s = np.zeros(0)
+        self.q, self.q2 = np.zeros((0, 6)), np.zeros((0, 6))
+        self.F = np.zeros((0, 7, 4, 4))
         self.lb, self.level = np.zeros((0, nb, K)), np.zeros((0, nb, K), np.int8)  # 0 sphere, 1 vertex, 2 exact
         self.rho = np.zeros((0, nb, 6))
+        self._ivs = np.zeros((0, 4, 6))
+        self.qm, self.q2m, self.right, self.left = (self._ivs[:, i] for i in range(4))
         self.add(s)
 
     def add(self, s_new: np.ndarray) -> None:
+        """Add the samples s_new (those not there yet)."""
         s_new = np.setdiff1d(np.asarray(s_new, float), self.s)
-        if not len(s_new):
-            return
-        F = _frames(self.path(s_new))
-        s = np.concatenate([self.s, s_new])
-        order = np.argsort(s, kind="stable")
-        self.s = s[order]
-        self.F = np.concatenate([self.F, F])[order]
-        self.lb = np.concatenate([self.lb, _sphere_bounds(self.w, F)])[order]
-        lev = np.zeros((len(s_new),) + self.level.shape[1:], np.int8)
+        if len(s_new):
+            q, q2 = self.path.evaluate(s_new, (0, 2))  # bit for bit path(s_new), path(s_new, 2)
+            self._insert(s_new, self._rows(q, np.abs(q2)))
+
+    def split(self, iv: np.ndarray) -> None:
+        """Add the midpoints of the intervals iv (indices into the intervals: [s[i], s[i + 1]]), whose
+        path values are known.
+
+        (Computing them ahead, with the midpoints of their halves, would save a batch where the next
+        refinement adds those; but a batch's size changes the last bits of some bounds (the table's
+        distance through its matrix product), and the certificate stays what it was bit for bit.)
+        """
+        iv = np.unique(iv)
+        lo, hi = self.s[iv], self.s[iv + 1]
+        m = (hi + lo) / 2
+        keep = (m != lo) & (m != hi)  # an interval too short to halve keeps its ends
+        if np.any(keep):
+            iv = iv[keep]
+            self._insert(m[keep], self._rows(self.qm[iv], self.q2m[iv]))
+
+    def _rows(self, q: np.ndarray, q2: np.ndarray) -> dict:
+        """The per-sample values of new samples with path values q and |q''| (p, 6)."""
+        w = self.w
+        F = _frames(q)
+        return {"q": q, "q2": q2, "F": F, "lb": _sphere_bounds(w, F), "rho": _axis_radii(w, F)}
+
+    def _insert(self, s_new: np.ndarray, new: dict) -> None:
+        """Insert samples s_new (sorted, none there yet) with their rows (:meth:`_rows`); merge by position."""
+        w = self.w
+        lev = np.zeros(new["lb"].shape, np.int8)
         lev[:, :, -1] = 2  # the table's distance is exact
-        self.level = np.concatenate([self.level, lev])[order]
-        self.rho = np.concatenate([self.rho, _axis_radii(self.w, F)])[order]
+        new = dict(new, s=s_new, D=np.empty_like(new["lb"]), level=lev)
+        n0, n = len(self.s), len(self.s) + len(s_new)
+        if n0 == 0:
+            for name, v in new.items():
+                setattr(self, name, v)
+            is_new = np.ones(n, bool)
+        else:
+            pos = np.searchsorted(self.s, s_new) + np.arange(len(s_new))
+            is_new = np.zeros(n, bool)
+            is_new[pos] = True
+            old = np.nonzero(~is_new)[0]
+            for name, v in new.items():
+                cur = getattr(self, name)
+                out = np.empty((n,) + cur.shape[1:], cur.dtype)
+                out[old] = cur
+                out[pos] = v
+                setattr(self, name, out)
+        # the intervals: those between two old neighbours keep their values, the others are computed
+        stale = is_new[:-1] | is_new[1:]
+        t = np.nonzero(stale)[0]
+        ivs = np.empty((n - 1, 4, 6))  # per interval: q and |q''| at its midpoint, the bounds of its halves
+        L = np.empty((n - 1, len(w.bodies)))
+        if n0:
+            kept = np.nonzero(~stale)[0]
+            old_iv = np.cumsum(~is_new)[kept] - 1  # the old index of their first sample
+            ivs[kept] = self._ivs[old_iv]
+            L[kept] = self.L[old_iv]
+        if len(t):
+            s, q, q2 = self.s, self.q, self.q2
+            mids = (s[t + 1] + s[t]) / 2
+            qm, q2m = self.path.evaluate(mids, (0, 2))
+            q2m = np.abs(q2m)
+            h = (mids - s[t])[:, None]
+            qa, qb, q2a, q2b = q[t], q[t + 1], q2[t], q2[t + 1]
+            ivs[t, 0], ivs[t, 1] = qm, q2m
+            ivs[t, 2] = np.abs(qm - qa) + h**2 / 8 * np.maximum(q2a, q2m)  # half [s_j, mid_j]
+            ivs[t, 3] = np.abs(qb - qm) + h**2 / 8 * np.maximum(q2b, q2m)  # half [mid_j, s_j+1]
+            # the table's second-order bound over the interval (see motion)
+            E = (s[t + 1] - s[t])[:, None] ** 2 / 8 * np.maximum(q2a, q2b)  # (p, 6)
+            ht = self.lb[:, :, -1]  # (n, nb)
+            L[t] = (np.minimum(ht[t], ht[t + 1]) - np.abs(qb - qa).sum(1)[:, None] ** 2 * w.rmax[None] / 8
+                    - E @ w.rmoved.T)
+        self._ivs, self.L = ivs, L
+        self.qm, self.q2m, self.right, self.left = ivs[:, 0], ivs[:, 1], ivs[:, 2], ivs[:, 3]
+        # the samples whose motion bound is to be computed (again): the ends of the new intervals
+        self.stale = is_new
+        is_new[t] = True
+        is_new[t + 1] = True
+
+    def cover(self) -> np.ndarray:
+        """Dq (n, 6): bound of |q(s') - q(s_j)| over the covering interval of each sample s_j (the
+        halves of the intervals beside it): |q(mid) - q(s_j)| plus h^2/8 max|q''| on each half
+        (q'' is linear between samples, which never straddle a knot)."""
+        dq = np.zeros_like(self.q)
+        dq[:-1] = self.right
+        dq[1:] = np.maximum(dq[1:], self.left)
+        return dq
 
     def motion(self) -> np.ndarray:
         """(n, nb, K) motion bound of each pair over each sample's covering interval [m].
@@ -795,20 +965,28 @@ class _Samples:
         |d^2 p/dt^2| on a revolute chain; e moves a point by at most sum_i |e_i| R_ib. So the lowest
         point keeps min(lb_j, lb_j+1) - M/8 - sum_i E_i R_ib over the interval, and sample j, whose
         cover lies in the two intervals beside it, the smaller of their two bounds.
+
+        The bounds are kept: a refinement computes them for its new samples and their neighbours
+        only (a sample's bound depends on the intervals beside it alone).
         """
-        q, q2 = self.path(self.s), np.abs(self.path(self.s, 2))
-        D, Dz = _motion(self.w, _dq_cover(self.path, self.s, q, q2), self.rho, self.F)
+        r = np.nonzero(self.stale)[0]
+        if len(r):
+            self.D[r] = self._motion_at(r)
+            self.stale[:] = False
+        return self.D
+
+    def _motion_at(self, r: np.ndarray) -> np.ndarray:
+        """The motion bounds (len(r), nb, K) of the samples r (see :meth:`motion`)."""
+        n = len(self.s)
+        D, Dz = _motion(self.w, self.cover()[r], self.rho[r], self.F[r])
         out = np.repeat(D[:, :, None], len(self.w.box_names), axis=2)
         out[:, :, -1] = Dz  # the table
-        if len(self.s) >= 2:
-            dq = np.abs(np.diff(q, axis=0))  # (n-1, 6)
-            E = np.diff(self.s)[:, None] ** 2 / 8 * np.maximum(q2[:-1], q2[1:])  # (n-1, 6)
-            R = self.w.mradii * self.w.moved  # (nb, 6)
-            h = self.lb[:, :, -1]  # (n, nb)
-            L = np.minimum(h[:-1], h[1:]) - dq.sum(1)[:, None] ** 2 * R.max(axis=1)[None] / 8 - E @ R.T
+        if n >= 2:
+            h = self.lb[r, :, -1]  # (p, nb)
             Lj = np.full_like(h, np.inf)
-            Lj[:-1] = L
-            Lj[1:] = np.minimum(Lj[1:], L)
+            left, right = r > 0, r < n - 1  # the intervals beside each sample: r - 1 and r
+            Lj[right] = self.L[r[right]]
+            Lj[left] = np.minimum(Lj[left], self.L[r[left] - 1])
             with np.errstate(invalid="ignore"):
                 out[:, :, -1] = np.minimum(out[:, :, -1], np.where(np.isfinite(h), h - Lj, np.inf))
         return out
@@ -823,10 +1001,17 @@ class _Samples:
 
     def make_exact(self, mask: np.ndarray) -> None:
         """Replace the bound by python-fcl's distance where ``mask`` (n, nb, K) and not yet exact."""
-        for j, bi, k in zip(*np.nonzero(mask & (self.level < 2))):
-            d, _ = self.w.exact(self.F[j], int(bi), int(k))
-            self.lb[j, bi, k] = max(self.lb[j, bi, k], d)
-            self.level[j, bi, k] = 2
+        j, b, k = np.nonzero(mask & (self.level < 2))
+        if len(j):
+            self.lb[j, b, k] = np.maximum(self.lb[j, b, k], self.w.distances(self.F, j, b, k))
+            self.level[j, b, k] = 2
+
+    def exact_at(self, i: tuple) -> float:
+        """python-fcl's distance at the entry i = (sample, body, box), made exact; the entry's new bound."""
+        if self.level[i] < 2:
+            self.lb[i] = max(self.lb[i], self.w._distance(self.F[i[0]], int(i[1]), int(i[2]))[0])
+            self.level[i] = 2
+        return float(self.lb[i])
 
 
 def _min_exact(S: _Samples) -> float:
@@ -836,10 +1021,7 @@ def _min_exact(S: _Samples) -> float:
         i = np.unravel_index(int(np.argmin(lb)), lb.shape)
         if S.level[i] == 2 or not np.isfinite(lb[i]):
             break
-        mask = np.zeros(lb.shape, bool)
-        mask[i] = True
-        S.make_exact(mask)
-        lb[i] = S.lb[i]
+        lb[i] = S.exact_at(i)
     return float(lb.min())
 
 
@@ -864,9 +1046,8 @@ def _certify(w: _World, path: JointPath, margin: float, per_segment: int, depth:
                       f"margin {margin * 1e3:.1f} mm: {what}")
             return _Cert(False, reason, _min_exact(S), S.s, S.F, S.lb, D,
                          (float(S.s[j]), w.bodies[bi].name, w.box_names[k]), S)
-        j = np.nonzero(bad)[0]
-        lo_, hi_ = j[j > 0], j[j < len(S.s) - 1]
-        S.add(np.concatenate([(S.s[lo_] + S.s[lo_ - 1]) / 2, (S.s[hi_] + S.s[hi_ + 1]) / 2]))
+        j = np.nonzero(bad)[0]  # halve the intervals on both sides of each sample whose cover is not certified
+        S.split(np.concatenate([j[j > 0] - 1, j[j < len(S.s) - 1]]))
     raise AssertionError("unreachable")  # pragma: no cover
 
 
