@@ -203,8 +203,9 @@ class _Bank:
 
 def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
     """n seeded latent samples of ``model`` with their decoded movements and task features (kept
-    per model object, and for a model read from a file in the on-disk cache, :mod:`safety.cache`);
-    fast editing starts from these without decoding them again.
+    per model object, and for a model read from a file in the on-disk cache, :mod:`safety.cache`,
+    keyed by the file's hash and the decode's source, :func:`editmp.infer.decode_digest`); fast
+    editing starts from these without decoding them again.
 
     Everything is kept in float32: the codes are the generator's float32 inputs, and the features
     (TCP positions, rounded to about 3e-8 m) only choose the candidates and give their first
@@ -217,9 +218,12 @@ def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
     if key not in per:
         from safety import cache
 
+        from .infer import decode_digest
+
         task = model.task_object
-        ckey = cache.key_of("bank", model=model.digest, n=int(n), seed=int(seed), dtype="float32") \
-            if model.digest else None
+        decoder = decode_digest()  # the decode's source: another decode, another entry
+        ckey = cache.key_of("bank", model=model.digest, n=int(n), seed=int(seed), dtype="float32",
+                            decode=decoder) if model.digest and decoder else None
 
         def check(a):
             if a["z"].shape != (n, model.latent) or a["tau"].shape != (n, 8, 6) or len(a["features"]) != n:

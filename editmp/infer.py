@@ -1,37 +1,37 @@
 """The generator's forward pass in numpy: decoding without torch.
 
-:class:`NumpyGenerator` computes exactly what :class:`editmp.gan.Generator` computes in eval mode
+:class:`NumpyGenerator` computes what :class:`editmp.gan.Generator` computes in eval mode
 (BatchNorm from its running statistics), in float32, from the same weights (a ``state_dict`` as
 numpy arrays). Planning and fast editing decode with it, so that a process that plans never
 imports torch (its import alone costs about a second, most of a cold start). The two agree to
-float32 rounding and the erf approximation below (tested on every shipped model: within 1e-4 rad,
-measured 1e-5).
+float32 rounding and the GELU approximation below: within 1e-4 rad on every shipped model
+(``tests/test_cache.py``, ``test_numpy_generator_decodes_what_torch_does``).
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import math
+from pathlib import Path
 
 import numpy as np
 
-__all__ = ["NumpyGenerator", "gelu", "erf32"]
+__all__ = ["NumpyGenerator", "gelu", "erf32", "decode_digest"]
 
 T_STEPS, N_JOINTS = 8, 6
 BN_EPS = 1e-5  # torch.nn.BatchNorm1d's default, which the generator's token norms use
-_CODE = np.eye(T_STEPS, dtype=np.float32)
 
 
 # erf as a rational function in float32 (the approximation Eigen uses for float erf): |error| <=
-# 4.3e-7 over the reals (measured on a grid of 2e6 points against scipy.special.erf in float64),
-# 5.3x faster than scipy's erf on float32 arrays, which computes in double (489 against 2581 us
-# for 1056 x 128 values, benchmarks/bench_speed.py's parts)
+# 4.3e-7 over the reals (tests/test_cache.py, test_erf32_against_the_reference: < 5e-7 on a grid
+# against scipy.special.erf in float64). The decode's GELU does not use it (see _G below).
 _ERF_P = tuple(np.float32(a) for a in (-2.72614225801306e-10, 2.77068142495902e-08, -2.10102402082508e-06,
                                        -5.69250639462346e-05, -7.34990630326855e-04, -2.95459980854025e-03,
                                        -1.60960333262415e-02))
 _ERF_Q = tuple(np.float32(b) for b in (-1.45660718464996e-05, -2.13374055278905e-04, -1.68282697438203e-03,
                                        -7.37332916720468e-03, -1.42647390514189e-02))
 _FOUR = np.float32(4.0)
-_RSQRT2 = np.float32(1.0 / math.sqrt(2.0))
 
 
 def erf32(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -53,21 +53,73 @@ def erf32(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     return np.divide(p, q, out=p)
 
 
+# GELU(x) = x Phi(x) = max(x, 0) - g(|x|), with g(u) = u Phi(-u), and g(u) ~= u / Q(u)^32 with Q
+# a polynomial of degree 5 (fitted to g on [0, 7] in float64, the error spread evenly; the 1/2 of
+# Phi = erfc / 2 taken into Q): in float32 |GELU error| <= 1e-6 over the reals (absolute; measured
+# 8.2e-7, near x = -0.76), what tests/test_infer.py asserts against scipy in float64. It costs 20
+# numpy passes over the array where x (1 + erf32(x / sqrt 2)) / 2 cost 28. Q >= 1.02 on [0, 30] (no
+# root); Q^32 overflows to inf beyond u = 14.2 (where the true g is 5e-45, below float32's smallest
+# normal), so g is exactly 0 there, and the argument clipped at 30 makes GELU(-inf) = 0 and
+# GELU(inf) = inf; NaN stays NaN.
+_G = tuple(np.float32(c) for c in (1.0218973, 0.025478264, 0.010485219, 0.001419153, -8.11249e-05,
+                                   2.0214147e-05))  # Q's coefficients, constant term first
+_G_CLIP = 30.0
+_FILLED: dict = {}  # value -> a flat read-only float32 array of it, grown to the largest size asked for
+
+
+def _filled(value: float, size: int) -> np.ndarray:
+    """A read-only flat float32 array of ``size`` values ``value`` (a view of one kept array):
+    numpy's maximum and minimum against an array are about twice as fast as against a scalar."""
+    a = _FILLED.get(value)
+    if a is None or a.size < size:
+        a = np.full(max(size, 2 * (0 if a is None else a.size)), value, np.float32)
+        a.flags.writeable = False
+        _FILLED[value] = a
+    return a[:size]
+
+
+def _gelu_(x: np.ndarray) -> np.ndarray:
+    """GELU of a C-contiguous float32 array in place (x is overwritten and returned). The squarings
+    overflow to inf where |x| > 14.2, on purpose: call it under ``np.errstate(over="ignore")``."""
+    f = x.reshape(-1)  # a view (x is contiguous): flat, like the filled arrays
+    u = np.abs(f)
+    np.minimum(u, _filled(_G_CLIP, f.size), out=u)
+    p = u * _G[5]
+    for c in _G[4:0:-1]:
+        p += c
+        p *= u
+    p += _G[0]
+    for _ in range(5):  # Q^32
+        np.multiply(p, p, out=p)
+    np.divide(u, p, out=p)  # g(|x|)
+    np.maximum(f, _filled(0.0, f.size), out=f)
+    f -= p
+    return x
+
+
 def gelu(x: np.ndarray) -> np.ndarray:
-    """torch.nn.GELU() (the exact, erf form) in float32, to 1.4e-6."""
-    y = x * _RSQRT2
-    y = erf32(y, out=y)
-    y += 1.0
-    y *= x
-    y *= 0.5
-    return y
+    """torch.nn.GELU() (the exact, erf form) of a float32 array, to 1e-6 (absolute, over the reals);
+    a new array. GELU(-inf) = 0, GELU(inf) = inf, NaN stays NaN."""
+    y = np.array(x, np.float32)
+    with np.errstate(over="ignore"):
+        return _gelu_(y)
 
 
-def _affine(x: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """x @ w + b, the sum in place."""
-    y = x @ w
-    y += b
-    return y
+def source_digest(source: bytes) -> str:
+    """The digest that names a decode's source in cache keys (24 hex digits of its sha256)."""
+    return hashlib.sha256(source).hexdigest()[:24]
+
+
+@functools.lru_cache(maxsize=1)
+def decode_digest() -> str | None:
+    """The digest of this module's source (read once per process), or None where the source file
+    cannot be read. Cache entries that hold decoded movements (the latent bank,
+    :func:`editmp.edit.latent_bank`) name it in their key, so that another decode builds them anew;
+    with None they are not cached on disk."""
+    try:
+        return source_digest(Path(__file__).read_bytes())
+    except OSError:
+        return None
 
 
 class NumpyGenerator:
@@ -82,26 +134,53 @@ class NumpyGenerator:
     """
 
     def __init__(self, weights: dict, depth: int, heads: int, latent: int, scaled: bool):
-        f = {k: np.ascontiguousarray(np.asarray(v, np.float32)) for k, v in weights.items()
-             if not k.endswith("num_batches_tracked")}
+        f = {k: np.asarray(v, np.float64) for k, v in weights.items() if not k.endswith("num_batches_tracked")}
         self.latent, self.heads, self.scaled = int(latent), int(heads), bool(scaled)
+        d = N_JOINTS + T_STEPS
 
-        def lin(name):  # y = x @ W.T + b, with W.T kept contiguous
-            return np.ascontiguousarray(f[name + ".weight"].T), f[name + ".bias"]
+        def c32(a):
+            return np.ascontiguousarray(a, np.float32)
 
-        def norm(name):  # the eval BatchNorm as one affine map (editmp.gan._TokenNorm)
-            scale = 1.0 / np.sqrt(f[name + ".running_var"] + np.float32(BN_EPS))
-            shift = -f[name + ".running_mean"] * scale
-            return (scale * f[name + ".weight"]).astype(np.float32), (shift * f[name + ".weight"]
-                                                                       + f[name + ".bias"]).astype(np.float32)
+        def lin(name):  # y = x @ W.T + b
+            return f[name + ".weight"].T, f[name + ".bias"]
 
-        self.noise = (lin("noise.0"), lin("noise.2"))
-        if self.noise[0][0].shape[0] != self.latent:
-            raise ValueError(f"noise.0 takes {self.noise[0][0].shape[0]} inputs, the latent is {self.latent}")
-        self.blocks = [(norm(f"blocks.{i}.n1.bn"), lin(f"blocks.{i}.att.qkv"), lin(f"blocks.{i}.att.out"),
-                        norm(f"blocks.{i}.n2.bn"), lin(f"blocks.{i}.mlp.0"), lin(f"blocks.{i}.mlp.2"))
-                       for i in range(int(depth))]
-        self.head = (lin("head.0"), lin("head.2"))
+        def norm(name):  # the eval BatchNorm as one affine map x * s + t (editmp.gan._TokenNorm)
+            scale = f[name + ".weight"] / np.sqrt(f[name + ".running_var"] + BN_EPS)
+            return scale, f[name + ".bias"] - f[name + ".running_mean"] * scale
+
+        def folded(nm, ln, extra=None):
+            # (x * s + t) @ W + b for tokens x with a last column of ones: one matrix (d + 1, out),
+            # the norm in its rows and the bias (plus extra @ (s W), a bias not yet added to x) in the last
+            (s, t), (w, b) = nm, ln
+            sw = s[:, None] * w
+            bias = t @ w + b + (0.0 if extra is None else extra @ sw)
+            return c32(np.vstack([sw, bias[None]]))
+
+        (w0, b0), (w1, b1) = lin("noise.0"), lin("noise.2")
+        if w0.shape[0] != self.latent:
+            raise ValueError(f"noise.0 takes {w0.shape[0]} inputs, the latent is {self.latent}")
+        self.noise = (c32(w0), c32(b0), c32(w1), c32(b1))
+        dh = d // self.heads
+        self.blocks = []
+        for i in range(int(depth)):
+            wq, bq = lin(f"blocks.{i}.att.qkv")
+            if self.scaled:  # the scores' 1 / sqrt(dh) taken into the queries' columns
+                wq, bq = wq.copy(), bq.copy()
+                wq[:, :d] /= math.sqrt(dh)
+                bq[:d] /= math.sqrt(dh)
+            wo, bo = lin(f"blocks.{i}.att.out")
+            wm0, bm0 = lin(f"blocks.{i}.mlp.0")
+            wm1, bm1 = lin(f"blocks.{i}.mlp.2")
+            # the attention's output bias bo is added to x after the MLP, together with bm1: the
+            # MLP's first map sees it through its bias row (extra)
+            self.blocks.append((folded(norm(f"blocks.{i}.n1.bn"), (wq, bq)), c32(wo),
+                                folded(norm(f"blocks.{i}.n2.bn"), (wm0, bm0), extra=bo), c32(wm1), c32(bo + bm1)))
+        (wh0, bh0), (wh1, bh1) = lin("head.0"), lin("head.2")
+        self.head = (c32(np.vstack([wh0, bh0[None]])), c32(wh1), c32(bh1))
+        code = np.zeros((T_STEPS, T_STEPS + 1), np.float32)  # the step's one-hot code, then the ones column
+        code[:, :T_STEPS] = np.eye(T_STEPS)
+        code[:, T_STEPS] = 1.0
+        self._code = code
 
     def __call__(self, z: np.ndarray) -> np.ndarray:
         z = np.asarray(z, np.float32)
@@ -109,44 +188,44 @@ class NumpyGenerator:
             from safety import InvalidInputError
 
             raise InvalidInputError("z", f"an array of shape (B, {self.latent})", f"shape {z.shape}")
+        with np.errstate(over="ignore"):  # _gelu_'s squarings, by design
+            return self._forward(z)
+
+    def _forward(self, z: np.ndarray) -> np.ndarray:
         B = z.shape[0]
         n = B * T_STEPS
-        (w0, b0), (w1, b1) = self.noise
         d = N_JOINTS + T_STEPS
-        x = np.empty((B, T_STEPS, d), np.float32)  # tokens: the noise map's joints, then the step's code
-        x[:, :, :N_JOINTS] = _affine(gelu(_affine(z, w0, b0)), w1, b1).reshape(B, T_STEPS, N_JOINTS)
-        x[:, :, N_JOINTS:] = _CODE
-        x = x.reshape(n, d)
         h, dh = self.heads, d // self.heads
-        # every operation below computes what the plain expression computes, term by term and in its
-        # order (the same float32 results): sums in place, the softmax's maximum and sum over the 8
-        # keys from the key slices (numpy sums 8 contiguous values as ((0+1)+(2+3))+((4+5)+(6+7)))
-        for (s1, t1), (wq, bq), (wo, bo), (s2, t2), (wm0, bm0), (wm1, bm1) in self.blocks:
-            # tokens as rows (B * 8, 14): every linear map is one matrix product; attention over
-            # the 8 tokens of a movement by broadcasting (tiny per-movement products are slow in a loop)
-            a = x * s1
-            a += t1
-            qkv = _affine(a, wq, bq).reshape(B, T_STEPS, 3, h, dh).transpose(2, 0, 3, 1, 4)
-            q, k, v = np.ascontiguousarray(qkv[0]), np.ascontiguousarray(qkv[1].transpose(0, 1, 3, 2)), \
-                np.ascontiguousarray(qkv[2])  # (B, h, n, dh), k transposed
-            att = q @ k
-            if self.scaled:
-                att = att / np.float32(math.sqrt(dh))
-            m = np.maximum(att[..., 0], att[..., 1])
-            for i in range(2, T_STEPS):
-                np.maximum(m, att[..., i], out=m)
-            att -= m[..., None]
-            e = np.exp(att, out=att)
-            tot = e[..., 0] + e[..., 1]
-            tot += e[..., 2] + e[..., 3]
-            right = e[..., 4] + e[..., 5]
-            right += e[..., 6] + e[..., 7]
-            tot += right
-            e /= tot[..., None]
-            y = (e @ v).transpose(0, 2, 1, 3).reshape(n, d)
-            x = x + _affine(y, wo, bo)
-            a = x * s2
-            a += t2
-            x += _affine(gelu(_affine(a, wm0, bm0)), wm1, bm1)
-        (wh0, bh0), (wh1, bh1) = self.head
-        return _affine(gelu(_affine(x, wh0, bh0)), wh1, bh1).reshape(B, T_STEPS, N_JOINTS)
+        w0, b0, w1, b1 = self.noise
+        a = z @ w0
+        a += b0
+        a = _gelu_(a) @ w1
+        a += b1
+        # tokens as rows (B * 8, d + 1): the noise map's joints, the step's code, and a column of
+        # ones that gives every map from the tokens its bias (and the norm before it) in one product
+        xa = np.empty((B, T_STEPS, d + 1), np.float32)
+        xa[:, :, :N_JOINTS] = a.reshape(B, T_STEPS, N_JOINTS)
+        xa[:, :, N_JOINTS:] = self._code
+        xa = xa.reshape(n, d + 1)
+        x = xa[:, :d]  # the tokens (a view)
+        att = np.empty((T_STEPS, B, h, T_STEPS), np.float32)  # scores, keys first: (key, movement, head, query)
+        heads = np.empty((B, T_STEPS, h, dh), np.float32)  # the heads' outputs, as token rows
+        for wq, wo, wm0, wm1, bias in self.blocks:
+            # attention over the 8 tokens of a movement, batched over movements and heads (views of
+            # the (n, 3 d) product, no copies); the scores kept with the key axis first, so that the
+            # softmax's maximum and sum over the keys are reductions over the first axis (contiguous
+            # slices; over a last axis of 8 numpy's reductions are slow)
+            t = (xa @ wq).reshape(B, T_STEPS, 3, h, dh).transpose(2, 0, 3, 1, 4)  # (q/k/v, B, h, 8, dh)
+            np.matmul(t[1], t[0].transpose(0, 1, 3, 2), out=att.transpose(1, 2, 0, 3))
+            att -= att.max(0)
+            np.exp(att, out=att)
+            att /= att.sum(0)
+            np.matmul(att.transpose(1, 2, 3, 0), t[2], out=heads.transpose(0, 2, 1, 3))
+            x += heads.reshape(n, d) @ wo
+            y = _gelu_(xa @ wm0) @ wm1
+            y += bias  # the attention's output bias and the MLP's
+            x += y
+        wh0, wh1, bh1 = self.head
+        y = _gelu_(xa @ wh0) @ wh1
+        y += bh1
+        return y.reshape(B, T_STEPS, N_JOINTS)
