@@ -100,7 +100,7 @@ def _gelu_(x: np.ndarray) -> np.ndarray:
 def gelu(x: np.ndarray) -> np.ndarray:
     """torch.nn.GELU() (the exact, erf form) of a float32 array, to 1e-6 (absolute, over the reals);
     a new array. GELU(-inf) = 0, GELU(inf) = inf, NaN stays NaN."""
-    y = np.array(x, np.float32)
+    y = np.array(x, np.float32, order="C")  # contiguous: _gelu_ works on its flat view
     with np.errstate(over="ignore"):
         return _gelu_(y)
 

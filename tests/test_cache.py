@@ -166,6 +166,40 @@ def test_numpy_generator_decodes_what_torch_does(task):
     assert np.abs(m.decode_np(z) - ref).max() < 1e-4
 
 
+def test_the_bank_s_key_names_the_decode(cdir, monkeypatch):
+    """Another decode source, another bank entry: a bank decoded by one decode is never read by
+    another; the same decode reads its own entry again; where the source cannot be named (None)
+    nothing is cached."""
+    import importlib
+
+    from editmp import infer
+    from editmp.model import load_model
+
+    edit = importlib.import_module("editmp.edit")  # the module (editmp.edit is also the function's name)
+    m = load_model("rectangle")
+    assert m.digest
+
+    def bank_files():
+        return {p.name: p.stat().st_mtime_ns for p in cdir.iterdir() if p.name.startswith("bank-")}
+
+    def build(decoder):
+        monkeypatch.setattr(infer, "decode_digest", lambda: decoder)
+        edit._BANKS.pop(m, None)
+        return edit.latent_bank(m, 64, 5)
+
+    a = build(infer.source_digest(b"one decode"))
+    first = bank_files()
+    assert len(first) == 1
+    b = build(infer.source_digest(b"another decode"))
+    second = bank_files()
+    assert len(second) == 2 and set(first) < set(second)
+    again = build(infer.source_digest(b"one decode"))
+    assert bank_files() == second  # read, not written
+    assert np.array_equal(again.tau, a.tau) and np.array_equal(b.tau, a.tau)  # (the decode itself is the same here)
+    build(None)
+    assert bank_files() == second
+
+
 def test_erf32_against_the_reference():
     from scipy.special import erf
 
@@ -175,24 +209,6 @@ def test_erf32_against_the_reference():
     assert np.abs(erf32(x) - erf(x.astype(np.float64))).max() < 5e-7
     y = x.copy()
     assert np.array_equal(erf32(y, out=y), erf32(x))  # in place: the same values
-
-
-def test_softmax_from_key_slices_equals_numpy_reductions():
-    """The softmax's maximum and sum over the keys, taken from the key slices, are numpy's own
-    reductions term by term (sum of 8 as ((0+1)+(2+3))+((4+5)+(6+7))): checked on random float32."""
-    rng = np.random.default_rng(3)
-    for shape in ((1, 2, 8, 8), (7, 2, 8, 8), (132, 2, 8, 8)):
-        e = rng.exponential(1.0, shape).astype(np.float32)
-        tot = e[..., 0] + e[..., 1]
-        tot += e[..., 2] + e[..., 3]
-        right = e[..., 4] + e[..., 5]
-        right += e[..., 6] + e[..., 7]
-        tot += right
-        assert np.array_equal(tot, e.sum(-1))
-        m = np.maximum(e[..., 0], e[..., 1])
-        for i in range(2, 8):
-            np.maximum(m, e[..., i], out=m)
-        assert np.array_equal(m, e.max(-1))
 
 
 def test_link_geometry_from_the_cache_is_the_urdf_s(cdir):

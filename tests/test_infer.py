@@ -1,0 +1,118 @@
+"""The numpy decode (editmp.infer): its GELU against the float64 reference, the forward pass against
+torch's Generator on seeded random networks of every shape the config allows, and the digest that
+names the decode in cache keys."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from editmp import infer
+from editmp.infer import NumpyGenerator, gelu
+
+GELU_BOUND = 1e-6  # what editmp/infer.py states for its GELU (absolute, over the reals)
+
+
+def _gelu64(x: np.ndarray) -> np.ndarray:
+    """torch.nn.GELU() in float64: x Phi(x), through erfc on each side (no cancellation)."""
+    from scipy.special import erfc
+
+    x = np.asarray(x, np.float64)
+    with np.errstate(invalid="ignore"):
+        return np.where(x > 0, x - x * 0.5 * erfc(x / np.sqrt(2)), x * 0.5 * erfc(-x / np.sqrt(2)))
+
+
+def test_gelu_within_its_bound_on_a_dense_grid_and_out_to_1e4():
+    x = np.concatenate([np.linspace(-30, 30, 2_000_001), np.geomspace(1e-30, 1e4, 20001),
+                        -np.geomspace(1e-30, 1e4, 20001)]).astype(np.float32)
+    err = np.abs(gelu(x).astype(np.float64) - _gelu64(x))
+    assert err.max() <= GELU_BOUND
+    pos, neg = x > 8, x < -8  # g(|x|) < 1e-14 there
+    assert np.array_equal(gelu(x[pos]), x[pos])
+    assert np.abs(gelu(x[neg])).max() < 1e-14 and np.array_equal(gelu(x[x < -14.3]), np.zeros((x < -14.3).sum()))
+
+
+def test_gelu_on_seeded_random_values_of_every_scale():
+    rng = np.random.default_rng(5)
+    x = (rng.standard_normal(200_000) * 10.0 ** rng.uniform(-8, 4, 200_000)).astype(np.float32)
+    assert np.abs(gelu(x).astype(np.float64) - _gelu64(x)).max() <= GELU_BOUND
+
+
+def test_gelu_at_the_extremes_as_torch():
+    import torch
+
+    f32 = np.finfo(np.float32)
+    x = np.array([-np.inf, np.inf, np.nan, -f32.max, f32.max, -1e4, 1e4, 0.0, -0.0, f32.tiny, -f32.tiny,
+                  f32.smallest_subnormal, -14.0, -14.3, 14.3, -30.0, -31.0], np.float32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow or invalid-value warning escapes
+        got = gelu(x)
+    ref = torch.nn.GELU()(torch.from_numpy(x)).numpy()
+    assert got[0] == 0 and got[1] == np.inf and np.isnan(got[2])
+    assert np.isnan(ref[2])
+    fin = np.isfinite(ref)
+    assert np.abs(got[fin].astype(np.float64) - ref[fin]).max() <= GELU_BOUND
+    assert got.dtype == np.float32 and got.shape == x.shape
+
+
+def test_gelu_leaves_its_input_and_takes_any_layout():
+    rng = np.random.default_rng(2)
+    x = rng.standard_normal((40, 130)).astype(np.float32)
+    keep = x.copy()
+    for view in (x, x.T, x[::3, 1::2], x.astype(np.float64)):
+        out = gelu(view)
+        assert out.dtype == np.float32 and out.shape == view.shape
+        assert np.abs(out - _gelu64(np.asarray(view, np.float32))).max() <= GELU_BOUND
+    assert np.array_equal(x, keep)
+
+
+@pytest.mark.parametrize("depth,heads,latent,scaled", [(1, 1, 8, False), (2, 2, 16, True), (2, 7, 5, False),
+                                                       (3, 14, 32, True), (1, 2, 3, True)])
+def test_numpy_generator_decodes_what_torch_does_on_random_networks(depth, heads, latent, scaled):
+    """Seeded random weights and BatchNorm statistics (not the identity): every map, norm and bias
+    the decode takes into its matrices is checked, with and without the scores' scaling. Outputs of
+    order 1 (the shipped models' scale); measured within 2.2e-6."""
+    import torch
+
+    from editmp.gan import Generator
+    from editmp.netconfig import GANConfig
+
+    torch.manual_seed(depth * 100 + heads * 10 + latent)
+    g = Generator(GANConfig(depth=depth, heads=heads, latent=latent, width=48, scaled_attention=scaled))
+    with torch.no_grad():
+        for name, p in g.named_parameters():
+            p.add_(0.1 * torch.randn_like(p))
+        for name, b in g.named_buffers():
+            if name.endswith("running_mean"):
+                b.copy_(0.5 * torch.randn_like(b))
+            elif name.endswith("running_var"):
+                b.copy_(torch.rand_like(b) * 2 + 0.2)
+    g.eval()
+    ng = NumpyGenerator({k: v.numpy() for k, v in g.state_dict().items()}, depth, heads, latent, scaled)
+    rng = np.random.default_rng(latent)
+    for B in (1, 3, 17, 200):
+        z = rng.standard_normal((B, latent)).astype(np.float32)
+        with torch.no_grad():
+            ref = g(torch.from_numpy(z)).numpy()
+        got = ng(z)
+        assert got.shape == (B, 8, 6) and got.dtype == np.float32
+        assert np.abs(got - ref).max() < 1e-5
+    assert ng(np.zeros((0, latent), np.float32)).shape == (0, 8, 6)
+
+
+def test_decode_of_far_codes_is_finite_and_silent():
+    from editmp.model import load_model
+
+    m = load_model("rectangle")
+    z = (np.random.default_rng(9).standard_normal((33, m.latent)) * 1e3).astype(np.float32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = m.decode_np(z)
+    assert np.isfinite(out).all()
+
+
+def test_decode_digest_names_this_source():
+    src = open(infer.__file__, "rb").read()
+    assert infer.decode_digest() == infer.source_digest(src)
+    assert infer.source_digest(src + b"\n# another decode\n") != infer.decode_digest()
+    assert infer.source_digest(src.replace(b"_G_CLIP = 30.0", b"_G_CLIP = 31.0")) != infer.decode_digest()
