@@ -4,8 +4,10 @@
 (BatchNorm from its running statistics), in float32, from the same weights (a ``state_dict`` as
 numpy arrays). Planning and fast editing decode with it, so that a process that plans never
 imports torch (its import alone costs about a second, most of a cold start). The two agree to
-float32 rounding and the GELU approximation below: within 1e-4 rad on every shipped model
-(``tests/test_cache.py``, ``test_numpy_generator_decodes_what_torch_does``).
+float32 rounding and the GELU approximation below: within 1e-4 rad on every shipped model, what
+``tests/test_cache.py`` (``test_numpy_generator_decodes_what_torch_does``) asserts on its 257 codes
+(measured at most 2.1e-6 rad, chair); within 1e-5 on seeded random networks of every shape
+(``tests/test_infer.py``).
 """
 
 from __future__ import annotations
@@ -53,14 +55,14 @@ def erf32(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     return np.divide(p, q, out=p)
 
 
-# GELU(x) = x Phi(x) = max(x, 0) - g(|x|), with g(u) = u Phi(-u), and g(u) ~= u / Q(u)^32 with Q
-# a polynomial of degree 5 (fitted to g on [0, 7] in float64, the error spread evenly; the 1/2 of
-# Phi = erfc / 2 taken into Q): in float32 |GELU error| <= 1e-6 over the reals (absolute; measured
-# 8.2e-7, near x = -0.76), what tests/test_infer.py asserts against scipy in float64. It costs 20
-# numpy passes over the array where x (1 + erf32(x / sqrt 2)) / 2 cost 28. Q >= 1.02 on [0, 30] (no
-# root); Q^32 overflows to inf beyond u = 14.2 (where the true g is 5e-45, below float32's smallest
-# normal), so g is exactly 0 there, and the argument clipped at 30 makes GELU(-inf) = 0 and
-# GELU(inf) = inf; NaN stays NaN.
+# GELU(x) = x Phi(x) = max(x, 0) - g(|x|), with g(u) = u Phi(-u), and g(u) ~= u / Q(u)^32, Q a
+# polynomial of degree 5 (fitted to g on [0, 7] in float64 by reweighted least squares towards the
+# smallest largest error; the 1/2 of Phi = erfc / 2 taken into Q). In float32 |GELU error| <= 1e-6
+# over the reals (absolute), what tests/test_infer.py asserts against scipy in float64 (measured
+# 7.8e-7 there, at x = 0.51). It costs 20 numpy passes over the array where x (1 + erf32(x / sqrt 2))
+# / 2 cost 28. Q >= 1.02 on [0, 30] (no root); Q^32 overflows to inf beyond u = 14.2 (where the
+# true g is 5e-45, below float32's smallest normal), so g is exactly 0 there; the argument clipped
+# at 30 makes GELU(-inf) = 0 and GELU(inf) = inf; NaN stays NaN.
 _G = tuple(np.float32(c) for c in (1.0218973, 0.025478264, 0.010485219, 0.001419153, -8.11249e-05,
                                    2.0214147e-05))  # Q's coefficients, constant term first
 _G_CLIP = 30.0
