@@ -67,14 +67,18 @@ _G = tuple(np.float32(c) for c in (1.0218973, 0.025478264, 0.010485219, 0.001419
                                    2.0214147e-05))  # Q's coefficients, constant term first
 _G_CLIP = 30.0
 _FILLED: dict = {}  # value -> a flat read-only float32 array of it, grown to the largest size asked for
+_FILLED_MAX = 1 << 19  # values per kept array (2 MiB; GELU inputs of up to 512 codes): above, a scalar
 
 
-def _filled(value: float, size: int) -> np.ndarray:
-    """A read-only flat float32 array of ``size`` values ``value`` (a view of one kept array):
-    numpy's maximum and minimum against an array are about twice as fast as against a scalar."""
+def _filled(value: float, size: int):
+    """``value`` as numpy's maximum and minimum take it fastest for ``size`` values: a read-only flat
+    float32 array (a view of one kept array; against an array they are about twice as fast as
+    against a scalar), or for more than ``_FILLED_MAX`` values the float32 scalar (the same results)."""
+    if size > _FILLED_MAX:
+        return np.float32(value)
     a = _FILLED.get(value)
     if a is None or a.size < size:
-        a = np.full(max(size, 2 * (0 if a is None else a.size)), value, np.float32)
+        a = np.full(min(max(size, 2 * (0 if a is None else a.size)), _FILLED_MAX), value, np.float32)
         a.flags.writeable = False
         _FILLED[value] = a
     return a[:size]

@@ -116,3 +116,12 @@ def test_decode_digest_names_this_source():
     assert infer.decode_digest() == infer.source_digest(src)
     assert infer.source_digest(src + b"\n# another decode\n") != infer.decode_digest()
     assert infer.source_digest(src.replace(b"_G_CLIP = 30.0", b"_G_CLIP = 31.0")) != infer.decode_digest()
+
+
+def test_gelu_of_large_arrays_as_of_their_parts():
+    """Above ``_FILLED_MAX`` values the clip and the maximum take a scalar instead of a kept array:
+    the same values."""
+    rng = np.random.default_rng(4)
+    x = (rng.standard_normal(infer._FILLED_MAX + 777) * 5).astype(np.float32)
+    half = x.size // 2
+    assert np.array_equal(gelu(x), np.concatenate([gelu(x[:half]), gelu(x[half:])]))
