@@ -55,16 +55,21 @@ def erf32(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     return np.divide(p, q, out=p)
 
 
-# GELU(x) = x Phi(x) = max(x, 0) - g(|x|), with g(u) = u Phi(-u), and g(u) ~= u / Q(u)^32, Q a
-# polynomial of degree 5 (fitted to g on [0, 7] in float64 by reweighted least squares towards the
+# GELU(x) = x Phi(x) = max(x, 0) - g(|x|), with g(u) = u Phi(-u), and g(u) ~= u / Q(u)^8, Q a
+# polynomial of degree 7 (fitted to g on [0, 7.5] in float64 by reweighted least squares towards the
 # smallest largest error; the 1/2 of Phi = erfc / 2 taken into Q). In float32 |GELU error| <= 1e-6
 # over the reals (absolute), what tests/test_infer.py asserts against scipy in float64 (measured
-# 7.8e-7 there, at x = 0.51). It costs 20 numpy passes over the array where x (1 + erf32(x / sqrt 2))
-# / 2 cost 28. Q >= 1.02 on [0, 30] (no root); Q^32 overflows to inf beyond u = 14.2 (where the
-# true g is 5e-45, below float32's smallest normal), so g is exactly 0 there; the argument clipped
-# at 30 makes GELU(-inf) = 0 and GELU(inf) = inf; NaN stays NaN.
-_G = tuple(np.float32(c) for c in (1.0218973, 0.025478264, 0.010485219, 0.001419153, -8.11249e-05,
-                                   2.0214147e-05))  # Q's coefficients, constant term first
+# 5.3e-7 there). The power is kept low on purpose: Q^k multiplies Q's float32 rounding by k, and the
+# forward-difference Jacobians of fast editing (steps of 1e-3 in z) see that rounding as noise: with
+# degree 5 and Q^32 (20 passes) their error was 1.6x the erf form's and avoid's hard scenes took more
+# Levenberg-Marquardt steps; with Q^8 it is within 20 % of a correctly rounded GELU's (measured
+# 0.96-1.07x on the shipped models), what tests/test_infer.py asserts. It costs 22 numpy passes over the array where x (1 + erf32(x /
+# sqrt 2)) / 2 cost 28. Q >= 1.09 on [0, 100] (no root); Q^8 overflows to inf beyond u = 23.1 (where
+# the true g is 1e-116), so g is exactly 0 there; the argument clipped at 30 makes GELU(-inf) = 0
+# and GELU(inf) = inf; NaN stays NaN.
+_G = tuple(np.float32(c) for c in (1.0905036926269531, 0.10881897062063217, 0.048551227897405624,
+                                   0.010025989264249802, 0.0002806286793202162, 0.0006545798969455063,
+                                   -9.590460103936493e-05, 2.1762520191259682e-05))  # Q's, constant term first
 _G_CLIP = 30.0
 _FILLED: dict = {}  # value -> a flat read-only float32 array of it, grown to the largest size asked for
 _FILLED_MAX = 1 << 19  # values per kept array (2 MiB; GELU inputs of up to 512 codes): above, a scalar
@@ -86,16 +91,16 @@ def _filled(value: float, size: int):
 
 def _gelu_(x: np.ndarray) -> np.ndarray:
     """GELU of a C-contiguous float32 array in place (x is overwritten and returned). The squarings
-    overflow to inf where |x| > 14.2, on purpose: call it under ``np.errstate(over="ignore")``."""
+    overflow to inf where |x| > 23.1, on purpose: call it under ``np.errstate(over="ignore")``."""
     f = x.reshape(-1)  # a view (x is contiguous): flat, like the filled arrays
     u = np.abs(f)
     np.minimum(u, _filled(_G_CLIP, f.size), out=u)
-    p = u * _G[5]
-    for c in _G[4:0:-1]:
+    p = u * _G[-1]
+    for c in _G[-2:0:-1]:
         p += c
         p *= u
     p += _G[0]
-    for _ in range(5):  # Q^32
+    for _ in range(3):  # Q^8
         np.multiply(p, p, out=p)
     np.divide(u, p, out=p)  # g(|x|)
     np.maximum(f, _filled(0.0, f.size), out=f)

@@ -27,9 +27,9 @@ def test_gelu_within_its_bound_on_a_dense_grid_and_out_to_1e4():
                         -np.geomspace(1e-30, 1e4, 20001)]).astype(np.float32)
     err = np.abs(gelu(x).astype(np.float64) - _gelu64(x))
     assert err.max() <= GELU_BOUND
-    pos, neg = x > 8, x < -8  # g(|x|) < 1e-14 there
+    pos, neg = x > 8, x < -8  # g(|x|) < 1e-14 there (its approximation < 1e-12)
     assert np.array_equal(gelu(x[pos]), x[pos])
-    assert np.abs(gelu(x[neg])).max() < 1e-14 and np.array_equal(gelu(x[x < -14.3]), np.zeros((x < -14.3).sum()))
+    assert np.abs(gelu(x[neg])).max() < 1e-12 and np.array_equal(gelu(x[x < -23.1]), np.zeros((x < -23.1).sum()))
 
 
 def test_gelu_on_seeded_random_values_of_every_scale():
@@ -43,7 +43,7 @@ def test_gelu_at_the_extremes_as_torch():
 
     f32 = np.finfo(np.float32)
     x = np.array([-np.inf, np.inf, np.nan, -f32.max, f32.max, -1e4, 1e4, 0.0, -0.0, f32.tiny, -f32.tiny,
-                  f32.smallest_subnormal, -14.0, -14.3, 14.3, -30.0, -31.0], np.float32)
+                  f32.smallest_subnormal, -14.0, -23.0, -23.2, 23.2, -30.0, -31.0], np.float32)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no overflow or invalid-value warning escapes
         got = gelu(x)
@@ -98,6 +98,45 @@ def test_numpy_generator_decodes_what_torch_does_on_random_networks(depth, heads
         assert got.shape == (B, 8, 6) and got.dtype == np.float32
         assert np.abs(got - ref).max() < 1e-5
     assert ng(np.zeros((0, latent), np.float32)).shape == (0, 8, 6)
+
+
+def _rounded_gelu_(x: np.ndarray) -> np.ndarray:
+    """GELU correctly rounded to float32 (from float64), in place: the reference for rounding noise."""
+    x[...] = _gelu64(x)
+    return x
+
+
+@pytest.mark.parametrize("task", ["rectangle", "avoid", "chair"])
+def test_forward_differences_of_the_decode_as_smooth_as_with_a_rounded_gelu(task, monkeypatch):
+    """Fast editing differences the decode with steps of 1e-3 in z: float32 rounding that jumps
+    about makes its Jacobians noisy. Against torch's decode in float64, the forward-difference
+    Jacobian's rms error with the decode's GELU is within 20 % of what a correctly rounded GELU gives
+    (a GELU that raises a polynomial to a high power, Q^32, gave 1.6x)."""
+    import torch
+
+    from editmp.gan import Generator
+    from editmp.model import load_model
+
+    m = load_model(task)
+    c = m.config
+    ref = Generator(c)
+    ref.load_state_dict({k: torch.from_numpy(np.asarray(v)) for k, v in m.weights.items()})
+    ref = ref.double().eval()
+    z = np.random.default_rng(3).standard_normal((128, c.latent)).astype(np.float32)
+    zz = np.concatenate([z[:, None], z[:, None] + np.float32(1e-3) * np.eye(c.latent, dtype=np.float32)[None]], 1)
+    zz = zz.reshape(-1, c.latent)
+
+    def jac(decode):
+        y = np.asarray(decode(zz), np.float64).reshape(len(z), 1 + c.latent, -1)
+        return (y[:, 1:] - y[:, :1]) / 1e-3
+
+    with torch.no_grad():
+        exact = jac(lambda a: ref(torch.from_numpy(a.astype(np.float64))).numpy())
+    g = NumpyGenerator(m.weights, c.depth, c.heads, c.latent, c.scaled_attention)
+    ours = np.sqrt(((jac(g) - exact) ** 2).mean())
+    monkeypatch.setattr(infer, "_gelu_", _rounded_gelu_)
+    rounded = np.sqrt(((jac(g) - exact) ** 2).mean())
+    assert ours <= 1.2 * rounded
 
 
 def test_decode_of_far_codes_is_finite_and_silent():
