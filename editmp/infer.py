@@ -6,7 +6,7 @@ numpy arrays). Planning and fast editing decode with it, so that a process that 
 imports torch (its import alone costs about a second, most of a cold start). The two agree to
 float32 rounding and the GELU approximation below: within 1e-4 rad on every shipped model, what
 ``tests/test_cache.py`` (``test_numpy_generator_decodes_what_torch_does``) asserts on its 257 codes
-(measured at most 2.1e-6 rad, chair); within 1e-5 on seeded random networks of every shape
+(measured at most 1.5e-6 rad, chair); within 1e-5 on seeded random networks of every shape
 (``tests/test_infer.py``).
 """
 
@@ -59,7 +59,7 @@ def erf32(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
 # polynomial of degree 7 (fitted to g on [0, 7.5] in float64 by reweighted least squares towards the
 # smallest largest error; the 1/2 of Phi = erfc / 2 taken into Q). In float32 |GELU error| <= 1e-6
 # over the reals (absolute), what tests/test_infer.py asserts against scipy in float64 (measured
-# 5.3e-7 there). The power is kept low on purpose: Q^k multiplies Q's float32 rounding by k, and the
+# 5.3e-7 there, at x = 4.2). The power is kept low on purpose: Q^k multiplies Q's float32 rounding by k, and the
 # forward-difference Jacobians of fast editing (steps of 1e-3 in z) see that rounding as noise: with
 # degree 5 and Q^32 (20 passes) their error was 1.6x the erf form's and avoid's hard scenes took more
 # Levenberg-Marquardt steps; with Q^8 it is within 20 % of a correctly rounded GELU's (measured
