@@ -59,14 +59,14 @@ def erf32(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
 # polynomial of degree 7 (fitted to g on [0, 7.5] in float64 by reweighted least squares towards the
 # smallest largest error; the 1/2 of Phi = erfc / 2 taken into Q). In float32 |GELU error| <= 1e-6
 # over the reals (absolute), what tests/test_infer.py asserts against scipy in float64 (measured
-# 5.3e-7 there, at x = 4.2). The power is kept low on purpose: Q^k multiplies Q's float32 rounding by k, and the
-# forward-difference Jacobians of fast editing (steps of 1e-3 in z) see that rounding as noise: with
-# degree 5 and Q^32 (20 passes) their error was 1.6x the erf form's and avoid's hard scenes took more
-# Levenberg-Marquardt steps; with Q^8 it is within 20 % of a correctly rounded GELU's (measured
-# 0.96-1.07x on the shipped models), what tests/test_infer.py asserts. It costs 22 numpy passes over the array where x (1 + erf32(x /
-# sqrt 2)) / 2 cost 28. Q >= 1.09 on [0, 100] (no root); Q^8 overflows to inf beyond u = 23.1 (where
-# the true g is 1e-116), so g is exactly 0 there; the argument clipped at 30 makes GELU(-inf) = 0
-# and GELU(inf) = inf; NaN stays NaN.
+# 5.3e-7 there, at x = 4.2). It costs 22 numpy passes over the array where x (1 + erf32(x / sqrt 2))
+# / 2 cost 28. The power is kept low on purpose: Q^k multiplies Q's float32 rounding by k, and fast
+# editing's forward-difference Jacobians (steps of 1e-3 in z) see that rounding as noise. With
+# degree 5 and Q^32 (20 passes) their error was 1.6x the erf form's and avoid's hard scenes took
+# more Levenberg-Marquardt steps; with Q^8 it is within 20 % of a correctly rounded GELU's, what
+# tests/test_infer.py asserts (measured 0.96-1.07x on the shipped models). Q >= 1.09 on [0, 100] (no
+# root); Q^8 overflows to inf beyond u = 23.1 (where the true g is 1e-116), so g is exactly 0 there;
+# the argument clipped at 30 makes GELU(-inf) = 0 and GELU(inf) = inf; NaN stays NaN.
 _G = tuple(np.float32(c) for c in (1.0905036926269531, 0.10881897062063217, 0.048551227897405624,
                                    0.010025989264249802, 0.0002806286793202162, 0.0006545798969455063,
                                    -9.590460103936493e-05, 2.1762520191259682e-05))  # Q's, constant term first
@@ -222,8 +222,8 @@ class NumpyGenerator:
         att = np.empty((T_STEPS, B, h, T_STEPS), np.float32)  # scores, keys first: (key, movement, head, query)
         heads = np.empty((B, T_STEPS, h, dh), np.float32)  # the heads' outputs, as token rows
         for wq, wo, wm0, wm1, bias in self.blocks:
-            # attention over the 8 tokens of a movement, batched over movements and heads (views of
-            # the (n, 3 d) product, no copies); the scores kept with the key axis first, so that the
+            # attention over the 8 tokens of a movement, batched over movements and heads (q, k and v
+            # are views of the (n, 3 d) product); the scores kept with the key axis first, so that the
             # softmax's maximum and sum over the keys are reductions over the first axis (contiguous
             # slices; over a last axis of 8 numpy's reductions are slow)
             t = (xa @ wq).reshape(B, T_STEPS, 3, h, dh).transpose(2, 0, 3, 1, 4)  # (q/k/v, B, h, 8, dh)
