@@ -78,7 +78,11 @@ class EditConfig:
     :attr:`~editmp.tasks.Task.edit_retry_checks`; "eta": the editing errors alone), jacobian ("fd":
     forward differences at every Levenberg-Marquardt step, 1 + latent decodes per candidate;
     "broyden": forward differences once, then Broyden's secant update from each step's one decode,
-    differences again when the search stalls).
+    differences again when the search stalls), shape_patience (None: the search goes on for the
+    shape checks until they pass, it stalls or the iterations end; a number k: once a candidate is
+    within eta on every editing error, at most k more steps for them, then the candidates are chosen
+    as usual, those that pass the shape checks first. ``plan()`` uses 2: its path law puts the
+    movement on the task's geometry, the plane, the ideal corners, the goal, whatever the raw shape).
     """
 
     eta: float = ETA
@@ -97,6 +101,7 @@ class EditConfig:
     seed: int = 0
     jacobian: str = "fd"
     lam0: float | None = None
+    shape_patience: int | None = None
 
     def __post_init__(self):
         for name in ("eta", "lr", "fd_step"):
@@ -121,6 +126,10 @@ class EditConfig:
             raise InvalidInputError("config.jacobian", "'fd' or 'broyden'", self.jacobian)
         if self.lam0 is not None and not (np.isfinite(self.lam0) and self.lam0 > 0):
             raise InvalidInputError("config.lam0", "a positive number", self.lam0)
+        if self.shape_patience is not None and not (isinstance(self.shape_patience, (int, np.integer))
+                                                    and not isinstance(self.shape_patience, bool)
+                                                    and self.shape_patience >= 0):
+            raise InvalidInputError("config.shape_patience", "None or an integer >= 0", self.shape_patience)
         if self.accept not in ("success", "eta"):
             raise InvalidInputError("config.accept", "'success' or 'eta'", self.accept)
 
@@ -492,9 +501,12 @@ def _edit_fast_1(model, task, scene, ve, config, checker):
     J = None
     f = None
     it, best_f, stall = 0, float("inf"), 0
+    patience, first_edit = config.shape_patience, None  # the step at which a candidate first reached eta
     for it in range(1, config.iterations + 1):
         done, edit_done = n_done(r)
-        if done >= want or (edit_done and stall >= 2):
+        if edit_done and first_edit is None:
+            first_edit = it
+        if done >= want or (edit_done and (stall >= 2 or (patience is not None and it - first_edit >= patience))):
             it -= 1
             break
         secant = J is not None and broyden  # this step's Jacobian is a secant estimate

@@ -78,8 +78,11 @@ class PlanConfig:
     """Settings of :func:`plan`.
 
     mode: editing mode ("fast" or "paper"); edit: an :class:`~editmp.EditConfig` or None (default
-    ``EditConfig(accept="eta")``: editing stops at eta without the raw success check, which the
-    nudge and the certificate make redundant and which costs the rectangle a retry in most scenes);
+    ``EditConfig(accept="eta", shape_patience=2)``: editing stops at eta without the raw success
+    check, which the nudge and the certificate make redundant and which costs the rectangle a retry
+    in most scenes, and takes at most two more steps for the task's shape checks once a candidate
+    is within eta, since the path law puts the movement on the task's geometry anyway: avoid's p95
+    was 3.5x its median without the limit, in a one-off run of 40 scenes);
     controller: "cb3" (125 Hz) or "e-series" (500 Hz); speed: fraction of the limits in (0, 1];
     limits: :class:`~safety.Limits` (default the UR5's); margin: clearance [m] for the nudge and the
     certificate (default: the task's, :meth:`Task.nudge_spec`); time_law: a
@@ -313,8 +316,9 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
     if edit_cfg is None:
         from .edit import EditConfig
 
-        # the nudge and the certificate judge clearance and shape anyway: editing need not retry for them
-        edit_cfg = EditConfig(accept="eta")
+        # the nudge and the certificate judge clearance and shape anyway: editing need not retry for
+        # them, nor chase the shape checks long (the path law puts the movement on the task's geometry)
+        edit_cfg = EditConfig(accept="eta", shape_patience=2)
     failure = None
     for attempt in range(config.attempts):
         # a later attempt edits from another latent bank (another seed): another movement to nudge

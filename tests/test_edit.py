@@ -123,6 +123,30 @@ def test_broyden_jacobian_reaches_eta_with_fewer_decodes(models, task):
         EditConfig(jacobian="exact")
 
 
+def test_shape_patience_truncates_the_same_search(models):
+    """shape_patience cuts the search short once a candidate is within eta on its editing errors: the
+    same iterates as without it (the search is deterministic), so never more steps, and a result
+    that succeeds keeps every editing error within eta; seeded scenes of the task whose shape checks
+    hold its searches longest (avoid's plane)."""
+    t, m = get_task("avoid"), models["avoid"]
+    fewer = 0
+    for seed in range(10):
+        sc = t.sample_scene("high", 300000 + seed)
+        full = edit(m, sc, config=EditConfig(accept="eta", retries=0))
+        for k in (0, 2):
+            cut = edit(m, sc, config=EditConfig(accept="eta", retries=0, shape_patience=k))
+            assert cut.iterations <= full.iterations
+            fewer += cut.iterations < full.iterations
+            if cut.success:
+                assert np.all(np.abs(cut.error) <= EditConfig().eta)
+        same = edit(m, sc, config=EditConfig(accept="eta", retries=0, shape_patience=100))
+        assert same.iterations == full.iterations and np.array_equal(same.waypoints, full.waypoints)
+    assert fewer > 0, "no scene's search was cut short: the test proves nothing"
+    for bad in (-1, 1.5, True):
+        with pytest.raises(InvalidInputError, match="config.shape_patience"):
+            EditConfig(shape_patience=bad)
+
+
 def test_unreachable_ve_is_a_result_not_an_exception(models):
     t = get_task("rectangle")
     sc = t.sample_scene("low", 0)
