@@ -18,7 +18,8 @@ on a shared, noisy machine; the other revision is checked out in a temporary git
 4. ``min_clearance`` of one configuration against 5 boxes and the table (chair demonstrations,
    as ``bench_world.py`` measures it): median [us].
 5. **Parts** (``parts``): the chair clearance NLP's build in a new process (both trees); in this
-   tree the generator's erf against scipy's, its decode of 132 codes with numpy's BLAS on one
+   tree the generator's GELU against its erf form (the rational erf) and scipy's erf, on 1056 x 128
+   values, its decode of 132 codes with numpy's BLAS on one
    thread against the process's default, and the certificate of 8 chair plans with the heap
    padded (``import editmp``'s default) against ``EDITMP_HEAP_PAD=0``.
 
@@ -127,7 +128,7 @@ import numpy as np
 from scipy.special import erf
 import editmp
 from editmp.edit import _one_blas_thread
-from editmp.infer import erf32
+from editmp.infer import erf32, gelu
 
 def best(f, n=30):
     f()
@@ -142,7 +143,14 @@ z = np.random.default_rng(1).standard_normal((132, m.latent)).astype(np.float32)
 def one():
     with _one_blas_thread():
         m.decode_np(z)
-print(json.dumps({"erf32_us": best(lambda: erf32(x)) * 1e6, "scipy_erf_us": best(lambda: erf(x)) * 1e6,
+def gelu_erf_form():  # the GELU as x (1 + erf(x / sqrt 2)) / 2 with the rational erf, as the decode had it
+    y = x * np.float32(0.7071067811865476)
+    erf32(y, out=y)
+    y += 1.0
+    y *= x
+    y *= 0.5
+print(json.dumps({"gelu_us": best(lambda: gelu(x)) * 1e6, "gelu_erf_form_us": best(gelu_erf_form) * 1e6,
+                  "erf32_us": best(lambda: erf32(x)) * 1e6, "scipy_erf_us": best(lambda: erf(x)) * 1e6,
                   "decode_132_default_blas_us": best(lambda: m.decode_np(z)) * 1e6,
                   "decode_132_one_blas_thread_us": best(one) * 1e6}))
 """
