@@ -1230,6 +1230,17 @@ def _slot_row(m: int, N: int):
     return ca.Function("slot_row", [q, flat], [e, ca.gradient(e, q)], {"never_inline": True})
 
 
+@functools.lru_cache(maxsize=1)
+def _tool0_pose():
+    """The Function q (6) -> tool0's pose (4, 4) in ``base`` (:func:`joint_poses_casadi`), built once:
+    called on SX arguments it repeats the expression's operations (the same values as building the
+    expression there), without building the six joint products in Python again for every row."""
+    import casadi as ca
+
+    q = ca.SX.sym("q", 6)
+    return ca.Function("tool0_pose", [q], [joint_poses_casadi(q)[5]])
+
+
 @functools.lru_cache(maxsize=16)
 def _solver(m: int, K: int, pp: int, max_iter: int, shape: tuple):
     """The CasADi nlpsols (IPOPT, and the SQP tried first) for m waypoints, K slots, pp plane points per segment and a spec's
@@ -1253,7 +1264,7 @@ def _solver(m: int, K: int, pp: int, max_iter: int, shape: tuple):
     f = P["wts"][0] * ca.sumsqr(Dl) + P["wts"][1] * ca.sumsqr(Dl[:, 2:] - 2 * Dl[:, 1:-1] + Dl[:, :-2])
 
     def tcp(q):
-        return joint_poses_casadi(q)[5] @ P["Ftcp"]
+        return _tool0_pose()(q) @ P["Ftcp"]
 
     R = _Rows(m)
     rows, count = {}, [0]
