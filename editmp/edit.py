@@ -37,9 +37,11 @@ and the remaining error, never an exception. Bad input (a ve of the wrong length
 
 from __future__ import annotations
 
+import functools
 import time
 import weakref
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -210,10 +212,33 @@ class _Bank:
     tau: np.ndarray  # (N, 8, 6) float32, the generator's output (a search starts from these)
 
 
+@functools.lru_cache(maxsize=32)
+def _features_digest(task_class) -> str | None:
+    """A digest of the source behind a bank's movements and features besides the decode: the model's
+    denormalisation (:mod:`editmp.model`), the task's module and the task base class (its features),
+    the kinematics they use (:mod:`safety.kinematics`); read once per process and task class. None
+    where a file cannot be read (a task defined interactively): then the bank is not cached on disk."""
+    import sys
+
+    from safety import kinematics
+
+    from . import model as model_module
+    from .infer import source_digest
+    from .tasks import base
+
+    try:
+        own = sys.modules[task_class.__module__].__file__
+        files = sorted({own, base.__file__, kinematics.__file__, model_module.__file__})
+        return source_digest(b"".join(Path(f).read_bytes() for f in files))
+    except (OSError, TypeError, KeyError, AttributeError):
+        return None
+
+
 def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
     """n seeded latent samples of ``model`` with their decoded movements and task features (kept
     per model object, and for a model read from a file in the on-disk cache, :mod:`safety.cache`,
-    keyed by the file's hash and the decode's source, :func:`editmp.infer.decode_digest`); fast
+    keyed by the file's hash, the decode's source (:func:`editmp.infer.decode_digest`) and the source
+    behind the features (:func:`_features_digest`)); fast
     editing starts from these without decoding them again.
 
     Everything is kept in float32: the codes are the generator's float32 inputs, and the features
@@ -231,8 +256,9 @@ def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
 
         task = model.task_object
         decoder = decode_digest()  # the decode's source: another decode, another entry
+        feats = _features_digest(type(task))  # and the code behind the movements' features
         ckey = cache.key_of("bank", model=model.digest, n=int(n), seed=int(seed), dtype="float32",
-                            decode=decoder) if model.digest and decoder else None
+                            decode=decoder, features=feats) if model.digest and decoder and feats else None
 
         def check(a):
             if a["z"].shape != (n, model.latent) or a["tau"].shape != (n, 8, 6) or len(a["features"]) != n:

@@ -169,7 +169,7 @@ def test_numpy_generator_decodes_what_torch_does(task):
 def test_the_bank_s_key_names_the_decode(cdir, monkeypatch):
     """Another decode source, another bank entry: a bank decoded by one decode is never read by
     another; the same decode reads its own entry again; where the source cannot be named (None)
-    nothing is cached."""
+    nothing is cached; likewise for the source behind the features."""
     import importlib
 
     from editmp import infer
@@ -198,6 +198,14 @@ def test_the_bank_s_key_names_the_decode(cdir, monkeypatch):
     assert np.array_equal(again.tau, a.tau) and np.array_equal(b.tau, a.tau)  # (the decode itself is the same here)
     build(None)
     assert bank_files() == second
+    # the source behind the features (the task's module, the kinematics, the denormalisation) too
+    assert edit._features_digest(type(m.task_object))
+    monkeypatch.setattr(edit, "_features_digest", lambda cls: infer.source_digest(b"other features"))
+    build(infer.source_digest(b"one decode"))
+    assert len(bank_files()) == 3
+    monkeypatch.setattr(edit, "_features_digest", lambda cls: None)
+    build(infer.source_digest(b"one decode"))
+    assert len(bank_files()) == 3  # nothing cached where the source cannot be named
 
 
 def test_erf32_against_the_reference():
