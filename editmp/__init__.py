@@ -91,8 +91,9 @@ def _preload() -> None:
     random and masked arrays, hashlib, the XML parser, the package metadata) with ``import
     editmp``, so that the first plan of a process costs what a later one does, not a second of
     imports; and the arm's collision bodies with each built-in tool's bodies and ``min_clearance``
-    query, read from the on-disk cache (not where it is off: then they are built on first use). torch is not among them: planning decodes in
-    numpy (:mod:`editmp.infer`), nor scipy.interpolate (the path's spline is postproc's own), nor
+    query, read from the on-disk cache (not where it is off: then they are built on first use).
+    torch is not among them: planning decodes in numpy (:mod:`editmp.infer`), nor scipy.interpolate
+    (the path's spline is postproc's own), nor
     toppra (the time law solves its stage problems in closed form, :mod:`postproc.topp`; toppra is
     imported only for ``TimeLawConfig(topp_solver="toppra")``).
     ``EDITMP_PRELOAD=0`` leaves them to the first call that needs them."""

@@ -212,24 +212,35 @@ class _Bank:
     tau: np.ndarray  # (N, 8, 6) float32, the generator's output (a search starts from these)
 
 
-@functools.lru_cache(maxsize=32)
-def _features_digest(task_class) -> str | None:
-    """A digest of the source behind a bank's movements and features besides the decode: the model's
-    denormalisation (:mod:`editmp.model`), the task's module and the task base class (its features),
-    the kinematics they use (:mod:`safety.kinematics`); read once per process and task class. None
-    where a file cannot be read (a task defined interactively): then the bank is not cached on disk."""
+def _bank_sources(task_class) -> list[str]:
+    """The source files behind a bank's movements and features: the decode (:mod:`editmp.infer`), the
+    model's denormalisation (:mod:`editmp.model`), the task's module and the task base class (its
+    features) and the kinematics they use (:mod:`safety.kinematics`)."""
     import sys
 
     from safety import kinematics
 
+    from . import infer
     from . import model as model_module
-    from .infer import source_digest
     from .tasks import base
 
+    own = sys.modules[task_class.__module__].__file__
+    return sorted({own, base.__file__, kinematics.__file__, model_module.__file__, infer.__file__})
+
+
+def _source_digest(files) -> str:
+    """24 hex digits of the sha256 of the files' bytes, in the order given."""
+    import hashlib
+
+    return hashlib.sha256(b"".join(Path(f).read_bytes() for f in files)).hexdigest()[:24]
+
+
+@functools.lru_cache(maxsize=32)
+def _bank_digest(task_class) -> str | None:
+    """:func:`_source_digest` of :func:`_bank_sources`, read once per process and task class; None
+    where a file cannot be read (a task defined interactively): then the bank is not cached on disk."""
     try:
-        own = sys.modules[task_class.__module__].__file__
-        files = sorted({own, base.__file__, kinematics.__file__, model_module.__file__})
-        return source_digest(b"".join(Path(f).read_bytes() for f in files))
+        return _source_digest(_bank_sources(task_class))
     except (OSError, TypeError, KeyError, AttributeError):
         return None
 
@@ -237,9 +248,8 @@ def _features_digest(task_class) -> str | None:
 def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
     """n seeded latent samples of ``model`` with their decoded movements and task features (kept
     per model object, and for a model read from a file in the on-disk cache, :mod:`safety.cache`,
-    keyed by the file's hash, the decode's source (:func:`editmp.infer.decode_digest`) and the source
-    behind the features (:func:`_features_digest`)); fast
-    editing starts from these without decoding them again.
+    keyed by the file's hash and the source behind the decode and the features,
+    :func:`_bank_sources`); fast editing starts from these without decoding them again.
 
     Everything is kept in float32: the codes are the generator's float32 inputs, and the features
     (TCP positions, rounded to about 3e-8 m) only choose the candidates and give their first
@@ -252,13 +262,10 @@ def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
     if key not in per:
         from safety import cache
 
-        from .infer import decode_digest
-
         task = model.task_object
-        decoder = decode_digest()  # the decode's source: another decode, another entry
-        feats = _features_digest(type(task))  # and the code behind the movements' features
+        code = _bank_digest(type(task))  # the decode's and the features' source: other code, another entry
         ckey = cache.key_of("bank", model=model.digest, n=int(n), seed=int(seed), dtype="float32",
-                            decode=decoder, features=feats) if model.digest and decoder and feats else None
+                            code=code) if model.digest and code else None
 
         def check(a):
             if a["z"].shape != (n, model.latent) or a["tau"].shape != (n, 8, 6) or len(a["features"]) != n:

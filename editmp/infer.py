@@ -5,21 +5,17 @@
 numpy arrays). Planning and fast editing decode with it, so that a process that plans never
 imports torch (its import alone costs about a second, most of a cold start). The two agree to
 float32 rounding and the GELU approximation below: within 1e-4 rad on every shipped model, what
-``tests/test_cache.py`` (``test_numpy_generator_decodes_what_torch_does``) asserts on its 257 codes
-(measured at most 1.5e-6 rad, chair); within 1e-5 on seeded random networks of every shape
-(``tests/test_infer.py``).
+``tests/test_cache.py`` (``test_numpy_generator_decodes_what_torch_does``) asserts on its 257 codes;
+within 1e-5 on seeded random networks of every shape (``tests/test_infer.py``).
 """
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import math
-from pathlib import Path
 
 import numpy as np
 
-__all__ = ["NumpyGenerator", "gelu", "erf32", "decode_digest"]
+__all__ = ["NumpyGenerator", "gelu", "erf32"]
 
 T_STEPS, N_JOINTS = 8, 6
 BN_EPS = 1e-5  # torch.nn.BatchNorm1d's default, which the generator's token norms use
@@ -58,13 +54,12 @@ def erf32(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
 # GELU(x) = x Phi(x) = max(x, 0) - g(|x|), with g(u) = u Phi(-u), and g(u) ~= u / Q(u)^8, Q a
 # polynomial of degree 7 (fitted to g on [0, 7.5] in float64 by reweighted least squares towards the
 # smallest largest error; the 1/2 of Phi = erfc / 2 taken into Q). In float32 |GELU error| <= 1e-6
-# over the reals (absolute), what tests/test_infer.py asserts against scipy in float64 (measured
-# 5.3e-7 there, at x = 4.2). It costs 22 numpy passes over the array where x (1 + erf32(x / sqrt 2))
-# / 2 cost 28. The power is kept low on purpose: Q^k multiplies Q's float32 rounding by k, and fast
-# editing's forward-difference Jacobians (steps of 1e-3 in z) see that rounding as noise. With
-# degree 5 and Q^32 (20 passes) their error was 1.6x the erf form's and avoid's hard scenes took
-# more Levenberg-Marquardt steps; with Q^8 it is within 20 % of a correctly rounded GELU's, what
-# tests/test_infer.py asserts (measured 0.96-1.07x on the shipped models). Q >= 1.09 on [0, 100] (no
+# over the reals (absolute), what tests/test_infer.py asserts against scipy in float64. It costs 22
+# numpy passes over the array where x (1 + erf32(x / sqrt 2)) / 2 cost 28. The power is kept low on
+# purpose: Q^k multiplies Q's float32 rounding by k, and fast editing's forward-difference Jacobians
+# (steps of 1e-3 in z) see that rounding as noise; a degree-5 Q^32 (20 passes) made them noisier than
+# the erf form's, and avoid's hard scenes took more Levenberg-Marquardt steps. With Q^8 the noise is
+# within 20 % of a correctly rounded GELU's, what tests/test_infer.py asserts. Q >= 1.09 on [0, 100] (no
 # root); Q^8 overflows to inf beyond u = 23.1 (where the true g is 1e-116), so g is exactly 0 there;
 # the argument clipped at 30 makes GELU(-inf) = 0 and GELU(inf) = inf; NaN stays NaN.
 _G = tuple(np.float32(c) for c in (1.0905036926269531, 0.10881897062063217, 0.048551227897405624,
@@ -77,8 +72,9 @@ _FILLED_MAX = 1 << 19  # values per kept array (2 MiB; GELU inputs of up to 512 
 
 def _filled(value: float, size: int):
     """``value`` as numpy's maximum and minimum take it fastest for ``size`` values: a read-only flat
-    float32 array (a view of one kept array; against an array they are about twice as fast as
-    against a scalar), or for more than ``_FILLED_MAX`` values the float32 scalar (the same results)."""
+    float32 array (a view of one kept array; numpy's binary loops run faster on two contiguous arrays
+    than on an array and a scalar), or for more than ``_FILLED_MAX`` values the float32 scalar (the
+    same results)."""
     if size > _FILLED_MAX:
         return np.float32(value)
     a = _FILLED.get(value)
@@ -114,23 +110,6 @@ def gelu(x: np.ndarray) -> np.ndarray:
     y = np.array(x, np.float32, order="C")  # contiguous: _gelu_ works on its flat view
     with np.errstate(over="ignore"):
         return _gelu_(y)
-
-
-def source_digest(source: bytes) -> str:
-    """The digest that names a decode's source in cache keys (24 hex digits of its sha256)."""
-    return hashlib.sha256(source).hexdigest()[:24]
-
-
-@functools.lru_cache(maxsize=1)
-def decode_digest() -> str | None:
-    """The digest of this module's source (read once per process), or None where the source file
-    cannot be read. Cache entries that hold decoded movements (the latent bank,
-    :func:`editmp.edit.latent_bank`) name it in their key, so that another decode builds them anew;
-    with None they are not cached on disk."""
-    try:
-        return source_digest(Path(__file__).read_bytes())
-    except OSError:
-        return None
 
 
 class NumpyGenerator:

@@ -167,45 +167,50 @@ def test_numpy_generator_decodes_what_torch_does(task):
 
 
 def test_the_bank_s_key_names_the_decode(cdir, monkeypatch):
-    """Another decode source, another bank entry: a bank decoded by one decode is never read by
-    another; the same decode reads its own entry again; where the source cannot be named (None)
-    nothing is cached; likewise for the source behind the features."""
+    """Another source behind the decode or the features, another bank entry: a bank decoded and
+    featured by one code is never read by another; the same code reads its own entry again; where
+    the source cannot be named (None) nothing is cached. The digest covers the decode
+    (editmp.infer), the denormalisation (editmp.model), the task's module, the task base class and
+    the kinematics, and changes with any of their bytes."""
     import importlib
 
-    from editmp import infer
+    from editmp import infer, model as model_module
     from editmp.model import load_model
+    from editmp.tasks import base
+    from safety import kinematics
 
     edit = importlib.import_module("editmp.edit")  # the module (editmp.edit is also the function's name)
     m = load_model("rectangle")
     assert m.digest
+    cls = type(m.task_object)
+    files = edit._bank_sources(cls)
+    assert {infer.__file__, model_module.__file__, base.__file__, kinematics.__file__,
+            sys.modules[cls.__module__].__file__} == set(files)
+    assert edit._bank_digest(cls) == edit._source_digest(files)
+    changed = cdir / "infer_changed.py"
+    changed.write_bytes(open(infer.__file__, "rb").read().replace(b"_G_CLIP = 30.0", b"_G_CLIP = 31.0"))
+    assert edit._source_digest([changed if f == infer.__file__ else f for f in files]) != edit._bank_digest(cls)
+    changed.unlink()
 
     def bank_files():
         return {p.name: p.stat().st_mtime_ns for p in cdir.iterdir() if p.name.startswith("bank-")}
 
-    def build(decoder):
-        monkeypatch.setattr(infer, "decode_digest", lambda: decoder)
+    def build(code):
+        monkeypatch.setattr(edit, "_bank_digest", lambda c: code)
         edit._BANKS.pop(m, None)
         return edit.latent_bank(m, 64, 5)
 
-    a = build(infer.source_digest(b"one decode"))
+    a = build("one decode")
     first = bank_files()
     assert len(first) == 1
-    b = build(infer.source_digest(b"another decode"))
+    b = build("another decode")
     second = bank_files()
     assert len(second) == 2 and set(first) < set(second)
-    again = build(infer.source_digest(b"one decode"))
+    again = build("one decode")
     assert bank_files() == second  # read, not written
     assert np.array_equal(again.tau, a.tau) and np.array_equal(b.tau, a.tau)  # (the decode itself is the same here)
     build(None)
-    assert bank_files() == second
-    # the source behind the features (the task's module, the kinematics, the denormalisation) too
-    assert edit._features_digest(type(m.task_object))
-    monkeypatch.setattr(edit, "_features_digest", lambda cls: infer.source_digest(b"other features"))
-    build(infer.source_digest(b"one decode"))
-    assert len(bank_files()) == 3
-    monkeypatch.setattr(edit, "_features_digest", lambda cls: None)
-    build(infer.source_digest(b"one decode"))
-    assert len(bank_files()) == 3  # nothing cached where the source cannot be named
+    assert bank_files() == second  # nothing cached where the source cannot be named
 
 
 def test_erf32_against_the_reference():

@@ -150,13 +150,6 @@ def test_decode_of_far_codes_is_finite_and_silent():
     assert np.isfinite(out).all()
 
 
-def test_decode_digest_names_this_source():
-    src = open(infer.__file__, "rb").read()
-    assert infer.decode_digest() == infer.source_digest(src)
-    assert infer.source_digest(src + b"\n# another decode\n") != infer.decode_digest()
-    assert infer.source_digest(src.replace(b"_G_CLIP = 30.0", b"_G_CLIP = 31.0")) != infer.decode_digest()
-
-
 def test_gelu_of_large_arrays_as_of_their_parts():
     """Above ``_FILLED_MAX`` values the clip and the maximum take a scalar instead of a kept array:
     the same values."""
