@@ -81,8 +81,8 @@ class PlanConfig:
     ``EditConfig(accept="eta", shape_patience=2)``: editing stops at eta without the raw success
     check, which the nudge and the certificate make redundant and which costs the rectangle a retry
     in most scenes, and takes at most two more steps for the task's shape checks once a candidate
-    is within eta, since the path law puts the movement on the task's geometry anyway: avoid's p95
-    was 3.5x its median without the limit, in a one-off run of 40 scenes);
+    is within eta, since the path law puts the movement on the task's geometry anyway: avoid's
+    searches that chased its plane for up to 12 steps were its slowest plans);
     controller: "cb3" (125 Hz) or "e-series" (500 Hz); speed: fraction of the limits in (0, 1];
     limits: :class:`~safety.Limits` (default the UR5's); margin: clearance [m] for the nudge and the
     certificate (default: the task's, :meth:`Task.nudge_spec`); time_law: a
