@@ -78,11 +78,13 @@ class PlanConfig:
     """Settings of :func:`plan`.
 
     mode: editing mode ("fast" or "paper"); edit: an :class:`~editmp.EditConfig` or None (default
-    ``EditConfig(accept="eta", shape_patience=2)``: editing stops at eta without the raw success
-    check, which the nudge and the certificate make redundant and which costs the rectangle a retry
-    in most scenes, and takes at most two more steps for the task's shape checks once a candidate
-    is within eta, since the path law puts the movement on the task's geometry anyway: avoid's
-    searches that chased its plane for up to 12 steps were its slowest plans);
+    ``EditConfig(accept="eta", shape_patience=2, jacobian="broyden")``: editing stops at eta without
+    the raw success check, which the nudge and the certificate make redundant and which costs the
+    rectangle a retry in most scenes, takes at most two more steps for the task's shape checks once
+    a candidate is within eta, since the path law puts the movement on the task's geometry anyway
+    (avoid's searches that chased its plane for up to 12 steps were its slowest plans), and updates
+    its Jacobians by secants between forward differences: fewer decodes, and every plan of
+    ``benchmarks/bench_plan.py`` certified as with differences at every step);
     controller: "cb3" (125 Hz) or "e-series" (500 Hz); speed: fraction of the limits in (0, 1];
     limits: :class:`~safety.Limits` (default the UR5's); margin: clearance [m] for the nudge and the
     certificate (default: the task's, :meth:`Task.nudge_spec`); time_law: a
@@ -318,7 +320,7 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
 
         # the nudge and the certificate judge clearance and shape anyway: editing need not retry for
         # them, nor chase the shape checks long (the path law puts the movement on the task's geometry)
-        edit_cfg = EditConfig(accept="eta", shape_patience=2)
+        edit_cfg = EditConfig(accept="eta", shape_patience=2, jacobian="broyden")
     failure = None
     for attempt in range(config.attempts):
         # a later attempt edits from another latent bank (another seed): another movement to nudge
