@@ -210,12 +210,34 @@ class _Bank:
     z: np.ndarray  # (N, latent) float32: the generator decodes in float32, so these are its inputs exactly
     features: np.ndarray  # (N, k, 3) float32, the task's features of tau (computed in float64, then rounded)
     tau: np.ndarray  # (N, 8, 6) float32, the generator's output (a search starts from these)
+    #: (N, latent, k, 3) float32: the features' derivatives along every latent axis at each entry
+    #: (the decode's forward mode, then the features' central differences along it in float64); a
+    #: search's first Jacobian comes from them without a decode. None where latent x k x 3 is over
+    #: :data:`_SLOPES_MAX` (avoid's 113 dense points: 21 MB a bank).
+    slopes: np.ndarray | None = None
+
+
+#: the most floats per bank entry whose feature slopes are kept (rectangle 8 x 24, chair 32 x 6:
+#: 3.1 MB a bank in float32)
+_SLOPES_MAX = 256
+_SLOPE_EPS = 1e-5  # [rad per unit z] the central differences' step along the decode's derivative
+
+
+def _feature_slopes(task, tau: np.ndarray, dtau: np.ndarray) -> np.ndarray:
+    """dF/dz (B, latent, k, 3) float32 at movements tau (B, 8, 6) with decode derivatives dtau (B,
+    latent, 8, 6): central differences of the task's features along each derivative, in float64
+    (their error is about eps^2 times the features' third derivative, 1e-10 m, far below float32)."""
+    t = tau.astype(np.float64)[:, None]
+    d = _SLOPE_EPS * dtau.astype(np.float64)
+    hi, lo = task.features(t + d), task.features(t - d)
+    return ((hi - lo) / (2 * _SLOPE_EPS)).astype(np.float32)
 
 
 def _bank_sources(task_class) -> list[str]:
-    """The source files behind a bank's movements and features: the decode (:mod:`editmp.infer`), the
-    model's denormalisation (:mod:`editmp.model`), the task's module and the task base class (its
-    features) and the kinematics they use (:mod:`safety.kinematics`)."""
+    """The source files behind a bank's movements, features and feature slopes: the decode
+    (:mod:`editmp.infer`), the model's denormalisation (:mod:`editmp.model`), the task's module and
+    the task base class (its features), the kinematics they use (:mod:`safety.kinematics`) and this
+    module (the slopes' differences, the bank's layout)."""
     import sys
 
     from safety import kinematics
@@ -225,7 +247,7 @@ def _bank_sources(task_class) -> list[str]:
     from .tasks import base
 
     own = sys.modules[task_class.__module__].__file__
-    return sorted({own, base.__file__, kinematics.__file__, model_module.__file__, infer.__file__})
+    return sorted({own, base.__file__, kinematics.__file__, model_module.__file__, infer.__file__, __file__})
 
 
 def _source_digest(files) -> str:
@@ -270,24 +292,36 @@ def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
         def check(a):
             if a["z"].shape != (n, model.latent) or a["tau"].shape != (n, 8, 6) or len(a["features"]) != n:
                 raise ValueError("arrays of the wrong shape")
-            if any(a[k].dtype != np.float32 for k in ("z", "features", "tau")):
+            if ("slopes" in a) != slopes or ("slopes" in a and a["slopes"].shape != (
+                    n, model.latent) + a["features"].shape[1:]):
+                raise ValueError("feature slopes missing, unasked for or of the wrong shape")
+            if any(a[k].dtype != np.float32 for k in ("z", "features", "tau", "slopes") if k in a):
                 raise ValueError("arrays not in float32")
 
+        slopes = model.latent * task.features(np.zeros((1, 8, 6)))[0].size <= _SLOPES_MAX
         a = cache.load(ckey, check) if ckey else None
         if a is not None:
-            per[key] = _Bank(a["z"], a["features"], a["tau"])
+            per[key] = _Bank(a["z"], a["features"], a["tau"], a.get("slopes"))
         else:
             z = np.random.default_rng(seed).standard_normal((n, model.latent)).astype(np.float32)
-            feats, taus = [], []
+            feats, taus, sl = [], [], []
+            step = max(8, 1024 // model.latent) if slopes else 1024  # the forward mode: fastest near 32 codes for chair
             with _one_blas_thread():
-                for i in range(0, n, 1024):
-                    tau = model.decode_np(z[i:i + 1024])
+                for i in range(0, n, step):
+                    if slopes:
+                        tau, dtau = model.decode_np_jvp(z[i:i + step])
+                        sl.append(_feature_slopes(task, tau, dtau))
+                    else:
+                        tau = model.decode_np(z[i:i + step])
                     taus.append(tau)
                     feats.append(task.features(tau.astype(np.float64)).astype(np.float32))
-            per[key] = _Bank(z, np.concatenate(feats), np.concatenate(taus))
+            per[key] = _Bank(z, np.concatenate(feats), np.concatenate(taus), np.concatenate(sl) if slopes else None)
             if ckey:
                 b = per[key]
-                cache.store(ckey, {"z": b.z, "features": b.features, "tau": b.tau})
+                arrays = {"z": b.z, "features": b.features, "tau": b.tau}
+                if slopes:
+                    arrays["slopes"] = b.slopes
+                cache.store(ckey, arrays)
     return per[key]
 
 
@@ -521,6 +555,13 @@ def _edit_fast_1(model, task, scene, ve, config, checker):
         return (r, (ee[:, 1:] - r[:, None]).transpose(0, 2, 1) / h, (r ** 2).sum(1) + mu * (zc ** 2).sum(1),
                 tt.reshape(K, 1 + nz, *tt.shape[1:])[:, 0])
 
+    def evaluate_bank():  # the same at the bank's own entries, from their feature slopes: no decode
+        F0 = task.features(tau.astype(np.float64))
+        FF = np.concatenate([F0[:, None], F0[:, None] + h * bank.slopes[idx].astype(np.float64)], 1)
+        ee = _residuals(task, FF.reshape(-1, *F0.shape[1:]), ve, target, w).reshape(K, 1 + nz, -1)
+        r = ee[:, 0]
+        return r, (ee[:, 1:] - r[:, None]).transpose(0, 2, 1) / h, (r ** 2).sum(1) + mu * (z ** 2).sum(1), tau
+
     def n_done(r):
         edit_ok = np.abs(r[:, :n_err]).max(1) <= 1.0
         shape_ok = task.shape_ok(r[:, n_err:] / w) if (w > 0 and r.shape[1] > n_err) else np.ones_like(edit_ok)
@@ -544,7 +585,8 @@ def _edit_fast_1(model, task, scene, ve, config, checker):
             break
         secant = J is not None and broyden  # this step's Jacobian is a secant estimate
         if J is None:
-            r, J, f, tau = evaluate(z)
+            # at the bank's entries (the first step) from their slopes where the bank keeps them
+            r, J, f, tau = evaluate_bank() if it == 1 and bank.slopes is not None else evaluate(z)
             best_f = float(f.min())
         Jt = J.transpose(0, 2, 1)
         g = Jt @ r[..., None] + mu * z[..., None]  # (K, latent, 1)

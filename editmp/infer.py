@@ -173,22 +173,40 @@ class NumpyGenerator:
         self._code = code
 
     def __call__(self, z: np.ndarray) -> np.ndarray:
+        z = self._codes(z)
+        with np.errstate(over="ignore"):  # _gelu_'s squarings, by design
+            return self._forward(z)[0]
+
+    def jvp(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """G(z) (B, 8, 6) and its derivatives along every latent axis (B, latent, 8, 6), float32:
+        ``out[1][b, l] = dG(z_b) / dz_l``, forward mode through the same maps (one pass; the GELU's
+        derivative ``Phi(u) + u phi(u)`` with :func:`erf32`'s Phi, the softmax's ``A (dS - sum_keys A
+        dS)``). ``out[0]`` is what :meth:`__call__` gives for z, bit for bit."""
+        z = self._codes(z)
+        with np.errstate(over="ignore"):
+            return self._forward(z, tangents=True)
+
+    def _codes(self, z) -> np.ndarray:
         z = np.asarray(z, np.float32)
         if z.ndim != 2 or z.shape[1] != self.latent:
             from safety import InvalidInputError
 
             raise InvalidInputError("z", f"an array of shape (B, {self.latent})", f"shape {z.shape}")
-        with np.errstate(over="ignore"):  # _gelu_'s squarings, by design
-            return self._forward(z)
+        return z
 
-    def _forward(self, z: np.ndarray) -> np.ndarray:
+    def _forward(self, z: np.ndarray, tangents: bool = False):
+        """(G(z), None), or with ``tangents`` (G(z), dG/dz): see :meth:`jvp`. The tangents are
+        computed beside the values and never feed them: the values are the same either way."""
         B = z.shape[0]
         n = B * T_STEPS
         d = N_JOINTS + T_STEPS
         h, dh = self.heads, d // self.heads
+        L = self.latent
         w0, b0, w1, b1 = self.noise
         a = z @ w0
         a += b0
+        if tangents:  # a's tangent along z_l is row l of w0, through the GELU: (B, L, width)
+            ta = (_gelu_slope(a)[:, None, :] * w0[None]).reshape(B * L, -1) @ w1
         a = _gelu_(a) @ w1
         a += b1
         # tokens as rows (B * 8, d + 1): the noise map's joints, the step's code, and a column of
@@ -198,6 +216,11 @@ class NumpyGenerator:
         xa[:, :, N_JOINTS:] = self._code
         xa = xa.reshape(n, d + 1)
         x = xa[:, :d]  # the tokens (a view)
+        if tangents:  # the tokens' tangents (B * L * 8, d + 1): the code's and the ones' columns are 0
+            txa = np.zeros((B * L, T_STEPS, d + 1), np.float32)
+            txa[:, :, :N_JOINTS] = ta.reshape(B * L, T_STEPS, N_JOINTS)
+            txa = txa.reshape(B * L * T_STEPS, d + 1)
+            tx = txa[:, :d]
         att = np.empty((T_STEPS, B, h, T_STEPS), np.float32)  # scores, keys first: (key, movement, head, query)
         heads = np.empty((B, T_STEPS, h, dh), np.float32)  # the heads' outputs, as token rows
         for wq, wo, wm0, wm1, bias in self.blocks:
@@ -210,12 +233,66 @@ class NumpyGenerator:
             att -= att.max(0)
             np.exp(att, out=att)
             att /= att.sum(0)
+            if tangents:
+                th = self._attention_tangent(txa @ wq, t, att, B, L)
             np.matmul(att.transpose(1, 2, 3, 0), t[2], out=heads.transpose(0, 2, 1, 3))
             x += heads.reshape(n, d) @ wo
-            y = _gelu_(xa @ wm0) @ wm1
+            u = xa @ wm0
+            if tangents:  # the same two steps for the tangents: the heads', then the MLP's
+                tx += th @ wo
+                tu = (txa @ wm0).reshape(B, L, T_STEPS, -1)
+                tu *= _gelu_slope(u).reshape(B, 1, T_STEPS, -1)
+                tx += tu.reshape(B * L * T_STEPS, -1) @ wm1
+            y = _gelu_(u) @ wm1
             y += bias  # the attention's output bias and the MLP's
             x += y
         wh0, wh1, bh1 = self.head
-        y = _gelu_(xa @ wh0) @ wh1
+        u = xa @ wh0
+        dy = None
+        if tangents:
+            tu = (txa @ wh0).reshape(B, L, T_STEPS, -1)
+            tu *= _gelu_slope(u).reshape(B, 1, T_STEPS, -1)
+            dy = (tu.reshape(B * L * T_STEPS, -1) @ wh1).reshape(B, L, T_STEPS, N_JOINTS)
+        y = _gelu_(u) @ wh1
         y += bh1
-        return y.reshape(B, T_STEPS, N_JOINTS)
+        return y.reshape(B, T_STEPS, N_JOINTS), dy
+
+    def _attention_tangent(self, tqkv: np.ndarray, t: np.ndarray, att: np.ndarray, B: int, L: int) -> np.ndarray:
+        """The heads' outputs' tangents (B * L * 8, d) as token rows, from the tangents of q, k, v
+        (tqkv: (B * L * 8, 3 d)), the values' q, k, v (t: (3, B, h, 8, dh)) and softmax (att: keys first).
+
+        Every product is one per movement and head with the L tangents stacked in its rows or columns
+        (numpy's stacked products of 8 x 8 matrices cost a call each); the softmax's sum over the keys
+        is a product with ones (a reduction over an inner axis of 8 is slow)."""
+        h = self.heads
+        d = N_JOINTS + T_STEPS
+        dh = d // h
+        tt = tqkv.reshape(B, L, T_STEPS, 3, h, dh).transpose(3, 0, 4, 1, 2, 5)  # (q/k/v, B, h, L, 8, dh)
+        q, k, v = t[0], t[1], t[2]  # (B, h, 8, dh)
+        A = att.transpose(1, 2, 0, 3)  # (B, h, key, query)
+        dS = (tt[1].reshape(B, h, L * T_STEPS, dh) @ q.transpose(0, 1, 3, 2)).reshape(B, h, L, T_STEPS, T_STEPS)
+        kq = k @ tt[0].transpose(0, 1, 4, 2, 3).reshape(B, h, dh, L * T_STEPS)  # (B, h, key, L * query)
+        dS += kq.reshape(B, h, T_STEPS, L, T_STEPS).transpose(0, 1, 3, 2, 4)  # (B, h, L, key, query)
+        A5 = A[:, :, None]
+        dS -= _ONES8 @ (A5 * dS)
+        dS *= A5  # the softmax's tangent
+        th = (dS.transpose(0, 1, 2, 4, 3).reshape(B, h, L * T_STEPS, T_STEPS) @ v).reshape(B, h, L, T_STEPS, dh)
+        av = A.transpose(0, 1, 3, 2) @ tt[2].transpose(0, 1, 3, 2, 4).reshape(B, h, T_STEPS, L * dh)
+        th += av.reshape(B, h, T_STEPS, L, dh).transpose(0, 1, 3, 2, 4)  # (B, h, L, query, dh)
+        return th.transpose(0, 2, 3, 1, 4).reshape(B * L * T_STEPS, d)
+
+
+_ONES8 = np.ones((1, T_STEPS), np.float32)
+_SQRT_HALF = np.float32(math.sqrt(0.5))
+_INV_SQRT_2PI = np.float32(1.0 / math.sqrt(2.0 * math.pi))
+
+
+def _gelu_slope(u: np.ndarray) -> np.ndarray:
+    """GELU'(u) = Phi(u) + u phi(u) of a float32 array (a new array; u is not changed)."""
+    phi = np.exp(np.float32(-0.5) * u * u) * _INV_SQRT_2PI
+    phi *= u
+    Phi = erf32(u * _SQRT_HALF)
+    Phi += np.float32(1.0)
+    Phi *= np.float32(0.5)
+    Phi += phi
+    return Phi

@@ -199,6 +199,16 @@ class EditMPModel:
         x += mean
         return x
 
+    def decode_np_jvp(self, z) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`decode_np` of z (B, latent) and its derivatives (B, latent, 8, 6) [rad per unit z]
+        along every latent axis, float32 (:meth:`~editmp.infer.NumpyGenerator.jvp`)."""
+        x, dx = self.numpy_generator().jvp(z)
+        std, mean = self._norm32()
+        x *= std
+        x += mean
+        dx *= std
+        return x, dx
+
     def _norm32(self) -> tuple[np.ndarray, np.ndarray]:
         """The normaliser's std and mean (8, 6) in float32, made once."""
         if self._np_norm is None:

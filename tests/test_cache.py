@@ -170,8 +170,8 @@ def test_the_bank_s_key_names_the_decode(cdir, monkeypatch):
     """Another source behind the decode or the features, another bank entry: a bank decoded and
     featured by one code is never read by another; the same code reads its own entry again; where
     the source cannot be named (None) nothing is cached. The digest covers the decode
-    (editmp.infer), the denormalisation (editmp.model), the task's module, the task base class and
-    the kinematics, and changes with any of their bytes."""
+    (editmp.infer), the denormalisation (editmp.model), the task's module, the task base class, the
+    kinematics and editmp.edit (the feature slopes), and changes with any of their bytes."""
     import importlib
 
     from editmp import infer, model as model_module
@@ -185,7 +185,7 @@ def test_the_bank_s_key_names_the_decode(cdir, monkeypatch):
     cls = type(m.task_object)
     files = edit._bank_sources(cls)
     assert {infer.__file__, model_module.__file__, base.__file__, kinematics.__file__,
-            sys.modules[cls.__module__].__file__} == set(files)
+            sys.modules[cls.__module__].__file__, edit.__file__} == set(files)
     assert edit._bank_digest(cls) == edit._source_digest(files)
     changed = cdir / "infer_changed.py"
     changed.write_bytes(open(infer.__file__, "rb").read().replace(b"_G_CLIP = 30.0", b"_G_CLIP = 31.0"))
@@ -211,6 +211,52 @@ def test_the_bank_s_key_names_the_decode(cdir, monkeypatch):
     assert np.array_equal(again.tau, a.tau) and np.array_equal(b.tau, a.tau)  # (the decode itself is the same here)
     build(None)
     assert bank_files() == second  # nothing cached where the source cannot be named
+
+
+@pytest.mark.parametrize("task", ["rectangle", "chair", "avoid"])
+def test_the_bank_s_feature_slopes_are_the_features_derivatives(cdir, task):
+    """The bank keeps dF/dz where latent x features is small (rectangle, chair): torch's autograd
+    Jacobian of the task's features of the decoded movement, in float64, at every entry of a seeded
+    bank; the cached entry gives them back bit for bit, and one written without them (the layout
+    before) is rebuilt, not trusted. Avoid's 113 dense points keep none."""
+    import importlib
+
+    import torch
+
+    from editmp.model import load_model
+
+    edit = importlib.import_module("editmp.edit")
+    m = load_model(task)
+    t = m.task_object
+    edit._BANKS.pop(m, None)
+    b = edit.latent_bank(m, 24, 7)
+    if task == "avoid":
+        assert b.slopes is None and m.latent * b.features[0].size > edit._SLOPES_MAX
+        return
+    assert b.slopes.shape == (24, m.latent) + b.features.shape[1:] and b.slopes.dtype == np.float32
+    g = m.generator.double()
+    try:
+        def feats(z):
+            return t.features_torch(m.normalizer.decode(g(z)))
+
+        J = torch.autograd.functional.jacobian(feats, torch.from_numpy(b.z).double()).numpy()  # (N, k, 3, N, L)
+    finally:
+        m.generator.float()
+    ref = np.stack([J[i, ..., i, :] for i in range(len(b.z))])  # (N, k, 3, L)
+    ref = np.moveaxis(ref, -1, 1)
+    assert np.abs(b.slopes - ref).max() <= 1e-4 * np.abs(ref).max()
+    edit._BANKS.pop(m, None)
+    again = edit.latent_bank(m, 24, 7)  # from the cache
+    assert np.array_equal(again.slopes, b.slopes) and np.array_equal(again.tau, b.tau)
+    key = [p for p in cdir.iterdir() if p.name.startswith("bank-")]
+    assert len(key) == 1
+    got, arrays = cache.read_entry(key[0])
+    cache.store(got, {k: v for k, v in arrays.items() if k != "slopes"})  # an entry without the slopes
+    edit._BANKS.pop(m, None)
+    with pytest.warns(RuntimeWarning, match="feature slopes missing"):
+        rebuilt = edit.latent_bank(m, 24, 7)
+    assert np.array_equal(rebuilt.slopes, b.slopes)
+    assert "slopes" in cache.read_entry(key[0])[1]  # written anew
 
 
 def test_erf32_against_the_reference():

@@ -66,12 +66,8 @@ def test_gelu_leaves_its_input_and_takes_any_layout():
     assert np.array_equal(x, keep)
 
 
-@pytest.mark.parametrize("depth,heads,latent,scaled", [(1, 1, 8, False), (2, 2, 16, True), (2, 7, 5, False),
-                                                       (3, 14, 32, True), (1, 2, 3, True)])
-def test_numpy_generator_decodes_what_torch_does_on_random_networks(depth, heads, latent, scaled):
-    """Seeded random weights and BatchNorm statistics (not the identity): every map, norm and bias
-    the decode takes into its matrices is checked, with and without the scores' scaling. Outputs of
-    order 1 (the shipped models' scale); measured within 2.2e-6."""
+def _random_generator(depth, heads, latent, scaled):
+    """A seeded random Generator (weights and BatchNorm statistics, not the identity), eval mode."""
     import torch
 
     from editmp.gan import Generator
@@ -87,7 +83,18 @@ def test_numpy_generator_decodes_what_torch_does_on_random_networks(depth, heads
                 b.copy_(0.5 * torch.randn_like(b))
             elif name.endswith("running_var"):
                 b.copy_(torch.rand_like(b) * 2 + 0.2)
-    g.eval()
+    return g.eval()
+
+
+@pytest.mark.parametrize("depth,heads,latent,scaled", [(1, 1, 8, False), (2, 2, 16, True), (2, 7, 5, False),
+                                                       (3, 14, 32, True), (1, 2, 3, True)])
+def test_numpy_generator_decodes_what_torch_does_on_random_networks(depth, heads, latent, scaled):
+    """Seeded random weights and BatchNorm statistics (not the identity): every map, norm and bias
+    the decode takes into its matrices is checked, with and without the scores' scaling. Outputs of
+    order 1 (the shipped models' scale); measured within 2.2e-6."""
+    import torch
+
+    g = _random_generator(depth, heads, latent, scaled)
     ng = NumpyGenerator({k: v.numpy() for k, v in g.state_dict().items()}, depth, heads, latent, scaled)
     rng = np.random.default_rng(latent)
     for B in (1, 3, 17, 200):
@@ -98,6 +105,30 @@ def test_numpy_generator_decodes_what_torch_does_on_random_networks(depth, heads
         assert got.shape == (B, 8, 6) and got.dtype == np.float32
         assert np.abs(got - ref).max() < 1e-5
     assert ng(np.zeros((0, latent), np.float32)).shape == (0, 8, 6)
+
+
+@pytest.mark.parametrize("depth,heads,latent,scaled", [(1, 1, 8, False), (2, 2, 16, True), (2, 7, 5, False),
+                                                       (3, 14, 32, True), (1, 2, 3, True)])
+def test_jvp_is_torch_s_jacobian_and_leaves_the_values_as_they_are(depth, heads, latent, scaled):
+    """NumpyGenerator.jvp: its values are __call__'s bit for bit, its derivatives along every latent
+    axis torch's autograd Jacobian of the same network in float64, on seeded random networks of
+    every shape (the attention's softmax, the GELUs, the norms folded into the maps)."""
+    import torch
+
+    g = _random_generator(depth, heads, latent, scaled)
+    ng = NumpyGenerator({k: v.numpy() for k, v in g.state_dict().items()}, depth, heads, latent, scaled)
+    g64 = g.double()
+    rng = np.random.default_rng(latent + 1)
+    for B in (1, 5):
+        z = rng.standard_normal((B, latent)).astype(np.float32)
+        y, dy = ng.jvp(z)
+        assert np.array_equal(y, ng(z))
+        assert dy.shape == (B, latent, 8, 6) and dy.dtype == np.float32
+        J = torch.autograd.functional.jacobian(g64, torch.from_numpy(z).double()).numpy()  # (B, 8, 6, B, L)
+        ref = np.stack([J[b, :, :, b, :] for b in range(B)]).transpose(0, 3, 1, 2)
+        assert np.abs(dy - ref).max() <= 1e-4 * max(1.0, np.abs(ref).max())
+    with pytest.raises(Exception, match="z"):
+        ng.jvp(np.zeros((2, latent + 1), np.float32))
 
 
 def _rounded_gelu_(x: np.ndarray) -> np.ndarray:
