@@ -248,7 +248,6 @@ class _Stage:
     start: np.ndarray
     checker: CollisionChecker
     spec: object
-    nlp: object = None
 
     @classmethod
     def of(cls, scene: Scene, config: PlanConfig) -> _Stage:
@@ -335,8 +334,7 @@ def plan(scene: Scene, model=None, config: PlanConfig | None = None) -> Plan:
 
 
 def _check_scene(scene: Scene, config: PlanConfig, timings: dict) -> _Stage:
-    """Stage ``check``: start within limits and clear, target within reach; the task's spec (and,
-    for a "joint" task, its NLP)."""
+    """Stage ``check``: start within limits and clear, target within reach; the task's spec."""
     t0 = time.perf_counter()
     ctx = _Stage.of(scene, config)
     if not bool(ctx.limits.within(ctx.start)):
@@ -347,17 +345,12 @@ def _check_scene(scene: Scene, config: PlanConfig, timings: dict) -> _Stage:
                              tuple(c0.pair), c0.distance)
     _check_reach(scene)
     timings["check"] = time.perf_counter() - t0
-    if ctx.task.path_kind == "joint":
-        from postproc.nlp import build_clearance_nlp
-
-        ctx = replace(ctx, nlp=build_clearance_nlp(len(scene.obstacles), scene.tool, _nudge_spec(ctx),
-                                                   n_waypoints=ctx.task.transit_length()))
     return ctx
 
 
 def _nudge_spec(ctx: _Stage):
     """The spec the joint NLP solves: the task's, held within the trust region (the NLP is built for
-    its structure in the check stage, so that the nudge does not build another)."""
+    its structure by the first nudge that must solve)."""
     return replace(ctx.spec, tcp_tolerance=ctx.config.trust_tcp, joint_tolerance=ctx.config.trust_joint)
 
 
@@ -439,7 +432,9 @@ def _nudge(ctx: _Stage, raw: np.ndarray, partial: dict, timings: dict) -> _Shape
             from postproc.nlp import nudge
 
             m = task.transit_length()
-            res = nudge(ctx.nlp, W_law[:m], scene, _nudge_spec(ctx), limits=ctx.limits, max_rounds=cfg.nudge_rounds)
+            # the NLP for this spec's structure, built (once per process and structure) by the first
+            # nudge that must solve: a transit that is already clear needs none
+            res = nudge(None, W_law[:m], scene, _nudge_spec(ctx), limits=ctx.limits, max_rounds=cfg.nudge_rounds)
             if not res.ok:
                 raise PlanningError("nudge", f"{res.status} ({res.return_status or 'no solve'}) within the trust "
                                              f"region ({cfg.trust_tcp * 1e3:.0f} mm, {cfg.trust_joint:.2f} rad): "

@@ -113,6 +113,7 @@ PLANE_TOL_SLACK = 1e-5  # [m] plane, goal and hold checks accept this much over 
 #: that went past 20 iterations cycled or wandered off; the next round, with slots chosen at its last
 #: iterate, does better from there (docs/design_notes.md, "The NLP's solves stop where they stall").
 MAX_ITER = 20
+PLANE_POINTS = 3  #: intermediate points per segment where a plane is held (:func:`build_clearance_nlp`'s default)
 #: (slots, intermediate plane points): whether their curvature enters the Lagrangian's Hessian. Off:
 #: the Hessian is the objective's (scaled up) plus the waypoint rows', positive definite and cheap;
 #: measured on 29 avoid/chair cases it took as many iterations as the exact one, in half the time.
@@ -1377,7 +1378,8 @@ def _int_in(name: str, v, lo: int, hi: int) -> int:
 
 
 def build_clearance_nlp(n_obstacles: int, tool: str, spec: NudgeSpec | None = None, *, n_waypoints: int = 8,
-                        n_slots: int | None = None, plane_points: int = 3, max_iter: int = MAX_ITER) -> ClearanceNLP:
+                        n_slots: int | None = None, plane_points: int = PLANE_POINTS,
+                        max_iter: int = MAX_ITER) -> ClearanceNLP:
     """Build (once per structure, cached) the clearance NLP for scenes with ``n_obstacles`` boxes and ``tool``.
 
     Args:
@@ -1630,7 +1632,8 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
     (the start) never moves. See the module docstring for the constraints and the certificate.
 
     Args:
-        nlp: from :func:`build_clearance_nlp`; None: built (cached) for the scene's tool and obstacles.
+        nlp: from :func:`build_clearance_nlp`; None: built (cached) for the scene's tool, obstacles
+            and spec, and only once a solve is needed (a path that is already clear builds none).
             If it was built for a spec of another shape, the one for this spec's shape (same sizes) is used.
         waypoints: (m, 6) joint angles [rad], m = ``nlp.n_waypoints``.
         scene: the scene (its tool's TCP, obstacles; the table is implicit).
@@ -1655,16 +1658,23 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
         raise InvalidInputError("spec", "a NudgeSpec", type(spec).__name__)
     if nlp is None:
         m = np.asarray(waypoints).shape[0] if np.ndim(waypoints) == 2 else 8
-        nlp = build_clearance_nlp(len(scene.obstacles), scene.tool, spec, n_waypoints=max(2, min(32, m)))
-    if not isinstance(nlp, ClearanceNLP):
+        m, pp = max(2, min(32, m)), PLANE_POINTS
+    elif not isinstance(nlp, ClearanceNLP):
         raise InvalidInputError("nlp", "a ClearanceNLP or None", type(nlp).__name__)
-    if nlp.tool != scene.tool:
+    elif nlp.tool != scene.tool:
         raise InvalidInputError("nlp.tool", f"the scene's tool {scene.tool!r}", nlp.tool)
-    m = nlp.n_waypoints
+    else:
+        m, pp = nlp.n_waypoints, nlp.plane_points
     W_raw = _check_waypoints(waypoints, m)
-    if spec.shape(m) != nlp.shape:  # the same sizes, the structure this spec needs (cached)
-        nlp = build_clearance_nlp(nlp.n_obstacles, nlp.tool, spec, n_waypoints=m, n_slots=nlp.n_slots,
-                                  plane_points=nlp.plane_points, max_iter=nlp.max_iter)
+
+    def solvers() -> ClearanceNLP:  # the NLP, built (cached per structure) only once a solve is needed
+        if nlp is None:
+            return build_clearance_nlp(len(scene.obstacles), scene.tool, spec, n_waypoints=m)
+        if spec.shape(m) != nlp.shape:  # the same sizes, the structure this spec needs (cached)
+            return build_clearance_nlp(nlp.n_obstacles, nlp.tool, spec, n_waypoints=m, n_slots=nlp.n_slots,
+                                       plane_points=nlp.plane_points, max_iter=nlp.max_iter)
+        return nlp
+
     gi = spec.shape(m)[0]
     if isinstance(warm_start, NudgeResult):
         warm_start = warm_start.waypoints
@@ -1679,7 +1689,6 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
     w = _world(scene)
     path_raw = JointPath(W_raw)
     knots = path_raw.knots
-    pp = nlp.plane_points
     s_plane = np.concatenate([np.linspace(knots[i], knots[i + 1], pp + 2)[1:-1] for i in range(m - 1)]) \
         if pp else np.zeros(0)
     cert0 = _certify(w, path_raw, margin, spec.samples_per_segment)
@@ -1713,6 +1722,7 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
     if conflict:
         return result("infeasible", "", W_raw, path_raw, cert0, 0, 0, 0.0, 0, conflict)
 
+    nlp = solvers()
     lay, rows, K = nlp.layout, nlp.rows, nlp.n_slots
     s_plane = s_plane if nlp.n_plane else np.zeros(0)
     Bp = spline_basis(knots, s_plane) if len(s_plane) else np.zeros((0, m))
