@@ -213,7 +213,7 @@ class _Bank:
     #: (N, latent, k, 3) float32: the features' derivatives along every latent axis at each entry
     #: (the decode's forward mode, then the features' central differences along it in float64); a
     #: search's first Jacobian comes from them without a decode. None where latent x k x 3 is over
-    #: :data:`_SLOPES_MAX` (avoid's 113 dense points: 21 MB a bank).
+    #: :data:`_SLOPES_MAX` (avoid's 113 dense points: 89 MB a bank).
     slopes: np.ndarray | None = None
 
 
