@@ -125,24 +125,25 @@ def _keep(v0, v1, bound0, bound1):
     the kept lines and ``bound`` is the minimum over all.
     """
     n, L = v0.shape
-    a0 = np.concatenate([bound0[:, None], v0], axis=1)
-    a1 = np.concatenate([bound1[:, None], v1], axis=1)
+    # both ends at once: ends[e] (n, L + 1) is ``bound`` then the lines at end e
+    ends = np.empty((2, n, L + 1))
+    ends[0, :, 0], ends[1, :, 0] = bound0, bound1
+    ends[0, :, 1:], ends[1, :, 1:] = v0, v1
+    r = ends.argmin(axis=2)  # (2, n): the lowest at each end
     rows = np.arange(n)
-    idx = np.arange(1, L + 1)
-    keep = np.isfinite(v0) | np.isfinite(v1)
-    for end in (a0, a1):
-        r = np.argmin(end, axis=1)
-        r0, r1 = a0[rows, r][:, None], a1[rows, r][:, None]
-        below = (r0 <= v0) & (r1 <= v1) & ((r0 < v0) | (r1 < v1) | (r[:, None] < idx))
-        keep &= ~below
-    return keep
+    r0, r1 = ends[0][rows, r][..., None], ends[1][rows, r][..., None]  # (2, n, 1): its values at both ends
+    below = (r0 <= v0) & (r1 <= v1) & ((r0 < v0) | (r1 < v1) | (r[..., None] < np.arange(1, L + 1)))
+    return (np.isfinite(v0) | np.isfinite(v1)) & ~(below[0] | below[1])
 
 
 def _flat(mask, a, b) -> list:
     """Per stage, the kept entries of two (N, L) arrays as a list of (a, b) pairs."""
-    off = np.concatenate([[0], np.cumsum(mask.sum(axis=1))]).tolist()
     pairs = list(zip(a[mask].tolist(), b[mask].tolist()))
-    return [pairs[i:j] for i, j in zip(off[:-1], off[1:])]
+    out, i = [], 0
+    for j in mask.sum(axis=1).cumsum().tolist():  # each stage's end in pairs
+        out.append(pairs[i:j])
+        i = j
+    return out
 
 
 class ToppProblem:
@@ -188,22 +189,23 @@ class ToppProblem:
         X = np.minimum(self._X, np.asarray(cap, float)[:-1] ** 2)
         # for H_{i+1} in [0, X_{i+1}], only the lines that can be the minimum somewhere count; the
         # lines kept for larger X still hold every one that can (the time law only lowers caps)
-        if self._back is None or not np.all(X <= self._back_X):
+        if self._back is None or not (X <= self._back_X).all():
             hmax = np.append(X[1:], 0.0)
             keep = _keep(self._icpt, self._slope * hmax[:, None] + self._icpt, X, X)
-            self._back, self._back_X = _flat(keep, self._slope, self._icpt), X
-        lines = self._back
-        X_l = X.tolist()
-        H = [0.0] * (self.N + 1)
+            self._back, self._back_X = _flat(keep, self._slope, self._icpt)[::-1], X
+        # the stages from the last to the first, each H_i from H_{i+1} (h)
+        H = []
+        push = H.append
         h = 0.0
-        for i in range(self.N - 1, -1, -1):
-            best = X_l[i]
-            for sl, ic in lines[i]:
+        for best, lines in zip(X.tolist()[::-1], self._back):
+            for sl, ic in lines:
                 v = sl * h + ic
                 if v < best:
                     best = v
             h = best if best > 0.0 else 0.0
-            H[i] = h
+            push(h)
+        H.reverse()
+        H.append(0.0)
         return H
 
     def speeds(self, cap) -> np.ndarray:
@@ -214,43 +216,40 @@ class ToppProblem:
         W, R, two_d = self._W, self._R, self.two_d
         # u_i = min(min_k (W_k - R_k x_i), (H_{i+1} - x_i) / (2 Delta_i)): for x_i in [0, H_i],
         # only the rows that can be that minimum somewhere (those kept for larger H hold them)
-        if self._fwd is None or not np.all(Ha <= self._fwd_H):
+        if self._fwd is None or not (Ha <= self._fwd_H).all():
             with np.errstate(invalid="ignore"):
                 v1 = W - R * Ha[:-1, None]
             keep = _keep(W, v1, Ha[1:] / two_d, (Ha[1:] - Ha[:-1]) / two_d)
             self._fwd, self._fwd_H = _flat(keep, W, R), Ha
-        rows = self._fwd
-        two_d_l = self._two_d_l
-        N = self.N
-        xs = [0.0] * (N + 1)
-        us = [0.0] * N
+        shrink_abs, shrink_rel = _SHRINK_ABS, _SHRINK_REL
+        xs = [0.0]
+        us = []
+        push_x, push_u = xs.append, us.append
         x = 0.0
-        for i in range(N):
-            hn = H[i + 1]
-            td = two_d_l[i]
+        for hn, td, rows in zip(H[1:], self._two_d_l, self._fwd):
             up = (hn - x) / td
-            for w, r in rows[i]:
+            for w, r in rows:
                 v = w - r * x
                 if v < up:
                     up = v
-            us[i] = up
+            push_u(up)
             xn = x + td * up
-            a, b = xn - _SHRINK_ABS, _SHRINK_REL * xn  # x' = max(a, b), then into [0, H_{i+1}]
+            a, b = xn - shrink_abs, shrink_rel * xn  # x' = max(a, b), then into [0, H_{i+1}]
             x = a if a >= b else b
             if x > hn:
                 x = hn
             elif x < 0.0:
                 x = 0.0
-            xs[i + 1] = x
+            push_x(x)
         # every stage feasible at its x_i (no lower bound on u above u_i)? In exact arithmetic it
         # is (x_i lies in K_i); where rounding says otherwise, toppra's retries
         xa = np.array(xs)
         with np.errstate(invalid="ignore"):
             lo = np.maximum(-xa[:-1] / two_d, (self._negWt - self._Rt * xa[:-1]).max(axis=0))
-        if np.any(lo > np.array(us)):
+        if (lo > np.array(us)).any():
             xa = _forward_with_retries(H, W, R, two_d)
             if xa is None:
-                return np.full(N + 1, np.nan)
+                return np.full(self.N + 1, np.nan)
         sd = np.sqrt(xa)
         sd[0] = sd[-1] = 0.0
         return sd
