@@ -256,10 +256,12 @@ def finite_differences(q, dt: float, pad: int = _PAD) -> tuple[np.ndarray, np.nd
         (qd, qdd, qddd) of shapes (n + 2 pad - 1, 6), (n + 2 pad - 2, 6), (n + 2 pad - 3, 6).
     """
     q = np.asarray(q, float)
-    Q = np.concatenate([np.repeat(q[:1], pad, 0), q, np.repeat(q[-1:], pad, 0)])
-    d1 = np.diff(Q, axis=0)
-    d2 = np.diff(d1, axis=0)
-    d3 = np.diff(d2, axis=0)
+    n = len(q)
+    Q = np.empty((n + 2 * pad,) + q.shape[1:])
+    Q[:pad], Q[pad:pad + n], Q[pad + n:] = q[0], q, q[-1]
+    d1 = Q[1:] - Q[:-1]  # np.diff, the same values
+    d2 = d1[1:] - d1[:-1]
+    d3 = d2[1:] - d2[:-1]
     return d1 / dt, d2 / dt**2, d3 / dt**3
 
 
@@ -354,15 +356,17 @@ class _Profile:
         h2, h3 = h**2, h**3
         self.S0 = np.concatenate([[0.0], np.cumsum(s0 * h + v0 * h2 / 2 + a * h3 / 6)])
         self.SS0 = np.concatenate([[0.0], np.cumsum(self.S0[:-1] * h + s0 * h2 / 2 + v0 * h3 / 6 + a * h**4 / 24)])
+        # what _eval gathers per time, one row each (a, v0, s0, S0, SS0 at the intervals' starts)
+        self._rows = np.stack([a, v0, s0, self.S0[:-1], self.SS0[:-1]])
 
     def _eval(self, t: np.ndarray, want_s: bool, want_a: bool, want_SS: bool) -> list:
         """[s, sd, sdd, S = int_0^t s, SS = int_0^t S] at times t (any real values), with None for
         those not wanted (s and sdd, SS)."""
         T = self.T
-        tc = np.clip(t, 0.0, T)
-        i = np.clip(np.searchsorted(self.tau, tc, side="right") - 1, 0, len(self.a) - 1)
+        tc = np.minimum(T, np.maximum(0.0, t))  # np.clip(t, 0.0, T), the same values
+        i = np.minimum(np.maximum(np.searchsorted(self.tau, tc, side="right") - 1, 0), len(self.a) - 1)
         u = tc - self.tau[i]
-        a, v0, s0, S0 = self.a[i], self.v0[i], self.s0[i], self.S0[i]
+        a, v0, s0, S0, SS0 = self._rows.take(i, axis=1)
         ua = u * a
         before, after = t < 0, t > T
         out = before | after
@@ -375,15 +379,15 @@ class _Profile:
             res[2] = np.where(out, 0.0, a)
         res[3] = np.where(before, 0.0, np.where(after, self.S0[-1] + late, S0 + u * (s0 + u * (v0 / 2 + ua / 6))))
         if want_SS:
-            SS = self.SS0[i] + u * (S0 + u * (s0 / 2 + u * (v0 / 6 + ua / 24)))
+            SS = SS0 + u * (S0 + u * (s0 / 2 + u * (v0 / 6 + ua / 24)))
             res[4] = np.where(before, 0.0, np.where(after, self.SS0[-1] + self.S0[-1] * late + late**2 / 2, SS))
         return res
 
     def position(self, t: np.ndarray) -> np.ndarray:
         """s at times t (any real values)."""
         T = self.T
-        tc = np.clip(t, 0.0, T)
-        i = np.clip(np.searchsorted(self.tau, tc, side="right") - 1, 0, len(self.a) - 1)
+        tc = np.minimum(T, np.maximum(0.0, t))  # np.clip(t, 0.0, T), the same values
+        i = np.minimum(np.maximum(np.searchsorted(self.tau, tc, side="right") - 1, 0), len(self.a) - 1)
         u = tc - self.tau[i]
         s = self.s0[i] + u * (self.v0[i] + u * self.a[i] / 2)
         return np.where(t < 0, 0.0, np.where(t > T, 1.0, s))
@@ -451,10 +455,10 @@ def _sample(path: JointPath, profile, widths: tuple, T_f: float, dt: float, kapp
     kappa = N * dt / T_f
     tau = np.arange(N + 1) * (dt / kappa)
     s, sd, sdd, sddd = profile.filtered(tau, *widths)
-    s = np.maximum.accumulate(np.clip(s, 0.0, 1.0))  # monotone against rounding at the 1e-16 level
+    s = np.maximum.accumulate(np.minimum(1.0, np.maximum(0.0, s)))  # monotone against rounding at the 1e-16 level
     s[0], s[-1] = 0.0, 1.0
     sd, sdd, sddd = sd / kappa, sdd / kappa**2, sddd / kappa**3
-    sd[[0, -1]] = sdd[[0, -1]] = 0.0  # at rest, exactly (the closed forms leave ~1e-15)
+    sd[0] = sd[-1] = sdd[0] = sdd[-1] = 0.0  # at rest, exactly (the closed forms leave ~1e-15)
     q, p1, p2, p3 = path.evaluate(s)
     qd = p1 * sd[:, None]
     qdd = p2 * (sd**2)[:, None] + p1 * sdd[:, None]
@@ -471,14 +475,16 @@ def _sample_ratios(arrays, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndar
     """
     _, q, qd, qdd, qddd = arrays
     n = len(q)
-    rho = np.zeros(n + 2 * _PAD)
-    # a difference of order m starting at padded index i involves padded samples i..i+m
-    for d, l, m, root in zip(finite_differences(q, dt), lim, (1, 2, 3), (1.0, 0.5, 1 / 3)):
-        x = _rowmax(np.abs(d) / l) ** root
-        for o in range(m + 1):
-            seg = rho[o:o + len(x)]
-            np.maximum(seg, x, out=seg)
-    rho = rho[_PAD:_PAD + n]
+    # a difference of order m starting at padded index i involves padded samples i..i+m: sample k
+    # (padded index k + _PAD) sees x_m[k + _PAD - o] for o = 0..m (all within x_m, as m <= _PAD)
+    x1, x2, x3 = (_rowmax(np.abs(d) / l) ** root
+                  for d, l, root in zip(finite_differences(q, dt), lim, (1.0, 0.5, 1 / 3)))
+    end = n + _PAD  # padded indices 0 .. n + _PAD - 1: all that samples 0 .. n - 1 see
+    x23 = np.maximum(x2[:end], x3[:end])  # orders 2 and 3 (o <= 2)
+    x123 = np.maximum(x1[:end], x23)  # all three (o <= 1)
+    P = _PAD
+    rho = np.maximum(np.maximum(x123[P:P + n], x123[P - 1:P - 1 + n]),
+                     np.maximum(x23[P - 2:P - 2 + n], x3[P - 3:P - 3 + n]))
     analytic = np.maximum(np.maximum(_rowmax(np.abs(qd) / lim[0]), np.sqrt(_rowmax(np.abs(qdd) / lim[1]))),
                           np.cbrt(_rowmax(np.abs(qddd) / lim[2])))
     return np.maximum(rho, analytic)
