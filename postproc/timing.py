@@ -329,26 +329,44 @@ def _toppra(tpath, grid: np.ndarray, cap: np.ndarray, acc_constraint) -> np.ndar
     return sd
 
 
-class _Profile:
-    """TOPPRA's ConstAccel time law: s(t) piecewise quadratic, extended by rest before and after."""
+class _ProfileGrid:
+    """What :class:`_Profile` takes from the grid and the stops alone (the same for every speed
+    profile on them: the time law's refinements build it once)."""
 
-    def __init__(self, grid: np.ndarray, sd: np.ndarray, stops=(), dwell: float = 0.0):
-        ds = np.diff(grid)
+    def __init__(self, grid: np.ndarray, stops=()):
+        self.grid = grid
+        self.two_ds = 2 * np.diff(grid)
+        self.s0 = grid[:-1].copy()
+        self.has_stops = len(stops) > 0
+        if self.has_stops:  # the intervals with the dwells inserted at the stop gridpoints
+            at = np.asarray(stops, int)
+            self.pos = at + np.arange(len(at))  # where np.insert(x, at, value) puts the values
+            dwelt = np.zeros(len(grid) - 1 + len(at), bool)
+            dwelt[self.pos] = True
+            self.src = np.arange(len(dwelt)) - np.cumsum(dwelt)
+            self.s0 = self.s0[self.src]
+            self.s0[self.pos] = grid[at]
+
+
+class _Profile:
+    """TOPPRA's ConstAccel time law: s(t) piecewise quadratic, extended by rest before and after.
+
+    ``parts``: the grid's :class:`_ProfileGrid` for these ``stops`` (built here if None)."""
+
+    def __init__(self, grid: np.ndarray, sd: np.ndarray, stops=(), dwell: float = 0.0,
+                 parts: _ProfileGrid | None = None):
+        g = _ProfileGrid(grid, stops) if parts is None else parts
         vsum = sd[1:] + sd[:-1]
-        if np.any(vsum <= 0):
+        if (vsum <= 0).any():
             i = int(np.argmin(vsum))
             raise TimingError("toppra", f"path speed is zero on grid interval {i} (s = {grid[i]:.4f})")
-        a = (sd[1:] ** 2 - sd[:-1] ** 2) / (2 * ds)
-        h = 2 * ds / vsum
-        s0, v0 = grid[:-1].copy(), sd[:-1].copy()
-        if len(stops):  # rest for ``dwell`` at each stop gridpoint: an interval with s = grid[g], sd = 0
-            at = np.asarray(stops, int)
-            pos = at + np.arange(len(at))  # where np.insert(x, at, value) puts the values
-            dwelt = np.zeros(len(a) + len(at), bool)
-            dwelt[pos] = True
-            src = np.arange(len(dwelt)) - np.cumsum(dwelt)
-            a, h, s0, v0 = a[src], h[src], s0[src], v0[src]
-            a[pos], h[pos], s0[pos], v0[pos] = 0.0, dwell, grid[at], 0.0
+        a = (sd[1:] ** 2 - sd[:-1] ** 2) / g.two_ds
+        h = g.two_ds / vsum
+        s0, v0 = g.s0, sd[:-1].copy()
+        if g.has_stops:  # rest for ``dwell`` at each stop gridpoint: an interval with s = grid[g], sd = 0
+            pos, src = g.pos, g.src
+            a, h, v0 = a[src], h[src], v0[src]
+            a[pos], h[pos], v0[pos] = 0.0, dwell, 0.0
         self.a = a
         self.tau = np.concatenate([[0.0], np.cumsum(h)])
         self.T = float(self.tau[-1])
@@ -579,11 +597,12 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
                     raise TimingError("toppra", "TOPP-RA could not parametrize the path (its forward pass "
                                                 "found a stage infeasible after every retry)", {"n_gridpoints": n})
                 return sd
+        profile_grid = _ProfileGrid(grid, stop_at)
         timings["toppra"] += time.perf_counter() - t0
         while True:
             t0 = time.perf_counter()
             sd = speeds(cap)
-            profile = _Profile(grid, sd, stop_at, dwell)
+            profile = _Profile(grid, sd, stop_at, dwell, profile_grid)
             t1 = time.perf_counter()
             T_f = profile.T + w + w2
             N, kappa, tau, arrays = _sample(path, profile, (w, w2), T_f, dt, 1.0)
