@@ -55,6 +55,7 @@ Units: seconds, radians. Shapes: ``n`` samples, 6 joints.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -421,8 +422,8 @@ class _Profile:
             s, v, a, S, _ = self._eval(np.concatenate([t, t - w]), True, True, False)
             return tuple((x[:n] - x[n:]) / w for x in (S, s, v, a))
         s, v, _, S, SS = self._eval(np.concatenate([t, t - w, t - w2, t - (w + w2)]), True, False, True)
-        ww = w * w2
-        return tuple((((x[:n] - x[n:2 * n]) - x[2 * n:3 * n]) + x[3 * n:]) / ww for x in (SS, S, s, v))
+        x = np.stack((SS, S, s, v)).reshape(4, 4, n)  # [quantity, shift, time]
+        return tuple((((x[:, 0] - x[:, 1]) - x[:, 2]) + x[:, 3]) / (w * w2))
 
 
 class _RuckigProfile:
@@ -469,7 +470,7 @@ def _sample(path: JointPath, profile, widths: tuple, T_f: float, dt: float, kapp
     Returns (N, kappa, tau, arrays): tau the filter times of the N+1 ticks and arrays the list
     [s, q, qd, qdd, qddd] (q = path(s), the derivatives by the chain rule in stretched time).
     """
-    N = max(int(np.ceil(T_f * kappa / dt - 1e-9)), 1)
+    N = max(math.ceil(T_f * kappa / dt - 1e-9), 1)
     kappa = N * dt / T_f
     tau = np.arange(N + 1) * (dt / kappa)
     s, sd, sdd, sddd = profile.filtered(tau, *widths)
@@ -656,15 +657,20 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
 def _lower_caps(cap, grid, sd, profile, tau, w, dtau, rho) -> np.ndarray:
     """Lower the speed cap to sd / rho over the s-range seen by each run of offending samples."""
     idx = np.flatnonzero(rho > 1.0)
-    cut = np.flatnonzero(np.diff(idx) > 1)
-    first, last = idx[np.concatenate([[0], cut + 1])], idx[np.concatenate([cut, [len(idx) - 1]])]
+    cut = np.flatnonzero(idx[1:] - idx[:-1] > 1)  # np.diff(idx)
+    starts = np.concatenate([[0], cut + 1])
+    first, last = idx[starts], idx[np.concatenate([cut, [len(idx) - 1]])]
     ends = profile.position(np.concatenate([tau[first] - w - dtau, tau[last] + 3 * dtau]))
     i0 = np.maximum(np.searchsorted(grid, ends[:len(first)]) - 1, 0).tolist()
     i1 = np.minimum(np.searchsorted(grid, ends[len(first):]) + 2, len(grid)).tolist()
-    factor = (0.99 / np.maximum.reduceat(rho[idx], np.concatenate([[0], cut + 1]))).tolist()
-    new = cap.copy()
+    factor = (0.99 / np.maximum.reduceat(rho[idx], starts)).tolist()
+    new, sd_l = cap.tolist(), sd.tolist()  # np.minimum(new, sd * f) over each run, in floats
     for a, b, f in zip(i0, i1, factor):
-        new[a:b] = np.minimum(new[a:b], sd[a:b] * f)
+        for k in range(a, b):
+            v = sd_l[k] * f
+            if v < new[k]:
+                new[k] = v
+    new = np.array(new)
     return np.maximum(new, 1e-6)
 
 
