@@ -258,8 +258,11 @@ def finite_differences(q, dt: float, pad: int = _PAD) -> tuple[np.ndarray, np.nd
     """
     q = np.asarray(q, float)
     n = len(q)
-    Q = np.empty((n + 2 * pad,) + q.shape[1:])
-    Q[:pad], Q[pad:pad + n], Q[pad + n:] = q[0], q, q[-1]
+    if n and pad >= 0:  # the padded samples, as np.concatenate of np.repeat(q[:1], pad, 0), q, ... gives them
+        Q = np.empty((n + 2 * pad,) + q.shape[1:])
+        Q[:pad], Q[pad:pad + n], Q[pad + n:] = q[0], q, q[-1]
+    else:
+        Q = np.concatenate([np.repeat(q[:1], pad, 0), q, np.repeat(q[-1:], pad, 0)])
     d1 = Q[1:] - Q[:-1]  # np.diff, the same values
     d2 = d1[1:] - d1[:-1]
     d3 = d2[1:] - d2[:-1]
