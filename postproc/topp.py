@@ -180,7 +180,8 @@ class ToppProblem:
             self._R = np.where(use, B / alpha, 0.0)
         self._negWt, self._Rt = np.ascontiguousarray(-self._W.T), np.ascontiguousarray(self._R.T)  # (12, N)
         self._two_d_l = self.two_d.tolist()
-        self._back = self._back_X = self._fwd = self._fwd_H = None  # the lines kept, and for what
+        # the lines kept (backward: per stage from the last to the first; forward: from the first), and for what
+        self._back = self._back_X = self._fwd = self._fwd_H = None
 
     def controllable(self, cap) -> list:
         """The upper ends H (list, N+1) of the controllable sets K_i = [0, H_i] under the caps
