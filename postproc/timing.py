@@ -378,17 +378,24 @@ class _Profile:
         h2, h3 = h**2, h**3
         self.S0 = np.concatenate([[0.0], np.cumsum(s0 * h + v0 * h2 / 2 + a * h3 / 6)])
         self.SS0 = np.concatenate([[0.0], np.cumsum(self.S0[:-1] * h + s0 * h2 / 2 + v0 * h3 / 6 + a * h**4 / 24)])
-        # what _eval gathers per time, one row each (a, v0, s0, S0, SS0 at the intervals' starts)
-        self._rows = np.stack([a, v0, s0, self.S0[:-1], self.SS0[:-1]])
+        # what _eval gathers per time, one row each (a, v0, s0, S0, SS0 and tau at the intervals' starts)
+        self._rows = np.stack([a, v0, s0, self.S0[:-1], self.SS0[:-1], self.tau[:-1]])
+
+    def _interval(self, t: np.ndarray):
+        """t clipped to [0, T] and the interval of each (tau_i <= t < tau_{i+1}; the last one closed).
+
+        As np.clip(np.searchsorted(tau, t, "right") - 1, 0, M - 1) with M intervals: tau_0 = 0 <= t,
+        and a search among tau_0 .. tau_{M-1} ends at M - 1 for t = T (or nan)."""
+        tc = np.minimum(self.T, np.maximum(0.0, t))  # np.clip(t, 0.0, T), the same values
+        return tc, self._rows[5].searchsorted(tc, side="right") - 1
 
     def _eval(self, t: np.ndarray, want_s: bool, want_a: bool, want_SS: bool) -> list:
         """[s, sd, sdd, S = int_0^t s, SS = int_0^t S] at times t (any real values), with None for
         those not wanted (s and sdd, SS)."""
         T = self.T
-        tc = np.minimum(T, np.maximum(0.0, t))  # np.clip(t, 0.0, T), the same values
-        i = np.minimum(np.maximum(np.searchsorted(self.tau, tc, side="right") - 1, 0), len(self.a) - 1)
-        u = tc - self.tau[i]
-        a, v0, s0, S0, SS0 = self._rows.take(i, axis=1)
+        tc, i = self._interval(t)
+        a, v0, s0, S0, SS0, tau = self._rows.take(i, axis=1)
+        u = tc - tau
         ua = u * a
         before, after = t < 0, t > T
         out = before | after
@@ -408,8 +415,7 @@ class _Profile:
     def position(self, t: np.ndarray) -> np.ndarray:
         """s at times t (any real values)."""
         T = self.T
-        tc = np.minimum(T, np.maximum(0.0, t))  # np.clip(t, 0.0, T), the same values
-        i = np.minimum(np.maximum(np.searchsorted(self.tau, tc, side="right") - 1, 0), len(self.a) - 1)
+        tc, i = self._interval(t)
         u = tc - self.tau[i]
         s = self.s0[i] + u * (self.v0[i] + u * self.a[i] / 2)
         return np.where(t < 0, 0.0, np.where(t > T, 1.0, s))
@@ -488,19 +494,20 @@ def _sample(path: JointPath, profile, widths: tuple, T_f: float, dt: float, kapp
     return N, kappa, tau, [s, q, qd, qdd, qddd]
 
 
-def _sample_ratios(arrays, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+def _sample_ratios(arrays, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndarray], diffs=None) -> np.ndarray:
     """Per-sample stretch factor rho (n,) that the limits ask for.
 
     Both views count: the finite differences at dt (what the controller sees) and the analytic
     derivatives at the ticks. ``rho`` is ``max(r_v, sqrt(r_a), cbrt(r_j))`` over the differences
-    that involve each sample (ratios to ``lim``).
+    that involve each sample (ratios to ``lim``). ``diffs``: ``finite_differences(arrays[1], dt)``
+    where the caller has them (computed here if None).
     """
     _, q, qd, qdd, qddd = arrays
     n = len(q)
     # a difference of order m starting at padded index i involves padded samples i..i+m: sample k
     # (padded index k + _PAD) sees x_m[k + _PAD - o] for o = 0..m (all within x_m, as m <= _PAD)
     x1, x2, x3 = (_rowmax(np.abs(d) / l) ** root
-                  for d, l, root in zip(finite_differences(q, dt), lim, (1.0, 0.5, 1 / 3)))
+                  for d, l, root in zip(finite_differences(q, dt) if diffs is None else diffs, lim, (1.0, 0.5, 1 / 3)))
     end = n + _PAD  # padded indices 0 .. n + _PAD - 1: all that samples 0 .. n - 1 see
     x23 = np.maximum(x2[:end], x3[:end])  # orders 2 and 3 (o <= 2)
     x123 = np.maximum(x1[:end], x23)  # all three (o <= 1)
@@ -512,9 +519,10 @@ def _sample_ratios(arrays, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndar
     return np.maximum(rho, analytic)
 
 
-def _max_ratios(q, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[float]:
-    """The largest |finite difference| / limit of velocity, acceleration and jerk."""
-    return [float((np.abs(d) / l).max()) for d, l in zip(finite_differences(q, dt), lim)]
+def _max_ratios(diffs, lim: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[float]:
+    """The largest |finite difference| / limit of velocity, acceleration and jerk (``diffs``: the
+    samples' :func:`finite_differences`)."""
+    return [float((np.abs(d) / l).max()) for d, l in zip(diffs, lim)]
 
 
 def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: float = 1.0,
@@ -597,7 +605,7 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
 
             def speeds(cap):
                 sd = problem.speeds(cap)
-                if not np.all(np.isfinite(sd)):
+                if not np.isfinite(sd).all():
                     raise TimingError("toppra", "TOPP-RA could not parametrize the path (its forward pass "
                                                 "found a stage infeasible after every retry)", {"n_gridpoints": n})
                 return sd
@@ -611,7 +619,8 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
             T_f = profile.T + w + w2
             N, kappa, tau, arrays = _sample(path, profile, (w, w2), T_f, dt, 1.0)
             t2 = time.perf_counter()
-            rho = _sample_ratios(arrays, dt, (V, A, J))
+            diffs = finite_differences(arrays[1], dt)
+            rho = _sample_ratios(arrays, dt, (V, A, J), diffs)
             t3 = time.perf_counter()
             timings["toppra"] += t1 - t0
             timings["filter"] += t2 - t1
@@ -629,7 +638,8 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
         w, w2, T_f, toppra_T = 0.0, 0.0, profile.T, float("nan")
         N, kappa, tau, arrays = _sample(path, profile, (), T_f, dt, 1.0)
         t1 = time.perf_counter()
-        rho = _sample_ratios(arrays, dt, (V, A, J))
+        diffs = finite_differences(arrays[1], dt)
+        rho = _sample_ratios(arrays, dt, (V, A, J), diffs)
         timings["toppra"] += t1 - t0
         timings["verify"] += time.perf_counter() - t1
 
@@ -642,13 +652,14 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
         t1 = time.perf_counter()
         N, kappa, tau, arrays = _sample(path, profile, widths, T_f, dt, kappa * max(top, 1.0 + 1e-6))
         t2 = time.perf_counter()
-        rho = _sample_ratios(arrays, dt, (V, A, J))
+        diffs = finite_differences(arrays[1], dt)
+        rho = _sample_ratios(arrays, dt, (V, A, J), diffs)
         timings["filter"] += t2 - t1
         timings["verify"] += time.perf_counter() - t2
     if rho.max() > 1.0:
         raise TimingError("verify", f"limits still exceeded by a factor {rho.max():.4f} after "
                                     f"{cfg.max_slowdowns} slowdowns", {"rho": float(rho.max())})
-    rmax = _max_ratios(arrays[1], dt, (lim.velocity, lim.acceleration, lim.jerk))
+    rmax = _max_ratios(diffs, (lim.velocity, lim.acceleration, lim.jerk))
     arrays = _frozen([np.arange(N + 1) * dt, *arrays])
     timings_ms = {k: 1e3 * v for k, v in timings.items()}
     timings_ms["total"] = 1e3 * (time.perf_counter() - t_start)
