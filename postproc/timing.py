@@ -364,22 +364,31 @@ class _Profile:
         if (vsum <= 0).any():
             i = int(np.argmin(vsum))
             raise TimingError("toppra", f"path speed is zero on grid interval {i} (s = {grid[i]:.4f})")
-        a = (sd[1:] ** 2 - sd[:-1] ** 2) / g.two_ds
+        sq = sd**2
+        a = (sq[1:] - sq[:-1]) / g.two_ds
         h = g.two_ds / vsum
         s0, v0 = g.s0, sd[:-1].copy()
         if g.has_stops:  # rest for ``dwell`` at each stop gridpoint: an interval with s = grid[g], sd = 0
             pos, src = g.pos, g.src
             a, h, v0 = a[src], h[src], v0[src]
             a[pos], h[pos], v0[pos] = 0.0, dwell, 0.0
-        self.a = a
-        self.tau = np.concatenate([[0.0], np.cumsum(h)])
+        # one array (6, M + 1) of what _eval gathers per time, a row each: a, v0, s0 (on the M
+        # intervals) and S0, SS0, tau (at their M + 1 ends; each a 0 then the cumulative sums)
+        M = len(a)
+        rows = np.empty((6, M + 1))
+        rows[:3, M] = 0.0
+        rows[0, :M], rows[1, :M], rows[2, :M] = a, v0, s0
+        rows[3:, 0] = 0.0
+        self.a, self.s0, self.v0 = a, s0, v0
+        self.tau = rows[5]
+        np.cumsum(h, out=self.tau[1:])
         self.T = float(self.tau[-1])
-        self.s0, self.v0 = s0, v0
         h2, h3 = h**2, h**3
-        self.S0 = np.concatenate([[0.0], np.cumsum(s0 * h + v0 * h2 / 2 + a * h3 / 6)])
-        self.SS0 = np.concatenate([[0.0], np.cumsum(self.S0[:-1] * h + s0 * h2 / 2 + v0 * h3 / 6 + a * h**4 / 24)])
-        # what _eval gathers per time, one row each (a, v0, s0, S0, SS0 and tau at the intervals' starts)
-        self._rows = np.stack([a, v0, s0, self.S0[:-1], self.SS0[:-1], self.tau[:-1]])
+        self.S0, self.SS0 = rows[3], rows[4]
+        np.cumsum(s0 * h + v0 * h2 / 2 + a * h3 / 6, out=self.S0[1:])
+        np.cumsum(self.S0[:-1] * h + s0 * h2 / 2 + v0 * h3 / 6 + a * h**4 / 24, out=self.SS0[1:])
+        self._rows = rows
+        self._starts = rows[5, :M]  # tau at the intervals' starts
 
     def _interval(self, t: np.ndarray):
         """t clipped to [0, T] and the interval of each (tau_i <= t < tau_{i+1}; the last one closed).
@@ -387,7 +396,7 @@ class _Profile:
         As np.clip(np.searchsorted(tau, t, "right") - 1, 0, M - 1) with M intervals: tau_0 = 0 <= t,
         and a search among tau_0 .. tau_{M-1} ends at M - 1 for t = T (or nan)."""
         tc = np.minimum(self.T, np.maximum(0.0, t))  # np.clip(t, 0.0, T), the same values
-        return tc, self._rows[5].searchsorted(tc, side="right") - 1
+        return tc, self._starts.searchsorted(tc, side="right") - 1
 
     def _eval(self, t: np.ndarray, want_s: bool, want_a: bool, want_SS: bool) -> list:
         """[s, sd, sdd, S = int_0^t s, SS = int_0^t S] at times t (any real values), with None for
