@@ -95,7 +95,8 @@ def _rows(grid, d1, d2, d1_left, d2_left, acc):
 
 
 def _stage_bounds(alpha, B, b, A, delta):
-    """X_i (N,): the largest x at stage i from its own rows and x_{i+1} >= 0; and D (N, 12).
+    """X_i (N,): the largest x at stage i from its own rows and x_{i+1} >= 0; D (N, 12); and the
+    quotients A / alpha, B / alpha and 2 Delta A / D (N, 12; unmasked: inf or nan where a divisor is 0).
 
     A pair of rows k, m with u between ``-W - R x`` and ``W - R x`` (``W = A / alpha``,
     ``R = B / alpha``) gives ``x <= (W_k + W_m) / |R_k - R_m|`` (the division-free form of the module
@@ -104,15 +105,19 @@ def _stage_bounds(alpha, B, b, A, delta):
     k, m = _PAIRS
     has_u = alpha > 1e-200
     with np.errstate(divide="ignore", invalid="ignore"):
-        W = np.where(has_u, A / alpha, np.inf)
-        R = np.where(has_u, B / alpha, 0.0)
+        A_alpha, B_alpha = A / alpha, B / alpha
+        W = np.where(has_u, A_alpha, np.inf)
+        R = np.where(has_u, B_alpha, 0.0)
         Wt, Rt = np.ascontiguousarray(W.T), np.ascontiguousarray(R.T)  # (12, N): rows of the pairs
         pair = ((Wt[k] + Wt[m]) / np.abs(Rt[k] - Rt[m])).min(axis=0)  # inf / x = inf, x / 0 = inf
         own = _rowmin(np.where(~has_u & (b != 0), A / np.abs(b), np.inf))  # a row without u
-        D = alpha - 2 * delta[:, None] * B
-        # reaching x_{i+1} >= 0 against row k's upper bound on u, where D_k < 0
-        low = _rowmin(np.where(D < 0, -2 * delta[:, None] * A / D, np.inf))
-    return np.minimum(np.where(np.isnan(pair), np.inf, pair), np.minimum(own, low)), D
+        two_d = 2 * delta[:, None]
+        D = alpha - two_d * B
+        # reaching x_{i+1} >= 0 against row k's upper bound on u, where D_k < 0: -2 Delta A / D, as
+        # -(2 Delta A / D) (a sign, exact)
+        two_dA_D = two_d * A / D
+        low = _rowmin(np.where(D < 0, -two_dA_D, np.inf))
+    return np.minimum(np.where(np.isnan(pair), np.inf, pair), np.minimum(own, low)), D, A_alpha, B_alpha, two_dA_D
 
 
 def _keep(v0, v1, bound0, bound1):
@@ -168,16 +173,16 @@ class ToppProblem:
         alpha, B, b, A, delta = _rows(grid, d1, d2, d1_left, d2_left, acc)
         self.N = len(delta)
         self.two_d = 2 * delta
-        self._X, D = _stage_bounds(alpha, B, b, A, delta)
+        self._X, D, A_alpha, B_alpha, two_dA_D = _stage_bounds(alpha, B, b, A, delta)
         pos = D > 0
         use = alpha > _TINY_1D
         with np.errstate(divide="ignore", invalid="ignore"):
             # backward: x_i <= slope_k H_{i+1} + icpt_k for D_k > 0
             self._slope = np.where(pos, alpha / D, 0.0)
-            self._icpt = np.where(pos, self.two_d[:, None] * A / D, np.inf)
-            # forward: u <= W_k - R_k x for alpha_k > 1e-10 (and u >= -W_k - R_k x)
-            self._W = np.where(use, A / alpha, np.inf)
-            self._R = np.where(use, B / alpha, 0.0)
+            self._icpt = np.where(pos, two_dA_D, np.inf)
+        # forward: u <= W_k - R_k x for alpha_k > 1e-10 (and u >= -W_k - R_k x)
+        self._W = np.where(use, A_alpha, np.inf)
+        self._R = np.where(use, B_alpha, 0.0)
         self._negWt, self._Rt = np.ascontiguousarray(-self._W.T), np.ascontiguousarray(self._R.T)  # (12, N)
         self._two_d_l = self.two_d.tolist()
         # the lines kept (backward: per stage from the last to the first; forward: from the first), and for what
