@@ -200,18 +200,16 @@ class ToppProblem:
             keep = _keep(self._icpt, self._slope * hmax[:, None] + self._icpt, X, X)
             self._back, self._back_X = _flat(keep, self._slope, self._icpt)[::-1], X
         # the stages from the last to the first, each H_i from H_{i+1} (h)
-        H = []
-        push = H.append
+        N = self.N
+        H = [0.0] * (N + 1)
         h = 0.0
-        for best, lines in zip(X.tolist()[::-1], self._back):
+        for i, best, lines in zip(range(N - 1, -1, -1), X.tolist()[::-1], self._back):
             for sl, ic in lines:
                 v = sl * h + ic
                 if v < best:
                     best = v
             h = best if best > 0.0 else 0.0
-            push(h)
-        H.reverse()
-        H.append(0.0)
+            H[i] = h
         return H
 
     def speeds(self, cap) -> np.ndarray:
@@ -228,17 +226,17 @@ class ToppProblem:
             keep = _keep(W, v1, Ha[1:] / two_d, (Ha[1:] - Ha[:-1]) / two_d)
             self._fwd, self._fwd_H = _flat(keep, W, R), Ha
         shrink_abs, shrink_rel = _SHRINK_ABS, _SHRINK_REL
-        xs = [0.0]
-        us = []
-        push_x, push_u = xs.append, us.append
+        N = self.N
+        xs = [0.0] * (N + 1)
+        us = [0.0] * N
         x = 0.0
-        for hn, td, rows in zip(H[1:], self._two_d_l, self._fwd):
+        for i, hn, td, rows in zip(range(N), H[1:], self._two_d_l, self._fwd):
             up = (hn - x) / td
             for w, r in rows:
                 v = w - r * x
                 if v < up:
                     up = v
-            push_u(up)
+            us[i] = up
             xn = x + td * up
             a, b = xn - shrink_abs, shrink_rel * xn  # x' = max(a, b), then into [0, H_{i+1}]
             x = a if a >= b else b
@@ -246,7 +244,7 @@ class ToppProblem:
                 x = hn
             elif x < 0.0:
                 x = 0.0
-            push_x(x)
+            xs[i + 1] = x
         # every stage feasible at its x_i (no lower bound on u above u_i)? In exact arithmetic it
         # is (x_i lies in K_i); where rounding says otherwise, toppra's retries
         xa = np.array(xs)
