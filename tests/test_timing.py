@@ -136,3 +136,14 @@ def test_repr_and_figures(paths):
     info = tr.info
     assert info.method == "fir" and info.n_gridpoints > 100 and info.slowdown >= 1.0
     assert set(info.timings_ms) == {"toppra", "filter", "verify", "total"}
+
+
+@pytest.mark.parametrize("shape,pad", [((40, 6), 3), ((1, 6), 3), ((7, 6), 0), ((5, 6), 1), ((12,), 2), ((0, 6), 3)])
+def test_finite_differences_are_np_diff_of_the_padded_samples(shape, pad):
+    # bit for bit the np.diff of q padded with pad copies of its first and last sample
+    q = np.random.default_rng(sum(shape) + pad).normal(size=shape)
+    Q = np.concatenate([np.repeat(q[:1], pad, 0), q, np.repeat(q[-1:], pad, 0)])
+    dt = 0.008
+    for got, order, scale in zip(finite_differences(q, dt, pad), (1, 2, 3), (dt, dt**2, dt**3)):
+        want = np.diff(Q, order, axis=0) / scale
+        assert got.shape == want.shape and np.array_equal(got, want)
