@@ -55,6 +55,7 @@ Units: seconds, radians. Shapes: ``n`` samples, 6 joints.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -256,10 +257,15 @@ def finite_differences(q, dt: float, pad: int = _PAD) -> tuple[np.ndarray, np.nd
         (qd, qdd, qddd) of shapes (n + 2 pad - 1, 6), (n + 2 pad - 2, 6), (n + 2 pad - 3, 6).
     """
     q = np.asarray(q, float)
-    Q = np.concatenate([np.repeat(q[:1], pad, 0), q, np.repeat(q[-1:], pad, 0)])
-    d1 = np.diff(Q, axis=0)
-    d2 = np.diff(d1, axis=0)
-    d3 = np.diff(d2, axis=0)
+    n = len(q)
+    if n and pad >= 0:  # the padded samples, as np.concatenate of np.repeat(q[:1], pad, 0), q, ... gives them
+        Q = np.empty((n + 2 * pad,) + q.shape[1:])
+        Q[:pad], Q[pad:pad + n], Q[pad + n:] = q[0], q, q[-1]
+    else:
+        Q = np.concatenate([np.repeat(q[:1], pad, 0), q, np.repeat(q[-1:], pad, 0)])
+    d1 = Q[1:] - Q[:-1]  # np.diff, the same values
+    d2 = d1[1:] - d1[:-1]
+    d3 = d2[1:] - d2[:-1]
     return d1 / dt, d2 / dt**2, d3 / dt**3
 
 
@@ -327,42 +333,78 @@ def _toppra(tpath, grid: np.ndarray, cap: np.ndarray, acc_constraint) -> np.ndar
     return sd
 
 
-class _Profile:
-    """TOPPRA's ConstAccel time law: s(t) piecewise quadratic, extended by rest before and after."""
+class _ProfileGrid:
+    """What :class:`_Profile` takes from the grid and the stops alone (the same for every speed
+    profile on them: the time law's refinements build it once)."""
 
-    def __init__(self, grid: np.ndarray, sd: np.ndarray, stops=(), dwell: float = 0.0):
-        ds = np.diff(grid)
+    def __init__(self, grid: np.ndarray, stops=()):
+        self.grid = grid
+        self.two_ds = 2 * np.diff(grid)
+        self.s0 = grid[:-1].copy()
+        self.has_stops = len(stops) > 0
+        if self.has_stops:  # the intervals with the dwells inserted at the stop gridpoints
+            at = np.asarray(stops, int)
+            self.pos = at + np.arange(len(at))  # where np.insert(x, at, value) puts the values
+            dwelt = np.zeros(len(grid) - 1 + len(at), bool)
+            dwelt[self.pos] = True
+            self.src = np.arange(len(dwelt)) - np.cumsum(dwelt)
+            self.s0 = self.s0[self.src]
+            self.s0[self.pos] = grid[at]
+
+
+class _Profile:
+    """TOPPRA's ConstAccel time law: s(t) piecewise quadratic, extended by rest before and after.
+
+    ``parts``: the grid's :class:`_ProfileGrid` for these ``stops`` (built here if None)."""
+
+    def __init__(self, grid: np.ndarray, sd: np.ndarray, stops=(), dwell: float = 0.0,
+                 parts: _ProfileGrid | None = None):
+        g = _ProfileGrid(grid, stops) if parts is None else parts
         vsum = sd[1:] + sd[:-1]
-        if np.any(vsum <= 0):
+        if (vsum <= 0).any():
             i = int(np.argmin(vsum))
             raise TimingError("toppra", f"path speed is zero on grid interval {i} (s = {grid[i]:.4f})")
-        a = (sd[1:] ** 2 - sd[:-1] ** 2) / (2 * ds)
-        h = 2 * ds / vsum
-        s0, v0 = grid[:-1].copy(), sd[:-1].copy()
-        if len(stops):  # rest for ``dwell`` at each stop gridpoint: an interval with s = grid[g], sd = 0
-            at = np.asarray(stops, int)
-            pos = at + np.arange(len(at))  # where np.insert(x, at, value) puts the values
-            dwelt = np.zeros(len(a) + len(at), bool)
-            dwelt[pos] = True
-            src = np.arange(len(dwelt)) - np.cumsum(dwelt)
-            a, h, s0, v0 = a[src], h[src], s0[src], v0[src]
-            a[pos], h[pos], s0[pos], v0[pos] = 0.0, dwell, grid[at], 0.0
-        self.a = a
-        self.tau = np.concatenate([[0.0], np.cumsum(h)])
+        sq = sd**2
+        a = (sq[1:] - sq[:-1]) / g.two_ds
+        h = g.two_ds / vsum
+        s0, v0 = g.s0, sd[:-1].copy()
+        if g.has_stops:  # rest for ``dwell`` at each stop gridpoint: an interval with s = grid[g], sd = 0
+            pos, src = g.pos, g.src
+            a, h, v0 = a[src], h[src], v0[src]
+            a[pos], h[pos], v0[pos] = 0.0, dwell, 0.0
+        # one array (6, M + 1) of what _eval gathers per time, a row each: a, v0, s0 (on the M
+        # intervals) and S0, SS0, tau (at their M + 1 ends; each a 0 then the cumulative sums)
+        M = len(a)
+        rows = np.empty((6, M + 1))
+        rows[:3, M] = 0.0
+        rows[0, :M], rows[1, :M], rows[2, :M] = a, v0, s0
+        rows[3:, 0] = 0.0
+        self.a, self.s0, self.v0 = a, s0, v0
+        self.tau = rows[5]
+        np.cumsum(h, out=self.tau[1:])
         self.T = float(self.tau[-1])
-        self.s0, self.v0 = s0, v0
         h2, h3 = h**2, h**3
-        self.S0 = np.concatenate([[0.0], np.cumsum(s0 * h + v0 * h2 / 2 + a * h3 / 6)])
-        self.SS0 = np.concatenate([[0.0], np.cumsum(self.S0[:-1] * h + s0 * h2 / 2 + v0 * h3 / 6 + a * h**4 / 24)])
+        self.S0, self.SS0 = rows[3], rows[4]
+        np.cumsum(s0 * h + v0 * h2 / 2 + a * h3 / 6, out=self.S0[1:])
+        np.cumsum(self.S0[:-1] * h + s0 * h2 / 2 + v0 * h3 / 6 + a * h**4 / 24, out=self.SS0[1:])
+        self._rows = rows
+        self._starts = rows[5, :M]  # tau at the intervals' starts
+
+    def _interval(self, t: np.ndarray):
+        """t clipped to [0, T] and the interval of each (tau_i <= t < tau_{i+1}; the last one closed).
+
+        As np.clip(np.searchsorted(tau, t, "right") - 1, 0, M - 1) with M intervals: tau_0 = 0 <= t,
+        and a search among tau_0 .. tau_{M-1} ends at M - 1 for t = T (or nan)."""
+        tc = np.minimum(self.T, np.maximum(0.0, t))  # np.clip(t, 0.0, T), the same values
+        return tc, self._starts.searchsorted(tc, side="right") - 1
 
     def _eval(self, t: np.ndarray, want_s: bool, want_a: bool, want_SS: bool) -> list:
         """[s, sd, sdd, S = int_0^t s, SS = int_0^t S] at times t (any real values), with None for
         those not wanted (s and sdd, SS)."""
         T = self.T
-        tc = np.clip(t, 0.0, T)
-        i = np.clip(np.searchsorted(self.tau, tc, side="right") - 1, 0, len(self.a) - 1)
-        u = tc - self.tau[i]
-        a, v0, s0, S0 = self.a[i], self.v0[i], self.s0[i], self.S0[i]
+        tc, i = self._interval(t)
+        a, v0, s0, S0, SS0, tau = self._rows.take(i, axis=1)
+        u = tc - tau
         ua = u * a
         before, after = t < 0, t > T
         out = before | after
@@ -375,15 +417,14 @@ class _Profile:
             res[2] = np.where(out, 0.0, a)
         res[3] = np.where(before, 0.0, np.where(after, self.S0[-1] + late, S0 + u * (s0 + u * (v0 / 2 + ua / 6))))
         if want_SS:
-            SS = self.SS0[i] + u * (S0 + u * (s0 / 2 + u * (v0 / 6 + ua / 24)))
+            SS = SS0 + u * (S0 + u * (s0 / 2 + u * (v0 / 6 + ua / 24)))
             res[4] = np.where(before, 0.0, np.where(after, self.SS0[-1] + self.S0[-1] * late + late**2 / 2, SS))
         return res
 
     def position(self, t: np.ndarray) -> np.ndarray:
         """s at times t (any real values)."""
         T = self.T
-        tc = np.clip(t, 0.0, T)
-        i = np.clip(np.searchsorted(self.tau, tc, side="right") - 1, 0, len(self.a) - 1)
+        tc, i = self._interval(t)
         u = tc - self.tau[i]
         s = self.s0[i] + u * (self.v0[i] + u * self.a[i] / 2)
         return np.where(t < 0, 0.0, np.where(t > T, 1.0, s))
@@ -399,8 +440,8 @@ class _Profile:
             s, v, a, S, _ = self._eval(np.concatenate([t, t - w]), True, True, False)
             return tuple((x[:n] - x[n:]) / w for x in (S, s, v, a))
         s, v, _, S, SS = self._eval(np.concatenate([t, t - w, t - w2, t - (w + w2)]), True, False, True)
-        ww = w * w2
-        return tuple((((x[:n] - x[n:2 * n]) - x[2 * n:3 * n]) + x[3 * n:]) / ww for x in (SS, S, s, v))
+        x = np.stack((SS, S, s, v)).reshape(4, 4, n)  # [quantity, shift, time]
+        return tuple((((x[:, 0] - x[:, 1]) - x[:, 2]) + x[:, 3]) / (w * w2))
 
 
 class _RuckigProfile:
@@ -447,14 +488,14 @@ def _sample(path: JointPath, profile, widths: tuple, T_f: float, dt: float, kapp
     Returns (N, kappa, tau, arrays): tau the filter times of the N+1 ticks and arrays the list
     [s, q, qd, qdd, qddd] (q = path(s), the derivatives by the chain rule in stretched time).
     """
-    N = max(int(np.ceil(T_f * kappa / dt - 1e-9)), 1)
+    N = max(math.ceil(T_f * kappa / dt - 1e-9), 1)
     kappa = N * dt / T_f
     tau = np.arange(N + 1) * (dt / kappa)
     s, sd, sdd, sddd = profile.filtered(tau, *widths)
-    s = np.maximum.accumulate(np.clip(s, 0.0, 1.0))  # monotone against rounding at the 1e-16 level
+    s = np.maximum.accumulate(np.minimum(1.0, np.maximum(0.0, s)))  # monotone against rounding at the 1e-16 level
     s[0], s[-1] = 0.0, 1.0
     sd, sdd, sddd = sd / kappa, sdd / kappa**2, sddd / kappa**3
-    sd[[0, -1]] = sdd[[0, -1]] = 0.0  # at rest, exactly (the closed forms leave ~1e-15)
+    sd[0] = sd[-1] = sdd[0] = sdd[-1] = 0.0  # at rest, exactly (the closed forms leave ~1e-15)
     q, p1, p2, p3 = path.evaluate(s)
     qd = p1 * sd[:, None]
     qdd = p2 * (sd**2)[:, None] + p1 * sdd[:, None]
@@ -462,31 +503,35 @@ def _sample(path: JointPath, profile, widths: tuple, T_f: float, dt: float, kapp
     return N, kappa, tau, [s, q, qd, qdd, qddd]
 
 
-def _sample_ratios(arrays, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+def _sample_ratios(arrays, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndarray], diffs=None) -> np.ndarray:
     """Per-sample stretch factor rho (n,) that the limits ask for.
 
     Both views count: the finite differences at dt (what the controller sees) and the analytic
     derivatives at the ticks. ``rho`` is ``max(r_v, sqrt(r_a), cbrt(r_j))`` over the differences
-    that involve each sample (ratios to ``lim``).
+    that involve each sample (ratios to ``lim``). ``diffs``: ``finite_differences(arrays[1], dt)``
+    where the caller has them (computed here if None).
     """
     _, q, qd, qdd, qddd = arrays
     n = len(q)
-    rho = np.zeros(n + 2 * _PAD)
-    # a difference of order m starting at padded index i involves padded samples i..i+m
-    for d, l, m, root in zip(finite_differences(q, dt), lim, (1, 2, 3), (1.0, 0.5, 1 / 3)):
-        x = _rowmax(np.abs(d) / l) ** root
-        for o in range(m + 1):
-            seg = rho[o:o + len(x)]
-            np.maximum(seg, x, out=seg)
-    rho = rho[_PAD:_PAD + n]
+    # a difference of order m starting at padded index i involves padded samples i..i+m: sample k
+    # (padded index k + _PAD) sees x_m[k + _PAD - o] for o = 0..m (all within x_m, as m <= _PAD)
+    x1, x2, x3 = (_rowmax(np.abs(d) / l) ** root
+                  for d, l, root in zip(finite_differences(q, dt) if diffs is None else diffs, lim, (1.0, 0.5, 1 / 3)))
+    end = n + _PAD  # padded indices 0 .. n + _PAD - 1: all that samples 0 .. n - 1 see
+    x23 = np.maximum(x2[:end], x3[:end])  # orders 2 and 3 (o <= 2)
+    x123 = np.maximum(x1[:end], x23)  # all three (o <= 1)
+    P = _PAD
+    rho = np.maximum(np.maximum(x123[P:P + n], x123[P - 1:P - 1 + n]),
+                     np.maximum(x23[P - 2:P - 2 + n], x3[P - 3:P - 3 + n]))
     analytic = np.maximum(np.maximum(_rowmax(np.abs(qd) / lim[0]), np.sqrt(_rowmax(np.abs(qdd) / lim[1]))),
                           np.cbrt(_rowmax(np.abs(qddd) / lim[2])))
     return np.maximum(rho, analytic)
 
 
-def _max_ratios(q, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[float]:
-    """The largest |finite difference| / limit of velocity, acceleration and jerk."""
-    return [float((np.abs(d) / l).max()) for d, l in zip(finite_differences(q, dt), lim)]
+def _max_ratios(diffs, lim: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[float]:
+    """The largest |finite difference| / limit of velocity, acceleration and jerk (``diffs``: the
+    samples' :func:`finite_differences`)."""
+    return [float((np.abs(d) / l).max()) for d, l in zip(diffs, lim)]
 
 
 def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: float = 1.0,
@@ -569,20 +614,22 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
 
             def speeds(cap):
                 sd = problem.speeds(cap)
-                if not np.all(np.isfinite(sd)):
+                if not np.isfinite(sd).all():
                     raise TimingError("toppra", "TOPP-RA could not parametrize the path (its forward pass "
                                                 "found a stage infeasible after every retry)", {"n_gridpoints": n})
                 return sd
+        profile_grid = _ProfileGrid(grid, stop_at)
         timings["toppra"] += time.perf_counter() - t0
         while True:
             t0 = time.perf_counter()
             sd = speeds(cap)
-            profile = _Profile(grid, sd, stop_at, dwell)
+            profile = _Profile(grid, sd, stop_at, dwell, profile_grid)
             t1 = time.perf_counter()
             T_f = profile.T + w + w2
             N, kappa, tau, arrays = _sample(path, profile, (w, w2), T_f, dt, 1.0)
             t2 = time.perf_counter()
-            rho = _sample_ratios(arrays, dt, (V, A, J))
+            diffs = finite_differences(arrays[1], dt)
+            rho = _sample_ratios(arrays, dt, (V, A, J), diffs)
             t3 = time.perf_counter()
             timings["toppra"] += t1 - t0
             timings["filter"] += t2 - t1
@@ -600,7 +647,8 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
         w, w2, T_f, toppra_T = 0.0, 0.0, profile.T, float("nan")
         N, kappa, tau, arrays = _sample(path, profile, (), T_f, dt, 1.0)
         t1 = time.perf_counter()
-        rho = _sample_ratios(arrays, dt, (V, A, J))
+        diffs = finite_differences(arrays[1], dt)
+        rho = _sample_ratios(arrays, dt, (V, A, J), diffs)
         timings["toppra"] += t1 - t0
         timings["verify"] += time.perf_counter() - t1
 
@@ -613,13 +661,14 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
         t1 = time.perf_counter()
         N, kappa, tau, arrays = _sample(path, profile, widths, T_f, dt, kappa * max(top, 1.0 + 1e-6))
         t2 = time.perf_counter()
-        rho = _sample_ratios(arrays, dt, (V, A, J))
+        diffs = finite_differences(arrays[1], dt)
+        rho = _sample_ratios(arrays, dt, (V, A, J), diffs)
         timings["filter"] += t2 - t1
         timings["verify"] += time.perf_counter() - t2
     if rho.max() > 1.0:
         raise TimingError("verify", f"limits still exceeded by a factor {rho.max():.4f} after "
                                     f"{cfg.max_slowdowns} slowdowns", {"rho": float(rho.max())})
-    rmax = _max_ratios(arrays[1], dt, (lim.velocity, lim.acceleration, lim.jerk))
+    rmax = _max_ratios(diffs, (lim.velocity, lim.acceleration, lim.jerk))
     arrays = _frozen([np.arange(N + 1) * dt, *arrays])
     timings_ms = {k: 1e3 * v for k, v in timings.items()}
     timings_ms["total"] = 1e3 * (time.perf_counter() - t_start)
@@ -631,15 +680,20 @@ def time_law(path: JointPath, limits: Limits, controller: str = "cb3", speed: fl
 def _lower_caps(cap, grid, sd, profile, tau, w, dtau, rho) -> np.ndarray:
     """Lower the speed cap to sd / rho over the s-range seen by each run of offending samples."""
     idx = np.flatnonzero(rho > 1.0)
-    cut = np.flatnonzero(np.diff(idx) > 1)
-    first, last = idx[np.concatenate([[0], cut + 1])], idx[np.concatenate([cut, [len(idx) - 1]])]
+    cut = np.flatnonzero(idx[1:] - idx[:-1] > 1)  # np.diff(idx)
+    starts = np.concatenate([[0], cut + 1])
+    first, last = idx[starts], idx[np.concatenate([cut, [len(idx) - 1]])]
     ends = profile.position(np.concatenate([tau[first] - w - dtau, tau[last] + 3 * dtau]))
     i0 = np.maximum(np.searchsorted(grid, ends[:len(first)]) - 1, 0).tolist()
     i1 = np.minimum(np.searchsorted(grid, ends[len(first):]) + 2, len(grid)).tolist()
-    factor = (0.99 / np.maximum.reduceat(rho[idx], np.concatenate([[0], cut + 1]))).tolist()
-    new = cap.copy()
+    factor = (0.99 / np.maximum.reduceat(rho[idx], starts)).tolist()
+    new, sd_l = cap.tolist(), sd.tolist()  # np.minimum(new, sd * f) over each run, in floats
     for a, b, f in zip(i0, i1, factor):
-        new[a:b] = np.minimum(new[a:b], sd[a:b] * f)
+        for k in range(a, b):
+            v = sd_l[k] * f
+            if v < new[k]:
+                new[k] = v
+    new = np.array(new)
     return np.maximum(new, 1e-6)
 
 

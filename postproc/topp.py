@@ -95,7 +95,8 @@ def _rows(grid, d1, d2, d1_left, d2_left, acc):
 
 
 def _stage_bounds(alpha, B, b, A, delta):
-    """X_i (N,): the largest x at stage i from its own rows and x_{i+1} >= 0; and D (N, 12).
+    """X_i (N,): the largest x at stage i from its own rows and x_{i+1} >= 0; D (N, 12); and the
+    quotients A / alpha, B / alpha and 2 Delta A / D (N, 12; unmasked: inf or nan where a divisor is 0).
 
     A pair of rows k, m with u between ``-W - R x`` and ``W - R x`` (``W = A / alpha``,
     ``R = B / alpha``) gives ``x <= (W_k + W_m) / |R_k - R_m|`` (the division-free form of the module
@@ -104,15 +105,19 @@ def _stage_bounds(alpha, B, b, A, delta):
     k, m = _PAIRS
     has_u = alpha > 1e-200
     with np.errstate(divide="ignore", invalid="ignore"):
-        W = np.where(has_u, A / alpha, np.inf)
-        R = np.where(has_u, B / alpha, 0.0)
+        A_alpha, B_alpha = A / alpha, B / alpha
+        W = np.where(has_u, A_alpha, np.inf)
+        R = np.where(has_u, B_alpha, 0.0)
         Wt, Rt = np.ascontiguousarray(W.T), np.ascontiguousarray(R.T)  # (12, N): rows of the pairs
         pair = ((Wt[k] + Wt[m]) / np.abs(Rt[k] - Rt[m])).min(axis=0)  # inf / x = inf, x / 0 = inf
         own = _rowmin(np.where(~has_u & (b != 0), A / np.abs(b), np.inf))  # a row without u
-        D = alpha - 2 * delta[:, None] * B
-        # reaching x_{i+1} >= 0 against row k's upper bound on u, where D_k < 0
-        low = _rowmin(np.where(D < 0, -2 * delta[:, None] * A / D, np.inf))
-    return np.minimum(np.where(np.isnan(pair), np.inf, pair), np.minimum(own, low)), D
+        two_d = 2 * delta[:, None]
+        D = alpha - two_d * B
+        # reaching x_{i+1} >= 0 against row k's upper bound on u, where D_k < 0: -2 Delta A / D, as
+        # -(2 Delta A / D) (a sign, exact)
+        two_dA_D = two_d * A / D
+        low = _rowmin(np.where(D < 0, -two_dA_D, np.inf))
+    return np.minimum(np.where(np.isnan(pair), np.inf, pair), np.minimum(own, low)), D, A_alpha, B_alpha, two_dA_D
 
 
 def _keep(v0, v1, bound0, bound1):
@@ -125,24 +130,25 @@ def _keep(v0, v1, bound0, bound1):
     the kept lines and ``bound`` is the minimum over all.
     """
     n, L = v0.shape
-    a0 = np.concatenate([bound0[:, None], v0], axis=1)
-    a1 = np.concatenate([bound1[:, None], v1], axis=1)
+    # both ends at once: ends[e] (n, L + 1) is ``bound`` then the lines at end e
+    ends = np.empty((2, n, L + 1))
+    ends[0, :, 0], ends[1, :, 0] = bound0, bound1
+    ends[0, :, 1:], ends[1, :, 1:] = v0, v1
+    r = ends.argmin(axis=2)  # (2, n): the lowest at each end
     rows = np.arange(n)
-    idx = np.arange(1, L + 1)
-    keep = np.isfinite(v0) | np.isfinite(v1)
-    for end in (a0, a1):
-        r = np.argmin(end, axis=1)
-        r0, r1 = a0[rows, r][:, None], a1[rows, r][:, None]
-        below = (r0 <= v0) & (r1 <= v1) & ((r0 < v0) | (r1 < v1) | (r[:, None] < idx))
-        keep &= ~below
-    return keep
+    r0, r1 = ends[0][rows, r][..., None], ends[1][rows, r][..., None]  # (2, n, 1): its values at both ends
+    below = (r0 <= v0) & (r1 <= v1) & ((r0 < v0) | (r1 < v1) | (r[..., None] < np.arange(1, L + 1)))
+    return (np.isfinite(v0) | np.isfinite(v1)) & ~(below[0] | below[1])
 
 
 def _flat(mask, a, b) -> list:
     """Per stage, the kept entries of two (N, L) arrays as a list of (a, b) pairs."""
-    off = np.concatenate([[0], np.cumsum(mask.sum(axis=1))]).tolist()
     pairs = list(zip(a[mask].tolist(), b[mask].tolist()))
-    return [pairs[i:j] for i, j in zip(off[:-1], off[1:])]
+    out, i = [], 0
+    for j in mask.sum(axis=1).cumsum().tolist():  # each stage's end in pairs
+        out.append(pairs[i:j])
+        i = j
+    return out
 
 
 class ToppProblem:
@@ -167,19 +173,20 @@ class ToppProblem:
         alpha, B, b, A, delta = _rows(grid, d1, d2, d1_left, d2_left, acc)
         self.N = len(delta)
         self.two_d = 2 * delta
-        self._X, D = _stage_bounds(alpha, B, b, A, delta)
+        self._X, D, A_alpha, B_alpha, two_dA_D = _stage_bounds(alpha, B, b, A, delta)
         pos = D > 0
         use = alpha > _TINY_1D
         with np.errstate(divide="ignore", invalid="ignore"):
             # backward: x_i <= slope_k H_{i+1} + icpt_k for D_k > 0
             self._slope = np.where(pos, alpha / D, 0.0)
-            self._icpt = np.where(pos, self.two_d[:, None] * A / D, np.inf)
-            # forward: u <= W_k - R_k x for alpha_k > 1e-10 (and u >= -W_k - R_k x)
-            self._W = np.where(use, A / alpha, np.inf)
-            self._R = np.where(use, B / alpha, 0.0)
+            self._icpt = np.where(pos, two_dA_D, np.inf)
+        # forward: u <= W_k - R_k x for alpha_k > 1e-10 (and u >= -W_k - R_k x)
+        self._W = np.where(use, A_alpha, np.inf)
+        self._R = np.where(use, B_alpha, 0.0)
         self._negWt, self._Rt = np.ascontiguousarray(-self._W.T), np.ascontiguousarray(self._R.T)  # (12, N)
         self._two_d_l = self.two_d.tolist()
-        self._back = self._back_X = self._fwd = self._fwd_H = None  # the lines kept, and for what
+        # the lines kept (backward: per stage from the last to the first; forward: from the first), and for what
+        self._back = self._back_X = self._fwd = self._fwd_H = None
 
     def controllable(self, cap) -> list:
         """The upper ends H (list, N+1) of the controllable sets K_i = [0, H_i] under the caps
@@ -188,17 +195,16 @@ class ToppProblem:
         X = np.minimum(self._X, np.asarray(cap, float)[:-1] ** 2)
         # for H_{i+1} in [0, X_{i+1}], only the lines that can be the minimum somewhere count; the
         # lines kept for larger X still hold every one that can (the time law only lowers caps)
-        if self._back is None or not np.all(X <= self._back_X):
+        if self._back is None or not (X <= self._back_X).all():
             hmax = np.append(X[1:], 0.0)
             keep = _keep(self._icpt, self._slope * hmax[:, None] + self._icpt, X, X)
-            self._back, self._back_X = _flat(keep, self._slope, self._icpt), X
-        lines = self._back
-        X_l = X.tolist()
-        H = [0.0] * (self.N + 1)
+            self._back, self._back_X = _flat(keep, self._slope, self._icpt)[::-1], X
+        # the stages from the last to the first, each H_i from H_{i+1} (h)
+        N = self.N
+        H = [0.0] * (N + 1)
         h = 0.0
-        for i in range(self.N - 1, -1, -1):
-            best = X_l[i]
-            for sl, ic in lines[i]:
+        for i, best, lines in zip(range(N - 1, -1, -1), X.tolist()[::-1], self._back):
+            for sl, ic in lines:
                 v = sl * h + ic
                 if v < best:
                     best = v
@@ -214,28 +220,25 @@ class ToppProblem:
         W, R, two_d = self._W, self._R, self.two_d
         # u_i = min(min_k (W_k - R_k x_i), (H_{i+1} - x_i) / (2 Delta_i)): for x_i in [0, H_i],
         # only the rows that can be that minimum somewhere (those kept for larger H hold them)
-        if self._fwd is None or not np.all(Ha <= self._fwd_H):
+        if self._fwd is None or not (Ha <= self._fwd_H).all():
             with np.errstate(invalid="ignore"):
                 v1 = W - R * Ha[:-1, None]
             keep = _keep(W, v1, Ha[1:] / two_d, (Ha[1:] - Ha[:-1]) / two_d)
             self._fwd, self._fwd_H = _flat(keep, W, R), Ha
-        rows = self._fwd
-        two_d_l = self._two_d_l
+        shrink_abs, shrink_rel = _SHRINK_ABS, _SHRINK_REL
         N = self.N
         xs = [0.0] * (N + 1)
         us = [0.0] * N
         x = 0.0
-        for i in range(N):
-            hn = H[i + 1]
-            td = two_d_l[i]
+        for i, hn, td, rows in zip(range(N), H[1:], self._two_d_l, self._fwd):
             up = (hn - x) / td
-            for w, r in rows[i]:
+            for w, r in rows:
                 v = w - r * x
                 if v < up:
                     up = v
             us[i] = up
             xn = x + td * up
-            a, b = xn - _SHRINK_ABS, _SHRINK_REL * xn  # x' = max(a, b), then into [0, H_{i+1}]
+            a, b = xn - shrink_abs, shrink_rel * xn  # x' = max(a, b), then into [0, H_{i+1}]
             x = a if a >= b else b
             if x > hn:
                 x = hn
@@ -247,10 +250,10 @@ class ToppProblem:
         xa = np.array(xs)
         with np.errstate(invalid="ignore"):
             lo = np.maximum(-xa[:-1] / two_d, (self._negWt - self._Rt * xa[:-1]).max(axis=0))
-        if np.any(lo > np.array(us)):
+        if (lo > np.array(us)).any():
             xa = _forward_with_retries(H, W, R, two_d)
             if xa is None:
-                return np.full(N + 1, np.nan)
+                return np.full(self.N + 1, np.nan)
         sd = np.sqrt(xa)
         sd[0] = sd[-1] = 0.0
         return sd
