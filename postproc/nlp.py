@@ -1695,7 +1695,8 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
     why = _spec_violation(W_raw, path_raw, spec, Ftcp, W_raw, s_plane, limits, gi)
 
     def result(status, ret, W, path, cert, iters, rounds, t_solve, nslots, reason):
-        T0, T1 = _tcp_poses(W_raw, Ftcp), _tcp_poses(W, Ftcp)
+        T0 = _tcp_poses(W_raw, Ftcp)
+        T1 = T0 if W is W_raw else _tcp_poses(W, Ftcp)
         W = np.array(W, float)
         W.setflags(write=False)
         return NudgeResult(status, ret, W, path, float(np.abs(W - W_raw).max()),
