@@ -28,25 +28,21 @@ from safety import InvalidInputError
 __all__ = ["JointPath", "Spline", "path_knots", "not_a_knot"]
 
 
-def _tridiagonal_solve(dl: np.ndarray, d: np.ndarray, du: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """x with A x = b for the tridiagonal A (sub-diagonal dl (n-1,), diagonal d (n,), super-diagonal
-    du (n-1,)), b (n, k): Gaussian elimination with partial pivoting, in LAPACK ``dgtsv``'s order of
-    operations (what scipy's ``solve_banded((1, 1), ...)`` calls).
-
-    The rows of b are Python lists of floats: the same IEEE double operations, in the same order,
-    as numpy's on each row (no fused multiply-add), without a numpy call per row."""
+def _tridiagonal_factor(d: list, du: list, dl: list) -> tuple:
+    """The elimination of :func:`_tridiagonal_solve` on the matrix alone (Python lists of floats:
+    diagonal d (n,), super-diagonal du (n,), padded with a 0.0, sub-diagonal dl (n-1,); changed in
+    place): LAPACK ``dgtsv``'s row interchanges and multipliers, and the factors d, du, dl that its
+    back-substitution reads. What :func:`_tridiagonal_apply` needs for any right-hand side."""
     n = len(d)
-    d, du, dl = [float(v) for v in d], [float(v) for v in du] + [0.0], [float(v) for v in dl]
-    B = np.array(b, dtype=float)
-    rows = B.reshape(n, -1).tolist()
+    swaps, facts = [], []
     for i in range(n - 1):
         if abs(d[i]) >= abs(dl[i]):  # no row interchange
             if d[i] == 0.0:
                 raise np.linalg.LinAlgError("singular spline system")
             fact = dl[i] / d[i]
             d[i + 1] = d[i + 1] - fact * du[i]
-            rows[i + 1] = [x - fact * y for x, y in zip(rows[i + 1], rows[i])]
             dl[i] = 0.0
+            swaps.append(False)
         else:  # interchange rows i and i + 1
             fact = d[i] / dl[i]
             d[i] = dl[i]
@@ -56,20 +52,60 @@ def _tridiagonal_solve(dl: np.ndarray, d: np.ndarray, du: np.ndarray, b: np.ndar
                 dl[i] = du[i + 1]
                 du[i + 1] = -fact * dl[i]
             du[i] = temp
-            old = rows[i]
-            rows[i] = rows[i + 1]
-            rows[i + 1] = [x - fact * y for x, y in zip(old, rows[i])]
+            swaps.append(True)
+        facts.append(fact)
     if d[n - 1] == 0.0:
         raise np.linalg.LinAlgError("singular spline system")
+    return any(swaps), swaps, facts, d, du, dl
+
+
+def _tridiagonal_apply(factor: tuple, B: np.ndarray) -> np.ndarray:
+    """x (n, k) with A x = B (n, k) from :func:`_tridiagonal_factor`'s factorisation of A: the
+    operations of ``dgtsv`` on each column of B, in its order, on Python floats (one loop per
+    column, no numpy call per row)."""
+    any_swap, swaps, facts, d, du, dl = factor
+    n = len(d)
     dn = d[n - 1]
-    rows[n - 1] = [x / dn for x in rows[n - 1]]
     if n > 1:
-        u, dd = du[n - 2], d[n - 2]
-        rows[n - 2] = [(x - u * y) / dd for x, y in zip(rows[n - 2], rows[n - 1])]
-    for i in range(n - 3, -1, -1):
-        u, ll, dd = du[i], dl[i], d[i]
-        rows[i] = [(x - u * y - ll * z) / dd for x, y, z in zip(rows[i], rows[i + 1], rows[i + 2])]
-    return np.array(rows, dtype=float).reshape(B.shape)
+        u2, d2 = du[n - 2], d[n - 2]
+        back = list(zip(du[n - 3::-1], dl[n - 3::-1], d[n - 3::-1])) if n > 2 else []
+    cols = []
+    for r in B.T.tolist():
+        if any_swap:
+            for i, (swap, f) in enumerate(zip(swaps, facts)):
+                if swap:
+                    r[i], r[i + 1] = r[i + 1], r[i] - f * r[i + 1]
+                else:
+                    r[i + 1] = r[i + 1] - f * r[i]
+        else:
+            prev = r[0]
+            for i, f in enumerate(facts, 1):
+                prev = r[i] = r[i] - f * prev
+        x2 = r[n - 1] / dn
+        col = [x2]
+        if n > 1:
+            x1 = (r[n - 2] - u2 * x2) / d2
+            col.append(x1)
+            for v, (u, ll, dd) in zip(r[n - 3::-1], back):
+                x1, x2 = (v - u * x1 - ll * x2) / dd, x1
+                col.append(x1)
+        col.reverse()
+        cols.append(col)
+    return np.ascontiguousarray(np.array(cols, dtype=float).T)
+
+
+def _tridiagonal_solve(dl: np.ndarray, d: np.ndarray, du: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with A x = b for the tridiagonal A (sub-diagonal dl (n-1,), diagonal d (n,), super-diagonal
+    du (n-1,)), b (n, k): Gaussian elimination with partial pivoting, in LAPACK ``dgtsv``'s order of
+    operations (what scipy's ``solve_banded((1, 1), ...)`` calls).
+
+    On Python floats (:func:`_tridiagonal_factor`, :func:`_tridiagonal_apply`): the same IEEE
+    double operations, in the same order, as numpy's on each row (no fused multiply-add), without a
+    numpy call per row."""
+    n = len(d)
+    factor = _tridiagonal_factor([float(v) for v in d], [float(v) for v in du] + [0.0], [float(v) for v in dl])
+    B = np.array(b, dtype=float)
+    return _tridiagonal_apply(factor, B.reshape(n, -1)).reshape(B.shape)
 
 
 def not_a_knot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -94,24 +130,21 @@ def not_a_knot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
         A[2, 1] = A[2, 2] = 1.0
         b = np.stack([2 * slope[0], 3 * (dxr[0] * slope[1] + dxr[1] * slope[0]), 2 * slope[1]])
         s = np.linalg.solve(A, b)
-    else:
-        d = np.zeros(n)
-        du = np.zeros(n - 1)
-        dl = np.zeros(n - 1)
-        d[1:-1] = 2 * (dx[:-1] + dx[1:])
-        du[1:] = dx[:-1]
-        dl[:-1] = dx[1:]
+    else:  # the system from the knots alone, as Python floats (the values numpy's would have)
+        xl = x.tolist()
+        dxl = [b - a for a, b in zip(xl, xl[1:])]
+        e0, e1 = xl[2] - xl[0], xl[-1] - xl[-3]
+        d = [dxl[1]] + [2 * (a + b) for a, b in zip(dxl, dxl[1:])] + [dxl[-2]]
+        du = [e0] + dxl[:-1] + [0.0]
+        dl = dxl[1:] + [e1]
+        factor = _tridiagonal_factor(d, du, dl)
         b = np.empty((n, y.shape[1]))
         b[1:-1] = 3 * (dxr[1:] * slope[:-1] + dxr[:-1] * slope[1:])
-        d[0] = dx[1]
-        du[0] = x[2] - x[0]
-        e = x[2] - x[0]
-        b[0] = ((dxr[0] + 2 * e) * dxr[1] * slope[0] + dxr[0] ** 2 * slope[1]) / e
-        d[-1] = dx[-2]
-        dl[-1] = x[-1] - x[-3]
-        e = x[-1] - x[-3]
-        b[-1] = (dxr[-1] ** 2 * slope[-2] + (2 * e + dxr[-1]) * dxr[-2] * slope[-1]) / e
-        s = _tridiagonal_solve(dl, d, du, b)
+        h0, h1 = dxl[0], dxl[1]
+        b[0] = ((h0 + 2 * e0) * h1 * slope[0] + h0 * h0 * slope[1]) / e0
+        h0, h1 = dxl[-1], dxl[-2]
+        b[-1] = (h0 * h0 * slope[-2] + (2 * e1 + h0) * h1 * slope[-1]) / e1
+        s = _tridiagonal_apply(factor, b)
     t = (s[:-1] + s[1:] - 2 * slope) / dxr
     c = np.empty((4, n - 1, y.shape[1]))
     c[0] = t / dxr
@@ -122,13 +155,21 @@ def not_a_knot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def _derivative_factors(k: int, nu: int) -> np.ndarray:
-    """The factors (k,) of the nu-th derivative's coefficients: d^nu/ds^nu s^p = p (p-1) ...
-    (p-nu+1) s^(p-nu), p = k - j + nu - 1 for row j."""
-    factor = np.ones(k)
-    for j in range(k):
-        p = k - j + nu - 1
-        factor[j] = np.prod(np.arange(p - nu + 1, p + 1, dtype=float))
+    """The factors (k, 1, 1) of the nu-th derivative's coefficients: d^nu/ds^nu s^p = p (p-1) ...
+    (p-nu+1) s^(p-nu), p = k - j + nu - 1 for row j (read-only, computed once per (k, nu))."""
+    factor = _FACTORS.get((k, nu))
+    if factor is None:
+        factor = np.ones(k)
+        for j in range(k):
+            p = k - j + nu - 1
+            factor[j] = np.prod(np.arange(p - nu + 1, p + 1, dtype=float))
+        factor = factor[:, None, None]
+        factor.setflags(write=False)
+        _FACTORS[(k, nu)] = factor
     return factor
+
+
+_FACTORS: dict = {}
 
 
 class Spline:
@@ -145,7 +186,7 @@ class Spline:
         k = self.c.shape[0] - nu
         if k <= 0:
             return Spline(np.zeros((1,) + self.c.shape[1:]), self.x, self.order + nu)
-        return Spline(self.c[:k] * _derivative_factors(k, nu)[:, None, None], self.x, self.order + nu)
+        return Spline(self.c[:k] * _derivative_factors(k, nu), self.x, self.order + nu)
 
     def __call__(self, s) -> np.ndarray:
         s = np.asarray(s, dtype=float)
@@ -153,7 +194,7 @@ class Spline:
         i = np.clip(np.searchsorted(self.x, flat, side="right") - 1, 0, len(self.x) - 2)
         h = (flat - self.x[i])[:, None]
         c = self.c
-        out = c[-1][i].copy()
+        out = c[-1][i]  # a new array (an index array's gather)
         z = h
         for j in range(c.shape[0] - 2, -1, -1):
             out += c[j][i] * z
@@ -189,6 +230,17 @@ def _check_waypoints(waypoints, name: str = "waypoints") -> np.ndarray:
     return W
 
 
+def _check_knots(W: np.ndarray, knots) -> np.ndarray:
+    """The knots (m,) of a path through W (m, 6): ``knots`` checked (strictly increasing from 0 to
+    1), or :func:`path_knots` of W where ``knots`` is None."""
+    k = path_knots(W) if knots is None else np.asarray(knots, dtype=float)
+    if k.shape != (len(W),) or not np.all(np.isfinite(k)) or not np.all(np.diff(k) > 0) \
+            or abs(k[0]) > 1e-12 or abs(k[-1] - 1) > 1e-12:
+        raise InvalidInputError("knots", f"{len(W)} strictly increasing values from 0 to 1",
+                                np.asarray(knots).tolist())
+    return k
+
+
 class JointPath:
     """Cubic spline q(s), s in [0, 1], through waypoints W (m, 6) at knots (m,).
 
@@ -206,11 +258,7 @@ class JointPath:
 
     def __init__(self, waypoints, knots=None, breaks=()):
         W = _check_waypoints(waypoints)
-        k = path_knots(W) if knots is None else np.asarray(knots, dtype=float)
-        if k.shape != (len(W),) or not np.all(np.isfinite(k)) or not np.all(np.diff(k) > 0) \
-                or abs(k[0]) > 1e-12 or abs(k[-1] - 1) > 1e-12:
-            raise InvalidInputError("knots", f"{len(W)} strictly increasing values from 0 to 1",
-                                    np.asarray(knots).tolist())
+        k = _check_knots(W, knots)
         self.waypoints = W.copy()
         self.knots = k.copy()
         self.waypoints.setflags(write=False)
@@ -254,19 +302,23 @@ class JointPath:
         i = np.clip(np.searchsorted(x, flat, side="right") - 1, 0, len(x) - 2)
         h = (flat - x[i])[:, None]
         z = [None, h]  # the powers of h as Spline.__call__ forms them: h, h * h, (h * h) * h
-        for _ in range(2):
+        for _ in range(2 - min(orders, default=3)):
             z.append(z[-1] * h)
         if self._stacked is None:  # every order's coefficients, one array: one gather serves all
             self._stacked = np.concatenate([d.c for d in self._derivs], axis=0)
         c = np.take(self._stacked, i, axis=1)
         out = []
+        shape = s.shape + (6,)
         for order in orders:
             k = 4 - order
             first = (0, 4, 7, 9)[order]
-            r = c[first + k - 1].copy()
-            for j in range(k - 2, -1, -1):
-                r += c[first + j] * z[k - 1 - j]
-            out.append(r.reshape(s.shape + (6,)))
+            if k == 1:
+                r = c[first].copy()
+            else:  # Spline.__call__'s sum: the constant term plus c_j z, lowest power first
+                r = c[first + k - 1] + c[first + k - 2] * h
+                for j in range(k - 3, -1, -1):
+                    r += c[first + j] * z[k - 1 - j]
+            out.append(r.reshape(shape))
         return out
 
     @property

@@ -38,7 +38,7 @@ import numpy as np
 
 from safety import EditMPError, InvalidInputError, fk_batch, joint_poses, load_ur5
 
-from .path import JointPath
+from .path import JointPath, _check_knots
 
 __all__ = ["MAX_STEP", "STEP", "Check", "Joint", "Line", "PathLaw", "PathLawError", "TaskPath", "branches",
            "ik_along", "ik_points", "realise"]
@@ -624,8 +624,7 @@ def realise(law: PathLaw) -> TaskPath:
             passes.append(at)
         else:
             W = piece.waypoints
-            jp = JointPath(W, piece.knots)
-            Qs.append((W, jp.knots))
+            Qs.append((W, _check_knots(W, piece.knots)))  # the knots JointPath(W, piece.knots) would have
             breaks_local.append([])
             passes.append({j: j for j in range(len(W))})
         if i:
