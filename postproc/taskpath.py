@@ -203,9 +203,10 @@ class PathLaw:
 
 def _log_so3(R: np.ndarray) -> np.ndarray:
     """Rotation vectors (..., 3) of rotations R (..., 3, 3) (angles below pi)."""
-    c = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0)
+    c = np.minimum(np.maximum((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1.0), 1.0)
     ang = np.arccos(c)
-    w = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    Rf = R.reshape(R.shape[:-2] + (9,))  # entries (0,1) (0,2) (1,0) (1,2) (2,0) (2,1): 1 2 3 5 6 7
+    w = Rf[..., [7, 2, 3]] - Rf[..., [5, 6, 1]]
     s = np.sin(ang)
     k = np.where(s > 1e-9, ang / (2 * np.maximum(s, 1e-300)), 0.5 + ang**2 / 12)
     return w * k[..., None]
@@ -233,13 +234,24 @@ def branches(q: np.ndarray) -> np.ndarray:
 
 def _branches_of(q: np.ndarray, J: np.ndarray) -> np.ndarray:
     """:func:`branches` of q (n, 6) from its joint poses J (n, 6, 4, 4)."""
-    ch = load_ur5().chain
-    lift = ch.placements[1, :3, :3] @ ch.axes[1]
-    reach = np.cross(lift, ch.axes[0])
+    reach = _reach(load_ur5().chain)
     # wrist_1's origin in the pan joint's frame, along the reach: (R0^T (p3 - p0)) . reach = (p3 - p0) . R0 reach
     side = ((J[:, 3, :3, 3] - J[:, 0, :3, 3])[:, None, :] @ (J[:, 0, :3, :3] @ reach)[:, :, None])[:, 0, 0]
-    sg = lambda v: np.where(v >= 0, 1, -1)  # noqa: E731
-    return np.stack([sg(side), sg(np.sin(q[:, 2])), sg(np.sin(q[:, 4]))], 1)
+    return np.where(np.stack([side, np.sin(q[:, 2]), np.sin(q[:, 4])], 1) >= 0, 1, -1)
+
+
+def _reach(ch) -> np.ndarray:
+    """The pan joint's reach direction (3,) of the chain ``ch`` (the lift axis crossed with the pan
+    axis), computed once per chain."""
+    hit = _REACH.get("chain")
+    if hit is None or hit[0] is not ch:
+        lift = ch.placements[1, :3, :3] @ ch.axes[1]
+        hit = (ch, np.cross(lift, ch.axes[0]))
+        _REACH["chain"] = hit
+    return hit[1]
+
+
+_REACH: dict = {}
 
 
 # The UR5's closed-form IK, used as the predictor of the Newton steps (:func:`_ik_solve`): its DH
@@ -261,7 +273,7 @@ def _closed_form(R: np.ndarray, p: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
     R2, q_ref2 = np.concatenate([R, R]), np.concatenate([q_ref, q_ref])
     z6 = R2[:, :, 2]
     p5 = np.concatenate([p, p]) - d6 * z6  # wrist_3's origin
-    shoulder = np.where(-(a2 * np.cos(q_ref2[:, 1]) + a3 * np.cos(q_ref2[:, 1] + q_ref2[:, 2])) >= 0, 1.0, -1.0)
+    shoulder = -(a2 * np.cos(q_ref2[:, 1]) + a3 * np.cos(q_ref2[:, 1] + q_ref2[:, 2])) >= 0  # its sign is +1
     elbow = np.where(np.sin(q_ref2[:, 2]) >= 0, 1.0, -1.0)
     wrist = np.where(np.sin(q_ref2[:, 4]) >= 0, 1.0, -1.0)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -271,7 +283,7 @@ def _closed_form(R: np.ndarray, p: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
         s1, c1 = np.sin(q1), np.cos(q1)
         # R_01^T R_06 = Rz(q2 + q3 + q4) Ry(-q5) Rz(q6): its last row is z1^T R_06, z1 = (s1, -c1, 0)
         m2 = s1[:, None] * R2[:, 0, :] - c1[:, None] * R2[:, 1, :]
-        q5 = wrist * np.arccos(np.clip(m2[:, 2], -1.0, 1.0))
+        q5 = wrist * np.arccos(np.minimum(np.maximum(m2[:, 2], -1.0), 1.0))
         s5 = np.sin(q5)
         q6 = np.arctan2(-m2[:, 1] / s5, m2[:, 0] / s5)
         a = np.arctan2(z6[:, 2] / -s5, (c1 * z6[:, 0] + s1 * z6[:, 1]) / -s5)  # q2 + q3 + q4
@@ -283,7 +295,7 @@ def _closed_form(R: np.ndarray, p: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
         q2 = np.arctan2(py, px) - np.arctan2(a3 * np.sin(q3), a2 + a3 * np.cos(q3))
         q = np.stack([q1, q2, q3, a - q2 - q3, q5, q6], 1)
         q = q_ref2 + (q - q_ref2 + np.pi) % (2 * np.pi) - np.pi  # each joint the turn nearest the reference
-        dist = np.where(np.where(-px >= 0, 1.0, -1.0) == shoulder, np.abs(q - q_ref2).max(1), np.inf)
+        dist = np.where((-px >= 0) == shoulder, np.abs(q - q_ref2).max(1), np.inf)
     # both solutions can lie on the branch (its shoulder sign is the wrist's side, not the choice of
     # q1): the one nearer the reference
     qa, qb, da, db = q[:n], q[n:], dist[:n], dist[n:]
@@ -330,7 +342,7 @@ def _predict(R: np.ndarray, P: np.ndarray, seeds: np.ndarray, Ft: np.ndarray) ->
     if not _predictor_ok():
         return seeds, False
     # tool0's pose from the TCP's: T_tcp = T_6 Ft with Ft = flange @ tcp, T_tool0 = T_6 flange
-    G = np.linalg.solve(Ft, load_ur5().chain.flange)  # T_tool0 = T_tcp G
+    G = _tool0_from_tcp(Ft)  # T_tool0 = T_tcp G
     Rt = R @ G[:3, :3]
     pt = P + R @ G[:3, 3]
     with np.errstate(invalid="ignore"):
@@ -339,6 +351,25 @@ def _predict(R: np.ndarray, P: np.ndarray, seeds: np.ndarray, Ft: np.ndarray) ->
     if not near.any():
         return seeds, False
     return np.where(near[:, None], q, seeds), True
+
+
+def _tool0_from_tcp(Ft: np.ndarray) -> np.ndarray:
+    """G (4, 4) = Ft^-1 flange (``np.linalg.solve``), tool0's pose in the TCP's frame; the last few
+    kept by the bytes of Ft and the robot (a plan uses one or two TCPs)."""
+    flange = load_ur5().chain.flange
+    key = (Ft.tobytes(), id(flange))
+    hit = _G.get(key)
+    if hit is None or hit[0] is not flange:
+        if len(_G) > 16:
+            _G.clear()
+        hit = (flange, np.linalg.solve(Ft, flange))
+        _G[key] = hit
+    return hit[1]
+
+
+_G: dict = {}
+_DAMPING = 1e-10 * np.eye(6)  # the Levenberg term of the Newton steps
+_DAMPING.setflags(write=False)
 
 
 def ik_along(R, P, seeds, tcp, max_iter: int = 30, tol: float = IK_TOL) -> tuple[np.ndarray, float]:
@@ -381,7 +412,7 @@ def _ik_solve(R, P, seeds, tcp, max_iter: int = 30, tol: float = IK_TOL):
             return q, res, Tj
         J = _jacobian(Tj, T)
         JT = np.swapaxes(J, -1, -2)
-        dq = np.linalg.solve(J @ JT + 1e-10 * np.eye(6), e[..., None])
+        dq = np.linalg.solve(J @ JT + _DAMPING, e[..., None])
         dq = (JT @ dq)[..., 0]
         step = np.abs(dq).max(1, keepdims=True)
         q = q + dq * np.minimum(1.0, 0.3 / np.maximum(step, 1e-300))
@@ -435,7 +466,7 @@ def _line_samples(line: Line):
     arcs = {}
     stops = set(line.stops)
     for i in range(1, k - 1):
-        c = float(np.clip(u[i - 1] @ u[i], -1.0, 1.0))
+        c = min(max(float(u[i - 1] @ u[i]), -1.0), 1.0)
         phi = math.acos(c)
         if phi < 1e-6 or i in stops:
             continue
@@ -446,18 +477,31 @@ def _line_samples(line: Line):
         t_max = line.blend[i] * math.tan(phi / 2) / (1 - math.cos(phi / 2))
         t[i] = min(t_max, 0.45 * L[i - 1], 0.45 * L[i])
         arcs[i] = phi
-    X, frac, seg = [P[:1]], [np.zeros(1)], [np.zeros(1, int)]
+    # the straight part of each segment i, along its chord from t[i] to L[i] - t[i + 1]: m_i samples
+    # (its start is the last sample already: P[0] or an arc's end), np.linspace's values, all at once
+    tl, Ll = t.tolist(), L.tolist()
+    lo = tl[:-1]
+    hi = [Li - tn for Li, tn in zip(Ll, tl[1:])]
+    m = [max(int(math.ceil((b - a) / STEP)), 1) for a, b in zip(lo, hi)]
+    segs = np.repeat(np.arange(k - 1), m)
+    lam = _linspaces(lo, hi, m)
+    X_line = P[segs] + lam[:, None] * u[segs]
+    frac_line = lam / L[segs]
+    if not arcs:
+        X, frac, seg = [P[:1], X_line], [np.zeros(1), frac_line], [np.zeros(1, int), segs]
+    else:
+        cut = np.cumsum(m)[:-1]
+        X_parts, frac_parts, seg_parts = np.split(X_line, cut), np.split(frac_line, cut), np.split(segs, cut)
+        X, frac, seg = [P[:1]], [np.zeros(1)], [np.zeros(1, int)]
     at = {0: 0}
     n = 1
     stop_samples = []
     for i in range(k - 1):
-        a, b = t[i], L[i] - t[i + 1]  # the straight part of segment i, along its chord
-        m = max(int(math.ceil((b - a) / STEP)), 1)
-        lam = np.linspace(a, b, m + 1)[1:]  # its start is the last sample already (P[0] or an arc's end)
-        X.append(P[i] + lam[:, None] * u[i])
-        frac.append(lam / L[i])
-        seg.append(np.full(len(lam), i))
-        n += len(lam)
+        if arcs:
+            X.append(X_parts[i])
+            frac.append(frac_parts[i])
+            seg.append(seg_parts[i])
+        n += m[i]
         if t[i + 1] == 0:
             at[i + 1] = n - 1
             if i + 1 in stops:
@@ -470,7 +514,7 @@ def _line_samples(line: Line):
             C = P[i + 1] + bis / np.linalg.norm(bis) * (r / math.cos(phi / 2))
             va, vb = T1 - C, T2 - C
             ma = max(int(math.ceil(phi / ARC_STEP)), int(math.ceil(r * phi / STEP)), 4)
-            s = np.linspace(0, 1, ma + 1)[1:]
+            s = _linspaces([0.0], [1.0], [ma])
             sp = math.sin(phi)
             arc = C + (np.sin((1 - s) * phi)[:, None] * va + np.sin(s * phi)[:, None] * vb) / sp
             X.append(arc)
@@ -479,6 +523,21 @@ def _line_samples(line: Line):
             seg.append(np.where(s < 0.5, i, i + 1))
             n += len(s)
     return np.concatenate(X), np.concatenate(frac), np.concatenate(seg), sorted(stop_samples), at
+
+
+def _linspaces(a: list, b: list, m: list) -> np.ndarray:
+    """``np.concatenate([np.linspace(a_i, b_i, m_i + 1)[1:] for ...])`` for floats a, b and counts
+    m_i >= 1, bit for bit: linspace's arithmetic (j times the step (b_i - a_i) / m_i, plus a_i; the
+    last one b_i) in one pass."""
+    step = [(bi - ai) / mi for ai, bi, mi in zip(a, b, m)]
+    if 0.0 in step:  # linspace's own handling of a zero step
+        return np.concatenate([np.linspace(ai, bi, mi + 1)[1:] for ai, bi, mi in zip(a, b, m)])
+    ends = np.cumsum(m)
+    j = np.arange(1, int(ends[-1]) + 1) - np.repeat(ends - m, m)  # 1..m_i within each segment
+    y = j.astype(float) * np.repeat(step, m)
+    y += np.repeat(a, m)
+    y[ends - 1] = b
+    return y
 
 
 def _realise_line(line: Line, tcp: np.ndarray, where: str):
