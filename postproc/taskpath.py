@@ -75,11 +75,25 @@ def _points(name: str, value, ncol: int, min_len: int) -> np.ndarray:
 
 def _rotation(name: str, R) -> np.ndarray:
     R = np.array(R, dtype=float)
-    if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not np.allclose(R.T @ R, np.eye(3), atol=1e-6) \
-            or np.linalg.det(R) < 0:
+    # np.allclose(R.T @ R, I, atol=1e-6)'s test, element by element; then the sign of the determinant
+    # of a matrix that close to orthogonal (|det| within 1e-4 of 1): the triple product's
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not np.all(np.abs(R.T @ R - _EYE3) <= _ORTHO_TOL) \
+            or _triple(R.tolist()) < 0:
         raise InvalidInputError(name, "a 3x3 rotation matrix", R.tolist() if R.size < 20 else f"shape {R.shape}")
     R.setflags(write=False)
     return R
+
+
+_EYE3 = np.eye(3)
+_ORTHO_TOL = 1e-6 + 1e-5 * _EYE3  # np.allclose's atol + rtol |I|
+_EYE3.setflags(write=False)
+_ORTHO_TOL.setflags(write=False)
+
+
+def _triple(R: list) -> float:
+    """(R_0 x R_1) . R_2 of the rows of a 3x3 matrix: its determinant."""
+    (a, b, c), (d, e, f), (g, h, i) = R
+    return (b * f - c * e) * g + (c * d - a * f) * h + (a * e - b * d) * i
 
 
 @dataclass(frozen=True)
@@ -406,12 +420,12 @@ def _ik_solve(R, P, seeds, tcp, max_iter: int = 30, tol: float = IK_TOL):
     for it in range(max_iter):
         Tj = joint_poses(q)
         T = Tj[:, 5] @ Ft
-        e = np.concatenate([P - T[:, :3, 3], _log_so3(R @ np.swapaxes(T[:, :3, :3], -1, -2))], axis=1)
+        e = np.concatenate([P - T[:, :3, 3], _log_so3(R @ T[:, :3, :3].transpose(0, 2, 1))], axis=1)
         res = float(np.abs(e).max()) if len(e) else 0.0
         if res < tol and not (polish and it == 0):
             return q, res, Tj
         J = _jacobian(Tj, T)
-        JT = np.swapaxes(J, -1, -2)
+        JT = J.transpose(0, 2, 1)
         dq = np.linalg.solve(J @ JT + _DAMPING, e[..., None])
         dq = (JT @ dq)[..., 0]
         step = np.abs(dq).max(1, keepdims=True)
@@ -621,11 +635,11 @@ class TaskPath:
             elif c.kind == "orientation":
                 Rr = piece.rotation if c.ref is None else c.ref
                 cosang = (np.einsum("nij,ij->n", T[idx, :3, :3], Rr) - 1) / 2
-                vals = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
+                vals = np.degrees(np.arccos(np.minimum(np.maximum(cosang, -1.0), 1.0)))
             elif c.kind in ("axis", "end_axis"):
                 Rr = c.ref if c.ref is not None else self.law.pieces[-1 if c.piece is None else c.piece].rotation
                 zr = Rr[:, 2] if Rr.shape == (3, 3) else Rr / np.linalg.norm(Rr)
-                vals = np.degrees(np.arccos(np.clip(T[idx, :3, 2] @ zr, -1, 1)))
+                vals = np.degrees(np.arccos(np.minimum(np.maximum(T[idx, :3, 2] @ zr, -1.0), 1.0)))
             else:  # end
                 vals = np.linalg.norm(p[idx] - c.ref, axis=1)
             out.append((c, idx, vals))
@@ -658,9 +672,9 @@ def _polyline_distance(x: np.ndarray, P: np.ndarray) -> np.ndarray:
     a, b = P[:-1], P[1:]
     d = b - a
     L2 = np.maximum((d * d).sum(1), 1e-300)
-    lam = np.clip(np.einsum("nkj,kj->nk", x[:, None, :] - a[None], d) / L2, 0.0, 1.0)
-    foot = a[None] + lam[..., None] * d[None]
-    return np.linalg.norm(x[:, None, :] - foot, axis=2).min(1)
+    lam = np.minimum(np.maximum(np.einsum("nkj,kj->nk", x[:, None, :] - a[None], d) / L2, 0.0), 1.0)
+    D = x[:, None, :] - (a[None] + lam[..., None] * d[None])  # to the foot points
+    return np.sqrt(np.add.reduce(D * D, axis=2)).min(1)  # np.linalg.norm(D, axis=2)'s arithmetic
 
 
 def realise(law: PathLaw) -> TaskPath:
