@@ -191,7 +191,7 @@ class Spline:
     def __call__(self, s) -> np.ndarray:
         s = np.asarray(s, dtype=float)
         flat = s.reshape(-1)
-        i = np.clip(np.searchsorted(self.x, flat, side="right") - 1, 0, len(self.x) - 2)
+        i = _interval(self.x, flat)
         h = (flat - self.x[i])[:, None]
         c = self.c
         out = c[-1][i]  # a new array (an index array's gather)
@@ -201,6 +201,16 @@ class Spline:
             if j:
                 z = z * h
         return out.reshape(s.shape + (c.shape[2],))
+
+
+def _interval(x: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The interval index (n,) of each s (n,) on breakpoints x (m,): i with x_i <= s < x_{i+1}, in
+    0..m-2 (``np.clip(np.searchsorted(x, s, side="right") - 1, 0, m - 2)``, without clip's wrapper)."""
+    i = np.searchsorted(x, s, side="right")
+    i -= 1
+    np.maximum(i, 0, out=i)
+    np.minimum(i, len(x) - 2, out=i)
+    return i
 
 
 def path_knots(waypoints) -> np.ndarray:
@@ -299,7 +309,7 @@ class JointPath:
         s = np.clip(np.asarray(s, dtype=float), 0.0, 1.0)
         flat = s.reshape(-1)
         x = self.knots
-        i = np.clip(np.searchsorted(x, flat, side="right") - 1, 0, len(x) - 2)
+        i = _interval(x, flat)
         h = (flat - x[i])[:, None]
         z = [None, h]  # the powers of h as Spline.__call__ forms them: h, h * h, (h * h) * h
         for _ in range(2 - min(orders, default=3)):
