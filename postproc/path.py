@@ -118,9 +118,9 @@ def not_a_knot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     n = len(x)
-    dx = np.diff(x)
+    dx = x[1:] - x[:-1]  # np.diff's subtraction
     dxr = dx[:, None]
-    slope = np.diff(y, axis=0) / dxr
+    slope = (y[1:] - y[:-1]) / dxr
     if n == 2:  # the line: both end slopes are the chord's
         s = np.stack([slope[0], slope[0]])
     elif n == 3:  # the parabola through the three points
@@ -220,15 +220,22 @@ def path_knots(waypoints) -> np.ndarray:
     """
     W = _check_waypoints(waypoints)
     m = len(W)
-    chord = np.linalg.norm(np.diff(W, axis=0), axis=1)
+    chord = _row_norms(W[1:] - W[:-1])
     total = chord.sum()
-    uni = np.linspace(0.0, 1.0, m)
+    uni = np.arange(m, dtype=float) * (1.0 / (m - 1))  # np.linspace(0, 1, m)'s values: j * step (+ 0.0), the last 1
+    uni[-1] = 1.0
     if total <= 1e-12:
         return uni
     cum = np.concatenate([[0.0], np.cumsum(chord)]) / total
     k = 0.5 * cum + 0.5 * uni
     k[0], k[-1] = 0.0, 1.0
     return k
+
+
+def _row_norms(D: np.ndarray) -> np.ndarray:
+    """Euclidean norms (n,) of the rows of D (n, k): ``np.linalg.norm(D, axis=1)``'s arithmetic
+    (the square root of the reduced sum of squares), without its wrapper."""
+    return np.sqrt(np.add.reduce(D * D, axis=1))
 
 
 def _check_waypoints(waypoints, name: str = "waypoints") -> np.ndarray:
@@ -244,7 +251,7 @@ def _check_knots(W: np.ndarray, knots) -> np.ndarray:
     """The knots (m,) of a path through W (m, 6): ``knots`` checked (strictly increasing from 0 to
     1), or :func:`path_knots` of W where ``knots`` is None."""
     k = path_knots(W) if knots is None else np.asarray(knots, dtype=float)
-    if k.shape != (len(W),) or not np.all(np.isfinite(k)) or not np.all(np.diff(k) > 0) \
+    if k.shape != (len(W),) or not np.isfinite(k).all() or not (k[1:] - k[:-1] > 0).all() \
             or abs(k[0]) > 1e-12 or abs(k[-1] - 1) > 1e-12:
         raise InvalidInputError("knots", f"{len(W)} strictly increasing values from 0 to 1",
                                 np.asarray(knots).tolist())

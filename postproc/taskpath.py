@@ -38,7 +38,7 @@ import numpy as np
 
 from safety import EditMPError, InvalidInputError, fk_batch, joint_poses, load_ur5
 
-from .path import JointPath, _check_knots
+from .path import JointPath, _check_knots, _row_norms
 
 __all__ = ["MAX_STEP", "STEP", "Check", "Joint", "Line", "PathLaw", "PathLawError", "TaskPath", "branches",
            "ik_along", "ik_points", "realise"]
@@ -133,7 +133,7 @@ class Line:
         if any(not 0 < i < len(P) - 1 for i in st):
             raise InvalidInputError("line.stops", f"interior point indices in 1..{len(P) - 2}", list(self.stops))
         object.__setattr__(self, "stops", st)
-        if np.any(np.linalg.norm(np.diff(P, axis=0), axis=1) < 1e-6):
+        if (_row_norms(P[1:] - P[:-1]) < 1e-6).any():
             raise InvalidInputError("line.points", "consecutive points at least 1 um apart", "two equal points")
 
 
@@ -473,8 +473,8 @@ def _line_samples(line: Line):
     and of the points passed (dict point index -> sample index, for points not blended away)."""
     P = line.points
     k = len(P)
-    d = np.diff(P, axis=0)
-    L = np.linalg.norm(d, axis=1)
+    d = P[1:] - P[:-1]
+    L = _row_norms(d)
     u = d / L[:, None]
     t = np.zeros(k)  # tangent distance of each point's blend (0: none)
     arcs = {}
@@ -582,12 +582,12 @@ def _realise_line(line: Line, tcp: np.ndarray, where: str):
     if len(bad):
         raise PathLawError(f"the IK branch changes along the path (from {tuple(br[0])} to {tuple(br[bad[0]])})",
                            f"{where}, sample {bad[0]}")
-    jump = np.abs(np.diff(q, axis=0)).max(1)
+    jump = np.abs(q[1:] - q[:-1]).max(1)
     if jump.max() > MAX_STEP:
         j = int(np.argmax(jump))
         raise PathLawError(f"the joints jump {jump[j]:.3f} rad between two samples {STEP * 1e3:.0f} mm apart "
                            f"(near a singularity)", f"{where}, sample {j}")
-    arclen = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(X, axis=0), axis=1))])
+    arclen = np.concatenate([[0.0], np.cumsum(_row_norms(X[1:] - X[:-1]))])
     return q, X, arclen, stop_samples, at
 
 
@@ -641,7 +641,7 @@ class TaskPath:
                 zr = Rr[:, 2] if Rr.shape == (3, 3) else Rr / np.linalg.norm(Rr)
                 vals = np.degrees(np.arccos(np.minimum(np.maximum(T[idx, :3, 2] @ zr, -1.0), 1.0)))
             else:  # end
-                vals = np.linalg.norm(p[idx] - c.ref, axis=1)
+                vals = _row_norms(p[idx] - c.ref)
             out.append((c, idx, vals))
         return out
 
@@ -705,7 +705,7 @@ def realise(law: PathLaw) -> TaskPath:
             gap = float(np.abs(Qs[i][0][0] - prev).max())
             if gap > 1e-6:
                 raise PathLawError(f"piece {i} starts {gap:.2g} rad from where piece {i - 1} ends", where)
-        chord = float(np.linalg.norm(np.diff(Qs[i][0], axis=0), axis=1).sum())
+        chord = float(_row_norms(Qs[i][0][1:] - Qs[i][0][:-1]).sum())
         lens.append(max(chord, 1e-9))
     share = np.concatenate([[0.0], np.cumsum(lens)]) / sum(lens)
     W_all, k_all, breaks, ranges, wps = [], [], [], [], []
