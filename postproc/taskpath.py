@@ -504,8 +504,11 @@ def _line_samples(line: Line):
     if not arcs:
         X, frac, seg = [P[:1], X_line], [np.zeros(1), frac_line], [np.zeros(1, int), segs]
     else:
-        cut = np.cumsum(m)[:-1]
-        X_parts, frac_parts, seg_parts = np.split(X_line, cut), np.split(frac_line, cut), np.split(segs, cut)
+        ends = np.cumsum(m).tolist()
+        cuts = list(zip([0] + ends[:-1], ends))
+        X_parts = [X_line[a:b] for a, b in cuts]
+        frac_parts = [frac_line[a:b] for a, b in cuts]
+        seg_parts = [segs[a:b] for a, b in cuts]
         X, frac, seg = [P[:1]], [np.zeros(1)], [np.zeros(1, int)]
     at = {0: 0}
     n = 1
@@ -521,20 +524,22 @@ def _line_samples(line: Line):
             if i + 1 in stops:
                 stop_samples.append(n - 1)
         if i + 1 in arcs:  # the blend at point i + 1: from T1 (on segment i) to T2 (on segment i + 1)
-            phi = arcs[i + 1]
-            r = t[i + 1] / math.tan(phi / 2)
-            T1, T2 = P[i + 1] - t[i + 1] * u[i], P[i + 1] + t[i + 1] * u[i + 1]
+            phi, ti = arcs[i + 1], tl[i + 1]
+            r = ti / math.tan(phi / 2)
+            T1, T2 = P[i + 1] - ti * u[i], P[i + 1] + ti * u[i + 1]
             bis = u[i + 1] - u[i]
-            C = P[i + 1] + bis / np.linalg.norm(bis) * (r / math.cos(phi / 2))
+            C = P[i + 1] + bis / math.sqrt(bis.dot(bis)) * (r / math.cos(phi / 2))  # np.linalg.norm's sqrt(x . x)
             va, vb = T1 - C, T2 - C
             ma = max(int(math.ceil(phi / ARC_STEP)), int(math.ceil(r * phi / STEP)), 4)
-            s = _linspaces([0.0], [1.0], [ma])
+            s = np.arange(1.0, ma + 1.0) * (1.0 / ma)  # np.linspace(0, 1, ma + 1)[1:]: j * step (+ 0.0), the last 1
+            s[-1] = 1.0
             sp = math.sin(phi)
             arc = C + (np.sin((1 - s) * phi)[:, None] * va + np.sin(s * phi)[:, None] * vb) / sp
             X.append(arc)
             # seeds: before the arc's midpoint along segment i's end, after it along i + 1's start
-            frac.append(np.where(s < 0.5, 1.0 - 1e-12, 0.0))
-            seg.append(np.where(s < 0.5, i, i + 1))
+            before = s < 0.5
+            frac.append(np.where(before, 1.0 - 1e-12, 0.0))
+            seg.append(np.where(before, i, i + 1))
             n += len(s)
     return np.concatenate(X), np.concatenate(frac), np.concatenate(seg), sorted(stop_samples), at
 
