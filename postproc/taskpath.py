@@ -673,13 +673,23 @@ class TaskPath:
 
 
 def _polyline_distance(x: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """Distance (n,) of points x (n, 3) to the polyline through P (k, 3)."""
+    """Distance (n,) of points x (n, 3) to the polyline through P (k, 3).
+
+    The differences to the segments' starts and feet are formed as rows (n, 3 (k - 1)) (numpy's
+    inner loops over a row, not over 3 values); the projections (einsum) and the squared lengths
+    (add.reduce) run on the same (n, k - 1, 3) arrays as ever."""
     a, b = P[:-1], P[1:]
     d = b - a
     L2 = np.maximum((d * d).sum(1), 1e-300)
-    lam = np.minimum(np.maximum(np.einsum("nkj,kj->nk", x[:, None, :] - a[None], d) / L2, 0.0), 1.0)
-    D = x[:, None, :] - (a[None] + lam[..., None] * d[None])  # to the foot points
-    return np.sqrt(np.add.reduce(D * D, axis=2)).min(1)  # np.linalg.norm(D, axis=2)'s arithmetic
+    n, m = len(x), len(a)
+    xt = np.tile(x, (1, m))  # x[:, None, :] repeated along the segments, as rows
+    a_row, d_row = a.reshape(1, 3 * m), d.reshape(1, 3 * m)
+    xa = (xt - a_row).reshape(n, m, 3)  # x[:, None, :] - a[None]
+    lam = np.minimum(np.maximum(np.einsum("nkj,kj->nk", xa, d) / L2, 0.0), 1.0)
+    foot = np.repeat(lam, 3, axis=1) * d_row  # a[None] + lam[..., None] * d[None]
+    foot += a_row
+    D = xt - foot  # to the foot points
+    return np.sqrt(np.add.reduce((D * D).reshape(n, m, 3), axis=2)).min(1)  # np.linalg.norm(D, axis=2)'s arithmetic
 
 
 def realise(law: PathLaw) -> TaskPath:
