@@ -91,7 +91,7 @@ def _tridiagonal_apply(factor: tuple, B: np.ndarray) -> np.ndarray:
                 col.append(x1)
         col.reverse()
         cols.append(col)
-    return np.ascontiguousarray(np.array(cols, dtype=float).T)
+    return np.ascontiguousarray(np.array(cols, dtype=float).reshape(len(cols), n).T)
 
 
 def _tridiagonal_solve(dl: np.ndarray, d: np.ndarray, du: np.ndarray, b: np.ndarray) -> np.ndarray:
