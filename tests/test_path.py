@@ -50,6 +50,51 @@ def test_spline_is_scipys_to_the_last_bit(seed):
         assert np.array_equal(p(s, order), (ref.derivative(order) if order else ref)(s))
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_evaluate_is_the_call_bit_for_bit(seed):
+    """JointPath.evaluate (one interval search and gather for all orders) gives each order's
+    values bit for bit as path(s, order), with and without stops, for any subset of orders and for
+    s inside, on and beyond the knots (clipped) and of any shape."""
+    rng = np.random.default_rng(seed)
+    for breaks in ((), (3,), (2, 5, 9)):
+        W = rng.standard_normal((12, 6))
+        p = JointPath(W, breaks=breaks)
+        s = np.concatenate([rng.uniform(-0.1, 1.1, 200), p.knots])
+        for orders in ((0, 1, 2, 3), (1, 2, 3), (0, 2), (3,), (2, 0), ()):
+            out = p.evaluate(s, orders)
+            assert len(out) == len(orders)
+            for o, v in zip(orders, out):
+                assert np.array_equal(v, p(s, o)), (breaks, orders, o)
+        v = p.evaluate(s[:24].reshape(4, 6), (0, 1))
+        assert v[0].shape == (4, 6, 6) and np.array_equal(v[1], p(s[:24].reshape(4, 6), 1))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_knot_helpers_are_numpys_to_the_last_bit(seed):
+    """path_knots, the interval search and the row norms use numpy's arithmetic without its
+    wrappers: the same bits as np.diff, np.linalg.norm, np.linspace and np.clip on seeded cases."""
+    from postproc.path import _interval, _row_norms
+
+    rng = np.random.default_rng(seed)
+    for _ in range(100):
+        m = int(rng.integers(2, 40))
+        W = rng.standard_normal((m, 6)) * 10.0 ** rng.integers(-6, 2)
+        if rng.uniform() < 0.2:
+            W[1] = W[0]
+        chord = np.linalg.norm(np.diff(W, axis=0), axis=1)
+        if chord.sum() <= 1e-12:  # coinciding waypoints: the uniform knots
+            ref = np.linspace(0.0, 1.0, m)
+        else:
+            ref = 0.5 * (np.concatenate([[0.0], np.cumsum(chord)]) / chord.sum()) + 0.5 * np.linspace(0.0, 1.0, m)
+            ref[0], ref[-1] = 0.0, 1.0
+        assert np.array_equal(path_knots(W), ref)
+        assert np.array_equal(_row_norms(np.diff(W, axis=0)), chord)
+        s = np.concatenate([rng.uniform(-0.1, 1.1, 50), ref])
+        assert np.array_equal(_interval(ref, s), np.clip(np.searchsorted(ref, s, side="right") - 1, 0, m - 2))
+    for m in range(2, 30):  # coinciding waypoints: the uniform knots themselves
+        assert np.array_equal(path_knots(np.zeros((m, 6))), np.linspace(0.0, 1.0, m))
+
+
 def test_knots_strict_with_repeated_waypoints():
     W = np.zeros((8, 6))
     W[4:] = 1.0

@@ -84,6 +84,41 @@ def test_ik_along_without_the_closed_form_reaches_the_same_solution(rng, monkeyp
     assert np.abs(q1 - q0).max() < 1e-7 and np.abs(q2 - q0).max() < 1e-7
 
 
+def test_line_helpers_are_numpys_to_the_last_bit(rng):
+    """A Line's samples, its polyline check and its rotation check use numpy's arithmetic without
+    its wrappers: the same bits as np.linspace and np.linalg.norm / np.clip, and the same decisions
+    as np.allclose and np.linalg.det, on seeded random cases."""
+    import postproc.taskpath as TP
+    from safety import InvalidInputError
+
+    for _ in range(300):
+        k = int(rng.integers(1, 8))
+        a = rng.uniform(-1, 1, k) * 10.0 ** rng.integers(-4, 2, k)
+        b = a + np.abs(rng.standard_normal(k)) * 10.0 ** rng.integers(-4, 1, k)
+        b[0] = a[0] if rng.uniform() < 0.1 else b[0]  # a zero step: linspace's own branch
+        m = rng.integers(1, 200, k)
+        ref = np.concatenate([np.linspace(x, y, j + 1)[1:] for x, y, j in zip(a, b, m)])
+        assert np.array_equal(TP._linspaces(a.tolist(), b.tolist(), m.tolist()), ref)
+    for _ in range(100):
+        x = rng.standard_normal((int(rng.integers(1, 300)), 3))
+        P = rng.standard_normal((int(rng.integers(2, 9)), 3))
+        if rng.uniform() < 0.2:
+            P[1] = P[0]
+        a, d = P[:-1], P[1:] - P[:-1]
+        lam = np.clip(np.einsum("nkj,kj->nk", x[:, None, :] - a[None], d) / np.maximum((d * d).sum(1), 1e-300), 0, 1)
+        ref = np.linalg.norm(x[:, None, :] - (a[None] + lam[..., None] * d[None]), axis=2).min(1)
+        assert np.array_equal(TP._polyline_distance(x, P), ref)
+    for i in range(400):
+        R = rotvec_to_matrix(rng.uniform(-2, 2, 3))
+        R = R * (-1 if i % 2 else 1) + rng.standard_normal((3, 3)) * 10.0 ** rng.uniform(-8, -4) * (i % 3 > 0)
+        ok = np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) >= 0
+        try:
+            TP._rotation("r", R)
+            assert ok, R
+        except InvalidInputError:
+            assert not ok, R
+
+
 def _rect_law(scene):
     task = get_task("rectangle")
     W = task.law_waypoints(scene, task.demonstrate(scene, np.random.default_rng(0)))
