@@ -34,6 +34,7 @@ that cannot be certified are bisected.
 from __future__ import annotations
 
 import functools
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -126,6 +127,36 @@ def fcl_signed_distance(o1, o2, g1=None, g2=None) -> tuple[float, object]:
         return _box_box_sat(o1, np.asarray(g1.side, float) / 2, o2, np.asarray(g2.side, float) / 2)
     res = fcl.DistanceResult()
     return float(fcl.distance(o1, o2, requests[1], res)), res
+
+
+class _Result:
+    """A lighter stand-in for ``fcl.DistanceResult`` (whose ``__init__`` is Python code): python-fcl's
+    ``distance`` reads ``min_distance`` and, where it found a smaller distance, writes the nearest
+    points (and the objects) into it, as into a ``DistanceResult``."""
+
+    min_distance = sys.float_info.max
+    nearest_points = (None, None)
+
+
+class _NoResult:
+    """A result python-fcl's ``distance`` never writes into (its ``min_distance`` is -inf): the
+    distance returned is the same, without the conversion of the nearest points to numpy arrays."""
+
+    min_distance = -np.inf
+
+
+_NO_RESULT = _NoResult()
+
+
+def _fcl_distance_value(o1, o2, g1=None, g2=None) -> float:
+    """:func:`fcl_signed_distance`'s distance [m] alone (the same value, the same python-fcl calls),
+    without making its result's nearest points."""
+    import fcl
+
+    d = float(fcl.distance(o1, o2, _requests()[0], _NO_RESULT))
+    if d > 0:
+        return d
+    return fcl_signed_distance(o1, o2, g1, g2)[0]
 
 
 def read_stl(path) -> np.ndarray:
@@ -855,6 +886,8 @@ class CollisionChecker:
         self._box_cR = np.einsum("bj,bjk->bk", self._box_c, self._box_R)
         self._data_ = None  # pinocchio Data of robot.model (self._data), made on first use
         self._path_cache: dict = {}
+        self._exact = None  # _exact_setup's table, made on first use
+        self._tf = fcl.Transform()  # reused to pose a body: its rotation and translation set in place
         self._support = None  # _support_setup's tables, made on first use
         # for lower_bounds, the boxes bounded with spheres (all but the table), columns grouped by
         # axis (every box's x, then y, then z): C @ _sph_boxRg - _sph_boxcRg is every sphere centre
@@ -1044,6 +1077,7 @@ class CollisionChecker:
         joint_of, placements = self._joint_of.tolist(), self._placements
         robot = self.robot
         objs, geoms, box_objs, box_geoms = self._body_objs, self._body_geoms, self._box_objs, self._box_geoms
+        tf = self._tf
         inf = np.inf
 
         def search(q, cap):
@@ -1058,18 +1092,18 @@ class CollisionChecker:
                 if exact_l[i] and v >= 0:
                     d = v
                 else:  # python-fcl, the bodies posed as distance() poses them (pinocchio's frames)
-                    import fcl
-
                     if posed is None:
                         posed, F = set(), _frames_one(robot, self._data, q)  # Data made on first use
                     kind, a, b = pairs_l[perm[i]]
                     for bi in ((a,) if kind == 0 else (a, b)):
                         if bi not in posed:
                             T = F[joint_of[bi]] @ placements[bi]
-                            objs[bi].setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
+                            tf.setRotation(T[:3, :3])
+                            tf.setTranslation(T[:3, 3])
+                            objs[bi].setTransform(tf)  # fcl copies the transform into the object
                             posed.add(bi)
-                    d = fcl_signed_distance(objs[a], box_objs[b] if kind == 0 else objs[b], geoms[a],
-                                            box_geoms[b] if kind == 0 else geoms[b])[0]
+                    d = _fcl_distance_value(objs[a], box_objs[b] if kind == 0 else objs[b], geoms[a],
+                                            box_geoms[b] if kind == 0 else geoms[b])
                 if d < best:
                     best, best_i = d, i
             return min(best, cap), names[perm[best_i]]
@@ -1136,32 +1170,53 @@ class CollisionChecker:
             T = T_bodies[bi]
             self._body_objs[bi].setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
 
+    def _exact_setup(self) -> list:
+        """Per pair, what :meth:`_exact_entries` needs (made once per checker): the bodies it poses
+        with their fcl objects, the two fcl objects and geometries, whether it is a body-box pair."""
+        if self._exact is None:
+            objs, boxes, geoms, bgeoms = self._body_objs, self._box_objs, self._body_geoms, self._box_geoms
+            self._exact = [(((a, objs[a]),), objs[a], boxes[b], geoms[a], bgeoms[b], True) if kind == 0 else
+                           (((a, objs[a]), (b, objs[b])), objs[a], objs[b], geoms[a], geoms[b], False)
+                           for kind, a, b in self._pairs_list]
+        return self._exact
+
     def _exact_entries(self, T: np.ndarray, rows: np.ndarray, cols: np.ndarray, witness=None) -> np.ndarray:
         """Exact distances of pairs cols[k] at body poses T[rows[k]] (rows sorted): one python loop,
         each body posed once per row. With ``witness`` (len(rows), 3), a body-box entry that is apart
         also gets python-fcl's direction from the box's nearest point to the body's (unnormalised;
-        NaN elsewhere)."""
+        NaN elsewhere).
+
+        The values are :func:`fcl_signed_distance`'s (python-fcl's unsigned distance, where it is not
+        positive that function's signed one); a result object is made only where its nearest points
+        are kept (:class:`_Result`)."""
         import fcl
 
         out = np.empty(len(rows))
-        objs, boxes, pl = self._body_objs, self._box_objs, self._pairs_list
-        geoms, bgeoms = self._body_geoms, self._box_geoms
-        transform = fcl.Transform
+        table = self._exact_setup()
+        tf = self._tf
+        set_rot, set_trans = tf.setRotation, tf.setTranslation
+        distance, request, no_result = fcl.distance, _requests()[0], _NO_RESULT
+        want = witness is not None
         wk, wp = [], []
         last, posed = -1, set()
         for k, (r, p) in enumerate(zip(rows.tolist(), cols.tolist())):
             if r != last:
                 last, posed, Tr = r, set(), T[r]
-            kind, a, b = pl[p]
-            for bi in ((a,) if kind == 0 else (a, b)):
+            pose, o1, o2, g1, g2, env = table[p]
+            for bi, obj in pose:
                 if bi not in posed:
                     Tb = Tr[bi]
-                    objs[bi].setTransform(transform(Tb[:3, :3], Tb[:3, 3]))
+                    set_rot(Tb[:3, :3])
+                    set_trans(Tb[:3, 3])
+                    obj.setTransform(tf)  # fcl copies the transform into the object
                     posed.add(bi)
-            d, res = fcl_signed_distance(objs[a], boxes[b] if kind == 0 else objs[b], geoms[a],
-                                         bgeoms[b] if kind == 0 else geoms[b])
+            keep = want and env
+            res = _Result() if keep else no_result
+            d = float(distance(o1, o2, request, res))
+            if not d > 0:  # touching, or NaN: as fcl_signed_distance
+                d, res = fcl_signed_distance(o1, o2, g1, g2)
             out[k] = d
-            if witness is not None and kind == 0 and d > 0:
+            if keep and d > 0:
                 wk.append(k)
                 wp.append(res.nearest_points)
         if wk:
