@@ -243,7 +243,8 @@ def segment_distance_bound(p1, q1, p2, q2) -> np.ndarray:
     c, f = _dot(d1, r), _dot(d2, r)
 
     def to_segment(w, d, dd, wd):  # distance of the points start + w to the segment (start, start + d)
-        t = np.clip(wd / np.maximum(dd, 1e-300), 0.0, 1.0)
+        # clipped to [0, 1]: np.clip's values but for the sign of a zero (squared below), without its Python layers
+        t = np.minimum(np.maximum(wd / np.maximum(dd, 1e-300), 0.0), 1.0)
         v = w - t * d
         return np.sqrt(_dot(v, v))
 
@@ -536,6 +537,8 @@ def _geometry_tables(tool: str, self_collision: bool) -> dict:
     for v in t.values():
         v.setflags(write=False)
     t["_sph_jslices"] = [(int(js[a]), slice(int(a), int(b))) for a, b in zip(cut[:-1], cut[1:])]
+    ends = t["_sph_starts"].tolist() + [len(o)]
+    t["_sph_bslices"] = tuple(zip(ends[:-1], ends[1:]))  # each body's spheres (every body has one at least)
     return t
 
 
@@ -877,7 +880,7 @@ class CollisionChecker:
         # sphere tables, capsules and sphere pairs: the tool's (shared by every checker of that tool)
         gt = _geometry_tables(tool, self._self_collision)
         for name in ("_sph", "_owner", "_joint_of", "_placements", "_cap_p", "_cap_q", "_ss_i", "_ss_j", "_ss_start",
-                     "_sph_r", "_sph_joint", "_sph_local", "_sph_starts", "_sph_jslices"):
+                     "_sph_r", "_sph_joint", "_sph_local", "_sph_starts", "_sph_jslices", "_sph_bslices"):
             setattr(self, name, gt[name])
         self._box_R = np.array([bx.rotation for bx in self.boxes], float).reshape(-1, 3, 3)
         self._box_c = np.array([bx.center for bx in self.boxes], float).reshape(-1, 3)
@@ -1154,10 +1157,16 @@ class CollisionChecker:
             np.maximum(inside, lz, out=inside)
             np.minimum(inside, 0.0, out=inside)
             sb += inside  # inside part
-            sb -= self._sph_r
-            body_box = np.minimum.reduceat(sb, self._sph_starts, axis=2)  # (nbox, K, nb)
+            # less the radii, written spheres first (S, nbox, K), so that each body's minimum over its
+            # spheres is one reduction over contiguous rows (minimum.reduceat over the last axis of
+            # (nbox, K, S) is several times slower; a minimum is exact, in any order)
+            sbT = np.empty((S,) + sb.shape[:2])
+            np.subtract(sb, self._sph_r, out=sbT.transpose(1, 2, 0))
+            body_box = np.empty((len(self._sph_bslices),) + sb.shape[:2])  # (nb, nbox, K)
+            for i, (lo, hi) in enumerate(self._sph_bslices):
+                np.minimum.reduce(sbT[lo:hi], axis=0, out=body_box[i])
             c = self._sph_cols
-            env[..., c] = body_box[self._env_k[c], :, self._env_b[c]].T.reshape(lead + (len(c),))
+            env[..., c] = body_box[self._env_b[c], self._env_k[c]].T.reshape(lead + (len(c),))
         if len(self._tab_cols):
             env[..., self._tab_cols] = self._table_distances(F)
         return env
