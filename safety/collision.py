@@ -1372,7 +1372,9 @@ class CollisionChecker:
         """Per body, what :meth:`_direction_gaps` needs of its support function: the bodies grouped by
         kind, (body indices, vertex matrix (3, nv)) for each polytope (an arm link's hull vertices, a
         tool box's corners: the points its fcl shape is the convex hull of), (body, radius, half
-        length) for each tool cylinder (its fcl shape's axis is the body frame's z)."""
+        length) for each tool cylinder (its fcl shape's axis is the body frame's z); then, per body,
+        ``("poly", V)`` or ``("cyl", r, h)``; then each pair's max_j R_jb (see
+        :meth:`_segment_direction_bounds`)."""
         if self._support is None:
             g = self.geometry
             shapes = {sh.name: sh for sh in g.tool.shapes}
@@ -1383,7 +1385,9 @@ class CollisionChecker:
                     cyl.append((bi, float(sh.dims[0]), float(sh.dims[1]) / 2))
                 else:
                     poly.append((bi, np.ascontiguousarray(np.asarray(b.points, float).T)))
-            self._support = (poly, cyl)
+            kind = {bi: ("poly", V) for bi, V in poly}
+            kind.update({bi: ("cyl", r, h) for bi, r, h in cyl})
+            self._support = (poly, cyl, kind, self._pair_radii.max(axis=1))
         return self._support
 
     def _direction_gaps(self, T: np.ndarray, body: np.ndarray, box: np.ndarray, N: np.ndarray) -> np.ndarray:
@@ -1393,15 +1397,16 @@ class CollisionChecker:
         R, t = T[:, :3, :3], T[:, :3, 3]
         m = np.einsum("eji,ej->ei", R, N)  # n in each body's frame
         lo = np.einsum("ej,ej->e", t, N)
-        poly, cyl = self._support_setup()
-        present = set(np.unique(body).tolist())
-        for bi, V in poly:
-            if bi in present:
-                sel = np.flatnonzero(body == bi)
-                lo[sel] += (m[sel] @ V).min(axis=1)
-        for bi, r, h in cyl:
-            if bi in present:
-                sel = np.flatnonzero(body == bi)
+        kind = self._support_setup()[2]
+        groups: dict = {}  # each body's entries, in increasing order
+        for e, bi in enumerate(body.tolist()):
+            groups.setdefault(bi, []).append(e)
+        for bi, sel in groups.items():
+            sup = kind[bi]
+            if sup[0] == "poly":
+                lo[sel] += (m[sel] @ sup[1]).min(axis=1)
+            else:
+                r, h = sup[1], sup[2]
                 na = m[sel, 2]  # n along the axis
                 lo[sel] -= h * np.abs(na) + r * np.sqrt(np.maximum((m[sel] * m[sel]).sum(axis=1) - na * na, 0.0))
         RB = self._box_R[box]  # (E, 3, 3): columns the box's axes
@@ -1417,7 +1422,7 @@ class CollisionChecker:
         the gap of :meth:`_direction_gaps`, keeps min(gap_a, gap_b) - M/8 over the whole segment;
         the better of the two ends' directions is taken (-inf where neither end has one)."""
         E = len(p)
-        m8 = dq.sum(axis=1) ** 2 * self._pair_radii[p].max(axis=1) / 8
+        m8 = dq.sum(axis=1) ** 2 * self._support_setup()[3][p] / 8
         out = np.full(E, -np.inf)
         N = np.concatenate([Nall[a, p], Nall[b, p]])  # (2E, 3): each entry's direction at a, then at b
         nrm = np.sqrt((N * N).sum(axis=1))
@@ -1426,12 +1431,17 @@ class CollisionChecker:
             return out
         N = N[sel] / (nrm[sel] * (1 + 1e-12))[:, None]  # |n| <= 1 after rounding
         e = sel % E
-        body, box = self.pairs[p[e], 1], self.pairs[p[e], 2]
+        pe = self.pairs[p[e]]
+        body, box = pe[:, 1], pe[:, 2]
         # every direction at both ends of its segment: rows (direction, end a), then (direction, end b)
         T = np.concatenate([Tall[a[e], body], Tall[b[e], body]])
-        g = self._direction_gaps(T, np.tile(body, 2), np.tile(box, 2), np.concatenate([N, N]))
+        g = self._direction_gaps(T, np.concatenate([body, body]), np.concatenate([box, box]), np.concatenate([N, N]))
         g = np.minimum(g[:len(sel)], g[len(sel):]) - m8[e]
-        np.maximum.at(out, e, g)
+        # the larger of an entry's (at most two) values: sel is increasing, so each of its two halves
+        # (directions at a, at b) names an entry once
+        h = int(np.searchsorted(sel, E))
+        out[e[:h]] = g[:h]
+        out[e[h:]] = np.maximum(out[e[h:]], g[h:])
         return out
 
     def _check_path(self, Q, margin, max_depth, tighten, seg_of, is_wp, second_order=False) -> PathCheck:
@@ -1516,7 +1526,7 @@ class CollisionChecker:
                     c = self._tab_cols
                     m2 = dqs.sum(axis=1)[:, None] ** 2 * self._tab_rmax[None, :] / 8
                     bound[:, c] = np.maximum(bound[:, c], np.minimum(la[:, c], lb[:, c]) - m2)
-                need = margin + tighten * np.clip(np.minimum(la, lb) - margin, 0, None)
+                need = margin + tighten * np.maximum(np.minimum(la, lb) - margin, 0)  # np.clip(., 0, None)'s call
                 # a bound within `report` of the margin is accepted on exact end values only, so that
                 # the reported clearance is not the sphere covers' slack
                 exact_ends = Eall[ja] & Eall[jb]
@@ -1537,8 +1547,8 @@ class CollisionChecker:
             fail = active & ~good
             if fail.any():  # tighten with exact distances at both ends
                 k, p = np.nonzero(fail)
-                make_exact(Qall, Lall, Eall, Tall, ia[k], p, Nall)
-                make_exact(Qall, Lall, Eall, Tall, ib[k], p, Nall)
+                # both ends in one batch (the same entries as end a's, then end b's not yet exact)
+                make_exact(Qall, Lall, Eall, Tall, np.concatenate([ia[k], ib[k]]), np.concatenate([p, p]), Nall)
                 # judged again: the intervals with an end among those configurations (the others'
                 # values and flags did not change; judge is row by row)
                 changed = np.zeros(len(Qall), bool)
@@ -1627,8 +1637,7 @@ class CollisionChecker:
             low = np.flatnonzero(bd < worst)
             if len(low):
                 a, b, sg, p, bd = a[low], b[low], sg[low], p[low], bd[low]
-                make_exact(Qall, Lall, Eall, Tall, a, p, Nall)
-                make_exact(Qall, Lall, Eall, Tall, b, p, Nall)
+                make_exact(Qall, Lall, Eall, Tall, np.concatenate([a, b]), np.concatenate([p, p]), Nall)
                 dq = np.abs(Qall[b] - Qall[a])
                 delta = (dq * self._pair_radii[p]).sum(axis=1)
                 bd = np.maximum(bd, (Lall[a, p] + Lall[b, p] - delta) / 2)
