@@ -208,10 +208,15 @@ def thin_samples(q: np.ndarray, pair_radii: np.ndarray, tol: float, max_stride: 
     cnt = b - a + 1
     start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
     w = np.repeat(np.arange(len(a)), cnt)
-    k = a[w] + (np.arange(len(w)) - start[w])  # the samples a..b of each window
-    lam = (k - a[w]) / np.maximum(b - a, 1)[w]
-    chord = q[a][w] + lam[:, None] * (q[b] - q[a])[w]
-    eps = np.maximum.reduceat(np.abs(q[k] - chord), start, axis=0)  # (windows, 6)
+    # (np.take gathers the same values as indexing, several times faster on rows)
+    aw = np.take(a, w)
+    k = aw + (np.arange(len(w)) - np.take(start, w))  # the samples a..b of each window
+    lam = (k - aw) / np.take(np.maximum(b - a, 1), w)
+    qa = np.take(q, a, axis=0)
+    chord = np.take(qa, w, axis=0) + lam[:, None] * np.take(np.take(q, b, axis=0) - qa, w, axis=0)
+    dev = np.take(q, k, axis=0) - chord
+    np.abs(dev, out=dev)
+    eps = np.maximum.reduceat(dev, start, axis=0)  # (windows, 6)
     i0 = 0
     for hh, x in zip(hs, A):
         levels[hh] = (eps[i0:i0 + len(x)] @ Rt).max(axis=1)  # (W,)

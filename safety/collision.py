@@ -241,31 +241,37 @@ def segment_distance_bound(p1, q1, p2, q2) -> np.ndarray:
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
     a, e, b = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2)
     c, f = _dot(d1, r), _dot(d2, r)
+    am, em = np.maximum(a, 1e-300), np.maximum(e, 1e-300)
 
-    def to_segment(w, d, dd, wd):  # distance of the points start + w to the segment (start, start + d)
+    def to_segment(w, d, ddm, wd, sign=-1):  # distance of the points start + w to the segment (start, start + d)
         # clipped to [0, 1]: np.clip's values but for the sign of a zero (squared below), without its Python layers
-        t = np.minimum(np.maximum(wd / np.maximum(dd, 1e-300), 0.0), 1.0)
-        v = w - t * d
+        t = np.minimum(np.maximum(wd / ddm, 0.0), 1.0)
+        v = w - t * d if sign < 0 else w + t * d  # w + t d: minus the vector of the point -w, the same square
         return np.sqrt(_dot(v, v))
 
     w1, w2 = q1 - p2, q2 - p1
-    ends = np.minimum(np.minimum(to_segment(r, d2, e, f), to_segment(w1, d2, e, _dot(w1, d2))),
-                      np.minimum(to_segment(-r, d1, a, -c), to_segment(w2, d1, a, _dot(w2, d1))))
+    ends = np.minimum(np.minimum(to_segment(r, d2, em, f), to_segment(w1, d2, em, _dot(w1, d2))),
+                      np.minimum(to_segment(r, d1, am, -c, +1), to_segment(w2, d1, am, _dot(w2, d1))))
     n0 = d1[1] * d2[2] - d1[2] * d2[1]
     n1 = d1[2] * d2[0] - d1[0] * d2[2]
     n2 = d1[0] * d2[1] - d1[1] * d2[0]
     nn = n0 * n0 + n1 * n1 + n2 * n2
     ae = a * e
     par = nn <= 1e-12 * ae  # within 1e-6 rad of parallel, or a segment of length 0
+    any_par = bool(par.any())
     with np.errstate(divide="ignore", invalid="ignore"):
         s = (b * f - c * e) / nn  # the lines' nearest points, as fractions of the segments
         t = (a * f - b * c) / nn
         line = np.abs(r[0] * n0 + r[1] * n1 + r[2] * n2) / np.sqrt(nn)
-        sin = np.sqrt(np.where(ae > 0, nn / ae, 0.0))
+        sin = np.sqrt(np.where(ae > 0, nn / ae, 0.0)) if any_par else None
     tol = 1e-6
-    inside = ~par & (np.abs(s - 0.5) <= 0.5 + tol) & (np.abs(t - 0.5) <= 0.5 + tol)
+    inside = (np.abs(s - 0.5) <= 0.5 + tol) & (np.abs(t - 0.5) <= 0.5 + tol)
+    if any_par:
+        inside &= ~par
     out = np.where(inside, np.minimum(line, ends), ends)
-    return np.where(par, ends - sin * (np.sqrt(a) + np.sqrt(e)), out) - 1e-12
+    if any_par:
+        out = np.where(par, ends - sin * (np.sqrt(a) + np.sqrt(e)), out)
+    return out - 1e-12
 
 
 @dataclass(frozen=True)
