@@ -844,6 +844,22 @@ def _one_layout(tool: str, tables: tuple, self_collision: bool) -> dict:
             "i_self": i_self, "ss_flat": ss_flat}
 
 
+class _BodyPoses:
+    """Body poses of frames F (K, 7, 4, 4), made where they are indexed: ``poses[rows, bodies]`` is
+    ``F[rows, joint_of[bodies]] @ placements[bodies]``, the product of each 4 x 4 pair that
+    ``F[..., joint_of, :, :] @ placements`` makes for all of them (numpy's matmul takes each matrix
+    of a stack alone: the same values), for the few that exact distances need."""
+
+    __slots__ = ("F", "joint_of", "placements")
+
+    def __init__(self, F: np.ndarray, joint_of: np.ndarray, placements: np.ndarray):
+        self.F, self.joint_of, self.placements = F, joint_of, placements
+
+    def __getitem__(self, key):
+        rows, bodies = key
+        return np.matmul(self.F[rows, self.joint_of[bodies]], self.placements[bodies])
+
+
 class CollisionChecker:
     """Distances between the robot (with its tool) and a scene's boxes plus the table.
 
@@ -896,6 +912,7 @@ class CollisionChecker:
         self._data_ = None  # pinocchio Data of robot.model (self._data), made on first use
         self._path_cache: dict = {}
         self._exact = None  # _exact_setup's table, made on first use
+        self._pair_cols = None  # _pair_arrays, made on first use
         self._tf = fcl.Transform()  # reused to pose a body: its rotation and translation set in place
         self._support = None  # _support_setup's tables, made on first use
         # for lower_bounds, the boxes bounded with spheres (all but the table), columns grouped by
@@ -1196,8 +1213,8 @@ class CollisionChecker:
         return self._exact
 
     def _exact_entries(self, T: np.ndarray, rows: np.ndarray, cols: np.ndarray, witness=None) -> np.ndarray:
-        """Exact distances of pairs cols[k] at body poses T[rows[k]] (rows sorted): one python loop,
-        each body posed once per row. With ``witness`` (len(rows), 3), a body-box entry that is apart
+        """Exact distances of pairs cols[k] at body poses T[rows[k]] (rows sorted; T (K, nb, 4, 4) or a
+        :class:`_BodyPoses`, indexed as ``T[rows, bodies]``): one python loop, each body posed once per row. With ``witness`` (len(rows), 3), a body-box entry that is apart
         also gets python-fcl's direction from the box's nearest point to the body's (unnormalised;
         NaN elsewhere).
 
@@ -1208,6 +1225,15 @@ class CollisionChecker:
 
         out = np.empty(len(rows))
         table = self._exact_setup()
+        # every entry's body pose (and its second body's, for a self pair) in one batch
+        pl = self._pair_arrays()
+        kind, A, B = pl[0][cols], pl[1][cols], pl[2][cols]
+        PA = T[rows, A]
+        two = np.flatnonzero(kind == 1)
+        PB = np.empty_like(PA)
+        if len(two):
+            PB[two] = T[rows[two], B[two]]
+        RA, tA, RB, tB = PA[:, :3, :3], PA[:, :3, 3], PB[:, :3, :3], PB[:, :3, 3]
         tf = self._tf
         set_rot, set_trans = tf.setRotation, tf.setTranslation
         distance, request, no_result = fcl.distance, _requests()[0], _NO_RESULT
@@ -1216,13 +1242,12 @@ class CollisionChecker:
         last, posed = -1, set()
         for k, (r, p) in enumerate(zip(rows.tolist(), cols.tolist())):
             if r != last:
-                last, posed, Tr = r, set(), T[r]
+                last, posed = r, set()
             pose, o1, o2, g1, g2, env = table[p]
-            for bi, obj in pose:
+            for i, (bi, obj) in enumerate(pose):
                 if bi not in posed:
-                    Tb = Tr[bi]
-                    set_rot(Tb[:3, :3])
-                    set_trans(Tb[:3, 3])
+                    set_rot(RA[k] if i == 0 else RB[k])
+                    set_trans(tA[k] if i == 0 else tB[k])
                     obj.setTransform(tf)  # fcl copies the transform into the object
                     posed.add(bi)
             keep = want and env
@@ -1238,6 +1263,12 @@ class CollisionChecker:
             pts = np.array(wp, float)  # (E, 2, 3)
             witness[wk] = pts[:, 0] - pts[:, 1]
         return out
+
+    def _pair_arrays(self) -> tuple:
+        """``pairs``' columns (kind, body, box or body), contiguous."""
+        if self._pair_cols is None:
+            self._pair_cols = tuple(np.ascontiguousarray(self.pairs[:, i]) for i in range(3))
+        return self._pair_cols
 
     def _pair_distance(self, p: int) -> float:
         kind, a, b = self.pairs[p]
@@ -1463,7 +1494,7 @@ class CollisionChecker:
         F0 = self.frames(Q)
         LB = [self.lower_bounds(Q, F0)]  # bounds, replaced by exact distances where computed
         EX = [np.broadcast_to(self.exact_pairs, (len(Q), P)).copy()]  # which entries are exact
-        BP = [F0[..., self._joint_of, :, :] @ self._placements]
+        BP = [_BodyPoses(F0, self._joint_of, self._placements)]  # body poses, made where exact distances need them
         N0 = np.full((len(Q), P, 3), np.nan) if second_order else None  # python-fcl's witness directions
         dir_cols = np.zeros(P, bool)
         if second_order:
@@ -1601,7 +1632,7 @@ class CollisionChecker:
             Fm = self.frames(qm)
             Lm = self.lower_bounds(qm, Fm)
             Em = np.broadcast_to(self.exact_pairs, Lm.shape).copy()
-            Tm = Fm[..., self._joint_of, :, :] @ self._placements
+            Tm = _BodyPoses(Fm, self._joint_of, self._placements)
             Nm = np.full((len(qm), P, 3), np.nan) if second_order else None
             r, c = np.nonzero(fail[rows] & (Lm < margin))
             if len(r):
@@ -1620,7 +1651,7 @@ class CollisionChecker:
             Qall = np.concatenate([Qall, qm])
             Lall = np.concatenate([Lall, Lm])
             Eall = np.concatenate([Eall, Em])
-            Tall = np.concatenate([Tall, Tm])
+            Tall = _BodyPoses(np.concatenate([Tall.F, Fm]), self._joint_of, self._placements)
             if second_order:
                 Nall = np.concatenate([Nall, Nm])
             mid = base + np.arange(len(rows))
