@@ -1435,11 +1435,15 @@ class CollisionChecker:
         m = np.einsum("eji,ej->ei", R, N)  # n in each body's frame
         lo = np.einsum("ej,ej->e", t, N)
         kind = self._support_setup()[2]
-        groups: dict = {}  # each body's entries, in increasing order
-        for e, bi in enumerate(body.tolist()):
-            groups.setdefault(bi, []).append(e)
-        for bi, sel in groups.items():
-            sup = kind[bi]
+        # each body's entries, in increasing order (a stable sort by body, cut where the body changes)
+        order = np.argsort(body, kind="stable")
+        sb = body[order]
+        cut = (np.flatnonzero(sb[1:] != sb[:-1]) + 1).tolist()
+        for i0, i1 in zip([0] + cut, cut + [len(sb)]):
+            if i0 == i1:
+                continue
+            sel = order[i0:i1]
+            sup = kind[int(sb[i0])]
             if sup[0] == "poly":
                 lo[sel] += (m[sel] @ sup[1]).min(axis=1)
             else:
