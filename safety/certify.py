@@ -221,30 +221,35 @@ def thin_samples(q: np.ndarray, pair_radii: np.ndarray, tol: float, max_stride: 
     for hh, x in zip(hs, A):
         levels[hh] = (eps[i0:i0 + len(x)] @ Rt).max(axis=1)  # (W,)
         i0 += len(x)
-    # descend from the top level, all windows of a level at once: a window within tol is kept (its
-    # two ends become anchors), any other splits into its two halves; at h = 2 a split window keeps
-    # its single intervals (exact, no deviation)
-    marks = np.zeros(n, bool)
-    marks[[0, n - 1]] = True
+    # descend from the top level: a window within tol is kept (its two ends become anchors), any
+    # other splits into its two halves; at h = 2 a split window keeps its single intervals (exact, no
+    # deviation). A few hundred windows at most, visited in plain Python (each level's figures as a list)
+    marks = [0, n - 1]
     delta = 0.0
-    idx = np.arange(len(levels[top])) if top >= 2 else np.zeros(0, int)
+    idx = list(range(len(levels[top]))) if top >= 2 else []
     h = top
-    while h >= 2 and len(idx):
-        idx = idx[idx * h < n - 1]  # windows that start inside the samples
-        infl = levels[h][idx]
-        keep = infl <= tol
-        a = idx[keep] * h
-        marks[a] = True
-        marks[np.minimum(a + h, n - 1)] = True
-        if keep.any():
-            delta = max(delta, float(infl[keep].max()))
-        split = idx[~keep]
-        if h == 2:
-            a = split * 2
-            for j in range(3):
-                marks[np.minimum(a + j, n - 1)] = True
-        idx = np.concatenate([2 * split, 2 * split + 1])
+    last = n - 1
+    while h >= 2 and idx:
+        infl = levels[h].tolist()
+        nxt = []
+        for i in idx:
+            a = i * h
+            if a >= last:  # a window that starts past the samples
+                continue
+            v = infl[i]
+            if v <= tol:
+                marks += (a, min(a + h, last))
+                if v > delta:
+                    delta = v
+            else:
+                if h == 2:
+                    marks += (a, min(a + 1, last), min(a + 2, last))
+                nxt.append(i)
+        idx = [2 * i for i in nxt] + [2 * i + 1 for i in nxt]
         h //= 2
+    keep = np.zeros(n, bool)
+    keep[marks] = True
+    marks = keep
     return np.flatnonzero(marks), delta
 
 
