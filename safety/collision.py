@@ -796,6 +796,14 @@ def _pair_layout(tool: str, tables: tuple, self_collision: bool) -> dict:
     return t
 
 
+@functools.lru_cache(maxsize=256)
+def _pair_names(tool: str, tables: tuple, self_collision: bool, box_names: tuple) -> tuple:
+    """A checker's ``pair_names``: (body, box) or (body, body) per pair of :func:`_pair_layout`."""
+    names = [b.name for b in robot_geometry(tool).bodies]
+    return tuple((names[a], box_names[b]) if k == 0 else (names[a], names[b])
+                 for k, a, b in _pair_layout(tool, tables, self_collision)["_pairs_list"])
+
+
 @functools.lru_cache(maxsize=64)
 def _one_layout(tool: str, tables: tuple, self_collision: bool) -> dict:
     """The layout of :meth:`CollisionChecker._one_setup`'s work vector for a checker of ``tool`` with
@@ -890,21 +898,24 @@ class CollisionChecker:
         self._body_geoms = [b.geometry for b in g.bodies]
         self._body_objs = [fcl.CollisionObject(b.geometry, fcl.Transform()) for b in g.bodies]
         self._box_geoms = [fcl.Box(*bx.size) for bx in self.boxes]
-        self._box_objs = [fcl.CollisionObject(gb, fcl.Transform(bx.rotation, bx.center))
-                          for gb, bx in zip(self._box_geoms, self.boxes)]
+        rotations = [bx.rotation for bx in self.boxes]  # each box's matrix made once (Box.rotation makes it anew)
+        self._box_objs = [fcl.CollisionObject(gb, fcl.Transform(R, bx.center))
+                          for gb, R, bx in zip(self._box_geoms, rotations, self.boxes)]
         lay = _pair_layout(tool, self._tables, self._self_collision)
         for name in _LAYOUT_KEYS:
             if name in lay:
                 setattr(self, name, lay[name])
-        names, box_names = [b.name for b in g.bodies], [bx.name for bx in self.boxes]
-        self.pair_names = tuple((names[a], box_names[b]) if k == 0 else (names[a], names[b])
-                                for k, a, b in self._pairs_list)
+        box_names = tuple(bx.name for bx in self.boxes)
+        try:
+            self.pair_names = _pair_names(tool, self._tables, self._self_collision, box_names)
+        except TypeError:  # a name that cannot be a cache key
+            self.pair_names = _pair_names.__wrapped__(tool, self._tables, self._self_collision, box_names)
         # sphere tables, capsules and sphere pairs: the tool's (shared by every checker of that tool)
         gt = _geometry_tables(tool, self._self_collision)
         for name in ("_sph", "_owner", "_joint_of", "_placements", "_cap_p", "_cap_q", "_ss_i", "_ss_j", "_ss_start",
                      "_sph_r", "_sph_joint", "_sph_local", "_sph_starts", "_sph_jslices", "_sph_bslices"):
             setattr(self, name, gt[name])
-        self._box_R = np.array([bx.rotation for bx in self.boxes], float).reshape(-1, 3, 3)
+        self._box_R = np.array(rotations, float).reshape(-1, 3, 3)
         self._box_c = np.array([bx.center for bx in self.boxes], float).reshape(-1, 3)
         self._box_h = np.array([bx.size for bx in self.boxes], float).reshape(-1, 3) / 2
         # box frame: local = R^T (c - t)  ->  C @ R - t @ R
