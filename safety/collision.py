@@ -995,7 +995,7 @@ class CollisionChecker:
             return np.einsum("sij,sj->si", T[:, :3, :3], self._sph_local) + T[:, :3, 3]
         C = np.empty(F.shape[:-3] + (len(self._sph_local), 3))
         for j, sl in self._sph_jslices:  # one matrix product per joint frame (spheres sorted by joint)
-            C[..., sl, :] = self._sph_local[sl] @ np.swapaxes(F[..., j, :3, :3], -1, -2) + F[..., j, None, :3, 3]
+            np.add(self._sph_local[sl] @ np.swapaxes(F[..., j, :3, :3], -1, -2), F[..., j, None, :3, 3], out=C[..., sl, :])
         return C
 
     # ------------------------------------------------------------------ bounds
@@ -1561,14 +1561,15 @@ class CollisionChecker:
         defer = second_order and tighten == 0
         deferred, near = [], []
         while len(ia):
-            dq = np.abs(Qall[ib] - Qall[ia])
+            dq = np.abs(np.take(Qall, ib, axis=0) - np.take(Qall, ia, axis=0))
             delta = dq @ self._pair_radii.T  # (K, P)
 
             def judge(sel=None):
                 """bound, good, soft of the intervals ``sel`` (index array; None: all), row by row."""
+                # (np.take: the rows indexing gives, in fewer steps)
                 ja, jb, dl, dqs, act = (ia, ib, delta, dq, active) if sel is None else \
-                    (ia[sel], ib[sel], delta[sel], dq[sel], active[sel])
-                la, lb = Lall[ja], Lall[jb]
+                    (ia[sel], ib[sel], np.take(delta, sel, axis=0), np.take(dq, sel, axis=0), np.take(active, sel, axis=0))
+                la, lb = np.take(Lall, ja, axis=0), np.take(Lall, jb, axis=0)
                 bound = (la + lb - dl) / 2
                 if len(self._tab_cols):
                     # Table pairs (exact ends): every point's height along the segment is within
@@ -1581,7 +1582,7 @@ class CollisionChecker:
                 need = margin + tighten * np.maximum(np.minimum(la, lb) - margin, 0)  # np.clip(., 0, None)'s call
                 # a bound within `report` of the margin is accepted on exact end values only, so that
                 # the reported clearance is not the sphere covers' slack
-                exact_ends = Eall[ja] & Eall[jb]
+                exact_ends = np.take(Eall, ja, axis=0) & np.take(Eall, jb, axis=0)
                 good = (bound >= need) & ((bound >= margin + report) | exact_ends)
                 if second_order:  # body-box pairs with exact ends: the witness directions' bound
                     k, p = np.nonzero(act & ~good & exact_ends & dir_cols)
@@ -1627,7 +1628,7 @@ class CollisionChecker:
                 deferred.append((ia[k], ib[k], seg[k], p, bound[k, p]))
                 ok_now = ok_now & ~soft
             if second_order:  # exact ends near the margin: reported with the directions' bound (below)
-                close = ok_now & dir_cols & Eall[ia] & Eall[ib] & (bound < margin + report)
+                close = ok_now & dir_cols & np.take(Eall, ia, axis=0) & np.take(Eall, ib, axis=0) & (bound < margin + report)
                 if close.any():
                     k, p = np.nonzero(close)
                     near.append((ia[k], ib[k], seg[k], p, bound[k, p]))
