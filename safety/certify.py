@@ -311,7 +311,7 @@ def certify(t, q, limits: Limits, checker, margin: float = 0.01, dt: float | Non
                        f"dt = {dt:.6g} s")
 
     def time_of(i):
-        return float(t[int(np.clip(i, 0, n - 1))])
+        return float(t[int(min(max(i, 0), n - 1))])  # np.clip's value, for a plain number
 
     # positions
     over = np.maximum(limits.lower - q, q - limits.upper)
@@ -328,8 +328,10 @@ def certify(t, q, limits: Limits, checker, margin: float = 0.01, dt: float | Non
     figs = {}
     for order, name, lim in ((1, "velocity", limits.velocity), (2, "acceleration", limits.acceleration),
                              (3, "jerk", limits.jerk)):
-        d = np.diff(d, axis=0)
-        r = np.abs(d) / dt**order / lim
+        d = d[1:] - d[:-1]  # np.diff's operation
+        r = np.abs(d)
+        r /= dt**order
+        r /= lim
         i, j = divmod(int(np.argmax(r)), 6)
         ratio = float(r[i, j])
         where = (time_of(i - _PAD + order / 2), j)  # the difference spans padded samples i..i+order
