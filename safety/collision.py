@@ -1438,10 +1438,16 @@ class CollisionChecker:
             self._support = (poly, cyl, kind, self._pair_radii.max(axis=1))
         return self._support
 
-    def _direction_gaps(self, T: np.ndarray, body: np.ndarray, box: np.ndarray, N: np.ndarray) -> np.ndarray:
+    def _box_support(self, box: np.ndarray, N: np.ndarray) -> np.ndarray:
+        """max over box[e] of N[e] . y [m] (E,): the box's projection on each direction."""
+        RB = self._box_R[box]  # (E, 3, 3): columns the box's axes
+        return np.einsum("ej,ej->e", self._box_c[box], N) + (np.abs(np.einsum("eji,ej->ei", RB, N)) * self._box_h[box]).sum(1)
+
+    def _direction_gaps(self, T: np.ndarray, body: np.ndarray, box: np.ndarray, N: np.ndarray, hi=None) -> np.ndarray:
         """Lower bounds (E,) [m] on the distance of body[e] posed at T[e] (E, 4, 4) from box[e], by the
         separating direction N[e] (E, 3, unit or shorter): the gap between the body's and the box's
-        projections on it, min_x n.x - max_y n.y (at most the distance for any |n| <= 1)."""
+        projections on it, min_x n.x - max_y n.y (at most the distance for any |n| <= 1). ``hi``: the
+        boxes' side, :meth:`_box_support` (made here when not given)."""
         R, t = T[:, :3, :3], T[:, :3, 3]
         m = np.einsum("eji,ej->ei", R, N)  # n in each body's frame
         lo = np.einsum("ej,ej->e", t, N)
@@ -1461,8 +1467,8 @@ class CollisionChecker:
                 r, h = sup[1], sup[2]
                 na = m[sel, 2]  # n along the axis
                 lo[sel] -= h * np.abs(na) + r * np.sqrt(np.maximum((m[sel] * m[sel]).sum(axis=1) - na * na, 0.0))
-        RB = self._box_R[box]  # (E, 3, 3): columns the box's axes
-        hi = np.einsum("ej,ej->e", self._box_c[box], N) + (np.abs(np.einsum("eji,ej->ei", RB, N)) * self._box_h[box]).sum(1)
+        if hi is None:
+            hi = self._box_support(box, N)
         return lo - hi - 1e-12
 
     def _segment_direction_bounds(self, Tall, Nall, a, b, p, dq) -> np.ndarray:
@@ -1486,8 +1492,12 @@ class CollisionChecker:
         pe = self.pairs[p[e]]
         body, box = pe[:, 1], pe[:, 2]
         # every direction at both ends of its segment: rows (direction, end a), then (direction, end b)
-        T = np.concatenate([Tall[a[e], body], Tall[b[e], body]])
-        g = self._direction_gaps(T, np.concatenate([body, body]), np.concatenate([box, box]), np.concatenate([N, N]))
+        # (one batch of poses; the boxes' side once for both ends: the same directions and boxes, value
+        # by value the same operations)
+        body2 = np.concatenate([body, body])
+        T = Tall[np.concatenate([a[e], b[e]]), body2]
+        hi = self._box_support(box, N)
+        g = self._direction_gaps(T, body2, np.concatenate([box, box]), np.concatenate([N, N]), np.concatenate([hi, hi]))
         g = np.minimum(g[:len(sel)], g[len(sel):]) - m8[e]
         # the larger of an entry's (at most two) values: sel is increasing, so each of its two halves
         # (directions at a, at b) names an entry once
