@@ -1004,7 +1004,8 @@ class CollisionChecker:
         sphere cover, a self pair from the two bodies' capsules (the table's pairs exactly)."""
         F = self.frames(q) if frames is None else frames
         # sphere centres only where a box is bounded by spheres (the table's pairs are exact)
-        env = self._env_bounds(self.sphere_centers(q, F) if self._sph_nbox else None, F)
+        out = np.empty(F.shape[:-3] + (len(self.pairs),))  # body-box pairs, then self pairs
+        self._env_bounds(self.sphere_centers(q, F) if self._sph_nbox else None, F, out[..., :self.n_env])
         if len(self._self_a):
             # self pairs: the capsules' distance (every hull lies in its capsule); 19 segment pairs per
             # configuration instead of hundreds of sphere pairs, and tighter than the spheres
@@ -1013,8 +1014,8 @@ class CollisionChecker:
             Qw = np.einsum("...bij,bj->...bi", T[..., :3], self._cap_q) + T[..., 3]
             sa, sb = self._self_a, self._self_b
             selfd = segment_distance_bound(Pw[..., sa, :], Qw[..., sa, :], Pw[..., sb, :], Qw[..., sb, :])
-            return np.concatenate([env, selfd - self._cap_rr], axis=-1)
-        return env
+            np.subtract(selfd, self._cap_rr, out=out[..., self.n_env:])
+        return out
 
     def _one_setup(self) -> None:
         """Set up min_clearance's query of one configuration (see :meth:`_one_bounds`).
@@ -1164,13 +1165,13 @@ class CollisionChecker:
         out[np.array(perm)[keep]] = lb[keep]
         return out
 
-    def _env_bounds(self, C: np.ndarray, F: np.ndarray) -> np.ndarray:
+    def _env_bounds(self, C: np.ndarray, F: np.ndarray, out=None) -> np.ndarray:
         """Body-box lower bounds (..., n_env) from sphere centres C (..., S, 3; not used, may be None,
-        without boxes other than the table) and frames F (..., 7, 4, 4)."""
+        without boxes other than the table) and frames F (..., 7, 4, 4), written into ``out`` where given."""
         # spheres vs boxes (the table apart: its pairs are exact, _table_distances): signed point-box
         # distance in each box's frame
         nbox = self._sph_nbox
-        env = np.empty(F.shape[:-3] + (self.n_env,))
+        env = np.empty(F.shape[:-3] + (self.n_env,)) if out is None else out
         if nbox:
             lead, S = C.shape[:-2], C.shape[-2]
             K = int(np.prod(lead)) if lead else 1
@@ -1522,6 +1523,9 @@ class CollisionChecker:
         BP = [_BodyPoses(F0, self._joint_of, self._placements)]  # body poses, made where exact distances need them
         N0 = np.full((len(Q), P, 3), np.nan) if second_order else None  # python-fcl's witness directions
         dir_cols = np.zeros(P, bool)
+        tab_cols = self._tab_cols  # the table's pairs, as a slice where they are consecutive (views, not copies)
+        if len(tab_cols) and np.all(np.diff(tab_cols) == 1):
+            tab_cols = slice(int(tab_cols[0]), int(tab_cols[-1]) + 1)
         if second_order:
             dir_cols[self._sph_cols] = True  # body-box pairs bounded by spheres (the table's are exact)
         min_sample = np.inf
@@ -1586,7 +1590,7 @@ class CollisionChecker:
                     # M/8 of its linear interpolation, M = (sum_j |dq_j|)^2 max_j R_jb bounding
                     # |d^2 p / ds^2| on a revolute chain, so the lowest point keeps
                     # min(d_a, d_b) - M/8: second order in the step instead of first.
-                    c = self._tab_cols
+                    c = tab_cols
                     m2 = dqs.sum(axis=1)[:, None] ** 2 * self._tab_rmax[None, :] / 8
                     bound[:, c] = np.maximum(bound[:, c], np.minimum(la[:, c], lb[:, c]) - m2)
                 need = margin + tighten * np.maximum(np.minimum(la, lb) - margin, 0)  # np.clip(., 0, None)'s call
