@@ -995,7 +995,8 @@ class CollisionChecker:
             return np.einsum("sij,sj->si", T[:, :3, :3], self._sph_local) + T[:, :3, 3]
         C = np.empty(F.shape[:-3] + (len(self._sph_local), 3))
         for j, sl in self._sph_jslices:  # one matrix product per joint frame (spheres sorted by joint)
-            np.add(self._sph_local[sl] @ np.swapaxes(F[..., j, :3, :3], -1, -2), F[..., j, None, :3, 3], out=C[..., sl, :])
+            np.add(self._sph_local[sl] @ np.swapaxes(F[..., j, :3, :3], -1, -2), F[..., j, None, :3, 3],
+                   out=C[..., sl, :])
         return C
 
     # ------------------------------------------------------------------ bounds
@@ -1226,9 +1227,9 @@ class CollisionChecker:
 
     def _exact_entries(self, T: np.ndarray, rows: np.ndarray, cols: np.ndarray, witness=None) -> np.ndarray:
         """Exact distances of pairs cols[k] at body poses T[rows[k]] (rows sorted; T (K, nb, 4, 4) or a
-        :class:`_BodyPoses`, indexed as ``T[rows, bodies]``): one python loop, each body posed once per row. With ``witness`` (len(rows), 3), a body-box entry that is apart
-        also gets python-fcl's direction from the box's nearest point to the body's (unnormalised;
-        NaN elsewhere).
+        :class:`_BodyPoses`, indexed as ``T[rows, bodies]``): one python loop, each body posed once per
+        row. With ``witness`` (len(rows), 3), a body-box entry that is apart also gets python-fcl's
+        direction from the box's nearest point to the body's (unnormalised; NaN elsewhere).
 
         The values are :func:`fcl_signed_distance`'s (python-fcl's unsigned distance, where it is not
         positive that function's signed one); a result object is made only where its nearest points
@@ -1442,7 +1443,8 @@ class CollisionChecker:
     def _box_support(self, box: np.ndarray, N: np.ndarray) -> np.ndarray:
         """max over box[e] of N[e] . y [m] (E,): the box's projection on each direction."""
         RB = self._box_R[box]  # (E, 3, 3): columns the box's axes
-        return np.einsum("ej,ej->e", self._box_c[box], N) + (np.abs(np.einsum("eji,ej->ei", RB, N)) * self._box_h[box]).sum(1)
+        return (np.einsum("ej,ej->e", self._box_c[box], N)
+                + (np.abs(np.einsum("eji,ej->ei", RB, N)) * self._box_h[box]).sum(1))
 
     def _direction_gaps(self, T: np.ndarray, body: np.ndarray, box: np.ndarray, N: np.ndarray, hi=None) -> np.ndarray:
         """Lower bounds (E,) [m] on the distance of body[e] posed at T[e] (E, 4, 4) from box[e], by the
@@ -1582,7 +1584,8 @@ class CollisionChecker:
                 """bound, good, soft of the intervals ``sel`` (index array; None: all), row by row."""
                 # (np.take: the rows indexing gives, in fewer steps)
                 ja, jb, dl, dqs, act = (ia, ib, delta, dq, active) if sel is None else \
-                    (ia[sel], ib[sel], np.take(delta, sel, axis=0), np.take(dq, sel, axis=0), np.take(active, sel, axis=0))
+                    (ia[sel], ib[sel], np.take(delta, sel, axis=0), np.take(dq, sel, axis=0),
+                     np.take(active, sel, axis=0))
                 la, lb = np.take(Lall, ja, axis=0), np.take(Lall, jb, axis=0)
                 bound = (la + lb - dl) / 2
                 if len(self._tab_cols):
@@ -1642,7 +1645,8 @@ class CollisionChecker:
                 deferred.append((ia[k], ib[k], seg[k], p, bound[k, p]))
                 ok_now = ok_now & ~soft
             if second_order:  # exact ends near the margin: reported with the directions' bound (below)
-                close = ok_now & dir_cols & np.take(Eall, ia, axis=0) & np.take(Eall, ib, axis=0) & (bound < margin + report)
+                close = (ok_now & dir_cols & np.take(Eall, ia, axis=0) & np.take(Eall, ib, axis=0)
+                         & (bound < margin + report))
                 if close.any():
                     k, p = np.nonzero(close)
                     near.append((ia[k], ib[k], seg[k], p, bound[k, p]))

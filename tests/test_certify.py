@@ -213,3 +213,67 @@ def test_thinning_contract_on_seeded_noisy_samples(rng):
             lam = (np.arange(a, b + 1) - a)[:, None] / (b - a)
             eps = np.abs(q[a:b + 1] - (q[a] + lam * (q[b] - q[a]))).max(axis=0)
             assert (R @ eps).max() <= delta + 1e-15
+
+
+def _thin_reference(q, pair_radii, tol, max_stride=256):
+    """thin_samples as one numpy step per level (the form before its descent was plain Python)."""
+    n = len(q)
+    if n <= 2:
+        return np.arange(n), 0.0
+    h = 1
+    while h < min(max_stride, n - 1):
+        h *= 2
+    top = h
+    hs = [top >> i for i in range(top.bit_length() - 1)]
+    A = [np.arange(0, n - 1, hh) for hh in hs]
+    a = np.concatenate(A)
+    b = np.minimum(a + np.repeat(hs, [len(x) for x in A]), n - 1)
+    cnt = b - a + 1
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    w = np.repeat(np.arange(len(a)), cnt)
+    k = a[w] + (np.arange(len(w)) - start[w])
+    lam = (k - a[w]) / np.maximum(b - a, 1)[w]
+    eps = np.maximum.reduceat(np.abs(q[k] - (q[a][w] + lam[:, None] * (q[b] - q[a])[w])), start, axis=0)
+    levels, i0 = {}, 0
+    for hh, x in zip(hs, A):
+        levels[hh] = (eps[i0:i0 + len(x)] @ pair_radii.T).max(axis=1)
+        i0 += len(x)
+    marks = np.zeros(n, bool)
+    marks[[0, n - 1]] = True
+    delta, idx, h = 0.0, np.arange(len(levels[top])), top
+    while h >= 2 and len(idx):
+        idx = idx[idx * h < n - 1]
+        infl = levels[h][idx]
+        keep = infl <= tol
+        a = idx[keep] * h
+        marks[a] = True
+        marks[np.minimum(a + h, n - 1)] = True
+        if keep.any():
+            delta = max(delta, float(infl[keep].max()))
+        split = idx[~keep]
+        if h == 2:
+            for j in range(3):
+                marks[np.minimum(split * 2 + j, n - 1)] = True
+        idx = np.concatenate([2 * split, 2 * split + 1])
+        h //= 2
+    return np.flatnonzero(marks), delta
+
+
+def test_thinning_is_the_vectorised_descent_bit_for_bit(rng):
+    """Seeded smooth, noisy and random-walk samples, every stride limit: the same anchors and the same
+    inflation (to the bit) as the level-by-level numpy form."""
+    for _ in range(80):
+        n = int(rng.integers(3, 700))
+        if rng.random() < 0.5:
+            t = np.linspace(0, 1, n)[:, None]
+            q = np.sin(t * rng.uniform(0.5, 8, 6) + rng.uniform(0, 6, 6)) * rng.uniform(0.1, 2, 6)
+            q += rng.normal(scale=10 ** rng.uniform(-7, -3), size=q.shape)
+        else:
+            q = np.cumsum(rng.normal(scale=10 ** rng.uniform(-4, -1), size=(n, 6)), axis=0)
+        R = rng.uniform(0.0, 1.0, (int(rng.integers(1, 60)), 6))
+        tol = 10 ** rng.uniform(-5, -2)
+        stride = int(rng.choice([2, 4, 8, 64, 256, 1024]))
+        anchors, delta = thin_samples(q, R, tol, max_stride=stride)
+        ref_anchors, ref_delta = _thin_reference(q, R, tol, max_stride=stride)
+        assert np.array_equal(anchors, ref_anchors)
+        assert delta == ref_delta and isinstance(delta, float)

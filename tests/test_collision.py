@@ -531,3 +531,46 @@ def test_checkers_sharing_a_layout_do_not_disturb_each_other(rng):
     for k in range(2):
         assert out[k][0] == alone[k][0]
         assert out[k][1] == alone[k][2]
+
+
+@pytest.mark.parametrize("tool", ["gripper_cube", "screwdriver"])
+def test_exact_distances_with_poses_made_on_demand_are_the_batch_ones(tool, rng):
+    """check_path makes body poses only where exact distances need them (_BodyPoses) and takes
+    python-fcl's distance without a result object where it keeps no nearest points: seeded random
+    configurations among random boxes (some in collision) give the batch's poses bit for bit, and
+    distances and witness directions equal fcl_signed_distance's at those poses."""
+    import fcl
+
+    from safety.collision import _BodyPoses, _fcl_distance_value, fcl_signed_distance
+
+    boxes = [Box(f"b{k}", rng.uniform([-0.6, -0.6, 0.05], [0.6, 0.6, 0.6]), rng.uniform(0.05, 0.4, 3),
+                 rng.uniform(-np.pi, np.pi, 3)) for k in range(3)]
+    cc = CollisionChecker.from_boxes(boxes, tool=tool)
+    Q = rng.uniform(-np.pi, np.pi, (16, 6))
+    F = cc.frames(Q)
+    T = F[..., cc._joint_of, :, :] @ cc._placements
+    lazy = _BodyPoses(F, cc._joint_of, cc._placements)
+    nb, P = len(cc.geometry.bodies), len(cc.pairs)
+    r, b = rng.integers(0, len(Q), 200), rng.integers(0, nb, 200)
+    assert np.array_equal(lazy[r, b], T[r, b])
+    rows = np.sort(rng.integers(0, len(Q), 120))
+    cols = rng.integers(0, P, 120)
+    w_batch, w_lazy = np.full((120, 3), np.nan), np.full((120, 3), np.nan)
+    d_batch = cc._exact_entries(T, rows, cols, w_batch)
+    d_lazy = cc._exact_entries(lazy, rows, cols, w_lazy)
+    assert np.array_equal(d_batch, d_lazy) and np.array_equal(w_batch, w_lazy, equal_nan=True)
+    touching = 0
+    for k, (i, p) in enumerate(zip(rows, cols)):
+        kind, a, o = cc.pairs[p]
+        for bi in ((a,) if kind == 0 else (a, o)):
+            cc._body_objs[bi].setTransform(fcl.Transform(T[i, bi, :3, :3], T[i, bi, :3, 3]))
+        o2 = cc._box_objs[o] if kind == 0 else cc._body_objs[o]
+        g2 = cc._box_geoms[o] if kind == 0 else cc._body_geoms[o]
+        d, res = fcl_signed_distance(cc._body_objs[a], o2, cc._body_geoms[a], g2)
+        assert d_batch[k] == d == _fcl_distance_value(cc._body_objs[a], o2, cc._body_geoms[a], g2)
+        if kind == 0 and d > 0:
+            assert np.array_equal(w_batch[k], res.nearest_points[0] - res.nearest_points[1])
+        else:
+            assert np.isnan(w_batch[k]).all()
+        touching += d <= 0
+    assert touching < len(rows)  # the random cases include pairs apart
