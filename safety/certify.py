@@ -208,38 +208,48 @@ def thin_samples(q: np.ndarray, pair_radii: np.ndarray, tol: float, max_stride: 
     cnt = b - a + 1
     start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
     w = np.repeat(np.arange(len(a)), cnt)
-    k = a[w] + (np.arange(len(w)) - start[w])  # the samples a..b of each window
-    lam = (k - a[w]) / np.maximum(b - a, 1)[w]
-    chord = q[a][w] + lam[:, None] * (q[b] - q[a])[w]
-    eps = np.maximum.reduceat(np.abs(q[k] - chord), start, axis=0)  # (windows, 6)
+    # (np.take gathers the same values as indexing, several times faster on rows)
+    aw = np.take(a, w)
+    k = aw + (np.arange(len(w)) - np.take(start, w))  # the samples a..b of each window
+    lam = (k - aw) / np.take(np.maximum(b - a, 1), w)
+    qa = np.take(q, a, axis=0)
+    chord = np.take(qa, w, axis=0) + lam[:, None] * np.take(np.take(q, b, axis=0) - qa, w, axis=0)
+    dev = np.take(q, k, axis=0) - chord
+    np.abs(dev, out=dev)
+    eps = np.maximum.reduceat(dev, start, axis=0)  # (windows, 6)
     i0 = 0
     for hh, x in zip(hs, A):
         levels[hh] = (eps[i0:i0 + len(x)] @ Rt).max(axis=1)  # (W,)
         i0 += len(x)
-    # descend from the top level, all windows of a level at once: a window within tol is kept (its
-    # two ends become anchors), any other splits into its two halves; at h = 2 a split window keeps
-    # its single intervals (exact, no deviation)
-    marks = np.zeros(n, bool)
-    marks[[0, n - 1]] = True
+    # descend from the top level: a window within tol is kept (its two ends become anchors), any
+    # other splits into its two halves; at h = 2 a split window keeps its single intervals (exact, no
+    # deviation). A few hundred windows at most, visited in plain Python (each level's figures as a list)
+    marks = [0, n - 1]
     delta = 0.0
-    idx = np.arange(len(levels[top])) if top >= 2 else np.zeros(0, int)
+    idx = list(range(len(levels[top]))) if top >= 2 else []
     h = top
-    while h >= 2 and len(idx):
-        idx = idx[idx * h < n - 1]  # windows that start inside the samples
-        infl = levels[h][idx]
-        keep = infl <= tol
-        a = idx[keep] * h
-        marks[a] = True
-        marks[np.minimum(a + h, n - 1)] = True
-        if keep.any():
-            delta = max(delta, float(infl[keep].max()))
-        split = idx[~keep]
-        if h == 2:
-            a = split * 2
-            for j in range(3):
-                marks[np.minimum(a + j, n - 1)] = True
-        idx = np.concatenate([2 * split, 2 * split + 1])
+    last = n - 1
+    while h >= 2 and idx:
+        infl = levels[h].tolist()
+        nxt = []
+        for i in idx:
+            a = i * h
+            if a >= last:  # a window that starts past the samples
+                continue
+            v = infl[i]
+            if v <= tol:
+                marks += (a, min(a + h, last))
+                if v > delta:
+                    delta = v
+            else:
+                if h == 2:
+                    marks += (a, min(a + 1, last), min(a + 2, last))
+                nxt.append(i)
+        idx = [2 * i for i in nxt] + [2 * i + 1 for i in nxt]
         h //= 2
+    keep = np.zeros(n, bool)
+    keep[marks] = True
+    marks = keep
     return np.flatnonzero(marks), delta
 
 
@@ -301,7 +311,7 @@ def certify(t, q, limits: Limits, checker, margin: float = 0.01, dt: float | Non
                        f"dt = {dt:.6g} s")
 
     def time_of(i):
-        return float(t[int(np.clip(i, 0, n - 1))])
+        return float(t[int(min(max(i, 0), n - 1))])  # np.clip's value, for a plain number
 
     # positions
     over = np.maximum(limits.lower - q, q - limits.upper)
@@ -318,8 +328,10 @@ def certify(t, q, limits: Limits, checker, margin: float = 0.01, dt: float | Non
     figs = {}
     for order, name, lim in ((1, "velocity", limits.velocity), (2, "acceleration", limits.acceleration),
                              (3, "jerk", limits.jerk)):
-        d = np.diff(d, axis=0)
-        r = np.abs(d) / dt**order / lim
+        d = d[1:] - d[:-1]  # np.diff's operation
+        r = np.abs(d)
+        r /= dt**order
+        r /= lim
         i, j = divmod(int(np.argmax(r)), 6)
         ratio = float(r[i, j])
         where = (time_of(i - _PAD + order / 2), j)  # the difference spans padded samples i..i+order

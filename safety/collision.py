@@ -34,6 +34,7 @@ that cannot be certified are bisected.
 from __future__ import annotations
 
 import functools
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -128,6 +129,36 @@ def fcl_signed_distance(o1, o2, g1=None, g2=None) -> tuple[float, object]:
     return float(fcl.distance(o1, o2, requests[1], res)), res
 
 
+class _Result:
+    """A lighter stand-in for ``fcl.DistanceResult`` (whose ``__init__`` is Python code): python-fcl's
+    ``distance`` reads ``min_distance`` and, where it found a smaller distance, writes the nearest
+    points (and the objects) into it, as into a ``DistanceResult``."""
+
+    min_distance = sys.float_info.max
+    nearest_points = (None, None)
+
+
+class _NoResult:
+    """A result python-fcl's ``distance`` never writes into (its ``min_distance`` is -inf): the
+    distance returned is the same, without the conversion of the nearest points to numpy arrays."""
+
+    min_distance = -np.inf
+
+
+_NO_RESULT = _NoResult()
+
+
+def _fcl_distance_value(o1, o2, g1=None, g2=None) -> float:
+    """:func:`fcl_signed_distance`'s distance [m] alone (the same value, the same python-fcl calls),
+    without making its result's nearest points."""
+    import fcl
+
+    d = float(fcl.distance(o1, o2, _requests()[0], _NO_RESULT))
+    if d > 0:
+        return d
+    return fcl_signed_distance(o1, o2, g1, g2)[0]
+
+
 def read_stl(path) -> np.ndarray:
     """Unique vertices (n, 3) of a binary or ASCII STL file [file units]."""
     raw = open(path, "rb").read()
@@ -210,30 +241,37 @@ def segment_distance_bound(p1, q1, p2, q2) -> np.ndarray:
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
     a, e, b = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2)
     c, f = _dot(d1, r), _dot(d2, r)
+    am, em = np.maximum(a, 1e-300), np.maximum(e, 1e-300)
 
-    def to_segment(w, d, dd, wd):  # distance of the points start + w to the segment (start, start + d)
-        t = np.clip(wd / np.maximum(dd, 1e-300), 0.0, 1.0)
-        v = w - t * d
+    def to_segment(w, d, ddm, wd, sign=-1):  # distance of the points start + w to the segment (start, start + d)
+        # clipped to [0, 1]: np.clip's values but for the sign of a zero (squared below), without its Python layers
+        t = np.minimum(np.maximum(wd / ddm, 0.0), 1.0)
+        v = w - t * d if sign < 0 else w + t * d  # w + t d: minus the vector of the point -w, the same square
         return np.sqrt(_dot(v, v))
 
     w1, w2 = q1 - p2, q2 - p1
-    ends = np.minimum(np.minimum(to_segment(r, d2, e, f), to_segment(w1, d2, e, _dot(w1, d2))),
-                      np.minimum(to_segment(-r, d1, a, -c), to_segment(w2, d1, a, _dot(w2, d1))))
+    ends = np.minimum(np.minimum(to_segment(r, d2, em, f), to_segment(w1, d2, em, _dot(w1, d2))),
+                      np.minimum(to_segment(r, d1, am, -c, +1), to_segment(w2, d1, am, _dot(w2, d1))))
     n0 = d1[1] * d2[2] - d1[2] * d2[1]
     n1 = d1[2] * d2[0] - d1[0] * d2[2]
     n2 = d1[0] * d2[1] - d1[1] * d2[0]
     nn = n0 * n0 + n1 * n1 + n2 * n2
     ae = a * e
     par = nn <= 1e-12 * ae  # within 1e-6 rad of parallel, or a segment of length 0
+    any_par = bool(par.any())
     with np.errstate(divide="ignore", invalid="ignore"):
         s = (b * f - c * e) / nn  # the lines' nearest points, as fractions of the segments
         t = (a * f - b * c) / nn
         line = np.abs(r[0] * n0 + r[1] * n1 + r[2] * n2) / np.sqrt(nn)
-        sin = np.sqrt(np.where(ae > 0, nn / ae, 0.0))
+        sin = np.sqrt(np.where(ae > 0, nn / ae, 0.0)) if any_par else None
     tol = 1e-6
-    inside = ~par & (np.abs(s - 0.5) <= 0.5 + tol) & (np.abs(t - 0.5) <= 0.5 + tol)
+    inside = (np.abs(s - 0.5) <= 0.5 + tol) & (np.abs(t - 0.5) <= 0.5 + tol)
+    if any_par:
+        inside &= ~par
     out = np.where(inside, np.minimum(line, ends), ends)
-    return np.where(par, ends - sin * (np.sqrt(a) + np.sqrt(e)), out) - 1e-12
+    if any_par:
+        out = np.where(par, ends - sin * (np.sqrt(a) + np.sqrt(e)), out)
+    return out - 1e-12
 
 
 @dataclass(frozen=True)
@@ -505,6 +543,8 @@ def _geometry_tables(tool: str, self_collision: bool) -> dict:
     for v in t.values():
         v.setflags(write=False)
     t["_sph_jslices"] = [(int(js[a]), slice(int(a), int(b))) for a, b in zip(cut[:-1], cut[1:])]
+    ends = t["_sph_starts"].tolist() + [len(o)]
+    t["_sph_bslices"] = tuple(zip(ends[:-1], ends[1:]))  # each body's spheres (every body has one at least)
     return t
 
 
@@ -756,6 +796,14 @@ def _pair_layout(tool: str, tables: tuple, self_collision: bool) -> dict:
     return t
 
 
+@functools.lru_cache(maxsize=256)
+def _pair_names(tool: str, tables: tuple, self_collision: bool, box_names: tuple) -> tuple:
+    """A checker's ``pair_names``: (body, box) or (body, body) per pair of :func:`_pair_layout`."""
+    names = [b.name for b in robot_geometry(tool).bodies]
+    return tuple((names[a], box_names[b]) if k == 0 else (names[a], names[b])
+                 for k, a, b in _pair_layout(tool, tables, self_collision)["_pairs_list"])
+
+
 @functools.lru_cache(maxsize=64)
 def _one_layout(tool: str, tables: tuple, self_collision: bool) -> dict:
     """The layout of :meth:`CollisionChecker._one_setup`'s work vector for a checker of ``tool`` with
@@ -804,6 +852,22 @@ def _one_layout(tool: str, tables: tuple, self_collision: bool) -> dict:
             "i_self": i_self, "ss_flat": ss_flat}
 
 
+class _BodyPoses:
+    """Body poses of frames F (K, 7, 4, 4), made where they are indexed: ``poses[rows, bodies]`` is
+    ``F[rows, joint_of[bodies]] @ placements[bodies]``, the product of each 4 x 4 pair that
+    ``F[..., joint_of, :, :] @ placements`` makes for all of them (numpy's matmul takes each matrix
+    of a stack alone: the same values), for the few that exact distances need."""
+
+    __slots__ = ("F", "joint_of", "placements")
+
+    def __init__(self, F: np.ndarray, joint_of: np.ndarray, placements: np.ndarray):
+        self.F, self.joint_of, self.placements = F, joint_of, placements
+
+    def __getitem__(self, key):
+        rows, bodies = key
+        return np.matmul(self.F[rows, self.joint_of[bodies]], self.placements[bodies])
+
+
 class CollisionChecker:
     """Distances between the robot (with its tool) and a scene's boxes plus the table.
 
@@ -834,27 +898,33 @@ class CollisionChecker:
         self._body_geoms = [b.geometry for b in g.bodies]
         self._body_objs = [fcl.CollisionObject(b.geometry, fcl.Transform()) for b in g.bodies]
         self._box_geoms = [fcl.Box(*bx.size) for bx in self.boxes]
-        self._box_objs = [fcl.CollisionObject(gb, fcl.Transform(bx.rotation, bx.center))
-                          for gb, bx in zip(self._box_geoms, self.boxes)]
+        rotations = [bx.rotation for bx in self.boxes]  # each box's matrix made once (Box.rotation makes it anew)
+        self._box_objs = [fcl.CollisionObject(gb, fcl.Transform(R, bx.center))
+                          for gb, R, bx in zip(self._box_geoms, rotations, self.boxes)]
         lay = _pair_layout(tool, self._tables, self._self_collision)
         for name in _LAYOUT_KEYS:
             if name in lay:
                 setattr(self, name, lay[name])
-        names, box_names = [b.name for b in g.bodies], [bx.name for bx in self.boxes]
-        self.pair_names = tuple((names[a], box_names[b]) if k == 0 else (names[a], names[b])
-                                for k, a, b in self._pairs_list)
+        box_names = tuple(bx.name for bx in self.boxes)
+        try:
+            self.pair_names = _pair_names(tool, self._tables, self._self_collision, box_names)
+        except TypeError:  # a name that cannot be a cache key
+            self.pair_names = _pair_names.__wrapped__(tool, self._tables, self._self_collision, box_names)
         # sphere tables, capsules and sphere pairs: the tool's (shared by every checker of that tool)
         gt = _geometry_tables(tool, self._self_collision)
         for name in ("_sph", "_owner", "_joint_of", "_placements", "_cap_p", "_cap_q", "_ss_i", "_ss_j", "_ss_start",
-                     "_sph_r", "_sph_joint", "_sph_local", "_sph_starts", "_sph_jslices"):
+                     "_sph_r", "_sph_joint", "_sph_local", "_sph_starts", "_sph_jslices", "_sph_bslices"):
             setattr(self, name, gt[name])
-        self._box_R = np.array([bx.rotation for bx in self.boxes], float).reshape(-1, 3, 3)
+        self._box_R = np.array(rotations, float).reshape(-1, 3, 3)
         self._box_c = np.array([bx.center for bx in self.boxes], float).reshape(-1, 3)
         self._box_h = np.array([bx.size for bx in self.boxes], float).reshape(-1, 3) / 2
         # box frame: local = R^T (c - t)  ->  C @ R - t @ R
         self._box_cR = np.einsum("bj,bjk->bk", self._box_c, self._box_R)
         self._data_ = None  # pinocchio Data of robot.model (self._data), made on first use
         self._path_cache: dict = {}
+        self._exact = None  # _exact_setup's table, made on first use
+        self._pair_cols = None  # _pair_arrays, made on first use
+        self._tf = fcl.Transform()  # reused to pose a body: its rotation and translation set in place
         self._support = None  # _support_setup's tables, made on first use
         # for lower_bounds, the boxes bounded with spheres (all but the table), columns grouped by
         # axis (every box's x, then y, then z): C @ _sph_boxRg - _sph_boxcRg is every sphere centre
@@ -925,7 +995,8 @@ class CollisionChecker:
             return np.einsum("sij,sj->si", T[:, :3, :3], self._sph_local) + T[:, :3, 3]
         C = np.empty(F.shape[:-3] + (len(self._sph_local), 3))
         for j, sl in self._sph_jslices:  # one matrix product per joint frame (spheres sorted by joint)
-            C[..., sl, :] = self._sph_local[sl] @ np.swapaxes(F[..., j, :3, :3], -1, -2) + F[..., j, None, :3, 3]
+            np.add(self._sph_local[sl] @ np.swapaxes(F[..., j, :3, :3], -1, -2), F[..., j, None, :3, 3],
+                   out=C[..., sl, :])
         return C
 
     # ------------------------------------------------------------------ bounds
@@ -934,7 +1005,8 @@ class CollisionChecker:
         sphere cover, a self pair from the two bodies' capsules (the table's pairs exactly)."""
         F = self.frames(q) if frames is None else frames
         # sphere centres only where a box is bounded by spheres (the table's pairs are exact)
-        env = self._env_bounds(self.sphere_centers(q, F) if self._sph_nbox else None, F)
+        out = np.empty(F.shape[:-3] + (len(self.pairs),))  # body-box pairs, then self pairs
+        self._env_bounds(self.sphere_centers(q, F) if self._sph_nbox else None, F, out[..., :self.n_env])
         if len(self._self_a):
             # self pairs: the capsules' distance (every hull lies in its capsule); 19 segment pairs per
             # configuration instead of hundreds of sphere pairs, and tighter than the spheres
@@ -943,8 +1015,8 @@ class CollisionChecker:
             Qw = np.einsum("...bij,bj->...bi", T[..., :3], self._cap_q) + T[..., 3]
             sa, sb = self._self_a, self._self_b
             selfd = segment_distance_bound(Pw[..., sa, :], Qw[..., sa, :], Pw[..., sb, :], Qw[..., sb, :])
-            return np.concatenate([env, selfd - self._cap_rr], axis=-1)
-        return env
+            np.subtract(selfd, self._cap_rr, out=out[..., self.n_env:])
+        return out
 
     def _one_setup(self) -> None:
         """Set up min_clearance's query of one configuration (see :meth:`_one_bounds`).
@@ -1044,6 +1116,7 @@ class CollisionChecker:
         joint_of, placements = self._joint_of.tolist(), self._placements
         robot = self.robot
         objs, geoms, box_objs, box_geoms = self._body_objs, self._body_geoms, self._box_objs, self._box_geoms
+        tf = self._tf
         inf = np.inf
 
         def search(q, cap):
@@ -1058,18 +1131,18 @@ class CollisionChecker:
                 if exact_l[i] and v >= 0:
                     d = v
                 else:  # python-fcl, the bodies posed as distance() poses them (pinocchio's frames)
-                    import fcl
-
                     if posed is None:
                         posed, F = set(), _frames_one(robot, self._data, q)  # Data made on first use
                     kind, a, b = pairs_l[perm[i]]
                     for bi in ((a,) if kind == 0 else (a, b)):
                         if bi not in posed:
                             T = F[joint_of[bi]] @ placements[bi]
-                            objs[bi].setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
+                            tf.setRotation(T[:3, :3])
+                            tf.setTranslation(T[:3, 3])
+                            objs[bi].setTransform(tf)  # fcl copies the transform into the object
                             posed.add(bi)
-                    d = fcl_signed_distance(objs[a], box_objs[b] if kind == 0 else objs[b], geoms[a],
-                                            box_geoms[b] if kind == 0 else geoms[b])[0]
+                    d = _fcl_distance_value(objs[a], box_objs[b] if kind == 0 else objs[b], geoms[a],
+                                            box_geoms[b] if kind == 0 else geoms[b])
                 if d < best:
                     best, best_i = d, i
             return min(best, cap), names[perm[best_i]]
@@ -1093,13 +1166,13 @@ class CollisionChecker:
         out[np.array(perm)[keep]] = lb[keep]
         return out
 
-    def _env_bounds(self, C: np.ndarray, F: np.ndarray) -> np.ndarray:
+    def _env_bounds(self, C: np.ndarray, F: np.ndarray, out=None) -> np.ndarray:
         """Body-box lower bounds (..., n_env) from sphere centres C (..., S, 3; not used, may be None,
-        without boxes other than the table) and frames F (..., 7, 4, 4)."""
+        without boxes other than the table) and frames F (..., 7, 4, 4), written into ``out`` where given."""
         # spheres vs boxes (the table apart: its pairs are exact, _table_distances): signed point-box
         # distance in each box's frame
         nbox = self._sph_nbox
-        env = np.empty(F.shape[:-3] + (self.n_env,))
+        env = np.empty(F.shape[:-3] + (self.n_env,)) if out is None else out
         if nbox:
             lead, S = C.shape[:-2], C.shape[-2]
             K = int(np.prod(lead)) if lead else 1
@@ -1120,10 +1193,16 @@ class CollisionChecker:
             np.maximum(inside, lz, out=inside)
             np.minimum(inside, 0.0, out=inside)
             sb += inside  # inside part
-            sb -= self._sph_r
-            body_box = np.minimum.reduceat(sb, self._sph_starts, axis=2)  # (nbox, K, nb)
+            # less the radii, written spheres first (S, nbox, K), so that each body's minimum over its
+            # spheres is one reduction over contiguous rows (minimum.reduceat over the last axis of
+            # (nbox, K, S) is several times slower; a minimum is exact, in any order)
+            sbT = np.empty((S,) + sb.shape[:2])
+            np.subtract(sb, self._sph_r, out=sbT.transpose(1, 2, 0))
+            body_box = np.empty((len(self._sph_bslices),) + sb.shape[:2])  # (nb, nbox, K)
+            for i, (lo, hi) in enumerate(self._sph_bslices):
+                np.minimum.reduce(sbT[lo:hi], axis=0, out=body_box[i])
             c = self._sph_cols
-            env[..., c] = body_box[self._env_k[c], :, self._env_b[c]].T.reshape(lead + (len(c),))
+            env[..., c] = body_box[self._env_b[c], self._env_k[c]].T.reshape(lead + (len(c),))
         if len(self._tab_cols):
             env[..., self._tab_cols] = self._table_distances(F)
         return env
@@ -1136,38 +1215,73 @@ class CollisionChecker:
             T = T_bodies[bi]
             self._body_objs[bi].setTransform(fcl.Transform(T[:3, :3], T[:3, 3]))
 
+    def _exact_setup(self) -> list:
+        """Per pair, what :meth:`_exact_entries` needs (made once per checker): the bodies it poses
+        with their fcl objects, the two fcl objects and geometries, whether it is a body-box pair."""
+        if self._exact is None:
+            objs, boxes, geoms, bgeoms = self._body_objs, self._box_objs, self._body_geoms, self._box_geoms
+            self._exact = [(((a, objs[a]),), objs[a], boxes[b], geoms[a], bgeoms[b], True) if kind == 0 else
+                           (((a, objs[a]), (b, objs[b])), objs[a], objs[b], geoms[a], geoms[b], False)
+                           for kind, a, b in self._pairs_list]
+        return self._exact
+
     def _exact_entries(self, T: np.ndarray, rows: np.ndarray, cols: np.ndarray, witness=None) -> np.ndarray:
-        """Exact distances of pairs cols[k] at body poses T[rows[k]] (rows sorted): one python loop,
-        each body posed once per row. With ``witness`` (len(rows), 3), a body-box entry that is apart
-        also gets python-fcl's direction from the box's nearest point to the body's (unnormalised;
-        NaN elsewhere)."""
+        """Exact distances of pairs cols[k] at body poses T[rows[k]] (rows sorted; T (K, nb, 4, 4) or a
+        :class:`_BodyPoses`, indexed as ``T[rows, bodies]``): one python loop, each body posed once per
+        row. With ``witness`` (len(rows), 3), a body-box entry that is apart also gets python-fcl's
+        direction from the box's nearest point to the body's (unnormalised; NaN elsewhere).
+
+        The values are :func:`fcl_signed_distance`'s (python-fcl's unsigned distance, where it is not
+        positive that function's signed one); a result object is made only where its nearest points
+        are kept (:class:`_Result`)."""
         import fcl
 
         out = np.empty(len(rows))
-        objs, boxes, pl = self._body_objs, self._box_objs, self._pairs_list
-        geoms, bgeoms = self._body_geoms, self._box_geoms
-        transform = fcl.Transform
+        table = self._exact_setup()
+        # every entry's body pose (and its second body's, for a self pair) in one batch
+        pl = self._pair_arrays()
+        kind, A, B = pl[0][cols], pl[1][cols], pl[2][cols]
+        PA = T[rows, A]
+        two = np.flatnonzero(kind == 1)
+        PB = np.empty_like(PA)
+        if len(two):
+            PB[two] = T[rows[two], B[two]]
+        RA, tA, RB, tB = PA[:, :3, :3], PA[:, :3, 3], PB[:, :3, :3], PB[:, :3, 3]
+        tf = self._tf
+        set_rot, set_trans = tf.setRotation, tf.setTranslation
+        distance, request, no_result = fcl.distance, _requests()[0], _NO_RESULT
+        want = witness is not None
         wk, wp = [], []
         last, posed = -1, set()
         for k, (r, p) in enumerate(zip(rows.tolist(), cols.tolist())):
             if r != last:
-                last, posed, Tr = r, set(), T[r]
-            kind, a, b = pl[p]
-            for bi in ((a,) if kind == 0 else (a, b)):
+                last, posed = r, set()
+            pose, o1, o2, g1, g2, env = table[p]
+            for i, (bi, obj) in enumerate(pose):
                 if bi not in posed:
-                    Tb = Tr[bi]
-                    objs[bi].setTransform(transform(Tb[:3, :3], Tb[:3, 3]))
+                    set_rot(RA[k] if i == 0 else RB[k])
+                    set_trans(tA[k] if i == 0 else tB[k])
+                    obj.setTransform(tf)  # fcl copies the transform into the object
                     posed.add(bi)
-            d, res = fcl_signed_distance(objs[a], boxes[b] if kind == 0 else objs[b], geoms[a],
-                                         bgeoms[b] if kind == 0 else geoms[b])
+            keep = want and env
+            res = _Result() if keep else no_result
+            d = float(distance(o1, o2, request, res))
+            if not d > 0:  # touching, or NaN: as fcl_signed_distance
+                d, res = fcl_signed_distance(o1, o2, g1, g2)
             out[k] = d
-            if witness is not None and kind == 0 and d > 0:
+            if keep and d > 0:
                 wk.append(k)
                 wp.append(res.nearest_points)
         if wk:
             pts = np.array(wp, float)  # (E, 2, 3)
             witness[wk] = pts[:, 0] - pts[:, 1]
         return out
+
+    def _pair_arrays(self) -> tuple:
+        """``pairs``' columns (kind, body, box or body), contiguous."""
+        if self._pair_cols is None:
+            self._pair_cols = tuple(np.ascontiguousarray(self.pairs[:, i]) for i in range(3))
+        return self._pair_cols
 
     def _pair_distance(self, p: int) -> float:
         kind, a, b = self.pairs[p]
@@ -1308,7 +1422,9 @@ class CollisionChecker:
         """Per body, what :meth:`_direction_gaps` needs of its support function: the bodies grouped by
         kind, (body indices, vertex matrix (3, nv)) for each polytope (an arm link's hull vertices, a
         tool box's corners: the points its fcl shape is the convex hull of), (body, radius, half
-        length) for each tool cylinder (its fcl shape's axis is the body frame's z)."""
+        length) for each tool cylinder (its fcl shape's axis is the body frame's z); then, per body,
+        ``("poly", V)`` or ``("cyl", r, h)``; then each pair's max_j R_jb (see
+        :meth:`_segment_direction_bounds`)."""
         if self._support is None:
             g = self.geometry
             shapes = {sh.name: sh for sh in g.tool.shapes}
@@ -1319,29 +1435,43 @@ class CollisionChecker:
                     cyl.append((bi, float(sh.dims[0]), float(sh.dims[1]) / 2))
                 else:
                     poly.append((bi, np.ascontiguousarray(np.asarray(b.points, float).T)))
-            self._support = (poly, cyl)
+            kind = {bi: ("poly", V) for bi, V in poly}
+            kind.update({bi: ("cyl", r, h) for bi, r, h in cyl})
+            self._support = (poly, cyl, kind, self._pair_radii.max(axis=1))
         return self._support
 
-    def _direction_gaps(self, T: np.ndarray, body: np.ndarray, box: np.ndarray, N: np.ndarray) -> np.ndarray:
+    def _box_support(self, box: np.ndarray, N: np.ndarray) -> np.ndarray:
+        """max over box[e] of N[e] . y [m] (E,): the box's projection on each direction."""
+        RB = self._box_R[box]  # (E, 3, 3): columns the box's axes
+        return (np.einsum("ej,ej->e", self._box_c[box], N)
+                + (np.abs(np.einsum("eji,ej->ei", RB, N)) * self._box_h[box]).sum(1))
+
+    def _direction_gaps(self, T: np.ndarray, body: np.ndarray, box: np.ndarray, N: np.ndarray, hi=None) -> np.ndarray:
         """Lower bounds (E,) [m] on the distance of body[e] posed at T[e] (E, 4, 4) from box[e], by the
         separating direction N[e] (E, 3, unit or shorter): the gap between the body's and the box's
-        projections on it, min_x n.x - max_y n.y (at most the distance for any |n| <= 1)."""
+        projections on it, min_x n.x - max_y n.y (at most the distance for any |n| <= 1). ``hi``: the
+        boxes' side, :meth:`_box_support` (made here when not given)."""
         R, t = T[:, :3, :3], T[:, :3, 3]
         m = np.einsum("eji,ej->ei", R, N)  # n in each body's frame
         lo = np.einsum("ej,ej->e", t, N)
-        poly, cyl = self._support_setup()
-        present = set(np.unique(body).tolist())
-        for bi, V in poly:
-            if bi in present:
-                sel = np.flatnonzero(body == bi)
-                lo[sel] += (m[sel] @ V).min(axis=1)
-        for bi, r, h in cyl:
-            if bi in present:
-                sel = np.flatnonzero(body == bi)
+        kind = self._support_setup()[2]
+        # each body's entries, in increasing order (a stable sort by body, cut where the body changes)
+        order = np.argsort(body, kind="stable")
+        sb = body[order]
+        cut = (np.flatnonzero(sb[1:] != sb[:-1]) + 1).tolist()
+        for i0, i1 in zip([0] + cut, cut + [len(sb)]):
+            if i0 == i1:
+                continue
+            sel = order[i0:i1]
+            sup = kind[int(sb[i0])]
+            if sup[0] == "poly":
+                lo[sel] += (m[sel] @ sup[1]).min(axis=1)
+            else:
+                r, h = sup[1], sup[2]
                 na = m[sel, 2]  # n along the axis
                 lo[sel] -= h * np.abs(na) + r * np.sqrt(np.maximum((m[sel] * m[sel]).sum(axis=1) - na * na, 0.0))
-        RB = self._box_R[box]  # (E, 3, 3): columns the box's axes
-        hi = np.einsum("ej,ej->e", self._box_c[box], N) + (np.abs(np.einsum("eji,ej->ei", RB, N)) * self._box_h[box]).sum(1)
+        if hi is None:
+            hi = self._box_support(box, N)
         return lo - hi - 1e-12
 
     def _segment_direction_bounds(self, Tall, Nall, a, b, p, dq) -> np.ndarray:
@@ -1353,7 +1483,7 @@ class CollisionChecker:
         the gap of :meth:`_direction_gaps`, keeps min(gap_a, gap_b) - M/8 over the whole segment;
         the better of the two ends' directions is taken (-inf where neither end has one)."""
         E = len(p)
-        m8 = dq.sum(axis=1) ** 2 * self._pair_radii[p].max(axis=1) / 8
+        m8 = dq.sum(axis=1) ** 2 * self._support_setup()[3][p] / 8
         out = np.full(E, -np.inf)
         N = np.concatenate([Nall[a, p], Nall[b, p]])  # (2E, 3): each entry's direction at a, then at b
         nrm = np.sqrt((N * N).sum(axis=1))
@@ -1362,12 +1492,21 @@ class CollisionChecker:
             return out
         N = N[sel] / (nrm[sel] * (1 + 1e-12))[:, None]  # |n| <= 1 after rounding
         e = sel % E
-        body, box = self.pairs[p[e], 1], self.pairs[p[e], 2]
+        pe = self.pairs[p[e]]
+        body, box = pe[:, 1], pe[:, 2]
         # every direction at both ends of its segment: rows (direction, end a), then (direction, end b)
-        T = np.concatenate([Tall[a[e], body], Tall[b[e], body]])
-        g = self._direction_gaps(T, np.tile(body, 2), np.tile(box, 2), np.concatenate([N, N]))
+        # (one batch of poses; the boxes' side once for both ends: the same directions and boxes, value
+        # by value the same operations)
+        body2 = np.concatenate([body, body])
+        T = Tall[np.concatenate([a[e], b[e]]), body2]
+        hi = self._box_support(box, N)
+        g = self._direction_gaps(T, body2, np.concatenate([box, box]), np.concatenate([N, N]), np.concatenate([hi, hi]))
         g = np.minimum(g[:len(sel)], g[len(sel):]) - m8[e]
-        np.maximum.at(out, e, g)
+        # the larger of an entry's (at most two) values: sel is increasing, so each of its two halves
+        # (directions at a, at b) names an entry once
+        h = int(np.searchsorted(sel, E))
+        out[e[:h]] = g[:h]
+        out[e[h:]] = np.maximum(out[e[h:]], g[h:])
         return out
 
     def _check_path(self, Q, margin, max_depth, tighten, seg_of, is_wp, second_order=False) -> PathCheck:
@@ -1383,9 +1522,12 @@ class CollisionChecker:
         F0 = self.frames(Q)
         LB = [self.lower_bounds(Q, F0)]  # bounds, replaced by exact distances where computed
         EX = [np.broadcast_to(self.exact_pairs, (len(Q), P)).copy()]  # which entries are exact
-        BP = [F0[..., self._joint_of, :, :] @ self._placements]
+        BP = [_BodyPoses(F0, self._joint_of, self._placements)]  # body poses, made where exact distances need them
         N0 = np.full((len(Q), P, 3), np.nan) if second_order else None  # python-fcl's witness directions
         dir_cols = np.zeros(P, bool)
+        tab_cols = self._tab_cols  # the table's pairs, as a slice where they are consecutive (views, not copies)
+        if len(tab_cols) and np.all(np.diff(tab_cols) == 1):
+            tab_cols = slice(int(tab_cols[0]), int(tab_cols[-1]) + 1)
         if second_order:
             dir_cols[self._sph_cols] = True  # body-box pairs bounded by spheres (the table's are exact)
         min_sample = np.inf
@@ -1435,27 +1577,29 @@ class CollisionChecker:
         defer = second_order and tighten == 0
         deferred, near = [], []
         while len(ia):
-            dq = np.abs(Qall[ib] - Qall[ia])
+            dq = np.abs(np.take(Qall, ib, axis=0) - np.take(Qall, ia, axis=0))
             delta = dq @ self._pair_radii.T  # (K, P)
 
             def judge(sel=None):
                 """bound, good, soft of the intervals ``sel`` (index array; None: all), row by row."""
+                # (np.take: the rows indexing gives, in fewer steps)
                 ja, jb, dl, dqs, act = (ia, ib, delta, dq, active) if sel is None else \
-                    (ia[sel], ib[sel], delta[sel], dq[sel], active[sel])
-                la, lb = Lall[ja], Lall[jb]
+                    (ia[sel], ib[sel], np.take(delta, sel, axis=0), np.take(dq, sel, axis=0),
+                     np.take(active, sel, axis=0))
+                la, lb = np.take(Lall, ja, axis=0), np.take(Lall, jb, axis=0)
                 bound = (la + lb - dl) / 2
                 if len(self._tab_cols):
                     # Table pairs (exact ends): every point's height along the segment is within
                     # M/8 of its linear interpolation, M = (sum_j |dq_j|)^2 max_j R_jb bounding
                     # |d^2 p / ds^2| on a revolute chain, so the lowest point keeps
                     # min(d_a, d_b) - M/8: second order in the step instead of first.
-                    c = self._tab_cols
+                    c = tab_cols
                     m2 = dqs.sum(axis=1)[:, None] ** 2 * self._tab_rmax[None, :] / 8
                     bound[:, c] = np.maximum(bound[:, c], np.minimum(la[:, c], lb[:, c]) - m2)
-                need = margin + tighten * np.clip(np.minimum(la, lb) - margin, 0, None)
+                need = margin + tighten * np.maximum(np.minimum(la, lb) - margin, 0)  # np.clip(., 0, None)'s call
                 # a bound within `report` of the margin is accepted on exact end values only, so that
                 # the reported clearance is not the sphere covers' slack
-                exact_ends = Eall[ja] & Eall[jb]
+                exact_ends = np.take(Eall, ja, axis=0) & np.take(Eall, jb, axis=0)
                 good = (bound >= need) & ((bound >= margin + report) | exact_ends)
                 if second_order:  # body-box pairs with exact ends: the witness directions' bound
                     k, p = np.nonzero(act & ~good & exact_ends & dir_cols)
@@ -1473,8 +1617,8 @@ class CollisionChecker:
             fail = active & ~good
             if fail.any():  # tighten with exact distances at both ends
                 k, p = np.nonzero(fail)
-                make_exact(Qall, Lall, Eall, Tall, ia[k], p, Nall)
-                make_exact(Qall, Lall, Eall, Tall, ib[k], p, Nall)
+                # both ends in one batch (the same entries as end a's, then end b's not yet exact)
+                make_exact(Qall, Lall, Eall, Tall, np.concatenate([ia[k], ib[k]]), np.concatenate([p, p]), Nall)
                 # judged again: the intervals with an end among those configurations (the others'
                 # values and flags did not change; judge is row by row)
                 changed = np.zeros(len(Qall), bool)
@@ -1501,7 +1645,8 @@ class CollisionChecker:
                 deferred.append((ia[k], ib[k], seg[k], p, bound[k, p]))
                 ok_now = ok_now & ~soft
             if second_order:  # exact ends near the margin: reported with the directions' bound (below)
-                close = ok_now & dir_cols & Eall[ia] & Eall[ib] & (bound < margin + report)
+                close = (ok_now & dir_cols & np.take(Eall, ia, axis=0) & np.take(Eall, ib, axis=0)
+                         & (bound < margin + report))
                 if close.any():
                     k, p = np.nonzero(close)
                     near.append((ia[k], ib[k], seg[k], p, bound[k, p]))
@@ -1521,7 +1666,7 @@ class CollisionChecker:
             Fm = self.frames(qm)
             Lm = self.lower_bounds(qm, Fm)
             Em = np.broadcast_to(self.exact_pairs, Lm.shape).copy()
-            Tm = Fm[..., self._joint_of, :, :] @ self._placements
+            Tm = _BodyPoses(Fm, self._joint_of, self._placements)
             Nm = np.full((len(qm), P, 3), np.nan) if second_order else None
             r, c = np.nonzero(fail[rows] & (Lm < margin))
             if len(r):
@@ -1540,7 +1685,7 @@ class CollisionChecker:
             Qall = np.concatenate([Qall, qm])
             Lall = np.concatenate([Lall, Lm])
             Eall = np.concatenate([Eall, Em])
-            Tall = np.concatenate([Tall, Tm])
+            Tall = _BodyPoses(np.concatenate([Tall.F, Fm]), self._joint_of, self._placements)
             if second_order:
                 Nall = np.concatenate([Nall, Nm])
             mid = base + np.arange(len(rows))
@@ -1563,8 +1708,7 @@ class CollisionChecker:
             low = np.flatnonzero(bd < worst)
             if len(low):
                 a, b, sg, p, bd = a[low], b[low], sg[low], p[low], bd[low]
-                make_exact(Qall, Lall, Eall, Tall, a, p, Nall)
-                make_exact(Qall, Lall, Eall, Tall, b, p, Nall)
+                make_exact(Qall, Lall, Eall, Tall, np.concatenate([a, b]), np.concatenate([p, p]), Nall)
                 dq = np.abs(Qall[b] - Qall[a])
                 delta = (dq * self._pair_radii[p]).sum(axis=1)
                 bd = np.maximum(bd, (Lall[a, p] + Lall[b, p] - delta) / 2)
