@@ -78,7 +78,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from safety import TABLE, InvalidInputError, Limits, Scene, get_tool, joint_poses, load_ur5, robot_geometry
-from safety.collision import fcl_signed_distance
+from safety.collision import _fcl_distance_value, fcl_signed_distance
 from safety.kinematics import joint_poses_casadi
 
 from .path import JointPath, spline_basis
@@ -592,13 +592,16 @@ class _World:
         f = np.nonzero(first)[0]
         T = np.matmul(F[j[f], self.bjoint[b[f]]], self.place[b[f]])  # each what F[j, joint] @ placement gives
         R, t = T[:, :3, :3], T[:, :3, 3]
+        tf = fcl.Transform()  # one transform, set in place for each pose (fcl copies it into the object)
         p = -1
         for i, (new, bi, kk) in enumerate(zip(first.tolist(), b.tolist(), k.tolist())):
             obj = self._objs[bi]
             if new:
                 p += 1
-                obj.setTransform(fcl.Transform(R[p], t[p]))
-            out[i] = fcl_signed_distance(obj, self._box_objs[kk], self._geoms[bi], self._box_geoms[kk])[0]
+                tf.setRotation(R[p])
+                tf.setTranslation(t[p])
+                obj.setTransform(tf)
+            out[i] = _fcl_distance_value(obj, self._box_objs[kk], self._geoms[bi], self._box_geoms[kk])
         return out
 
     def box_support(self, k: int, u: np.ndarray) -> float:
