@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from safety import InvalidInputError
+from safety import Box, InvalidInputError
 
 __all__ = ["ACTIVE", "PlanarResult", "footprint", "nudge_polyline", "nudge_polyline_detour", "polygon_distance",
            "segment_clearances", "shadows"]
@@ -47,7 +47,7 @@ _OCT = np.array([[1.0, 0.0], [0.0, 1.0], [math.sqrt(0.5), math.sqrt(0.5)], [math
 
 def _hull2d(P: np.ndarray) -> np.ndarray:
     """Convex hull (counter-clockwise vertices) of 2D points (Andrew's monotone chain)."""
-    pts = sorted(set(map(tuple, np.round(np.asarray(P, float), 12))))
+    pts = sorted(set(map(tuple, np.round(np.asarray(P, float), 12).tolist())))  # Python floats: cheaper arithmetic
     if len(pts) <= 2:
         return np.array(pts, float)
 
@@ -93,16 +93,40 @@ def footprint(tool, rotation: np.ndarray) -> tuple[np.ndarray, tuple[float, floa
 _FOOTPRINTS: dict = {}
 
 
+_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+_CORNERS.setflags(write=False)
+
+
 def shadows(boxes, z_range: tuple[float, float]) -> list[tuple[str, np.ndarray]]:
-    """(name, shadow (4..8, 2)) of the boxes whose height range meets ``z_range`` [m]."""
+    """(name, shadow (4..8, 2)) of the boxes whose height range meets ``z_range`` [m].
+
+    Kept for the last box sets (:class:`safety.Box` values, keyed by their names and the bytes of
+    their arrays, and the range): each call gets a new list of new arrays."""
+    boxes = tuple(boxes)
+    key = None
+    if all(type(b) is Box for b in boxes):
+        key = (tuple((b.name, b.center.tobytes(), b.size.tobytes(), b.rpy.tobytes()) for b in boxes),
+               float(z_range[0]), float(z_range[1]))
+        hit = _SHADOWS.get(key)
+        if hit is not None:
+            return [(name, O.copy()) for name, O in hit]
     out = []
-    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
     for b in boxes:
-        C = (corners * (np.asarray(b.size, float) / 2)) @ b.rotation.T + np.asarray(b.center, float)
+        C = (_CORNERS * (np.asarray(b.size, float) / 2)) @ b.rotation.T + np.asarray(b.center, float)
         if C[:, 2].max() < z_range[0] or C[:, 2].min() > z_range[1]:
             continue
         out.append((b.name, _hull2d(C[:, :2])))
+    if key is not None:
+        kept = tuple((name, O.copy()) for name, O in out)
+        for _, O in kept:
+            O.setflags(write=False)
+        if len(_SHADOWS) >= 64:
+            _SHADOWS.clear()
+        _SHADOWS[key] = kept
     return out
+
+
+_SHADOWS: dict = {}
 
 
 def _normals(poly: np.ndarray) -> np.ndarray:
@@ -151,6 +175,44 @@ def polygon_distance(A: np.ndarray, B: np.ndarray, normals: np.ndarray | None = 
     return float(gap[k]), U[k]
 
 
+def _pair_prep(F: np.ndarray, Os: list) -> tuple:
+    """What :func:`_pair_table` needs of the footprint F (contiguous) and the shadows Os alone:
+    (nF, nO, fill, Ob, nOb), kept for the last ones by their bytes (read-only; a plan asks twice,
+    each nudge round once more)."""
+    key = (F.shape, F.tobytes(), tuple((O.shape, O.tobytes()) for O in Os))
+    hit = _PREPS.get(key)
+    if hit is not None:
+        return hit
+    # edge normals, once: the swept footprint's hull (F's hull plus the segment) has F's edges and two
+    # edges along the segment; an obstacle's are its hull's
+    K = len(Os)
+    nF = _hull_normals(F)
+    nO = [_hull_normals(O) for O in Os]
+    fill = nF[0] if len(nF) else np.array([1.0, 0.0])  # pads the directions: an extra one never changes the largest gap
+    mo, mn = max(len(O) for O in Os), max(len(n) for n in nO)
+    Ob = np.array([np.concatenate([O, np.repeat(O[-1:], mo - len(O), 0)]) for O in Os])  # (K, mo, 2)
+    nOb = np.array([np.concatenate([n, np.repeat(n[-1:], mn - len(n), 0)]) if len(n) else
+                    np.repeat(fill[None], mn, 0) for n in nO]).reshape(K, mn, 2)  # (K, mn, 2)
+    for a in (fill, Ob, nOb):
+        a.setflags(write=False)
+    if len(_PREPS) >= 64:
+        _PREPS.clear()
+    _PREPS[key] = hit = (nF, nO, fill, Ob, nOb)
+    return hit
+
+
+_PREPS: dict = {}
+
+
+@functools.lru_cache(maxsize=64)
+def _grid(S: int, K: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index grids (S, 1) and (1, K) of the (segment, obstacle) table (read-only)."""
+    i_s, i_k = np.arange(S)[:, None], np.arange(K)[None, :]
+    i_s.setflags(write=False)
+    i_k.setflags(write=False)
+    return i_s, i_k
+
+
 def _pair_table(P: np.ndarray, F: np.ndarray, obstacles, fixed=()) -> tuple[np.ndarray, np.ndarray]:
     """Distances (segments, obstacles) and directions (segments, obstacles, 2).
 
@@ -169,36 +231,40 @@ def _pair_table(P: np.ndarray, F: np.ndarray, obstacles, fixed=()) -> tuple[np.n
     U = np.empty((S, K, 2))
     if S <= 0 or not K:
         return D, U
-    # edge normals, once: the swept footprint's hull (F's hull plus the segment) has F's edges and two
-    # edges along the segment; an obstacle's are its hull's
-    nF = _hull_normals(F)
-    nO = [_hull_normals(O) for _, O in obstacles]
     Os = [np.asarray(O, float) for _, O in obstacles]
-    fill = nF[0] if len(nF) else np.array([1.0, 0.0])  # pads the directions: an extra one never changes the largest gap
-    mo, mn = max(len(O) for O in Os), max(len(n) for n in nO)
-    Ob = np.array([np.concatenate([O, np.repeat(O[-1:], mo - len(O), 0)]) for O in Os])  # (K, mo, 2)
-    nOb = np.array([np.concatenate([n, np.repeat(n[-1:], mn - len(n), 0)]) if len(n) else
-                    np.repeat(fill[None], mn, 0) for n in nO]).reshape(K, mn, 2)  # (K, mn, 2)
+    nF, nO, fill, Ob, nOb = _pair_prep(np.ascontiguousarray(F, float), Os)
     d = P[1:] - P[:-1]
-    L = np.linalg.norm(d, axis=1)
+    L = np.sqrt(np.add.reduce(d * d, axis=1))  # np.linalg.norm(d, axis=1), its own formula
     has_nd = L > 1e-15
-    nd = np.where(has_nd[:, None], np.stack([-d[:, 1], d[:, 0]], 1) / np.where(has_nd, L, 1.0)[:, None],
+    nd = np.empty((S, 2))  # np.stack([-d[:, 1], d[:, 0]], 1)
+    np.negative(d[:, 1], out=nd[:, 0])
+    nd[:, 1] = d[:, 0]
+    nd = np.where(has_nd[:, None], nd / np.where(has_nd, L, 1.0)[:, None],
                   fill)  # no segment normal: a repeat of F's first (changes nothing)
-    swept = np.concatenate([P[:-1, None, :] + F[None], P[1:, None, :] + F[None]], axis=1)  # (S, 2f, 2)
+    swept = np.empty((S, 2 * len(F), 2))  # np.concatenate([P[:-1, None] + F[None], P[1:, None] + F[None]], axis=1)
+    np.add(P[:-1, None, :], F[None], out=swept[:, :len(F)])
+    np.add(P[1:, None, :], F[None], out=swept[:, len(F):])
     diff = (swept[:, None, :, None, :] - Ob[None, :, None, :, :]).reshape(S, K, -1, 2)  # (S, K, 2f mo, 2)
     Ld = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
     ok = Ld > 1e-12
-    vp = np.where(ok[..., None], diff / np.where(ok, Ld, 1.0)[..., None], fill)
-    Uall = np.concatenate([np.broadcast_to(nF, (S, K) + nF.shape), np.broadcast_to(nd[:, None, None, :], (S, K, 1, 2)),
-                           np.broadcast_to(nOb[None], (S,) + nOb.shape), vp], axis=2)
-    Uall = np.concatenate([Uall, -Uall], axis=2)  # (S, K, M, 2)
+    # the directions (S, K, M, 2): F's normals, the segment's, the obstacle's, the vertex pairs'; then
+    # all of them negated (the concatenations written in place: the same C-ordered array)
+    nf, nm, nv = len(nF), nOb.shape[1], diff.shape[2]
+    M = nf + 1 + nm + nv
+    Uall = np.empty((S, K, 2 * M, 2))
+    Uall[:, :, :nf] = nF
+    Uall[:, :, nf] = nd[:, None, :]
+    Uall[:, :, nf + 1:nf + 1 + nm] = nOb[None]
+    Uall[:, :, nf + 1 + nm:M] = np.where(ok[..., None], diff / np.where(ok, Ld, 1.0)[..., None], fill)
+    np.negative(Uall[:, :, :M], out=Uall[:, :, M:])
     Ut = np.swapaxes(Uall, -1, -2)  # (S, K, 2, M)
     gA = (swept[:, None] @ Ut).min(axis=2)
     gB = (Ob[None] @ Ut).max(axis=2)
     gap = gA - gB
     best = np.argmax(gap, axis=2)
-    D[:] = np.take_along_axis(gap, best[..., None], axis=2)[..., 0]
-    U[:] = np.take_along_axis(Uall, best[..., None, None], axis=2)[:, :, 0]
+    i_s, i_k = _grid(S, K)
+    D[:] = gap[i_s, i_k, best]  # np.take_along_axis at the first largest gap
+    U[:] = Uall[i_s, i_k, best]
     for i, k in zip(*np.nonzero((D < 0) & (L[:, None] > 1e-6))):
         O = Os[k]
         ends = [j for j in (i, i + 1) if j in fixed]

@@ -95,7 +95,7 @@ from safety import (
 
 from .planning import resample_keep_corners, rrt_connect
 from .base import (DEMO_MARGIN, ETA, DemoFailed, DemoResult, SuccessReport, Task, _torch, check_tau, dense_path,
-                   dense_path_torch)
+                   dense_path_torch, scene_key)
 
 __all__ = ["AvoidTask", "AvoidLayout", "PLANE_Z", "START_XY", "FOOTPRINT", "WORKSPACE",
            "HIGH", "NOMINAL", "SEED"]
@@ -263,6 +263,32 @@ class AvoidLayout:
         return out
 
 
+def _band_mask_np(y: np.ndarray, yl: float, yh: float) -> np.ndarray:
+    """``AvoidTask._band_mask(y, yl, yh, np)`` for y (..., n), from cheaper comparisons.
+
+    The footprint's distance to the band, max(yl - y, y - yh, 0), is 0 exactly where yl <= y <= yh
+    (a rounded difference of two floats is <= 0 exactly where the exact one is), so in a row with
+    a sample inside the band the mask (distance <= its row minimum, 0) is that comparison; only the
+    rows with none (the nearest samples stand in) and any y that is NaN (which makes its row's
+    minimum NaN and its mask empty) take the distances themselves.
+    """
+    m = y >= yl
+    m &= y <= yh
+    lost = ~m.any(-1)  # rows (...,) with no sample in the band
+    if np.isnan(y).any():
+        lost = True  # every row as _band_mask does it
+    if np.any(lost):
+        yy = y if lost is True or m.ndim == 1 else y[lost]
+        dist = yl - yy
+        np.maximum(dist, yy - yh, out=dist)
+        np.maximum(dist, 0.0, out=dist)
+        mm = dist <= dist.min(-1, keepdims=True)
+        if yy is y:
+            return mm
+        m[lost] = mm
+    return m
+
+
 def _bezier_points(p0, k, p1, fracs: np.ndarray, n: int = 256) -> tuple[np.ndarray, float]:
     """Points (len(fracs), 2) at arc-length fractions of the quadratic Bezier p0-k-p1, and its length."""
     t = np.linspace(0.0, 1.0, n)[:, None]
@@ -338,7 +364,22 @@ class AvoidTask(Task):
     def layout(self, scene: Scene) -> AvoidLayout:
         """The scene's :class:`AvoidLayout` (raises InvalidInputError for a scene of another task)."""
         self._check_scene(scene)
-        return AvoidLayout.from_scene(scene)
+        return self._memo(scene)["layout"]
+
+    def _memo(self, scene: Scene) -> dict:
+        """What the task derives from a checked scene ("layout"; "spec", once :meth:`nudge_spec` asked):
+        one plan asks for them several times (check, edit, law, nudge, blends). Kept for the last
+        scenes, by everything of the scene they are computed from (:func:`~editmp.tasks.base.scene_key`:
+        a scene whose params dict was written to is another scene); frozen values."""
+        memo = self.__dict__.setdefault("_scene_memo", {})
+        key = scene_key(scene)
+        entry = memo.get(key)
+        if entry is None:
+            entry = {"layout": AvoidLayout.from_scene(scene)}  # raises for a bad scene: nothing kept
+            if len(memo) >= 8:
+                memo.pop(next(iter(memo)), None)
+            memo[key] = entry
+        return entry
 
     def ve(self, scene: Scene) -> np.ndarray:
         """(W, L, gap, x_G, y_G) [m]."""
@@ -347,8 +388,20 @@ class AvoidTask(Task):
 
     # ------------------------------------------------------------------ movement variables
     def _tcp_dense(self, tau: np.ndarray) -> np.ndarray:
-        """TCP positions (..., 7 * DENSE_PER_SEGMENT + 1, 3) [m] along the dense joint path."""
-        return tcp_positions(dense_path(tau, DENSE_PER_SEGMENT), _tcp())
+        """TCP positions (..., 7 * DENSE_PER_SEGMENT + 1, 3) [m] along the dense joint path.
+
+        Those of the last single movement (8, 6) are kept (by its bytes): an edit's result is asked
+        for its features, then for its vm. Each call gets its own array (a copy in the same layout)."""
+        one = type(tau) is np.ndarray and tau.ndim == 2 and tau.dtype == np.float64 and tau.flags.c_contiguous
+        if one:
+            key = (tau.shape, tau.tobytes())
+            hit = self.__dict__.get("_dense_memo")
+            if hit is not None and hit[0] == key:
+                return np.copy(hit[1], order="K")
+        P = tcp_positions(dense_path(tau, DENSE_PER_SEGMENT), _tcp())
+        if one:
+            self.__dict__["_dense_memo"] = (key, np.copy(P, order="K"))
+        return P
 
     @staticmethod
     def _band_mask(y, yl: float, yh: float, xp):
@@ -411,24 +464,25 @@ class AvoidTask(Task):
 
     def error_from_features(self, F, ve):
         """:meth:`edit_error` from features F (..., 113, 3) and ve = (W, L, gap, x_G, y_G) (numpy or torch)."""
-        W, L, gap, x_G, y_G = (float(v) for v in self.check_ve(ve))
+        W, L, gap, x_G, y_G = self.check_ve(ve).tolist()
         xp = np if isinstance(F, np.ndarray) else _torch()
         x, y = F[..., 0], F[..., 1]
         yl, yh = A_Y - W / 2 - FOOTPRINT[1], A_Y + W / 2 + FOOTPRINT[1]
         if xp is np:
             # the band mask as _band_mask gives it, from contiguous copies of the coordinates
             x, y = np.ascontiguousarray(x), np.ascontiguousarray(y)
-            dist = yl - y
-            np.maximum(dist, y - yh, out=dist)
-            np.maximum(dist, 0.0, out=dist)
-            m = dist <= dist.min(-1, keepdims=True)
+            m = _band_mask_np(y, yl, yh)
             # EDGE_X - (x + f) falls as x grows (rounding is monotone): its minimum over the band is
             # at the largest x there, and likewise the maximum of EDGE_X - (x - f) at the smallest,
             # so both are the same values as the terms' own minimum and maximum
             x_hi = np.max(x, axis=-1, where=m, initial=-np.inf)
             x_lo = np.min(x, axis=-1, where=m, initial=np.inf)
             l_clear, l_reach = EDGE_X - (x_hi + FOOTPRINT[0]), EDGE_X - (x_lo - FOOTPRINT[0])
-            c_a, c_b = np.maximum(0.0, L + CLEAR - l_clear), np.maximum(0.0, l_reach - (L + gap - CLEAR))
+            cols = (x[..., -1] - x_G, y[..., -1] - y_G, np.maximum(0.0, L + CLEAR - l_clear),
+                    np.maximum(0.0, l_reach - (L + gap - CLEAR)))
+            out = np.empty(x.shape[:-1] + (4,), np.result_type(*cols))  # np.stack(cols, -1), cheaper
+            out[..., 0], out[..., 1], out[..., 2], out[..., 3] = cols
+            return out
         else:
             torch = xp
             with torch.no_grad():
@@ -739,6 +793,10 @@ class AvoidTask(Task):
         """
         from postproc.nlp import NudgeSpec, Plane
 
-        self.layout(scene)
-        return NudgeSpec(goal=scene.target, goal_tolerance=END_TOL - 0.002,
-                         plane=Plane((0.0, 0.0, 1.0), PLANE_Z, PLANE_TOL - 0.0005), margin=0.003)
+        self._check_scene(scene)
+        entry = self._memo(scene)
+        spec = entry.get("spec")
+        if spec is None:  # frozen, its arrays read-only: one per scene (a plan asks twice)
+            spec = entry["spec"] = NudgeSpec(goal=scene.target, goal_tolerance=END_TOL - 0.002,
+                                             plane=Plane((0.0, 0.0, 1.0), PLANE_Z, PLANE_TOL - 0.0005), margin=0.003)
+        return spec
