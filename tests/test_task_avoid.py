@@ -216,3 +216,94 @@ def test_editing_errors_equal_the_termwise_formula(rng):
                          np.maximum(0.0, l_reach - (L + gap - CLEAR))], -1)
         assert np.array_equal(task.error_from_features(F, ve), want)
         assert np.array_equal(task.error_from_features(F[0, 0], ve), want[0, 0])
+
+
+def test_layout_and_spec_kept_per_scene_content():
+    """The task keeps the layouts (and nudge specs) of the last scenes: the same as a fresh
+    computation for every scene, and a scene whose params dict was written to is judged anew."""
+    from editmp.tasks.avoid import AvoidLayout
+    from safety import SceneError
+
+    task = AvoidTask()
+    rng = np.random.default_rng(17)
+    scenes = [task.sample_scene("high", rng) for _ in range(12)]
+    for s in scenes + scenes[::-1]:  # more scenes than are kept, then again
+        assert task.layout(s) == AvoidLayout.from_scene(s)
+        spec = task.nudge_spec(s)
+        assert np.array_equal(spec.goal, s.target) and spec.margin == 0.003 and not spec.goal.flags.writeable
+        assert spec.plane.offset == PLANE_Z
+    s = scenes[0]
+    lay = task.layout(s)
+    s.params["W"] = lay.W + 0.002  # a dict inside a frozen scene can still be written: no longer its geometry
+    for fn in (task.layout, task.nudge_spec, task.ve):
+        with pytest.raises(SceneError, match="params.W"):
+            fn(s)
+    s.params["W"] = lay.W
+    assert task.layout(s) == lay
+
+
+def test_band_mask_from_comparisons_equals_the_distance_mask(rng):
+    """The band mask from two comparisons (distances only where a row has no sample in the band or
+    holds a NaN) is _band_mask's, on seeded rows that cross the band, miss it, touch its edges
+    exactly, hold NaN; batched, single, empty, float64 and float32."""
+    from editmp.tasks.avoid import _band_mask_np
+
+    for i in range(30):
+        yl, yh = -0.01 - rng.uniform(0.03, 0.06), -0.01 + rng.uniform(0.03, 0.06)
+        y = np.cumsum(rng.normal(0, 0.01, (4, 5, 113)), axis=-1) + rng.uniform(-0.3, 0.3, (4, 5, 1))
+        y[0, 0, 7], y[0, 1, 9] = yl, yh  # on the edges
+        y[1, :2] += 1.0  # far above the band: the nearest samples stand in
+        if i % 3 == 0:
+            y[2, 3, int(rng.integers(113))] = np.nan
+        for yy in (y, y.astype(np.float32), y[0, 2], y[1, 0], y[2, 3], y[:0]):
+            got, want = _band_mask_np(yy, yl, yh), AvoidTask._band_mask(yy, yl, yh, np)
+            assert got.shape == want.shape and np.array_equal(got, want)
+
+
+def test_editing_errors_on_float32_and_nan_features_equal_the_termwise_formula(rng):
+    """error_from_features on float32 features (the bank's) and features with NaN equals the
+    term-wise formula in value and dtype."""
+    from editmp.tasks.avoid import A_Y, CLEAR, EDGE_X
+
+    task = AvoidTask()
+    for i in range(20):
+        ve = np.array([rng.uniform(0.02, 0.08), rng.uniform(0.0, 0.1), rng.uniform(0.08, 0.12), -0.3, 0.08])
+        W, L, gap, x_G, y_G = ve.tolist()  # Python floats, as the task reads ve (float32 stays float32)
+        F = np.cumsum(rng.normal(0, 0.01, (6, 113, 3)), axis=-2) + [-0.4, A_Y + rng.uniform(-0.1, 0.1), 0.03]
+        F[1, :, 1] += 0.5  # misses the band
+        F[2, int(rng.integers(113)), int(rng.integers(2))] = np.nan
+        for FF in (F, F.astype(np.float32)):
+            x, y = FF[..., 0], FF[..., 1]
+            yl, yh = A_Y - W / 2 - FOOTPRINT[1], A_Y + W / 2 + FOOTPRINT[1]
+            m = task._band_mask(y, yl, yh, np)
+            l_clear = np.where(m, EDGE_X - (x + FOOTPRINT[0]), np.inf).min(-1)
+            l_reach = np.where(m, EDGE_X - (x - FOOTPRINT[0]), -np.inf).max(-1)
+            want = np.stack([x[..., -1] - x_G, y[..., -1] - y_G, np.maximum(0.0, L + CLEAR - l_clear),
+                             np.maximum(0.0, l_reach - (L + gap - CLEAR))], -1)
+            got = task.error_from_features(FF, ve)
+            assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True)
+
+
+def test_dense_tcp_path_reused_is_a_fresh_equal_array(rng):
+    """The last movement's dense TCP path is reused: equal to a fresh computation, in the same
+    layout, a new array each call (writing into one changes no other)."""
+    from editmp.tasks.avoid import DENSE_PER_SEGMENT
+    from editmp.tasks.base import dense_path
+    from safety import tcp_positions
+
+    task = AvoidTask()
+    scene = _scenes("high", 1, 3)[0]
+    for _ in range(3):
+        tau = np.asarray(scene.start) + rng.normal(0, 0.05, (8, 6))
+        fresh = tcp_positions(dense_path(tau, DENSE_PER_SEGMENT), _tcp())
+        P1 = task.features(tau)
+        P2 = task.features(tau)
+        assert P1 is not P2 and np.array_equal(P1, fresh) and np.array_equal(P2, fresh)
+        assert P1.strides == P2.strides == fresh.strides
+        P1[:] = 0.0
+        P2[:] = 0.0
+        assert np.array_equal(task.features(tau), fresh)
+        assert np.array_equal(task.vm(tau, scene), task.vm(tau.copy(), scene))
+        batch = np.stack([tau, tau + 0.01])
+        assert np.array_equal(task.features(batch),
+                              tcp_positions(dense_path(batch, DENSE_PER_SEGMENT), _tcp()))

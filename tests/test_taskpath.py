@@ -243,7 +243,42 @@ def test_pair_table_at_once_equals_pair_by_pair(rng):
         D2, U2 = _pair_table_loop(P, F, obstacles, fixed)
         assert np.abs(D1 - D2).max() < 1e-12 and np.abs(U1 - U2).max() < 1e-9
         overlaps += int((D2 < 0).sum())
+        D3, U3 = _pair_table(P, F, obstacles, fixed)  # what depends on F and the obstacles alone is kept
+        assert np.array_equal(D1, D3) and np.array_equal(U1, U3)
+        hexagon += 0.03  # the same array, moved: its own table
+        D4, U4 = _pair_table(P, F, obstacles, fixed)
+        D5, U5 = _pair_table_loop(P, F, obstacles, fixed)
+        assert np.abs(D4 - D5).max() < 1e-12 and np.abs(U4 - U5).max() < 1e-9
     assert overlaps > 0  # the pushed-sideways directions were compared too
+
+
+def test_shadows_kept_are_new_arrays_of_the_boxes():
+    """Shadows of the same boxes come again as new, writable arrays equal to the boxes' projected
+    hulls; a box set that differs gets its own."""
+    from postproc.planar import _hull2d
+    from safety import Box
+
+    sc = editmp.sample_scene("avoid", "high", seed=4)
+    zr = (0.005, 0.125)
+
+    def hulls(boxes):
+        out = {}
+        for b in boxes:
+            C = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
+            out[b.name] = _hull2d(((C * b.size / 2) @ b.rotation.T + b.center)[:, :2])
+        return out
+
+    a, b = shadows(sc.obstacles, zr), shadows(sc.obstacles, zr)
+    want = hulls(sc.obstacles)
+    assert [n for n, _ in a] == [n for n, _ in b] == ["A", "B"]
+    for (_, Oa), (n, Ob) in zip(a, b):
+        assert Oa is not Ob and Ob.flags.writeable and np.array_equal(Ob, want[n])
+        Oa[:] = 0.0
+    assert all(np.array_equal(O, want[n]) for n, O in shadows(sc.obstacles, zr))
+    moved = (Box("A", sc.obstacles[0].center + [0.0, 0.0, 0.2], sc.obstacles[0].size), sc.obstacles[1])
+    assert [n for n, _ in shadows(moved, zr)] == ["B"]  # A lifted above the tool's heights
+    turned = (Box("A", sc.obstacles[0].center, sc.obstacles[0].size, [0.0, 0.0, 0.3]), sc.obstacles[1])
+    assert np.array_equal(shadows(turned, zr)[0][1], hulls(turned)["A"])
 
 
 def test_footprint_of_the_gripper_is_its_box():
