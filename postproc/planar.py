@@ -175,11 +175,10 @@ def polygon_distance(A: np.ndarray, B: np.ndarray, normals: np.ndarray | None = 
     return float(gap[k]), U[k]
 
 
-def _pair_prep(F: np.ndarray, Os: list) -> tuple:
+def _pair_prep(F: np.ndarray, Os: list, key: tuple) -> tuple:
     """What :func:`_pair_table` needs of the footprint F (contiguous) and the shadows Os alone:
-    (nF, nO, fill, Ob, nOb), kept for the last ones by their bytes (read-only; a plan asks twice,
-    each nudge round once more)."""
-    key = (F.shape, F.tobytes(), tuple((O.shape, O.tobytes()) for O in Os))
+    (nF, nO, fill, Ob, nOb), kept for the last ones by their bytes (``key``, :func:`_prep_key`;
+    read-only; a plan asks twice, each nudge round once more)."""
     hit = _PREPS.get(key)
     if hit is not None:
         return hit
@@ -204,6 +203,15 @@ def _pair_prep(F: np.ndarray, Os: list) -> tuple:
 _PREPS: dict = {}
 
 
+def _prep_key(F: np.ndarray, Os: list) -> tuple:
+    return F.shape, F.tobytes(), tuple((O.shape, O.tobytes()) for O in Os)
+
+
+#: the last table: ((P's shape and bytes, _prep_key), fixed, D, U), read-only. A plan asks for the same
+#: polyline's table twice (the nudge finds it clear, the path law's corner blends measure it again)
+_LAST_TABLE: list = [None]
+
+
 @functools.lru_cache(maxsize=64)
 def _grid(S: int, K: int) -> tuple[np.ndarray, np.ndarray]:
     """Index grids (S, 1) and (1, K) of the (segment, obstacle) table (read-only)."""
@@ -213,8 +221,12 @@ def _grid(S: int, K: int) -> tuple[np.ndarray, np.ndarray]:
     return i_s, i_k
 
 
-def _pair_table(P: np.ndarray, F: np.ndarray, obstacles, fixed=()) -> tuple[np.ndarray, np.ndarray]:
+def _pair_table(P: np.ndarray, F: np.ndarray, obstacles, fixed=(),
+                distances_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Distances (segments, obstacles) and directions (segments, obstacles, 2).
+
+    ``distances_only``: the caller reads D alone (which ``fixed`` does not change), so the last
+    table of the same polyline, footprint and obstacles serves whatever its ``fixed`` was.
 
     A segment that overlaps an obstacle is pushed sideways: its direction is the segment's normal
     on the side away from the obstacle's centre (the least penetration may point along the segment,
@@ -232,7 +244,17 @@ def _pair_table(P: np.ndarray, F: np.ndarray, obstacles, fixed=()) -> tuple[np.n
     if S <= 0 or not K:
         return D, U
     Os = [np.asarray(O, float) for _, O in obstacles]
-    nF, nO, fill, Ob, nOb = _pair_prep(np.ascontiguousarray(F, float), Os)
+    Fc = np.ascontiguousarray(F, float)
+    pkey = _prep_key(Fc, Os)
+    key = (P.shape, P.tobytes(), pkey)
+    try:
+        fixed_key = frozenset(fixed)
+    except TypeError:
+        fixed_key = None
+    last = _LAST_TABLE[0]
+    if last is not None and fixed_key is not None and last[0] == key and (last[1] == fixed_key or distances_only):
+        return last[2].copy(), last[3].copy()
+    nF, nO, fill, Ob, nOb = _pair_prep(Fc, Os, pkey)
     d = P[1:] - P[:-1]
     L = np.sqrt(np.add.reduce(d * d, axis=1))  # np.linalg.norm(d, axis=1), its own formula
     has_nd = L > 1e-15
@@ -276,6 +298,11 @@ def _pair_table(P: np.ndarray, F: np.ndarray, obstacles, fixed=()) -> tuple[np.n
         n = np.array([-d[i, 1], d[i, 0]]) / L[i]
         side = ((P[i] + P[i + 1]) / 2 - O.mean(0)) @ n
         U[i, k] = n if side >= 0 else -n
+    if fixed_key is not None:
+        kept = (D.copy(), U.copy())
+        for a in kept:
+            a.setflags(write=False)
+        _LAST_TABLE[0] = (key, fixed_key, *kept)
     return D, U
 
 
@@ -312,7 +339,7 @@ def segment_clearances(P, F, obstacles) -> np.ndarray:
     P = np.asarray(P, float)
     if not obstacles:
         return np.full(len(P) - 1, np.inf)
-    return _pair_table(P, np.asarray(F, float), obstacles)[0].min(1)
+    return _pair_table(P, np.asarray(F, float), obstacles, distances_only=True)[0].min(1)
 
 
 @functools.lru_cache(maxsize=8)

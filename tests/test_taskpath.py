@@ -230,7 +230,7 @@ def test_planar_nudge_clears_a_blocked_polyline(rng):
 def test_pair_table_at_once_equals_pair_by_pair(rng):
     """The vectorised (segment, obstacle) table gives polygon_distance's distance and direction for
     every pair, with obstacles of different vertex counts, overlapping segments and fixed ends."""
-    from postproc.planar import _hull2d, _pair_table, _pair_table_loop
+    from postproc.planar import _hull2d, _pair_table, _pair_table_loop, segment_clearances
 
     F = _hull2d(rng.uniform(-0.03, 0.03, (6, 2)))
     overlaps = 0
@@ -249,6 +249,10 @@ def test_pair_table_at_once_equals_pair_by_pair(rng):
         D4, U4 = _pair_table(P, F, obstacles, fixed)
         D5, U5 = _pair_table_loop(P, F, obstacles, fixed)
         assert np.abs(D4 - D5).max() < 1e-12 and np.abs(U4 - U5).max() < 1e-9
+        assert np.array_equal(segment_clearances(P, F, obstacles), D4.min(1))  # the last table's D serves
+        D6, U6 = _pair_table(P, F, obstacles)  # another fixed: its own directions
+        D7, U7 = _pair_table_loop(P, F, obstacles)
+        assert np.array_equal(D6, D4) and np.abs(U6 - U7).max() < 1e-9
     assert overlaps > 0  # the pushed-sideways directions were compared too
 
 
