@@ -207,7 +207,7 @@ class AvoidLayout:
                                               f"found by name)", [b.name for b in scene.obstacles])
         A, B = boxes["A"], boxes["B"]
         for name, b in (("A", A), ("B", B)):
-            if np.abs(b.rpy).max() > 1e-6:
+            if max(map(abs, b.rpy.tolist())) > 1e-6:  # np.abs(b.rpy).max() > 1e-6, on Python floats
                 raise SceneError(f"obstacles.{name}.rpy", "[0, 0, 0] (the task's boxes are axis-aligned)",
                                  b.rpy.tolist())
         if abs(A.center[1] - A_Y) > GEOMETRY_TOL:
@@ -277,7 +277,7 @@ def _band_mask_np(y: np.ndarray, yl: float, yh: float) -> np.ndarray:
     lost = ~m.any(-1)  # rows (...,) with no sample in the band
     if np.isnan(y).any():
         lost = True  # every row as _band_mask does it
-    if np.any(lost):
+    if lost is True or lost.any():
         yy = y if lost is True or m.ndim == 1 else y[lost]
         dist = yl - yy
         np.maximum(dist, yy - yh, out=dist)
@@ -475,8 +475,8 @@ class AvoidTask(Task):
             # EDGE_X - (x + f) falls as x grows (rounding is monotone): its minimum over the band is
             # at the largest x there, and likewise the maximum of EDGE_X - (x - f) at the smallest,
             # so both are the same values as the terms' own minimum and maximum
-            x_hi = np.max(x, axis=-1, where=m, initial=-np.inf)
-            x_lo = np.min(x, axis=-1, where=m, initial=np.inf)
+            x_hi = x.max(-1, where=m, initial=-np.inf)  # np.max's reduction, without its wrapper
+            x_lo = x.min(-1, where=m, initial=np.inf)
             l_clear, l_reach = EDGE_X - (x_hi + FOOTPRINT[0]), EDGE_X - (x_lo - FOOTPRINT[0])
             cols = (x[..., -1] - x_G, y[..., -1] - y_G, np.maximum(0.0, L + CLEAR - l_clear),
                     np.maximum(0.0, l_reach - (L + gap - CLEAR)))
