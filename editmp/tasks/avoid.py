@@ -498,7 +498,11 @@ class AvoidTask(Task):
 
         Tighter than the 5 mm of success: the cube's underside is 5 mm above the table.
         """
-        return (F[..., ::4, 2] - PLANE_Z) / 0.0025
+        r = F[..., ::4, 2] - PLANE_Z
+        if isinstance(r, np.ndarray):
+            r /= 0.0025  # in place: the same quotient, one temporary fewer
+            return r
+        return r / 0.0025
 
     def score_lower_bound(self, F, ve, target: float) -> np.ndarray:
         """max(|x_end - x_G|, |y_end - y_G|) / target: the end-point part of the editing errors."""
