@@ -91,7 +91,8 @@ def _preload() -> None:
     random and masked arrays, hashlib, the XML parser, the package metadata) with ``import
     editmp``, so that the first plan of a process costs what a later one does, not a second of
     imports; and the arm's collision bodies with each built-in tool's bodies and ``min_clearance``
-    query, read from the on-disk cache (not where it is off: then they are built on first use).
+    query, each shipped model and its latent bank, read from the on-disk cache (not where it is off
+    or does not hold them: then they are built on first use).
     torch is not among them: planning decodes in numpy (:mod:`editmp.infer`), nor scipy.interpolate
     (the path's spline is postproc's own), nor
     toppra (the time law solves its stage problems in closed form, :mod:`postproc.topp`; toppra is
@@ -128,6 +129,9 @@ def _preload() -> None:
         for tool in TOOLS:
             robot_geometry(tool)
             _one_config_model(tool)
+        from .plan import _preload_models
+
+        _preload_models()  # each shipped model and its latent bank (about 16 MB in all)
     _blas_controller()  # threadpoolctl's look at the loaded BLAS libraries (tens of ms), once
 
 

@@ -267,7 +267,7 @@ def _bank_digest(task_class) -> str | None:
         return None
 
 
-def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
+def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0, *, build: bool = True) -> _Bank | None:
     """n seeded latent samples of ``model`` with their decoded movements and task features (kept
     per model object, and for a model read from a file in the on-disk cache, :mod:`safety.cache`,
     keyed by the file's hash and the source behind the decode and the features,
@@ -277,7 +277,8 @@ def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
     (TCP positions, rounded to about 3e-8 m) only choose the candidates and give their first
     residuals, which the search replaces by float64 ones at its first step. Half the bytes of
     float64 is what a process's first edit reads from the cache (avoid's 113 dense TCP points per
-    movement made its bank 12 MB).
+    movement made its bank 12 MB). ``build=False``: None where the bank is neither kept nor cached
+    (nothing is decoded).
     """
     per = _BANKS.setdefault(model, {})
     key = (n, seed)
@@ -302,6 +303,8 @@ def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0) -> _Bank:
         a = cache.load(ckey, check) if ckey else None
         if a is not None:
             per[key] = _Bank(a["z"], a["features"], a["tau"], a.get("slopes"))
+        elif not build:
+            return None
         else:
             z = np.random.default_rng(seed).standard_normal((n, model.latent)).astype(np.float32)
             feats, taus, sl = [], [], []

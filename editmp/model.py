@@ -381,7 +381,8 @@ def _from_cache(arrays: dict, source: str, digest: str) -> EditMPModel:
     return m
 
 
-def _load_path(path: Path) -> EditMPModel:
+def _load_path(path: Path, build: bool = True) -> EditMPModel | None:
+    """The model of a file, from the cache where it is there; else read (``build``; else None)."""
     from safety import cache
 
     if not path.is_file():
@@ -400,6 +401,8 @@ def _load_path(path: Path) -> EditMPModel:
         if "error" in box:
             raise box["error"]
         return box["model"]
+    if not build:
+        return None
     d = read_file(path)
     m = model_from_payload(d, str(path), digest)
     arrays = _cache_arrays(m, d.get("directions") is not None)

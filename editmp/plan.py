@@ -237,6 +237,22 @@ def _default_model(task: str):
     return _MODELS[task]
 
 
+def _preload_models() -> None:
+    """Each shipped model and its latent bank, where the on-disk cache holds both (nothing is read
+    with torch, decoded or built): a process's first plan of a built-in task then reads neither."""
+    from .edit import latent_bank
+    from .model import _load_path, shipped_model_path
+    from .tasks import TASKS
+
+    for task in TASKS:
+        path = shipped_model_path(task)
+        if task in _MODELS or not path.is_file():
+            continue
+        m = _load_path(path, build=False)
+        if m is not None and latent_bank(m, build=False) is not None:
+            _MODELS[task] = m
+
+
 @dataclass(frozen=True)
 class _Stage:
     """What every stage after the check needs: the scene, its task, the settings and the world."""

@@ -291,7 +291,8 @@ print(json.dumps([[b.name, b.joint, np.asarray(b.points).tolist(), b.spheres.tol
 def test_import_and_plan_without_torch(cdir):
     """``import editmp`` and a plan from a filled cache never load torch (its import alone is about
     a second of a cold start), scipy.interpolate, scipy.sparse or toppra; the import has every
-    built-in tool's collision bodies and min_clearance query in memory."""
+    built-in tool's collision bodies and min_clearance query in memory, and each shipped model with
+    its latent bank that the cache holds (those only: the import reads, never builds)."""
     code = """
 import json, sys
 import editmp
@@ -299,17 +300,23 @@ from safety.collision import _one_config_model, robot_geometry
 from safety.tools import TOOLS
 before = "torch" in sys.modules
 loaded = [robot_geometry.cache_info().currsize, _one_config_model.cache_info().currsize]
+models = sorted(sys.modules["editmp.plan"]._MODELS)
 p = editmp.plan(editmp.sample_scene("rectangle", "high", 3))
 print(json.dumps({"at_import": before, "after_plan": "torch" in sys.modules, "ok": p.certificate.ok,
                   "scipy": sorted(m for m in ("scipy.interpolate", "scipy.sparse") if m in sys.modules),
-                  "toppra": "toppra" in sys.modules, "preloaded": loaded == [len(TOOLS)] * 2}))
+                  "toppra": "toppra" in sys.modules, "preloaded": loaded == [len(TOOLS)] * 2, "models": models}))
 """
-    _run(code, cdir)  # fills the cache (the model file is read with torch once)
+    first = _run(code, cdir)  # fills the cache (the model file is read with torch once)
+    assert first["models"] == []
+    banks = sorted(p.name for p in cdir.iterdir() if p.name.startswith(("bank-", "model-")))
+    assert len(banks) == 2  # the rectangle's model and bank: the import built nothing for the others
     r = _run(code, cdir)
     # nor scipy.interpolate and scipy.sparse (3/4 of a second with what they import): the path's
     # spline is postproc's own, toppra's ECOS wrapper is never used; nor toppra itself: the time
     # law's closed form (postproc.topp) is the default
-    assert r == {"at_import": False, "after_plan": False, "ok": True, "scipy": [], "toppra": False, "preloaded": True}
+    assert r == {"at_import": False, "after_plan": False, "ok": True, "scipy": [], "toppra": False, "preloaded": True,
+                 "models": ["rectangle"]}
+    assert sorted(p.name for p in cdir.iterdir() if p.name.startswith(("bank-", "model-"))) == banks
 
 
 def test_blas_threads_are_limited_only_while_editing():
