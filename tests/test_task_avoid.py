@@ -195,25 +195,33 @@ def test_bad_input_raises():
         TASK.make_scene(0.05, float("nan"), 0.09, -0.30, 0.08)
 
 
+
+def _errors_termwise(task, F, ve):
+    """Avoid's editing errors written out term by term from features F (..., 113, 3) and ve (ve read
+    as Python floats, as the task reads it: float32 features stay float32)."""
+    from editmp.tasks.avoid import A_Y, CLEAR, EDGE_X, FOOTPRINT
+
+    W, L, gap, x_G, y_G = np.asarray(ve, float).tolist()
+    x, y = F[..., 0], F[..., 1]
+    yl, yh = A_Y - W / 2 - FOOTPRINT[1], A_Y + W / 2 + FOOTPRINT[1]
+    m = task._band_mask(y, yl, yh, np)
+    l_clear = np.where(m, EDGE_X - (x + FOOTPRINT[0]), np.inf).min(-1)
+    l_reach = np.where(m, EDGE_X - (x - FOOTPRINT[0]), -np.inf).max(-1)
+    return np.stack([x[..., -1] - x_G, y[..., -1] - y_G, np.maximum(0.0, L + CLEAR - l_clear),
+                     np.maximum(0.0, l_reach - (L + gap - CLEAR))], -1)
+
 def test_editing_errors_equal_the_termwise_formula(rng):
     """error_from_features (from the band's largest and smallest x) gives exactly the values of the
     term-wise formula (the minimum of L_clear and the maximum of L_reach over the band mask), on
     seeded random TCP paths, with the band crossed, missed (the nearest samples stand in) and batched."""
-    from editmp.tasks.avoid import A_Y, CLEAR, EDGE_X, FOOTPRINT
+    from editmp.tasks.avoid import A_Y
 
     task = AvoidTask()
     for i in range(40):
         ve = np.array([rng.uniform(0.02, 0.08), rng.uniform(0.0, 0.1), rng.uniform(0.08, 0.12),
                        rng.uniform(-0.5, -0.3), rng.uniform(0.05, 0.15)])
-        W, L, gap, x_G, y_G = ve
         F = np.cumsum(rng.normal(0, 0.01, (5, 3, 113, 3)), axis=-2) + [-0.4, A_Y + rng.uniform(-0.2, 0.2), 0.03]
-        x, y = F[..., 0], F[..., 1]
-        yl, yh = A_Y - W / 2 - FOOTPRINT[1], A_Y + W / 2 + FOOTPRINT[1]
-        m = task._band_mask(y, yl, yh, np)
-        l_clear = np.where(m, EDGE_X - (x + FOOTPRINT[0]), np.inf).min(-1)
-        l_reach = np.where(m, EDGE_X - (x - FOOTPRINT[0]), -np.inf).max(-1)
-        want = np.stack([x[..., -1] - x_G, y[..., -1] - y_G, np.maximum(0.0, L + CLEAR - l_clear),
-                         np.maximum(0.0, l_reach - (L + gap - CLEAR))], -1)
+        want = _errors_termwise(task, F, ve)
         assert np.array_equal(task.error_from_features(F, ve), want)
         assert np.array_equal(task.error_from_features(F[0, 0], ve), want[0, 0])
 
@@ -263,23 +271,16 @@ def test_band_mask_from_comparisons_equals_the_distance_mask(rng):
 def test_editing_errors_on_float32_and_nan_features_equal_the_termwise_formula(rng):
     """error_from_features on float32 features (the bank's) and features with NaN equals the
     term-wise formula in value and dtype."""
-    from editmp.tasks.avoid import A_Y, CLEAR, EDGE_X
+    from editmp.tasks.avoid import A_Y
 
     task = AvoidTask()
     for i in range(20):
         ve = np.array([rng.uniform(0.02, 0.08), rng.uniform(0.0, 0.1), rng.uniform(0.08, 0.12), -0.3, 0.08])
-        W, L, gap, x_G, y_G = ve.tolist()  # Python floats, as the task reads ve (float32 stays float32)
         F = np.cumsum(rng.normal(0, 0.01, (6, 113, 3)), axis=-2) + [-0.4, A_Y + rng.uniform(-0.1, 0.1), 0.03]
         F[1, :, 1] += 0.5  # misses the band
         F[2, int(rng.integers(113)), int(rng.integers(2))] = np.nan
         for FF in (F, F.astype(np.float32)):
-            x, y = FF[..., 0], FF[..., 1]
-            yl, yh = A_Y - W / 2 - FOOTPRINT[1], A_Y + W / 2 + FOOTPRINT[1]
-            m = task._band_mask(y, yl, yh, np)
-            l_clear = np.where(m, EDGE_X - (x + FOOTPRINT[0]), np.inf).min(-1)
-            l_reach = np.where(m, EDGE_X - (x - FOOTPRINT[0]), -np.inf).max(-1)
-            want = np.stack([x[..., -1] - x_G, y[..., -1] - y_G, np.maximum(0.0, L + CLEAR - l_clear),
-                             np.maximum(0.0, l_reach - (L + gap - CLEAR))], -1)
+            want = _errors_termwise(task, FF, ve)
             got = task.error_from_features(FF, ve)
             assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True)
 
