@@ -340,12 +340,14 @@ def certify(t, q, limits: Limits, checker, margin: float = 0.01, dt: float | Non
             reasons.append(f"{name} {ratio:.3f} x the limit ({ratio * lim[j]:.4g} > {lim[j]:.4g}) at "
                            f"t={where[0]:.3f} s ({JOINT_NAMES[j]})")
     rest = limits.jerk * dt**2
-    start_speed = float(np.max(np.abs(q[1] - q[0]) / dt))
-    end_speed = float(np.max(np.abs(q[-1] - q[-2]) / dt))
-    if np.any(np.abs(q[1] - q[0]) / dt > rest * (1 + _RATIO_TOL)):
+    first, last = np.abs(q[1] - q[0]) / dt, np.abs(q[-1] - q[-2]) / dt  # each made once: the same speeds
+    start_speed = float(first.max())
+    end_speed = float(last.max())
+    rest_tol = rest * (1 + _RATIO_TOL)
+    if (first > rest_tol).any():
         reasons.append(f"does not start at rest: first step at {start_speed:.4g} rad/s "
                        f"(at most jerk*dt^2 = {rest.min():.3g} rad/s from rest)")
-    if np.any(np.abs(q[-1] - q[-2]) / dt > rest * (1 + _RATIO_TOL)):
+    if (last > rest_tol).any():
         reasons.append(f"does not end at rest: last step at {end_speed:.4g} rad/s "
                        f"(at most jerk*dt^2 = {rest.min():.3g} rad/s into rest)")
 

@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InvalidInputError
-from .kinematics import joint_poses
+from .kinematics import _check_q, _joint_poses_into
 from .robot import Robot, load_ur5
 from .scene import Box, Scene
 from .tools import Tool, get_tool
@@ -237,21 +237,29 @@ def segment_distance_bound(p1, q1, p2, q2) -> np.ndarray:
     how much nearer an interior pair can be.
     """
     # component-first contiguous arrays: every operation below is on flat arrays
-    p1, q1, p2, q2 = (np.ascontiguousarray(np.moveaxis(np.asarray(x, float), -1, 0)) for x in (p1, q1, p2, q2))
+    return _segment_distance_bound_cf(*(np.ascontiguousarray(np.moveaxis(np.asarray(x, float), -1, 0))
+                                        for x in (p1, q1, p2, q2)))
+
+
+def _segment_distance_bound_cf(p1, q1, p2, q2) -> np.ndarray:
+    """:func:`segment_distance_bound` of component-first arrays (3, ...) (float, contiguous)."""
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
     a, e, b = _dot(d1, d1), _dot(d2, d2), _dot(d1, d2)
     c, f = _dot(d1, r), _dot(d2, r)
     am, em = np.maximum(a, 1e-300), np.maximum(e, 1e-300)
 
-    def to_segment(w, d, ddm, wd, sign=-1):  # distance of the points start + w to the segment (start, start + d)
+    def to_segment(w, d, ddm, wd, sign=-1):  # squared distance of the points start + w to the segment (start, start + d)
         # clipped to [0, 1]: np.clip's values but for the sign of a zero (squared below), without its Python layers
         t = np.minimum(np.maximum(wd / ddm, 0.0), 1.0)
         v = w - t * d if sign < 0 else w + t * d  # w + t d: minus the vector of the point -w, the same square
-        return np.sqrt(_dot(v, v))
+        return _dot(v, v)
 
     w1, w2 = q1 - p2, q2 - p1
+    # the square root of the smallest square: sqrt is monotone and correctly rounded, so it is the smallest
+    # of the four square roots, bit for bit (NaN as well: np.minimum passes it on either way)
     ends = np.minimum(np.minimum(to_segment(r, d2, em, f), to_segment(w1, d2, em, _dot(w1, d2))),
                       np.minimum(to_segment(r, d1, am, -c, +1), to_segment(w2, d1, am, _dot(w2, d1))))
+    ends = np.sqrt(ends)
     n0 = d1[1] * d2[2] - d1[2] * d2[1]
     n1 = d1[2] * d2[0] - d1[0] * d2[2]
     n2 = d1[0] * d2[1] - d1[1] * d2[0]
@@ -979,9 +987,11 @@ class CollisionChecker:
         q = np.asarray(q, float)
         if q.shape == (6,):
             return _frames_one(self.robot, self._data, q)
-        J = joint_poses(q, self.robot)  # (..., 6, 4, 4)
-        W = np.broadcast_to(self.robot.chain.world_to_base, q.shape[:-1] + (1, 4, 4))
-        return np.concatenate([W, J], axis=-3)
+        q2 = _check_q(q).reshape(-1, 6)
+        F = np.empty((len(q2), 7, 4, 4))  # the world's pose, then the joints' written into place (no concatenation)
+        F[:, 0] = self.robot.chain.world_to_base
+        _joint_poses_into(q2, self.robot, F[:, 1:])
+        return F.reshape(q.shape[:-1] + (7, 4, 4))
 
     def body_poses(self, q) -> np.ndarray:
         """Poses (..., nb, 4, 4) of the bodies in ``base`` for configurations q (..., 6)."""
@@ -1014,7 +1024,11 @@ class CollisionChecker:
             Pw = np.einsum("...bij,bj->...bi", T[..., :3], self._cap_p) + T[..., 3]
             Qw = np.einsum("...bij,bj->...bi", T[..., :3], self._cap_q) + T[..., 3]
             sa, sb = self._self_a, self._self_b
-            selfd = segment_distance_bound(Pw[..., sa, :], Qw[..., sa, :], Pw[..., sb, :], Qw[..., sb, :])
+            # the pairs' ends gathered component-first (3, ..., pairs), contiguous: the same values as
+            # segment_distance_bound's own layout of Pw[..., sa, :] etc.
+            Pc, Qc = np.moveaxis(Pw, -1, 0), np.moveaxis(Qw, -1, 0)
+            selfd = _segment_distance_bound_cf(np.take(Pc, sa, axis=-1), np.take(Qc, sa, axis=-1),
+                                               np.take(Pc, sb, axis=-1), np.take(Qc, sb, axis=-1))
             np.subtract(selfd, self._cap_rr, out=out[..., self.n_env:])
         return out
 
@@ -1252,17 +1266,22 @@ class CollisionChecker:
         distance, request, no_result = fcl.distance, _requests()[0], _NO_RESULT
         want = witness is not None
         wk, wp = [], []
-        last, posed = -1, set()
+        posed = [-1] * len(self._body_objs)  # the row each body was last posed at (rows sorted: posed once per row)
         for k, (r, p) in enumerate(zip(rows.tolist(), cols.tolist())):
-            if r != last:
-                last, posed = r, set()
             pose, o1, o2, g1, g2, env = table[p]
-            for i, (bi, obj) in enumerate(pose):
-                if bi not in posed:
-                    set_rot(RA[k] if i == 0 else RB[k])
-                    set_trans(tA[k] if i == 0 else tB[k])
-                    obj.setTransform(tf)  # fcl copies the transform into the object
-                    posed.add(bi)
+            bi, obj = pose[0]
+            if posed[bi] != r:
+                set_rot(RA[k])
+                set_trans(tA[k])
+                obj.setTransform(tf)  # fcl copies the transform into the object
+                posed[bi] = r
+            if not env:  # a self pair: its second body too
+                bi, obj = pose[1]
+                if posed[bi] != r:
+                    set_rot(RB[k])
+                    set_trans(tB[k])
+                    obj.setTransform(tf)
+                    posed[bi] = r
             keep = want and env
             res = _Result() if keep else no_result
             d = float(distance(o1, o2, request, res))

@@ -168,16 +168,25 @@ def _joint_frames(q: np.ndarray, robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     return RR, PP
 
 
+_BOTTOM = np.array([0.0, 0.0, 0.0, 1.0])  # a pose's last row
+_BOTTOM.setflags(write=False)
+
+
+def _joint_poses_into(q: np.ndarray, robot: Robot, out: np.ndarray) -> None:
+    """:func:`joint_poses` of configurations q (n, 6), written into ``out`` (n, 6, 4, 4) (a view may do)."""
+    RR, PP = _joint_frames(q, robot)
+    out[..., :3, :3] = RR.transpose(3, 0, 2, 1)
+    out[..., :3, 3] = PP.transpose(2, 0, 1)
+    out[..., 3, :] = _BOTTOM  # (0, 0, 0, 1) in one assignment
+
+
 def joint_poses(q, robot: Robot | None = None) -> np.ndarray:
     """Poses (..., 6, 4, 4) of the six joint frames in ``base``, batched over q (..., 6)."""
     robot = robot or load_ur5()
     q = _check_q(q)
-    RR, PP = _joint_frames(q.reshape(-1, 6), robot)
-    out = np.empty((RR.shape[-1], 6, 4, 4))
-    out[..., :3, :3] = RR.transpose(3, 0, 2, 1)
-    out[..., :3, 3] = PP.transpose(2, 0, 1)
-    out[..., 3, :3] = 0.0
-    out[..., 3, 3] = 1.0
+    q2 = q.reshape(-1, 6)
+    out = np.empty((len(q2), 6, 4, 4))
+    _joint_poses_into(q2, robot, out)
     return out.reshape(q.shape[:-1] + (6, 4, 4))
 
 
