@@ -152,19 +152,26 @@ def _joint_frames(q: np.ndarray, robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     SC = SC[:, :, None, None, :]  # (2, 6, 1, 1, n)
     RR = np.empty((6, 3, 3, n))
     PP = np.empty((6, 3, n))
+    # one buffer for every joint's product (10, 3 n), its views made once (the same products, into place)
+    U = np.empty((10, 3 * n))
+    Uv = U.reshape(10, 3, n)
+    U9, U0 = Uv[9], Uv[0:3]
+    W = Uv[3:9].reshape(2, 3, 3, n)
+    W0, W1 = W[0], W[1]
     R = RR[0]
     np.multiply(B[1], SC[0, 0], out=R)
     R += B[0]
-    R += B[2] * SC[1, 0]
+    np.multiply(B[2], SC[1, 0], out=W0)  # W0 free until the first product: the temporary of B[2] * SC[1, 0]
+    R += W0
     PP[0] = p0[:, None]
+    R2 = RR.reshape(6, 3, 3 * n)  # R2[i] is joint i's rotation as the (3, 3 n) operand of the next product
     for i in range(1, 6):
-        U = (C[i] @ R.reshape(3, 3 * n)).reshape(10, 3, n)
-        np.add(PP[i - 1], U[9], out=PP[i])
-        W = U[3:9].reshape(2, 3, 3, n)
+        np.matmul(C[i], R2[i - 1], out=U)
+        np.add(PP[i - 1], U9, out=PP[i])
         W *= SC[:, i]
         R = RR[i]
-        np.add(U[0:3], W[0], out=R)
-        R += W[1]
+        np.add(U0, W0, out=R)
+        R += W1
     return RR, PP
 
 
