@@ -329,13 +329,17 @@ def tcp_positions(q, tcp=None, robot: Robot | None = None) -> np.ndarray:
     np.add(u[0:3], w[0], out=v)
     v += w[1]
     v += t[5][:, None]
+    # one buffer for every joint's product (9, n), its views made once (the same products and sums, into place)
+    u = np.empty((9, n))
+    w = u[3:9].reshape(2, 3, n)
+    u0, w0, w1 = u[0:3], w[0], w[1]
+    tc = t[:, :, None]
     for i in range(4, -1, -1):
-        u = M[i] @ v  # (9, n)
-        w = u[3:9].reshape(2, 3, n)
+        np.matmul(M[i], v, out=u)  # (9, n)
         w *= SC[:, i]
-        np.add(u[0:3], w[0], out=v)  # v is read by the product above before it is written here
-        v += w[1]
-        v += t[i][:, None]
+        np.add(u0, w0, out=v)  # v is read by the product above before it is written here
+        v += w1
+        v += tc[i]
     return v.T.reshape(q.shape[:-1] + (3,))
 
 
