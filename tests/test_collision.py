@@ -13,7 +13,7 @@ from safety import (
     pose,
     robot_geometry,
 )
-from safety.kinematics import rotvec_to_matrix
+from safety.kinematics import joint_poses, rotvec_to_matrix
 
 SEED = np.array([-0.439, -1.455, 2.357, -0.893, 1.303, -0.010])
 DOWN = rotvec_to_matrix((np.pi, 0, 0))
@@ -574,3 +574,20 @@ def test_exact_distances_with_poses_made_on_demand_are_the_batch_ones(tool, rng)
             assert np.isnan(w_batch[k]).all()
         touching += d <= 0
     assert touching < len(rows)  # the random cases include pairs apart
+
+
+def test_frames_are_the_world_pose_then_the_joint_poses_for_any_batch_shape(rng):
+    """frames(q) of a batch (..., 6) is the world-to-base pose followed by joint_poses(q), bit for bit,
+    contiguous, for batches of any leading shape (one configuration: pinocchio's frames, to 1e-12)."""
+    cc = CollisionChecker(None, tool="none", boxes=[])
+    W = np.asarray(cc.robot.chain.world_to_base, float)
+    for shape in [(1, 6), (7, 6), (2, 3, 6), (0, 6)]:
+        q = rng.uniform(-np.pi, np.pi, shape)
+        F = cc.frames(q)
+        want = np.concatenate([np.broadcast_to(W, shape[:-1] + (1, 4, 4)), joint_poses(q, cc.robot)], axis=-3)
+        assert F.shape == shape[:-1] + (7, 4, 4) and F.flags.c_contiguous
+        assert np.array_equal(F, want)
+    q = rng.uniform(-np.pi, np.pi, 6)
+    assert np.allclose(cc.frames(q), cc.frames(q[None])[0], rtol=0, atol=1e-12)
+    with pytest.raises(InvalidInputError):
+        cc.frames(np.zeros((3, 5)))
