@@ -152,32 +152,48 @@ def _joint_frames(q: np.ndarray, robot: Robot) -> tuple[np.ndarray, np.ndarray]:
     SC = SC[:, :, None, None, :]  # (2, 6, 1, 1, n)
     RR = np.empty((6, 3, 3, n))
     PP = np.empty((6, 3, n))
+    # one buffer for every joint's product (10, 3 n), its views made once (the same products, into place)
+    U = np.empty((10, 3 * n))
+    Uv = U.reshape(10, 3, n)
+    U9, U0 = Uv[9], Uv[0:3]
+    W = Uv[3:9].reshape(2, 3, 3, n)
+    W0, W1 = W[0], W[1]
     R = RR[0]
     np.multiply(B[1], SC[0, 0], out=R)
     R += B[0]
-    R += B[2] * SC[1, 0]
+    np.multiply(B[2], SC[1, 0], out=W0)  # W0 free until the first product: the temporary of B[2] * SC[1, 0]
+    R += W0
     PP[0] = p0[:, None]
+    R2 = RR.reshape(6, 3, 3 * n)  # R2[i] is joint i's rotation as the (3, 3 n) operand of the next product
     for i in range(1, 6):
-        U = (C[i] @ R.reshape(3, 3 * n)).reshape(10, 3, n)
-        np.add(PP[i - 1], U[9], out=PP[i])
-        W = U[3:9].reshape(2, 3, 3, n)
+        np.matmul(C[i], R2[i - 1], out=U)
+        np.add(PP[i - 1], U9, out=PP[i])
         W *= SC[:, i]
         R = RR[i]
-        np.add(U[0:3], W[0], out=R)
-        R += W[1]
+        np.add(U0, W0, out=R)
+        R += W1
     return RR, PP
+
+
+_BOTTOM = np.array([0.0, 0.0, 0.0, 1.0])  # a pose's last row
+_BOTTOM.setflags(write=False)
+
+
+def _joint_poses_into(q: np.ndarray, robot: Robot, out: np.ndarray) -> None:
+    """:func:`joint_poses` of configurations q (n, 6), written into ``out`` (n, 6, 4, 4) (a view may do)."""
+    RR, PP = _joint_frames(q, robot)
+    out[..., :3, :3] = RR.transpose(3, 0, 2, 1)
+    out[..., :3, 3] = PP.transpose(2, 0, 1)
+    out[..., 3, :] = _BOTTOM  # (0, 0, 0, 1) in one assignment
 
 
 def joint_poses(q, robot: Robot | None = None) -> np.ndarray:
     """Poses (..., 6, 4, 4) of the six joint frames in ``base``, batched over q (..., 6)."""
     robot = robot or load_ur5()
     q = _check_q(q)
-    RR, PP = _joint_frames(q.reshape(-1, 6), robot)
-    out = np.empty((RR.shape[-1], 6, 4, 4))
-    out[..., :3, :3] = RR.transpose(3, 0, 2, 1)
-    out[..., :3, 3] = PP.transpose(2, 0, 1)
-    out[..., 3, :3] = 0.0
-    out[..., 3, 3] = 1.0
+    q2 = q.reshape(-1, 6)
+    out = np.empty((len(q2), 6, 4, 4))
+    _joint_poses_into(q2, robot, out)
     return out.reshape(q.shape[:-1] + (6, 4, 4))
 
 
@@ -313,13 +329,17 @@ def tcp_positions(q, tcp=None, robot: Robot | None = None) -> np.ndarray:
     np.add(u[0:3], w[0], out=v)
     v += w[1]
     v += t[5][:, None]
+    # one buffer for every joint's product (9, n), its views made once (the same products and sums, into place)
+    u = np.empty((9, n))
+    w = u[3:9].reshape(2, 3, n)
+    u0, w0, w1 = u[0:3], w[0], w[1]
+    tc = t[:, :, None]
     for i in range(4, -1, -1):
-        u = M[i] @ v  # (9, n)
-        w = u[3:9].reshape(2, 3, n)
+        np.matmul(M[i], v, out=u)  # (9, n)
         w *= SC[:, i]
-        np.add(u[0:3], w[0], out=v)  # v is read by the product above before it is written here
-        v += w[1]
-        v += t[i][:, None]
+        np.add(u0, w0, out=v)  # v is read by the product above before it is written here
+        v += w1
+        v += tc[i]
     return v.T.reshape(q.shape[:-1] + (3,))
 
 
