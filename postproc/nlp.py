@@ -538,12 +538,22 @@ class _World:
         d["rvert_moved"] = d["moved"][d["rvert_bodies"]].T
         nbm = len(d["rvert_bodies"])  # their 8 nbm columns ordered by vertex, then body
         d["rvert_order"] = (np.arange(nbm)[None, :] * 8 + np.arange(8)[:, None]).reshape(-1)
+        # each joint's columns of the concatenated vertices (3, 8 nb_moving), and their reps
+        widths = [P.shape[1] for _, _, P in d["rvert_groups"]]
+        ends = np.cumsum(widths).tolist()
+        d["rvert_slices"] = [(j, P, slice(e - wd, e)) for (j, _, P), wd, e in zip(d["rvert_groups"], widths, ends)]
+        d["rvert_width"] = int(sum(widths))
+        d["reps_moving"] = d["reps"][d["rvert_bodies"]]
         # all of them side by side: where each body's vertices start in the concatenated heights, the
         # bodies in that order and their joints
         tg = d["table_groups"]
         d["table_starts"] = np.cumsum([0] + [len(bodies[bi].hull) for _, _, _, bis in tg for bi in bis])[:-1]
         d["table_bodies"] = np.concatenate([bis for _, _, _, bis in tg])
         d["table_joints"] = d["bjoint"][d["table_bodies"]]
+        widths = [V.shape[1] for _, V, _, _ in tg]
+        ends = np.cumsum(widths).tolist()
+        d["table_slices"] = [(j, V, slice(e - wd, e)) for (j, V, _, _), wd, e in zip(tg, widths, ends)]
+        d["table_width"] = int(sum(widths))
         geo = robot_geometry(tool)
         w2b = load_ur5().chain.world_to_base
         d["_place"] = [(w2b @ b.placement) if b.joint == 0 else np.asarray(b.placement) for b in geo.bodies]
@@ -694,14 +704,20 @@ def _frames(Q: np.ndarray) -> np.ndarray:
 
 def _sphere_bounds(w: _World, F: np.ndarray) -> np.ndarray:
     """Lower bounds (n, nb, K) [m] from each body's bounding sphere; the table column is exact
-    (:func:`_table_distance`); inf for unchecked pairs."""
+    (:func:`_table_distance`); inf for unchecked pairs (``base_link`` and the table, the only ones:
+    the table's column is inf there)."""
     n, K, nb = F.shape[0], len(w.box_names), len(w.bodies)
     T = F[:, w.bjoint]  # (n, nb, 4, 4)
     C = np.matmul(T[..., :3, :3], w.centres[None, :, :, None])[..., 0] + T[..., :3, 3]  # (n, nb, 3)
-    loc = np.abs((C @ w.Rflat - w.oR).reshape(n, nb, K, 3)) - w.H
-    lb = _box_gap(loc) - w.radii[None, :, None]
-    lb[:, :, -1] = _table_distance(w, F)
-    return np.where(w.pair_ok[None], lb, np.inf)
+    loc = C @ w.Rflat
+    loc -= w.oR
+    np.abs(loc, out=loc)
+    loc = loc.reshape(n, nb, K, 3)
+    loc -= w.H
+    lb = _box_gap(loc)
+    lb -= w.radii[None, :, None]
+    _table_distance(w, F, lb[:, :, -1])
+    return lb
 
 
 def _box_gap(g: np.ndarray) -> np.ndarray:
@@ -711,9 +727,16 @@ def _box_gap(g: np.ndarray) -> np.ndarray:
     Element-wise over the three components (a reduction over a last axis of 3 costs numpy a loop
     per row); bit for bit ``sqrt(square(max(g, 0)).sum(-1)) + min(g.max(-1), 0)``.
     """
-    g0, g1, g2 = g[..., 0], g[..., 1], g[..., 2]
-    p0, p1, p2 = np.maximum(g0, 0), np.maximum(g1, 0), np.maximum(g2, 0)
-    return np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) + np.minimum(np.maximum(np.maximum(g0, g1), g2), 0)
+    p = np.maximum(g, 0)
+    p *= p
+    out = p[..., 0] + p[..., 1]
+    out += p[..., 2]
+    np.sqrt(out, out=out)
+    m = np.maximum(g[..., 0], g[..., 1])
+    np.maximum(m, g[..., 2], out=m)
+    np.minimum(m, 0, out=m)
+    out += m
+    return out
 
 
 def _vertex_bounds(w: _World, F: np.ndarray, j: np.ndarray, b: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -743,13 +766,19 @@ def _cheap_bounds(w: _World, F: np.ndarray) -> np.ndarray:
     return lb
 
 
-def _table_distance(w: _World, F: np.ndarray) -> np.ndarray:
+def _table_distance(w: _World, F: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """The python-fcl distance (n, nb) [m] of each body to the table: its lowest hull vertex's z
     (the table is a box 4 m wide whose top is z = 0; the robot reaches less than 1 m); inf for a
-    body not checked against the table (``base_link``)."""
-    out = np.full((F.shape[0], len(w.bodies)), np.inf)
+    body not checked against the table (``base_link``). Written into ``out`` (n, nb) where given."""
+    n = F.shape[0]
+    if out is None:
+        out = np.empty((n, len(w.bodies)))
+    out[...] = np.inf
     # (n, P): heights of the bodies' hull vertices less their frame's, each joint's one matrix product
-    z = np.concatenate([F[:, j, 2, :3] @ V for j, V, _, _ in w.table_groups], axis=1)
+    # (written in place into its columns: the same product)
+    z = np.empty((n, w.table_width))
+    for j, V, sl in w.table_slices:
+        np.matmul(F[:, j, 2, :3], V, out=z[:, sl])
     bis = w.table_bodies
     out[:, bis] = np.minimum.reduceat(z, w.table_starts, axis=1) + F[:, w.table_joints, 2, 3] - w.hull_eps[bis]
     return out
@@ -771,26 +800,36 @@ def _axis_radii(w: _World, F: np.ndarray) -> np.ndarray:
     (8 vertices grown by a containing ball; 0 where the joint does not move the body)."""
     n = F.shape[0]
     o = F[:, 1:, :3, 3]  # (n, 6, 3)
-    a = _joint_axes(w, F)  # (n, 6, 3)
-    oa = np.einsum("nki,nki->nk", o, a)
     oo = np.einsum("nki,nki->nk", o, o)
     # the 8 vertices of the bodies on each joint j in base, (n, 3, 8 nb_j), each joint's one matrix
     # product (3 n, 3) @ (3, 8 nb_j), then all of them (n, 3, 8 nb_moving), and their distances from
     # all six axes at once (the pairs a joint does not move are dropped at the end): fewer, larger
     # products than one per joint and sample, with the same entries bit for bit where tested
     # (tests/test_nlp_certificate.py compares with the per-joint form; a BLAS kernel could round a
-    # product's last bit differently with its shape, as the table's product does with its rows)
-    Fr = np.ascontiguousarray(F[:, :, :3, :3])
-    X = np.concatenate([(Fr[:, j].reshape(3 * n, 3) @ P).reshape(n, 3, -1) + F[:, j, :3, 3:4]
-                        for j, _, P in w.rvert_groups], axis=2)
+    # product's last bit differently with its shape, as the table's product does with its rows).
+    # The rotations joint-major (6, n, 3, 3), so that each joint's (3 n, 3) is a view of one copy.
+    Fr = np.ascontiguousarray(F[:, 1:, :3, :3].transpose(1, 0, 2, 3))
+    X = np.empty((n, 3, w.rvert_width))
+    for j, P, sl in w.rvert_slices:
+        np.add((Fr[j - 1].reshape(3 * n, 3) @ P).reshape(n, 3, -1), F[:, j, :3, 3:4], out=X[:, :, sl])
     xx = X[:, 0] * X[:, 0] + X[:, 1] * X[:, 1] + X[:, 2] * X[:, 2]  # |X|^2 (n, 8 nb_moving), as einsum sums it
-    r2 = xx[:, None, :] - 2 * (o @ X) + oo[:, :, None]  # (n, 6, 8 nb_moving): squared distance from each joint's origin
-    along = a @ X - oa[:, :, None]
-    v = (r2 - along**2)[:, :, w.rvert_order].reshape(n, 6, 8, -1)  # (n, 6, 8, nb_moving)
+    r2 = o @ X  # (n, 6, 8 nb_moving): squared distance from each joint's origin, xx - 2 o.X + |o|^2
+    r2 *= 2
+    np.subtract(xx[:, None, :], r2, out=r2)
+    r2 += oo[:, :, None]
+    a = _joint_axes(w, F)  # (n, 6, 3)
+    along = a @ X
+    along -= np.einsum("nki,nki->nk", o, a)[:, :, None]
+    np.multiply(along, along, out=along)  # along**2
+    r2 -= along
+    v = r2[:, :, w.rvert_order].reshape(n, 6, 8, -1)  # (n, 6, 8, nb_moving)
     # the largest of each body's 8 (sqrt and max(., 0) are monotone: the max first, then one sqrt)
-    d = np.sqrt(np.maximum(v.max(axis=2), 0))  # (n, 6, nb_moving)
+    d = v.max(axis=2)  # (n, 6, nb_moving)
+    np.maximum(d, 0, out=d)
+    np.sqrt(d, out=d)
+    d += w.reps_moving
     rho = np.zeros((n, len(w.bodies), 6))
-    rho[:, w.rvert_bodies] = np.swapaxes(np.where(w.rvert_moved, d + w.reps[w.rvert_bodies], 0.0), 1, 2)
+    rho[:, w.rvert_bodies] = np.swapaxes(np.where(w.rvert_moved, d, 0.0), 1, 2)
     return rho
 
 
@@ -809,14 +848,18 @@ def _motion(w: _World, dq: np.ndarray, rho: np.ndarray, F: np.ndarray) -> tuple[
     displacement (the table's distance is the body's lowest z): joint i's rotation moves a point
     vertically at most |e_z x a_i| times its distance from the axis.
     """
-    contrib = dq[:, None, :] * w.mradii[None] * w.moved[None]  # (n, nb, 6)
+    contrib = dq[:, None, :] * w.rmoved[None]  # (n, nb, 6): dq R where joint i moves the body, else 0 (dq finite)
     cum = np.empty_like(contrib)  # the sums over i' >= i, from the last joint (np.cumsum's order)
     cum[..., 5] = contrib[..., 5]
     for i in range(4, -1, -1):
         np.add(cum[..., i + 1], contrib[..., i], out=cum[..., i])
     distal = cum - contrib  # sum over i' > i
     arm = (rho + distal) * w.moved[None]  # (n, nb, 6)
-    az = _joint_axes(w, F)[:, :, 2]  # (n, 6): z of each joint axis in base
+    if w.axis_cols is None:
+        az = _joint_axes(w, F)[:, :, 2]  # (n, 6): z of each joint axis in base
+    else:  # the z of +-1 times a column of each joint's rotation, as _joint_axes gives it
+        cols, signs = w.axis_cols
+        az = F[:, _JOINTS[:, 0], 2, cols[:, 0]] * signs[:, 0]
     tilt = np.sqrt(np.maximum(1 - az**2, 0))  # |e_z x a_i|
     return np.einsum("ni,nbi->nb", dq, arm), np.einsum("ni,nbi->nb", dq * tilt, arm)
 
