@@ -472,7 +472,8 @@ class _World:
             setattr(self, name, v)
         boxes = list(scene.obstacles) + [TABLE]
         self.box_names = tuple(bx.name for bx in boxes)
-        self.R = np.array([bx.rotation for bx in boxes]).reshape(-1, 3, 3)
+        rots = [bx.rotation for bx in boxes]  # each box's once (a property that computes it)
+        self.R = np.array(rots).reshape(-1, 3, 3)
         self.o = np.array([bx.center for bx in boxes]).reshape(-1, 3)
         self.H = np.array([bx.size / 2 for bx in boxes]).reshape(-1, 3)
         nb, K = len(self.bodies), len(boxes)
@@ -481,8 +482,8 @@ class _World:
         self.Rflat = np.ascontiguousarray(self.R.transpose(1, 0, 2).reshape(3, -1))  # (3, 3K)
         self.oR = np.einsum("ki,kij->kj", self.o, self.R).reshape(-1)  # (3K,)
         self._box_geoms = [fcl.Box(*bx.size) for bx in boxes]
-        self._box_objs = [fcl.CollisionObject(g, fcl.Transform(bx.rotation, bx.center))
-                          for g, bx in zip(self._box_geoms, boxes)]
+        self._box_objs = [fcl.CollisionObject(g, fcl.Transform(r, bx.center))
+                          for g, r, bx in zip(self._box_geoms, rots, boxes)]
 
     @staticmethod
     def _of_tool(tool: str) -> dict:
@@ -800,7 +801,8 @@ def _axis_radii(w: _World, F: np.ndarray) -> np.ndarray:
     (8 vertices grown by a containing ball; 0 where the joint does not move the body)."""
     n = F.shape[0]
     o = F[:, 1:, :3, 3]  # (n, 6, 3)
-    oo = np.einsum("nki,nki->nk", o, o)
+    o0, o1, o2 = o[..., 0], o[..., 1], o[..., 2]
+    oo = o0 * o0 + o1 * o1 + o2 * o2  # |o|^2 (n, 6), as einsum sums it
     # the 8 vertices of the bodies on each joint j in base, (n, 3, 8 nb_j), each joint's one matrix
     # product (3 n, 3) @ (3, 8 nb_j), then all of them (n, 3, 8 nb_moving), and their distances from
     # all six axes at once (the pairs a joint does not move are dropped at the end): fewer, larger
@@ -819,7 +821,9 @@ def _axis_radii(w: _World, F: np.ndarray) -> np.ndarray:
     r2 += oo[:, :, None]
     a = _joint_axes(w, F)  # (n, 6, 3)
     along = a @ X
-    along -= np.einsum("nki,nki->nk", o, a)[:, :, None]
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    oa = o0 * a0 + o1 * a1 + o2 * a2  # o . a (n, 6), as einsum sums it
+    along -= oa[:, :, None]
     np.multiply(along, along, out=along)  # along**2
     r2 -= along
     v = r2[:, :, w.rvert_order].reshape(n, 6, 8, -1)  # (n, 6, 8, nb_moving)
@@ -911,7 +915,9 @@ class _Samples:
 
     def add(self, s_new: np.ndarray) -> None:
         """Add the samples s_new (those not there yet)."""
-        s_new = np.setdiff1d(np.asarray(s_new, float), self.s)
+        s_new = np.asarray(s_new, float)
+        # those not there yet, sorted (np.setdiff1d's result: with none there, np.unique's)
+        s_new = np.setdiff1d(s_new, self.s) if len(self.s) else np.unique(s_new)
         if len(s_new):
             q, q2 = self.path.evaluate(s_new, (0, 2))  # bit for bit path(s_new), path(s_new, 2)
             self._insert(s_new, self._rows(q, np.abs(q2)))
