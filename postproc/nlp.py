@@ -1068,14 +1068,35 @@ class _Samples:
 
 
 def _min_exact(S: _Samples) -> float:
-    """The smallest clearance at the samples [m]: python-fcl's, found by branch and bound over the bounds."""
+    """The smallest clearance at the samples [m]: python-fcl's, found by branch and bound over the bounds.
+
+    Each step makes the smallest bound exact (the first in C order among equal ones) until the
+    smallest is exact. Bounds only grow, and an exact bound E is never passed: no entry whose bound
+    exceeds E is ever the smallest, so the steps run over the entries at or below E alone (in C order).
+    """
     lb = np.where(np.isfinite(S.lb), S.lb, np.inf)
+    flat = lb.reshape(-1)
+    exact = flat[S.level.reshape(-1) == 2]
+    E = exact.min() if len(exact) else np.inf
+    if not np.isfinite(E):  # no exact bound to stop at: over all entries
+        for _ in range(64):
+            i = np.unravel_index(int(np.argmin(lb)), lb.shape)
+            if S.level[i] == 2 or not np.isfinite(lb[i]):
+                break
+            lb[i] = S.exact_at(i)
+        return float(lb.min())
+    cand = np.nonzero(flat <= E)[0]
+    vals = flat[cand]
+    nb, K = lb.shape[1], lb.shape[2]
+    level = S.level
     for _ in range(64):
-        i = np.unravel_index(int(np.argmin(lb)), lb.shape)
-        if S.level[i] == 2 or not np.isfinite(lb[i]):
+        c = int(np.argmin(vals))
+        j, r = divmod(int(cand[c]), nb * K)
+        i = (j,) + divmod(r, K)
+        if level[i] == 2:  # (the entries here are finite: at most E)
             break
-        lb[i] = S.exact_at(i)
-    return float(lb.min())
+        vals[c] = S.exact_at(i)
+    return float(vals.min())
 
 
 def _certify(w: _World, path: JointPath, margin: float, per_segment: int, depth: int = REFINE_DEPTH) -> _Cert:
@@ -1533,9 +1554,10 @@ def _tcp_poses(W: np.ndarray, Ftcp: np.ndarray) -> np.ndarray:
 
 
 def _spec_violation(W: np.ndarray, path: JointPath, spec: NudgeSpec, Ftcp: np.ndarray, W_raw: np.ndarray,
-                    s_plane: np.ndarray, limits: Limits, gi: int) -> str:
-    """'' if the waypoints hold the spec's goal, plane, orientation, TCP bound and limits; else why not."""
-    T = _tcp_poses(W, Ftcp)
+                    s_plane: np.ndarray, limits: Limits, gi: int, T_raw: np.ndarray | None = None) -> str:
+    """'' if the waypoints hold the spec's goal, plane, orientation, TCP bound and limits; else why not.
+    T_raw: ``_tcp_poses(W_raw, Ftcp)`` where known (computed here otherwise)."""
+    T = T_raw if W is W_raw and T_raw is not None else _tcp_poses(W, Ftcp)
     tol = PLANE_TOL_SLACK
     if spec.goal is not None:
         e = float(np.linalg.norm(T[gi, :3, 3] - spec.goal))
@@ -1560,7 +1582,7 @@ def _spec_violation(W: np.ndarray, path: JointPath, spec: NudgeSpec, Ftcp: np.nd
         if c.min() < math.cos(o.tolerance) - 1e-7:
             return f"orientation: {ang:.2f} deg off (> {math.degrees(o.tolerance):.2f} deg)"
     if spec.tcp_tolerance is not None:
-        d = np.linalg.norm(T[1:, :3, 3] - _tcp_ref(spec, W_raw, Ftcp)[1:], axis=1).max()
+        d = np.linalg.norm(T[1:, :3, 3] - _tcp_ref(spec, W_raw, Ftcp, T_raw)[1:], axis=1).max()
         if d > spec.tcp_tolerance + tol:
             return f"TCP moved {d * 1e3:.2f} mm (> {spec.tcp_tolerance * 1e3:.2f} mm)"
     if not np.all(limits.within(W, tol=1e-9)):
@@ -1572,21 +1594,23 @@ def _spec_violation(W: np.ndarray, path: JointPath, spec: NudgeSpec, Ftcp: np.nd
     return ""
 
 
-def _tcp_ref(spec: NudgeSpec, W: np.ndarray, Ftcp: np.ndarray) -> np.ndarray:
-    """(m, 3) positions the TCP bound measures from: ``spec.tcp_reference`` or the waypoints' TCPs."""
+def _tcp_ref(spec: NudgeSpec, W: np.ndarray, Ftcp: np.ndarray, T: np.ndarray | None = None) -> np.ndarray:
+    """(m, 3) positions the TCP bound measures from: ``spec.tcp_reference`` or the waypoints' TCPs
+    (T: ``_tcp_poses(W, Ftcp)`` where known)."""
     if spec.tcp_reference is not None:
         if len(spec.tcp_reference) != len(W):
             raise InvalidInputError("spec.tcp_reference", f"{len(W)} rows (one per waypoint)", len(spec.tcp_reference))
         return np.asarray(spec.tcp_reference)
-    return _tcp_poses(W, Ftcp)[:, :3, 3]
+    return (_tcp_poses(W, Ftcp) if T is None else T)[:, :3, 3]
 
 
-def _spec_conflict(W: np.ndarray, spec: NudgeSpec, Ftcp: np.ndarray, gi: int) -> str:
+def _spec_conflict(W: np.ndarray, spec: NudgeSpec, Ftcp: np.ndarray, gi: int, T: np.ndarray | None = None) -> str:
     """'' unless the spec contradicts itself for these waypoints: with a TCP bound, a waypoint farther
-    from the plane's band, or the goal waypoint farther from the goal, than it may move."""
+    from the plane's band, or the goal waypoint farther from the goal, than it may move (T: their
+    TCP poses where known)."""
     if spec.tcp_tolerance is None:
         return ""
-    P = _tcp_ref(spec, W, Ftcp)
+    P = _tcp_ref(spec, W, Ftcp, T)
     tol = spec.tcp_tolerance + PLANE_TOL_SLACK
     if spec.plane is not None:
         dev = spec.plane.deviation(P[1:])
@@ -1744,10 +1768,11 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
     s_plane = np.concatenate([np.linspace(knots[i], knots[i + 1], pp + 2)[1:-1] for i in range(m - 1)]) \
         if pp else np.zeros(0)
     cert0 = _certify(w, path_raw, margin, spec.samples_per_segment)
-    why = _spec_violation(W_raw, path_raw, spec, Ftcp, W_raw, s_plane, limits, gi)
+    T_raw = _tcp_poses(W_raw, Ftcp)  # the given waypoints' TCP poses, computed once
+    why = _spec_violation(W_raw, path_raw, spec, Ftcp, W_raw, s_plane, limits, gi, T_raw)
 
     def result(status, ret, W, path, cert, iters, rounds, t_solve, nslots, reason):
-        T0 = _tcp_poses(W_raw, Ftcp)
+        T0 = T_raw
         T1 = T0 if W is W_raw else _tcp_poses(W, Ftcp)
         W = np.array(W, float)
         W.setflags(write=False)
@@ -1771,7 +1796,7 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
                       f"{who}: {w.bodies[bi].name} - {w.box_names[k]} clearance {S0.lb[0, bi, k] * 1e3:.2f} mm "
                       f"< margin {margin * 1e3:.1f} mm")
 
-    conflict = _spec_conflict(W_raw, spec, Ftcp, gi)
+    conflict = _spec_conflict(W_raw, spec, Ftcp, gi, T_raw)
     if conflict:
         return result("infeasible", "", W_raw, path_raw, cert0, 0, 0, 0.0, 0, conflict)
 
@@ -1788,7 +1813,7 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
             "axis": spec.orientation.axis if spec.orientation is not None and spec.orientation.axis is not None
             else [0, 0, 1.0],
             "oinv": 1.0 / (1.0 - math.cos(spec.orientation.tolerance)) if spec.orientation else 0.0,
-            "praw": _tcp_ref(spec, W_raw, Ftcp)[1:].T,
+            "praw": _tcp_ref(spec, W_raw, Ftcp, T_raw)[1:].T,
             "hinv": 1.0 / spec.tcp_tolerance**2 if spec.tcp_tolerance else 0.0}
     ng = rows["slots"].stop
     lbg, ubg = np.full(ng, -np.inf), np.full(ng, np.inf)
@@ -1825,13 +1850,13 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
         W = np.vstack([W_raw[:1], x.reshape(m - 1, 6)])
         path = JointPath(W, knots)
         cert = _certify(w, path, margin, spec.samples_per_segment)
-        return W, path, cert, _spec_violation(W, path, spec, Ftcp, W_raw, s_plane, limits, gi)
+        return W, path, cert, _spec_violation(W, path, spec, Ftcp, W_raw, s_plane, limits, gi, T_raw)
 
     def _certified(x):
         """(W, path, certificate, '') of the iterate x where its path is certified and meets the spec, else None."""
         W = np.vstack([W_raw[:1], x.reshape(m - 1, 6)])
         path = JointPath(W, knots)
-        if _spec_violation(W, path, spec, Ftcp, W_raw, s_plane, limits, gi):  # cheap: before the certificate
+        if _spec_violation(W, path, spec, Ftcp, W_raw, s_plane, limits, gi, T_raw):  # cheap: before the certificate
             return None
         cert = _certify(w, path, margin, spec.samples_per_segment)
         return (W, path, cert, "") if cert.ok else None
@@ -1933,7 +1958,7 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
                               f"IPOPT: {ret} (non-finite iterate)")
             path_new = JointPath(W_new, knots)
             cert_new = _certify(w, path_new, margin, spec.samples_per_segment)
-            why = _spec_violation(W_new, path_new, spec, Ftcp, W_raw, s_plane, limits, gi)
+            why = _spec_violation(W_new, path_new, spec, Ftcp, W_raw, s_plane, limits, gi, T_raw)
         if cert_new.ok and not why:  # the certificate and the spec decide, whatever IPOPT's status
             return result("solved", ret, W_new, path_new, cert_new, iters, rnd, t_solve, nslots, "")
         # next round from here: slots (and their separating directions) set up again at this path
