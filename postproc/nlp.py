@@ -699,8 +699,14 @@ def _iteration_callback(nx: int, ng: int, np_: int):
 def _frames(Q: np.ndarray) -> np.ndarray:
     """Poses (n, 7, 4, 4) in ``base``: index 0 the identity (fixed bodies are stored in base), 1..6 the joints."""
     J = joint_poses(Q)
-    eye = np.broadcast_to(np.eye(4), Q.shape[:-1] + (1, 4, 4))
-    return np.concatenate([eye, J], axis=-3)
+    F = np.empty(Q.shape[:-1] + (7, 4, 4))
+    F[..., 0, :, :] = _EYE4
+    F[..., 1:, :, :] = J
+    return F
+
+
+_EYE4 = np.eye(4)
+_EYE4.setflags(write=False)
 
 
 def _sphere_bounds(w: _World, F: np.ndarray) -> np.ndarray:
@@ -747,13 +753,24 @@ def _vertex_bounds(w: _World, F: np.ndarray, j: np.ndarray, b: np.ndarray, k: np
     T = F[j, w.bjoint[b]]  # (p, 4, 4)
     V = np.matmul(w.verts[b], np.swapaxes(T[:, :3, :3], 1, 2)) + T[:, None, :3, 3]
     local = np.matmul(np.swapaxes(w.R[k], 1, 2), np.swapaxes(V - w.o[k][:, None, :], 1, 2))  # (p, 3, N)
-    hi = local.max(axis=2) + w.eps[b][:, None]
-    lo = local.min(axis=2) - w.eps[b][:, None]
-    g = np.maximum(lo - w.H[k], -w.H[k] - hi)
-    g0, g1, g2 = g[:, 0], g[:, 1], g[:, 2]  # the reductions over 3 element-wise (bit for bit the same)
-    gmax = np.maximum(np.maximum(g0, g1), g2)
-    p0, p1, p2 = np.maximum(g0, 0), np.maximum(g1, 0), np.maximum(g2, 0)
-    return np.where(gmax > 0, np.sqrt(p0 * p0 + p1 * p1 + p2 * p2), gmax)
+    eps, Hk = w.eps[b][:, None], w.H[k]
+    hi = local.max(axis=2)
+    hi += eps
+    lo = local.min(axis=2)
+    lo -= eps
+    lo -= Hk
+    np.negative(Hk, out=Hk)
+    Hk -= hi
+    g = np.maximum(lo, Hk, out=lo)  # max(lo - H, -H - hi)
+    # the reductions over 3 element-wise (bit for bit the same)
+    gmax = np.maximum(g[:, 0], g[:, 1])
+    np.maximum(gmax, g[:, 2], out=gmax)
+    pp = np.maximum(g, 0)
+    pp *= pp
+    r = pp[:, 0] + pp[:, 1]
+    r += pp[:, 2]
+    np.sqrt(r, out=r)
+    return np.where(gmax > 0, r, gmax)
 
 
 def _cheap_bounds(w: _World, F: np.ndarray) -> np.ndarray:
