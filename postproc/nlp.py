@@ -1782,8 +1782,12 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
     w = _world(scene)
     path_raw = JointPath(W_raw)
     knots = path_raw.knots
-    s_plane = np.concatenate([np.linspace(knots[i], knots[i + 1], pp + 2)[1:-1] for i in range(m - 1)]) \
-        if pp else np.zeros(0)
+
+    def plane_samples():  # the path samples the plane bounds (besides the waypoints)
+        return np.concatenate([np.linspace(knots[i], knots[i + 1], pp + 2)[1:-1] for i in range(m - 1)]) \
+            if pp else np.zeros(0)
+
+    s_plane = plane_samples() if spec.plane is not None else np.zeros(0)  # read by the spec check with a plane only
     cert0 = _certify(w, path_raw, margin, spec.samples_per_segment)
     T_raw = _tcp_poses(W_raw, Ftcp)  # the given waypoints' TCP poses, computed once
     why = _spec_violation(W_raw, path_raw, spec, Ftcp, W_raw, s_plane, limits, gi, T_raw)
@@ -1819,7 +1823,7 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
 
     nlp = solvers()
     lay, rows, K = nlp.layout, nlp.rows, nlp.n_slots
-    s_plane = s_plane if nlp.n_plane else np.zeros(0)
+    s_plane = (s_plane if spec.plane is not None else plane_samples()) if nlp.n_plane else np.zeros(0)
     Bp = spline_basis(knots, s_plane) if len(s_plane) else np.zeros((0, m))
     base = {"Wraw": W_raw.T, "wts": [spec.w_stay, spec.w_smooth], "Ftcp": Ftcp,
             "goal": spec.goal if spec.goal is not None else np.zeros(3),
