@@ -1049,16 +1049,19 @@ class _Samples:
         """The motion bounds (len(r), nb, K) of the samples r (see :meth:`motion`)."""
         n = len(self.s)
         D, Dz = _motion(self.w, self.cover()[r], self.rho[r], self.F[r])
-        out = np.repeat(D[:, :, None], len(self.w.box_names), axis=2)
-        out[:, :, -1] = Dz  # the table
+        out = np.empty(D.shape + (len(self.w.box_names),))
+        out[:, :, :-1] = D[:, :, None]
         if n >= 2:
             h = self.lb[r, :, -1]  # (p, nb)
-            Lj = np.full_like(h, np.inf)
-            left, right = r > 0, r < n - 1  # the intervals beside each sample: r - 1 and r
-            Lj[right] = self.L[r[right]]
-            Lj[left] = np.minimum(Lj[left], self.L[r[left] - 1])
+            # the smaller bound of the intervals beside each sample, r - 1 and r (inf where there is none)
+            Lpad = np.empty((n + 1, h.shape[1]))
+            Lpad[0] = Lpad[n] = np.inf
+            Lpad[1:n] = self.L
+            Lj = np.minimum(Lpad[r + 1], Lpad[r])
             with np.errstate(invalid="ignore"):
-                out[:, :, -1] = np.minimum(out[:, :, -1], np.where(np.isfinite(h), h - Lj, np.inf))
+                np.minimum(Dz, np.where(np.isfinite(h), h - Lj, np.inf), out=out[:, :, -1])
+        else:
+            out[:, :, -1] = Dz  # the table
         return out
 
     def tighten(self, mask: np.ndarray) -> None:
