@@ -1796,12 +1796,15 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
     why = _spec_violation(W_raw, path_raw, spec, Ftcp, W_raw, s_plane, limits, gi, T_raw)
 
     def result(status, ret, W, path, cert, iters, rounds, t_solve, nslots, reason):
-        T0 = T_raw
-        T1 = T0 if W is W_raw else _tcp_poses(W, Ftcp)
+        if W is W_raw:  # not moved: both moves are 0.0 (what the differences of equal arrays give)
+            moved_joint = moved_tcp = 0.0
+        else:
+            T1 = _tcp_poses(W, Ftcp)
+            moved_joint = float(np.abs(np.asarray(W, float) - W_raw).max())
+            moved_tcp = float(np.linalg.norm(T1[:, :3, 3] - T_raw[:, :3, 3], axis=1).max())
         W = np.array(W, float)
         W.setflags(write=False)
-        return NudgeResult(status, ret, W, path, float(np.abs(W - W_raw).max()),
-                           float(np.linalg.norm(T1[:, :3, 3] - T0[:, :3, 3], axis=1).max()),
+        return NudgeResult(status, ret, W, path, moved_joint, moved_tcp,
                            cert0.min_clearance, cert.min_clearance, bool(cert.ok), iters, rounds, t_solve,
                            time.perf_counter() - t_start, nslots, reason)
 
