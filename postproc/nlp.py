@@ -1184,8 +1184,10 @@ class _Layout:
         for name, v in values.items():
             off, (r, c) = self.blocks[prefix + name]
             a = np.asarray(v, float)
-            a = a.reshape(r, c, order="F") if a.ndim <= 1 and a.size == r * c else np.broadcast_to(a, (r, c))
-            out[off:off + r * c] = a.reshape(-1, order="F")
+            if a.ndim <= 1 and a.size == r * c:  # a flat block: its entries in order
+                out[off:off + r * c] = a.reshape(-1)
+            else:
+                out[off:off + r * c] = np.broadcast_to(a, (r, c)).reshape(-1, order="F")
         return out
 
 
@@ -1709,9 +1711,13 @@ def _slot_values(w: _World, bs: np.ndarray, F: np.ndarray, bi: int, k: int, rhs:
         Rc = float(np.linalg.norm(rest - b.centre, axis=1).max())
     else:
         cut, Rc = 1.0, 0.0
-    vals = {"bs": bs, "sel": np.eye(6)[b.joint - 1], "V": sub, "w": wv,
+    vals = {"bs": bs, "sel": _EYE6[b.joint - 1], "V": sub, "w": wv,
             "c": b.centre, "ul0": ul0, "cut": cut, "Rc": Rc, "u": u, "hO": w.box_support(k, u), "eps": b.hull_eps}
     return vals, rhs, d
+
+
+_EYE6 = np.eye(6)
+_EYE6.setflags(write=False)
 
 
 def _dummy_slot(m: int) -> dict:
