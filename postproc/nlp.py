@@ -711,8 +711,8 @@ _EYE4.setflags(write=False)
 
 def _sphere_bounds(w: _World, F: np.ndarray) -> np.ndarray:
     """Lower bounds (n, nb, K) [m] from each body's bounding sphere; the table column is exact
-    (:func:`_table_distance`); inf for unchecked pairs (``base_link`` and the table, the only ones:
-    the table's column is inf there)."""
+    (:func:`_table_distance`); inf for unchecked pairs (the fixed bodies, ``base_link``, and the
+    table: the only ones, and the table's column is inf there)."""
     n, K, nb = F.shape[0], len(w.box_names), len(w.bodies)
     T = F[:, w.bjoint]  # (n, nb, 4, 4)
     C = np.matmul(T[..., :3, :3], w.centres[None, :, :, None])[..., 0] + T[..., :3, 3]  # (n, nb, 3)
