@@ -472,7 +472,8 @@ class _World:
             setattr(self, name, v)
         boxes = list(scene.obstacles) + [TABLE]
         self.box_names = tuple(bx.name for bx in boxes)
-        self.R = np.array([bx.rotation for bx in boxes]).reshape(-1, 3, 3)
+        rots = [bx.rotation for bx in boxes]  # each box's once (a property that computes it)
+        self.R = np.array(rots).reshape(-1, 3, 3)
         self.o = np.array([bx.center for bx in boxes]).reshape(-1, 3)
         self.H = np.array([bx.size / 2 for bx in boxes]).reshape(-1, 3)
         nb, K = len(self.bodies), len(boxes)
@@ -481,8 +482,8 @@ class _World:
         self.Rflat = np.ascontiguousarray(self.R.transpose(1, 0, 2).reshape(3, -1))  # (3, 3K)
         self.oR = np.einsum("ki,kij->kj", self.o, self.R).reshape(-1)  # (3K,)
         self._box_geoms = [fcl.Box(*bx.size) for bx in boxes]
-        self._box_objs = [fcl.CollisionObject(g, fcl.Transform(bx.rotation, bx.center))
-                          for g, bx in zip(self._box_geoms, boxes)]
+        self._box_objs = [fcl.CollisionObject(g, fcl.Transform(r, bx.center))
+                          for g, r, bx in zip(self._box_geoms, rots, boxes)]
 
     @staticmethod
     def _of_tool(tool: str) -> dict:
@@ -538,12 +539,22 @@ class _World:
         d["rvert_moved"] = d["moved"][d["rvert_bodies"]].T
         nbm = len(d["rvert_bodies"])  # their 8 nbm columns ordered by vertex, then body
         d["rvert_order"] = (np.arange(nbm)[None, :] * 8 + np.arange(8)[:, None]).reshape(-1)
+        # each joint's columns of the concatenated vertices (3, 8 nb_moving), and their reps
+        widths = [P.shape[1] for _, _, P in d["rvert_groups"]]
+        ends = np.cumsum(widths).tolist()
+        d["rvert_slices"] = [(j, P, slice(e - wd, e)) for (j, _, P), wd, e in zip(d["rvert_groups"], widths, ends)]
+        d["rvert_width"] = int(sum(widths))
+        d["reps_moving"] = d["reps"][d["rvert_bodies"]]
         # all of them side by side: where each body's vertices start in the concatenated heights, the
         # bodies in that order and their joints
         tg = d["table_groups"]
         d["table_starts"] = np.cumsum([0] + [len(bodies[bi].hull) for _, _, _, bis in tg for bi in bis])[:-1]
         d["table_bodies"] = np.concatenate([bis for _, _, _, bis in tg])
         d["table_joints"] = d["bjoint"][d["table_bodies"]]
+        widths = [V.shape[1] for _, V, _, _ in tg]
+        ends = np.cumsum(widths).tolist()
+        d["table_slices"] = [(j, V, slice(e - wd, e)) for (j, V, _, _), wd, e in zip(tg, widths, ends)]
+        d["table_width"] = int(sum(widths))
         geo = robot_geometry(tool)
         w2b = load_ur5().chain.world_to_base
         d["_place"] = [(w2b @ b.placement) if b.joint == 0 else np.asarray(b.placement) for b in geo.bodies]
@@ -688,20 +699,32 @@ def _iteration_callback(nx: int, ng: int, np_: int):
 def _frames(Q: np.ndarray) -> np.ndarray:
     """Poses (n, 7, 4, 4) in ``base``: index 0 the identity (fixed bodies are stored in base), 1..6 the joints."""
     J = joint_poses(Q)
-    eye = np.broadcast_to(np.eye(4), Q.shape[:-1] + (1, 4, 4))
-    return np.concatenate([eye, J], axis=-3)
+    F = np.empty(Q.shape[:-1] + (7, 4, 4))
+    F[..., 0, :, :] = _EYE4
+    F[..., 1:, :, :] = J
+    return F
+
+
+_EYE4 = np.eye(4)
+_EYE4.setflags(write=False)
 
 
 def _sphere_bounds(w: _World, F: np.ndarray) -> np.ndarray:
     """Lower bounds (n, nb, K) [m] from each body's bounding sphere; the table column is exact
-    (:func:`_table_distance`); inf for unchecked pairs."""
+    (:func:`_table_distance`); inf for unchecked pairs (the fixed bodies, ``base_link``, and the
+    table: the only ones, and the table's column is inf there)."""
     n, K, nb = F.shape[0], len(w.box_names), len(w.bodies)
     T = F[:, w.bjoint]  # (n, nb, 4, 4)
     C = np.matmul(T[..., :3, :3], w.centres[None, :, :, None])[..., 0] + T[..., :3, 3]  # (n, nb, 3)
-    loc = np.abs((C @ w.Rflat - w.oR).reshape(n, nb, K, 3)) - w.H
-    lb = _box_gap(loc) - w.radii[None, :, None]
-    lb[:, :, -1] = _table_distance(w, F)
-    return np.where(w.pair_ok[None], lb, np.inf)
+    loc = C @ w.Rflat
+    loc -= w.oR
+    np.abs(loc, out=loc)
+    loc = loc.reshape(n, nb, K, 3)
+    loc -= w.H
+    lb = _box_gap(loc)
+    lb -= w.radii[None, :, None]
+    _table_distance(w, F, lb[:, :, -1])
+    return lb
 
 
 def _box_gap(g: np.ndarray) -> np.ndarray:
@@ -711,9 +734,16 @@ def _box_gap(g: np.ndarray) -> np.ndarray:
     Element-wise over the three components (a reduction over a last axis of 3 costs numpy a loop
     per row); bit for bit ``sqrt(square(max(g, 0)).sum(-1)) + min(g.max(-1), 0)``.
     """
-    g0, g1, g2 = g[..., 0], g[..., 1], g[..., 2]
-    p0, p1, p2 = np.maximum(g0, 0), np.maximum(g1, 0), np.maximum(g2, 0)
-    return np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) + np.minimum(np.maximum(np.maximum(g0, g1), g2), 0)
+    p = np.maximum(g, 0)
+    p *= p
+    out = p[..., 0] + p[..., 1]
+    out += p[..., 2]
+    np.sqrt(out, out=out)
+    m = np.maximum(g[..., 0], g[..., 1])
+    np.maximum(m, g[..., 2], out=m)
+    np.minimum(m, 0, out=m)
+    out += m
+    return out
 
 
 def _vertex_bounds(w: _World, F: np.ndarray, j: np.ndarray, b: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -723,13 +753,24 @@ def _vertex_bounds(w: _World, F: np.ndarray, j: np.ndarray, b: np.ndarray, k: np
     T = F[j, w.bjoint[b]]  # (p, 4, 4)
     V = np.matmul(w.verts[b], np.swapaxes(T[:, :3, :3], 1, 2)) + T[:, None, :3, 3]
     local = np.matmul(np.swapaxes(w.R[k], 1, 2), np.swapaxes(V - w.o[k][:, None, :], 1, 2))  # (p, 3, N)
-    hi = local.max(axis=2) + w.eps[b][:, None]
-    lo = local.min(axis=2) - w.eps[b][:, None]
-    g = np.maximum(lo - w.H[k], -w.H[k] - hi)
-    g0, g1, g2 = g[:, 0], g[:, 1], g[:, 2]  # the reductions over 3 element-wise (bit for bit the same)
-    gmax = np.maximum(np.maximum(g0, g1), g2)
-    p0, p1, p2 = np.maximum(g0, 0), np.maximum(g1, 0), np.maximum(g2, 0)
-    return np.where(gmax > 0, np.sqrt(p0 * p0 + p1 * p1 + p2 * p2), gmax)
+    eps, Hk = w.eps[b][:, None], w.H[k]
+    hi = local.max(axis=2)
+    hi += eps
+    lo = local.min(axis=2)
+    lo -= eps
+    lo -= Hk
+    np.negative(Hk, out=Hk)
+    Hk -= hi
+    g = np.maximum(lo, Hk, out=lo)  # max(lo - H, -H - hi)
+    # the reductions over 3 element-wise (bit for bit the same)
+    gmax = np.maximum(g[:, 0], g[:, 1])
+    np.maximum(gmax, g[:, 2], out=gmax)
+    pp = np.maximum(g, 0)
+    pp *= pp
+    r = pp[:, 0] + pp[:, 1]
+    r += pp[:, 2]
+    np.sqrt(r, out=r)
+    return np.where(gmax > 0, r, gmax)
 
 
 def _cheap_bounds(w: _World, F: np.ndarray) -> np.ndarray:
@@ -743,13 +784,19 @@ def _cheap_bounds(w: _World, F: np.ndarray) -> np.ndarray:
     return lb
 
 
-def _table_distance(w: _World, F: np.ndarray) -> np.ndarray:
+def _table_distance(w: _World, F: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """The python-fcl distance (n, nb) [m] of each body to the table: its lowest hull vertex's z
     (the table is a box 4 m wide whose top is z = 0; the robot reaches less than 1 m); inf for a
-    body not checked against the table (``base_link``)."""
-    out = np.full((F.shape[0], len(w.bodies)), np.inf)
+    body not checked against the table (``base_link``). Written into ``out`` (n, nb) where given."""
+    n = F.shape[0]
+    if out is None:
+        out = np.empty((n, len(w.bodies)))
+    out[...] = np.inf
     # (n, P): heights of the bodies' hull vertices less their frame's, each joint's one matrix product
-    z = np.concatenate([F[:, j, 2, :3] @ V for j, V, _, _ in w.table_groups], axis=1)
+    # (written in place into its columns: the same product)
+    z = np.empty((n, w.table_width))
+    for j, V, sl in w.table_slices:
+        np.matmul(F[:, j, 2, :3], V, out=z[:, sl])
     bis = w.table_bodies
     out[:, bis] = np.minimum.reduceat(z, w.table_starts, axis=1) + F[:, w.table_joints, 2, 3] - w.hull_eps[bis]
     return out
@@ -771,26 +818,39 @@ def _axis_radii(w: _World, F: np.ndarray) -> np.ndarray:
     (8 vertices grown by a containing ball; 0 where the joint does not move the body)."""
     n = F.shape[0]
     o = F[:, 1:, :3, 3]  # (n, 6, 3)
-    a = _joint_axes(w, F)  # (n, 6, 3)
-    oa = np.einsum("nki,nki->nk", o, a)
-    oo = np.einsum("nki,nki->nk", o, o)
+    o0, o1, o2 = o[..., 0], o[..., 1], o[..., 2]
+    oo = o0 * o0 + o1 * o1 + o2 * o2  # |o|^2 (n, 6), as einsum sums it
     # the 8 vertices of the bodies on each joint j in base, (n, 3, 8 nb_j), each joint's one matrix
     # product (3 n, 3) @ (3, 8 nb_j), then all of them (n, 3, 8 nb_moving), and their distances from
     # all six axes at once (the pairs a joint does not move are dropped at the end): fewer, larger
     # products than one per joint and sample, with the same entries bit for bit where tested
     # (tests/test_nlp_certificate.py compares with the per-joint form; a BLAS kernel could round a
-    # product's last bit differently with its shape, as the table's product does with its rows)
-    Fr = np.ascontiguousarray(F[:, :, :3, :3])
-    X = np.concatenate([(Fr[:, j].reshape(3 * n, 3) @ P).reshape(n, 3, -1) + F[:, j, :3, 3:4]
-                        for j, _, P in w.rvert_groups], axis=2)
+    # product's last bit differently with its shape, as the table's product does with its rows).
+    # The rotations joint-major (6, n, 3, 3), so that each joint's (3 n, 3) is a view of one copy.
+    Fr = np.ascontiguousarray(F[:, 1:, :3, :3].transpose(1, 0, 2, 3))
+    X = np.empty((n, 3, w.rvert_width))
+    for j, P, sl in w.rvert_slices:
+        np.add((Fr[j - 1].reshape(3 * n, 3) @ P).reshape(n, 3, -1), F[:, j, :3, 3:4], out=X[:, :, sl])
     xx = X[:, 0] * X[:, 0] + X[:, 1] * X[:, 1] + X[:, 2] * X[:, 2]  # |X|^2 (n, 8 nb_moving), as einsum sums it
-    r2 = xx[:, None, :] - 2 * (o @ X) + oo[:, :, None]  # (n, 6, 8 nb_moving): squared distance from each joint's origin
-    along = a @ X - oa[:, :, None]
-    v = (r2 - along**2)[:, :, w.rvert_order].reshape(n, 6, 8, -1)  # (n, 6, 8, nb_moving)
+    r2 = o @ X  # (n, 6, 8 nb_moving): squared distance from each joint's origin, xx - 2 o.X + |o|^2
+    r2 *= 2
+    np.subtract(xx[:, None, :], r2, out=r2)
+    r2 += oo[:, :, None]
+    a = _joint_axes(w, F)  # (n, 6, 3)
+    along = a @ X
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    oa = o0 * a0 + o1 * a1 + o2 * a2  # o . a (n, 6), as einsum sums it
+    along -= oa[:, :, None]
+    np.multiply(along, along, out=along)  # along**2
+    r2 -= along
+    v = r2[:, :, w.rvert_order].reshape(n, 6, 8, -1)  # (n, 6, 8, nb_moving)
     # the largest of each body's 8 (sqrt and max(., 0) are monotone: the max first, then one sqrt)
-    d = np.sqrt(np.maximum(v.max(axis=2), 0))  # (n, 6, nb_moving)
+    d = v.max(axis=2)  # (n, 6, nb_moving)
+    np.maximum(d, 0, out=d)
+    np.sqrt(d, out=d)
+    d += w.reps_moving
     rho = np.zeros((n, len(w.bodies), 6))
-    rho[:, w.rvert_bodies] = np.swapaxes(np.where(w.rvert_moved, d + w.reps[w.rvert_bodies], 0.0), 1, 2)
+    rho[:, w.rvert_bodies] = np.swapaxes(np.where(w.rvert_moved, d, 0.0), 1, 2)
     return rho
 
 
@@ -809,14 +869,18 @@ def _motion(w: _World, dq: np.ndarray, rho: np.ndarray, F: np.ndarray) -> tuple[
     displacement (the table's distance is the body's lowest z): joint i's rotation moves a point
     vertically at most |e_z x a_i| times its distance from the axis.
     """
-    contrib = dq[:, None, :] * w.mradii[None] * w.moved[None]  # (n, nb, 6)
+    contrib = dq[:, None, :] * w.rmoved[None]  # (n, nb, 6): dq R where joint i moves the body, else 0 (dq finite)
     cum = np.empty_like(contrib)  # the sums over i' >= i, from the last joint (np.cumsum's order)
     cum[..., 5] = contrib[..., 5]
     for i in range(4, -1, -1):
         np.add(cum[..., i + 1], contrib[..., i], out=cum[..., i])
     distal = cum - contrib  # sum over i' > i
     arm = (rho + distal) * w.moved[None]  # (n, nb, 6)
-    az = _joint_axes(w, F)[:, :, 2]  # (n, 6): z of each joint axis in base
+    if w.axis_cols is None:
+        az = _joint_axes(w, F)[:, :, 2]  # (n, 6): z of each joint axis in base
+    else:  # the z of +-1 times a column of each joint's rotation, as _joint_axes gives it
+        cols, signs = w.axis_cols
+        az = F[:, _JOINTS[:, 0], 2, cols[:, 0]] * signs[:, 0]
     tilt = np.sqrt(np.maximum(1 - az**2, 0))  # |e_z x a_i|
     return np.einsum("ni,nbi->nb", dq, arm), np.einsum("ni,nbi->nb", dq * tilt, arm)
 
@@ -868,7 +932,9 @@ class _Samples:
 
     def add(self, s_new: np.ndarray) -> None:
         """Add the samples s_new (those not there yet)."""
-        s_new = np.setdiff1d(np.asarray(s_new, float), self.s)
+        s_new = np.asarray(s_new, float)
+        # those not there yet, sorted (np.setdiff1d's result: with none there, np.unique's)
+        s_new = np.setdiff1d(s_new, self.s) if len(self.s) else np.unique(s_new)
         if len(s_new):
             q, q2 = self.path.evaluate(s_new, (0, 2))  # bit for bit path(s_new), path(s_new, 2)
             self._insert(s_new, self._rows(q, np.abs(q2)))
@@ -983,16 +1049,19 @@ class _Samples:
         """The motion bounds (len(r), nb, K) of the samples r (see :meth:`motion`)."""
         n = len(self.s)
         D, Dz = _motion(self.w, self.cover()[r], self.rho[r], self.F[r])
-        out = np.repeat(D[:, :, None], len(self.w.box_names), axis=2)
-        out[:, :, -1] = Dz  # the table
+        out = np.empty(D.shape + (len(self.w.box_names),))
+        out[:, :, :-1] = D[:, :, None]
         if n >= 2:
             h = self.lb[r, :, -1]  # (p, nb)
-            Lj = np.full_like(h, np.inf)
-            left, right = r > 0, r < n - 1  # the intervals beside each sample: r - 1 and r
-            Lj[right] = self.L[r[right]]
-            Lj[left] = np.minimum(Lj[left], self.L[r[left] - 1])
+            # the smaller bound of the intervals beside each sample, r - 1 and r (inf where there is none)
+            Lpad = np.empty((n + 1, h.shape[1]))
+            Lpad[0] = Lpad[n] = np.inf
+            Lpad[1:n] = self.L
+            Lj = np.minimum(Lpad[r + 1], Lpad[r])
             with np.errstate(invalid="ignore"):
-                out[:, :, -1] = np.minimum(out[:, :, -1], np.where(np.isfinite(h), h - Lj, np.inf))
+                np.minimum(Dz, np.where(np.isfinite(h), h - Lj, np.inf), out=out[:, :, -1])
+        else:
+            out[:, :, -1] = Dz  # the table
         return out
 
     def tighten(self, mask: np.ndarray) -> None:
@@ -1019,14 +1088,35 @@ class _Samples:
 
 
 def _min_exact(S: _Samples) -> float:
-    """The smallest clearance at the samples [m]: python-fcl's, found by branch and bound over the bounds."""
+    """The smallest clearance at the samples [m]: python-fcl's, found by branch and bound over the bounds.
+
+    Each step makes the smallest bound exact (the first in C order among equal ones) until the
+    smallest is exact. Bounds only grow, and an exact bound E is never passed: no entry whose bound
+    exceeds E is ever the smallest, so the steps run over the entries at or below E alone (in C order).
+    """
     lb = np.where(np.isfinite(S.lb), S.lb, np.inf)
+    flat = lb.reshape(-1)
+    exact = flat[S.level.reshape(-1) == 2]
+    E = exact.min() if len(exact) else np.inf
+    if not np.isfinite(E):  # no exact bound to stop at: over all entries
+        for _ in range(64):
+            i = np.unravel_index(int(np.argmin(lb)), lb.shape)
+            if S.level[i] == 2 or not np.isfinite(lb[i]):
+                break
+            lb[i] = S.exact_at(i)
+        return float(lb.min())
+    cand = np.nonzero(flat <= E)[0]
+    vals = flat[cand]
+    nb, K = lb.shape[1], lb.shape[2]
+    level = S.level
     for _ in range(64):
-        i = np.unravel_index(int(np.argmin(lb)), lb.shape)
-        if S.level[i] == 2 or not np.isfinite(lb[i]):
+        c = int(np.argmin(vals))
+        j, r = divmod(int(cand[c]), nb * K)
+        i = (j,) + divmod(r, K)
+        if level[i] == 2:  # (the entries here are finite: at most E)
             break
-        lb[i] = S.exact_at(i)
-    return float(lb.min())
+        vals[c] = S.exact_at(i)
+    return float(vals.min())
 
 
 def _certify(w: _World, path: JointPath, margin: float, per_segment: int, depth: int = REFINE_DEPTH) -> _Cert:
@@ -1094,8 +1184,10 @@ class _Layout:
         for name, v in values.items():
             off, (r, c) = self.blocks[prefix + name]
             a = np.asarray(v, float)
-            a = a.reshape(r, c, order="F") if a.ndim <= 1 and a.size == r * c else np.broadcast_to(a, (r, c))
-            out[off:off + r * c] = a.reshape(-1, order="F")
+            if a.ndim <= 1 and a.size == r * c:  # a flat block: its entries in order
+                out[off:off + r * c] = a.reshape(-1)
+            else:
+                out[off:off + r * c] = np.broadcast_to(a, (r, c)).reshape(-1, order="F")
         return out
 
 
@@ -1484,9 +1576,10 @@ def _tcp_poses(W: np.ndarray, Ftcp: np.ndarray) -> np.ndarray:
 
 
 def _spec_violation(W: np.ndarray, path: JointPath, spec: NudgeSpec, Ftcp: np.ndarray, W_raw: np.ndarray,
-                    s_plane: np.ndarray, limits: Limits, gi: int) -> str:
-    """'' if the waypoints hold the spec's goal, plane, orientation, TCP bound and limits; else why not."""
-    T = _tcp_poses(W, Ftcp)
+                    s_plane: np.ndarray, limits: Limits, gi: int, T_raw: np.ndarray | None = None) -> str:
+    """'' if the waypoints hold the spec's goal, plane, orientation, TCP bound and limits; else why not.
+    T_raw: ``_tcp_poses(W_raw, Ftcp)`` where known (computed here otherwise)."""
+    T = T_raw if W is W_raw and T_raw is not None else _tcp_poses(W, Ftcp)
     tol = PLANE_TOL_SLACK
     if spec.goal is not None:
         e = float(np.linalg.norm(T[gi, :3, 3] - spec.goal))
@@ -1511,7 +1604,7 @@ def _spec_violation(W: np.ndarray, path: JointPath, spec: NudgeSpec, Ftcp: np.nd
         if c.min() < math.cos(o.tolerance) - 1e-7:
             return f"orientation: {ang:.2f} deg off (> {math.degrees(o.tolerance):.2f} deg)"
     if spec.tcp_tolerance is not None:
-        d = np.linalg.norm(T[1:, :3, 3] - _tcp_ref(spec, W_raw, Ftcp)[1:], axis=1).max()
+        d = np.linalg.norm(T[1:, :3, 3] - _tcp_ref(spec, W_raw, Ftcp, T_raw)[1:], axis=1).max()
         if d > spec.tcp_tolerance + tol:
             return f"TCP moved {d * 1e3:.2f} mm (> {spec.tcp_tolerance * 1e3:.2f} mm)"
     if not np.all(limits.within(W, tol=1e-9)):
@@ -1523,21 +1616,23 @@ def _spec_violation(W: np.ndarray, path: JointPath, spec: NudgeSpec, Ftcp: np.nd
     return ""
 
 
-def _tcp_ref(spec: NudgeSpec, W: np.ndarray, Ftcp: np.ndarray) -> np.ndarray:
-    """(m, 3) positions the TCP bound measures from: ``spec.tcp_reference`` or the waypoints' TCPs."""
+def _tcp_ref(spec: NudgeSpec, W: np.ndarray, Ftcp: np.ndarray, T: np.ndarray | None = None) -> np.ndarray:
+    """(m, 3) positions the TCP bound measures from: ``spec.tcp_reference`` or the waypoints' TCPs
+    (T: ``_tcp_poses(W, Ftcp)`` where known)."""
     if spec.tcp_reference is not None:
         if len(spec.tcp_reference) != len(W):
             raise InvalidInputError("spec.tcp_reference", f"{len(W)} rows (one per waypoint)", len(spec.tcp_reference))
         return np.asarray(spec.tcp_reference)
-    return _tcp_poses(W, Ftcp)[:, :3, 3]
+    return (_tcp_poses(W, Ftcp) if T is None else T)[:, :3, 3]
 
 
-def _spec_conflict(W: np.ndarray, spec: NudgeSpec, Ftcp: np.ndarray, gi: int) -> str:
+def _spec_conflict(W: np.ndarray, spec: NudgeSpec, Ftcp: np.ndarray, gi: int, T: np.ndarray | None = None) -> str:
     """'' unless the spec contradicts itself for these waypoints: with a TCP bound, a waypoint farther
-    from the plane's band, or the goal waypoint farther from the goal, than it may move."""
+    from the plane's band, or the goal waypoint farther from the goal, than it may move (T: their
+    TCP poses where known)."""
     if spec.tcp_tolerance is None:
         return ""
-    P = _tcp_ref(spec, W, Ftcp)
+    P = _tcp_ref(spec, W, Ftcp, T)
     tol = spec.tcp_tolerance + PLANE_TOL_SLACK
     if spec.plane is not None:
         dev = spec.plane.deviation(P[1:])
@@ -1616,9 +1711,13 @@ def _slot_values(w: _World, bs: np.ndarray, F: np.ndarray, bi: int, k: int, rhs:
         Rc = float(np.linalg.norm(rest - b.centre, axis=1).max())
     else:
         cut, Rc = 1.0, 0.0
-    vals = {"bs": bs, "sel": np.eye(6)[b.joint - 1], "V": sub, "w": wv,
+    vals = {"bs": bs, "sel": _EYE6[b.joint - 1], "V": sub, "w": wv,
             "c": b.centre, "ul0": ul0, "cut": cut, "Rc": Rc, "u": u, "hO": w.box_support(k, u), "eps": b.hull_eps}
     return vals, rhs, d
+
+
+_EYE6 = np.eye(6)
+_EYE6.setflags(write=False)
 
 
 def _dummy_slot(m: int) -> dict:
@@ -1692,18 +1791,26 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
     w = _world(scene)
     path_raw = JointPath(W_raw)
     knots = path_raw.knots
-    s_plane = np.concatenate([np.linspace(knots[i], knots[i + 1], pp + 2)[1:-1] for i in range(m - 1)]) \
-        if pp else np.zeros(0)
+
+    def plane_samples():  # the path samples the plane bounds (besides the waypoints)
+        return np.concatenate([np.linspace(knots[i], knots[i + 1], pp + 2)[1:-1] for i in range(m - 1)]) \
+            if pp else np.zeros(0)
+
+    s_plane = plane_samples() if spec.plane is not None else np.zeros(0)  # read by the spec check with a plane only
     cert0 = _certify(w, path_raw, margin, spec.samples_per_segment)
-    why = _spec_violation(W_raw, path_raw, spec, Ftcp, W_raw, s_plane, limits, gi)
+    T_raw = _tcp_poses(W_raw, Ftcp)  # the given waypoints' TCP poses, computed once
+    why = _spec_violation(W_raw, path_raw, spec, Ftcp, W_raw, s_plane, limits, gi, T_raw)
 
     def result(status, ret, W, path, cert, iters, rounds, t_solve, nslots, reason):
-        T0 = _tcp_poses(W_raw, Ftcp)
-        T1 = T0 if W is W_raw else _tcp_poses(W, Ftcp)
+        if W is W_raw:  # not moved: both moves are 0.0 (what the differences of equal arrays give)
+            moved_joint = moved_tcp = 0.0
+        else:
+            T1 = _tcp_poses(W, Ftcp)
+            moved_joint = float(np.abs(np.asarray(W, float) - W_raw).max())
+            moved_tcp = float(np.linalg.norm(T1[:, :3, 3] - T_raw[:, :3, 3], axis=1).max())
         W = np.array(W, float)
         W.setflags(write=False)
-        return NudgeResult(status, ret, W, path, float(np.abs(W - W_raw).max()),
-                           float(np.linalg.norm(T1[:, :3, 3] - T0[:, :3, 3], axis=1).max()),
+        return NudgeResult(status, ret, W, path, moved_joint, moved_tcp,
                            cert0.min_clearance, cert.min_clearance, bool(cert.ok), iters, rounds, t_solve,
                            time.perf_counter() - t_start, nslots, reason)
 
@@ -1722,13 +1829,13 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
                       f"{who}: {w.bodies[bi].name} - {w.box_names[k]} clearance {S0.lb[0, bi, k] * 1e3:.2f} mm "
                       f"< margin {margin * 1e3:.1f} mm")
 
-    conflict = _spec_conflict(W_raw, spec, Ftcp, gi)
+    conflict = _spec_conflict(W_raw, spec, Ftcp, gi, T_raw)
     if conflict:
         return result("infeasible", "", W_raw, path_raw, cert0, 0, 0, 0.0, 0, conflict)
 
     nlp = solvers()
     lay, rows, K = nlp.layout, nlp.rows, nlp.n_slots
-    s_plane = s_plane if nlp.n_plane else np.zeros(0)
+    s_plane = (s_plane if spec.plane is not None else plane_samples()) if nlp.n_plane else np.zeros(0)
     Bp = spline_basis(knots, s_plane) if len(s_plane) else np.zeros((0, m))
     base = {"Wraw": W_raw.T, "wts": [spec.w_stay, spec.w_smooth], "Ftcp": Ftcp,
             "goal": spec.goal if spec.goal is not None else np.zeros(3),
@@ -1739,7 +1846,7 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
             "axis": spec.orientation.axis if spec.orientation is not None and spec.orientation.axis is not None
             else [0, 0, 1.0],
             "oinv": 1.0 / (1.0 - math.cos(spec.orientation.tolerance)) if spec.orientation else 0.0,
-            "praw": _tcp_ref(spec, W_raw, Ftcp)[1:].T,
+            "praw": _tcp_ref(spec, W_raw, Ftcp, T_raw)[1:].T,
             "hinv": 1.0 / spec.tcp_tolerance**2 if spec.tcp_tolerance else 0.0}
     ng = rows["slots"].stop
     lbg, ubg = np.full(ng, -np.inf), np.full(ng, np.inf)
@@ -1776,13 +1883,13 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
         W = np.vstack([W_raw[:1], x.reshape(m - 1, 6)])
         path = JointPath(W, knots)
         cert = _certify(w, path, margin, spec.samples_per_segment)
-        return W, path, cert, _spec_violation(W, path, spec, Ftcp, W_raw, s_plane, limits, gi)
+        return W, path, cert, _spec_violation(W, path, spec, Ftcp, W_raw, s_plane, limits, gi, T_raw)
 
     def _certified(x):
         """(W, path, certificate, '') of the iterate x where its path is certified and meets the spec, else None."""
         W = np.vstack([W_raw[:1], x.reshape(m - 1, 6)])
         path = JointPath(W, knots)
-        if _spec_violation(W, path, spec, Ftcp, W_raw, s_plane, limits, gi):  # cheap: before the certificate
+        if _spec_violation(W, path, spec, Ftcp, W_raw, s_plane, limits, gi, T_raw):  # cheap: before the certificate
             return None
         cert = _certify(w, path, margin, spec.samples_per_segment)
         return (W, path, cert, "") if cert.ok else None
@@ -1884,7 +1991,7 @@ def nudge(nlp: ClearanceNLP | None, waypoints, scene: Scene, spec: NudgeSpec | N
                               f"IPOPT: {ret} (non-finite iterate)")
             path_new = JointPath(W_new, knots)
             cert_new = _certify(w, path_new, margin, spec.samples_per_segment)
-            why = _spec_violation(W_new, path_new, spec, Ftcp, W_raw, s_plane, limits, gi)
+            why = _spec_violation(W_new, path_new, spec, Ftcp, W_raw, s_plane, limits, gi, T_raw)
         if cert_new.ok and not why:  # the certificate and the spec decide, whatever IPOPT's status
             return result("solved", ret, W_new, path_new, cert_new, iters, rnd, t_solve, nslots, "")
         # next round from here: slots (and their separating directions) set up again at this path
