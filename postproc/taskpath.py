@@ -217,13 +217,17 @@ class PathLaw:
 
 def _log_so3(R: np.ndarray) -> np.ndarray:
     """Rotation vectors (..., 3) of rotations R (..., 3, 3) (angles below pi)."""
-    c = np.minimum(np.maximum((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1.0), 1.0)
-    ang = np.arccos(c)
     Rf = R.reshape(R.shape[:-2] + (9,))  # entries (0,1) (0,2) (1,0) (1,2) (2,0) (2,1): 1 2 3 5 6 7
-    w = Rf[..., [7, 2, 3]] - Rf[..., [5, 6, 1]]
+    # the trace as np.trace adds it (entries 0, 4, 8 in turn), clipped to [-1, 1]
+    c = np.minimum(np.maximum((Rf[..., 0] + Rf[..., 4] + Rf[..., 8] - 1) / 2, -1.0), 1.0)
+    ang = np.arccos(c)
+    w = Rf[..., _LOG_A] - Rf[..., _LOG_B]
     s = np.sin(ang)
     k = np.where(s > 1e-9, ang / (2 * np.maximum(s, 1e-300)), 0.5 + ang**2 / 12)
     return w * k[..., None]
+
+
+_LOG_A, _LOG_B = np.array([7, 2, 3]), np.array([5, 6, 1])  # the index arrays of :func:`_log_so3`
 
 
 def _jacobian(Tj: np.ndarray, T: np.ndarray) -> np.ndarray:

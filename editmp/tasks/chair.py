@@ -171,6 +171,9 @@ APPROACH = 0.05  # the plan's straight vertical descent onto the target [m] (at 
 PATH_LINE_TOL, PATH_TILT_TOL, PATH_END_TOL = 0.001, 0.5, 0.0005
 _P_FIELDS = ("W_s", "L_s", "cx", "cy", "h", "k", "cross", "clearance")
 GEOMETRY_TOL = 0.001  # params that repeat the geometry must agree with it this well [m]
+_FEATURE_WAYPOINTS = np.array([7, 4])  # the waypoints whose tip positions are the features
+# vm's entries in the features (..., 2, 3): x, y at waypoint 7; z, x, y at waypoint 4
+_VM_ROWS, _VM_COLS = np.array([0, 0, 1, 1, 1]), np.array([0, 1, 2, 0, 1])
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -597,7 +600,7 @@ class ChairTask(Task):
     # ------------------------------------------------------------------ editing features
     def features(self, tau) -> np.ndarray:
         """Tip positions (..., 2, 3) [m] at waypoints 7 and 4."""
-        return tcp_positions(check_tau(tau)[..., [7, 4], :], _tcp())
+        return tcp_positions(check_tau(tau)[..., _FEATURE_WAYPOINTS, :], _tcp())
 
     def features_torch(self, tau):
         return tcp_positions_torch(tau[..., [7, 4], :], _tcp())
@@ -605,9 +608,11 @@ class ChairTask(Task):
     def error_from_features(self, F, ve):
         """vm - ve from the tip positions F (..., 2, 3) at waypoints 7 and 4."""
         v = self.check_ve(ve)
-        xp = np if isinstance(F, np.ndarray) else _torch()
+        if isinstance(F, np.ndarray):  # the five entries in one gather (the same values as their stack)
+            return F[..., _VM_ROWS, _VM_COLS] - v
+        xp = _torch()
         vm = xp.stack([F[..., 0, 0], F[..., 0, 1], F[..., 1, 2], F[..., 1, 0], F[..., 1, 1]], -1)
-        return vm - (v if xp is np else xp.as_tensor(v, dtype=F.dtype, device=F.device))
+        return vm - xp.as_tensor(v, dtype=F.dtype, device=F.device)
 
     def shape_residual(self, F, ve):
         """The tip's height at waypoint 7 against the plate's top, in units of 5 mm (1,)."""
