@@ -186,10 +186,16 @@ def leg_centers(W_s: float, L_s: float, cx: float, cy: float) -> np.ndarray:
 
 def screw_point(W_s: float, L_s: float, cx: float, cy: float, k: int) -> np.ndarray:
     """Screw point (3,) [m] of leg k: on the plate's top, SCREW_OFFSET from the leg towards the centre."""
-    leg = leg_centers(W_s, L_s, cx, cy)[k]
-    d = np.array([cx, cy]) - leg
-    xy = leg + SCREW_OFFSET * d / np.linalg.norm(d)
-    return np.array([xy[0], xy[1], PLATE_T])
+    return _screw_points(leg_centers(W_s, L_s, cx, cy)[k:k + 1], cx, cy)[0]
+
+
+def _screw_points(legs: np.ndarray, cx: float, cy: float) -> np.ndarray:
+    """:func:`screw_point` (m, 3) of the legs with centres legs (m, 2) (rows of :func:`leg_centers`)."""
+    d = np.array([cx, cy]) - legs
+    norms = np.array([np.linalg.norm(di) for di in d])  # each row's own norm, as np.linalg.norm(d_k)
+    pts = np.full((len(legs), 3), PLATE_T)
+    pts[:, :2] = legs + SCREW_OFFSET * d / norms[:, None]
+    return pts
 
 
 def chair_obstacles(W_s: float, L_s: float, cx: float, cy: float, h: float) -> tuple[Box, ...]:
@@ -209,8 +215,12 @@ def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
 
 def crossing_leg(W_s: float, L_s: float, cx: float, cy: float, start_xy, target_xy) -> int:
     """The leg (0..3) whose centre is nearest to the xy segment start_xy -> target_xy [m]."""
-    d = _segment_distance(leg_centers(W_s, L_s, cx, cy), np.asarray(start_xy, float)[:2],
-                          np.asarray(target_xy, float)[:2])
+    return _crossing_leg(leg_centers(W_s, L_s, cx, cy), start_xy, target_xy)
+
+
+def _crossing_leg(legs: np.ndarray, start_xy, target_xy) -> int:
+    """:func:`crossing_leg` from the leg centres legs (4, 2)."""
+    d = _segment_distance(legs, np.asarray(start_xy, float)[:2], np.asarray(target_xy, float)[:2])
     return int(np.argmin(d))
 
 
@@ -350,14 +360,14 @@ class ChairLayout:
             if abs(b.size[2] - h) > GEOMETRY_TOL or abs(b.center[2] - b.size[2] / 2 - PLATE_T) > GEOMETRY_TOL:
                 raise SceneError(f"obstacles.leg{i}", f"a leg {h:.4f} m tall standing on the plate (z from {PLATE_T})",
                                  {"center_z": float(b.center[2]), "size_z": float(b.size[2])})
-        pts = np.array([screw_point(W_s, L_s, cx, cy, i) for i in range(4)])
+        pts = _screw_points(legs, cx, cy)  # screw_point of each leg
         d = np.linalg.norm(pts - scene.target, axis=1)
         k = int(np.argmin(d))
         if d[k] > GEOMETRY_TOL:
             raise SceneError("target", f"the screw point of one leg ({np.round(pts, 4).tolist()}, within "
                                        f"{GEOMETRY_TOL * 1e3:.0f} mm)", scene.target.tolist())
         start_tip = fk(np.asarray(scene.start, float), _tcp())[:3, 3]
-        cross = crossing_leg(W_s, L_s, cx, cy, start_tip, pts[k])
+        cross = _crossing_leg(legs, start_tip, pts[k])
         return cls(W_s=W_s, L_s=L_s, cx=cx, cy=cy, h=h, k=k, cross=cross, clearance=CLEARANCE_RANGE[0])
 
     @classmethod
