@@ -172,8 +172,8 @@ PATH_LINE_TOL, PATH_TILT_TOL, PATH_END_TOL = 0.001, 0.5, 0.0005
 _P_FIELDS = ("W_s", "L_s", "cx", "cy", "h", "k", "cross", "clearance")
 GEOMETRY_TOL = 0.001  # params that repeat the geometry must agree with it this well [m]
 _FEATURE_WAYPOINTS = np.array([7, 4])  # the waypoints whose tip positions are the features
-# vm's entries in the features (..., 2, 3): x, y at waypoint 7; z, x, y at waypoint 4
-_VM_ROWS, _VM_COLS = np.array([0, 0, 1, 1, 1]), np.array([0, 1, 2, 0, 1])
+# vm's entries in the features (..., 2, 3) flattened to (..., 6): x, y at waypoint 7; z, x, y at waypoint 4
+_VM_FLAT = np.array([0, 1, 5, 3, 4])
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -204,6 +204,15 @@ def chair_obstacles(W_s: float, L_s: float, cx: float, cy: float, h: float) -> t
     for i, (x, y) in enumerate(leg_centers(W_s, L_s, cx, cy)):
         boxes.append(Box(f"leg{i}", [x, y, PLATE_T + h / 2], [LEG_SIDE, LEG_SIDE, h]))
     return tuple(boxes)
+
+
+def _vm_of(F: np.ndarray) -> np.ndarray:
+    """vm (..., 5) (x, y at waypoint 7; z, x, y at waypoint 4) of the tip positions F (..., 2, 3):
+    one take from the flattened pairs, the same values and the same C order as their stack (which
+    follows F's own layout only for more than one batch axis: there, a C-ordered F)."""
+    if F.shape[-2:] != (2, 3) or (F.ndim > 3 and not F.flags.c_contiguous):
+        return np.stack([F[..., 0, 0], F[..., 0, 1], F[..., 1, 2], F[..., 1, 0], F[..., 1, 1]], -1)
+    return F.reshape(F.shape[:-2] + (6,)).take(_VM_FLAT, axis=-1)
 
 
 def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -577,8 +586,8 @@ class ChairTask(Task):
         """(x7, y7, z4, x4, y4) [m], shape (..., 5), of tau (..., 8, 6)."""
         self.layout(scene)
         tau = check_tau(tau)
-        P = tcp_positions(tau[..., [7, 4], :], _tcp())
-        return np.stack([P[..., 0, 0], P[..., 0, 1], P[..., 1, 2], P[..., 1, 0], P[..., 1, 1]], -1)
+        P = tcp_positions(tau[..., _FEATURE_WAYPOINTS, :], _tcp())
+        return _vm_of(P)
 
     def _check_tensor(self, tau):
         import torch
@@ -618,8 +627,8 @@ class ChairTask(Task):
     def error_from_features(self, F, ve):
         """vm - ve from the tip positions F (..., 2, 3) at waypoints 7 and 4."""
         v = self.check_ve(ve)
-        if isinstance(F, np.ndarray):  # the five entries in one gather (the same values as their stack)
-            return F[..., _VM_ROWS, _VM_COLS] - v
+        if isinstance(F, np.ndarray):
+            return _vm_of(F) - v
         xp = _torch()
         vm = xp.stack([F[..., 0, 0], F[..., 0, 1], F[..., 1, 2], F[..., 1, 0], F[..., 1, 1]], -1)
         return vm - xp.as_tensor(v, dtype=F.dtype, device=F.device)
