@@ -258,3 +258,47 @@ def test_layout_kept_per_scene_content():
     s.params["clearance"] = lay.clearance + 0.01  # a dict inside a frozen scene can still be written
     assert task.layout(s).clearance == pytest.approx(lay.clearance + 0.01)
     assert task.layout(s) == dataclasses.replace(lay, clearance=lay.clearance + 0.01)
+
+
+def test_vm_gather_is_the_stack_of_its_entries(task):
+    """The editing error's five entries of tip positions F (..., 2, 3) (x, y at waypoint 7; z, x, y at
+    waypoint 4), minus ve: the same values, shape and memory order as the stack of the entries, for
+    any batch shape and layout of F (tcp_positions' own, C, Fortran); a wrong shape still fails."""
+    from safety import tcp_positions
+
+    rng = np.random.default_rng(11)
+    ve = rng.normal(size=5)
+    for shape in [(8, 6), (1, 8, 6), (7, 8, 6), (3, 4, 8, 6)]:
+        F0 = tcp_positions(rng.normal(size=shape)[..., [7, 4], :], TCP)
+        for F in (F0, np.ascontiguousarray(F0), np.asfortranarray(F0)):
+            want = np.stack([F[..., 0, 0], F[..., 0, 1], F[..., 1, 2], F[..., 1, 0], F[..., 1, 1]], -1) - ve
+            got = task.error_from_features(F, ve)
+            assert np.array_equal(got, want) and got.shape == want.shape and got.strides == want.strides
+    tau = rng.normal(size=(4, 8, 6))
+    F = task.features(tau)
+    assert np.array_equal(task.vm(tau, task.sample_scene("high", rng)), task.error_from_features(F, np.zeros(5)))
+    with pytest.raises(IndexError):
+        task.error_from_features(np.zeros((4, 3, 2)), ve)
+
+
+def test_screw_points_of_shared_legs():
+    """screw_point and crossing_leg by their definitions (on seeded random chairs): the screw point
+    on the plate's top, SCREW_OFFSET from leg k's centre towards the plate's centre; the crossing
+    leg the one nearest to the segment."""
+    from editmp.tasks.chair import SCREW_OFFSET, crossing_leg, screw_point
+
+    rng = np.random.default_rng(12)
+    for _ in range(200):
+        W, L = rng.uniform(0.3, 1.5, 2)
+        cx, cy = rng.uniform(-0.8, 0.8, 2)
+        k = int(rng.integers(4))
+        legs = leg_centers(W, L, cx, cy)
+        p = screw_point(W, L, cx, cy, k)
+        assert p.shape == (3,) and p[2] == chair_mod.PLATE_T
+        d = np.array([cx, cy]) - legs[k]
+        assert np.abs(p[:2] - (legs[k] + SCREW_OFFSET * d / np.linalg.norm(d))).max() == 0.0
+        a, b = rng.uniform(-1, 1, 3), rng.uniform(-1, 1, 3)
+        ab = b[:2] - a[:2]
+        s = np.clip((legs - a[:2]) @ ab / (ab @ ab), 0, 1)
+        dist = np.linalg.norm(legs - (a[:2] + s[:, None] * ab), axis=1)
+        assert dist[crossing_leg(W, L, cx, cy, a, b)] <= dist.min() + 1e-12
