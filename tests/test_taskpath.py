@@ -459,3 +459,29 @@ def test_sample_by_sample_ik_when_the_batch_does_not_converge(monkeypatch):
     assert len(calls) > 2
     f = figures(sc.to_dict(), tp.path(np.linspace(0, 1, 2001)))
     assert f["plane_mm"] < 1e-3 and f["edge_mm"] < 1e-3
+
+
+def test_log_so3_is_the_trace_formula():
+    """_log_so3 of seeded random rotations (one, a batch, two batch axes; C and transposed layouts) is
+    bit for bit the rotation-vector formula written with np.trace and the entries by name."""
+    from scipy.spatial.transform import Rotation
+
+    from postproc.taskpath import _log_so3
+
+    def reference(R):
+        c = np.minimum(np.maximum((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1.0), 1.0)
+        ang = np.arccos(c)
+        w = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+        s = np.sin(ang)
+        return w * np.where(s > 1e-9, ang / (2 * np.maximum(s, 1e-300)), 0.5 + ang**2 / 12)[..., None]
+
+    rng = np.random.default_rng(21)
+    for shape in [(), (1,), (14,), (3, 5)]:
+        n = int(np.prod(shape))
+        R = Rotation.from_rotvec(rng.normal(size=(max(n, 1), 3)) * rng.uniform(1e-6, 3.0, (max(n, 1), 1)))
+        R = R.as_matrix().reshape(shape + (3, 3))
+        for RR in (R, np.swapaxes(R, -1, -2)):
+            got, want = _log_so3(RR), reference(RR)
+            assert got.shape == want.shape and np.array_equal(got, want)
+    small = Rotation.from_rotvec([[1e-10, 0.0, 0.0]]).as_matrix()  # the series branch near the identity
+    assert np.array_equal(_log_so3(small), reference(small))
