@@ -409,16 +409,30 @@ class _Profile:
         before, after = t < 0, t > T
         out = before | after
         late = np.maximum(t - T, 0.0)
+        # each value as np.where(before, 0, np.where(after, its value after T, its value inside)): the
+        # value inside, then the other two written over it where they hold (np.copyto, the same values)
+        copyto = np.copyto
         res = [None] * 5
         if want_s:
-            res[0] = np.where(before, 0.0, np.where(after, 1.0, s0 + u * (v0 + ua / 2)))
-        res[1] = np.where(out, 0.0, v0 + a * u)
-        if want_a:
-            res[2] = np.where(out, 0.0, a)
-        res[3] = np.where(before, 0.0, np.where(after, self.S0[-1] + late, S0 + u * (s0 + u * (v0 / 2 + ua / 6))))
+            s = s0 + u * (v0 + ua / 2)
+            copyto(s, 1.0, where=after)
+            copyto(s, 0.0, where=before)
+            res[0] = s
+        v = v0 + a * u
+        copyto(v, 0.0, where=out)
+        res[1] = v
+        S = S0 + u * (s0 + u * (v0 / 2 + ua / 6))
+        copyto(S, self.S0[-1] + late, where=after)
+        copyto(S, 0.0, where=before)
+        res[3] = S
         if want_SS:
             SS = SS0 + u * (S0 + u * (s0 / 2 + u * (v0 / 6 + ua / 24)))
-            res[4] = np.where(before, 0.0, np.where(after, self.SS0[-1] + self.S0[-1] * late + late**2 / 2, SS))
+            copyto(SS, self.SS0[-1] + self.S0[-1] * late + late**2 / 2, where=after)
+            copyto(SS, 0.0, where=before)
+            res[4] = SS
+        if want_a:  # a: a row of the gathered array, written over last (nothing above reads it after this)
+            copyto(a, 0.0, where=out)
+            res[2] = a
         return res
 
     def position(self, t: np.ndarray) -> np.ndarray:
