@@ -130,15 +130,17 @@ def _keep(v0, v1, bound0, bound1):
     the kept lines and ``bound`` is the minimum over all.
     """
     n, L = v0.shape
-    # both ends at once: ends[e] (n, L + 1) is ``bound`` then the lines at end e
-    ends = np.empty((2, n, L + 1))
-    ends[0, :, 0], ends[1, :, 0] = bound0, bound1
-    ends[0, :, 1:], ends[1, :, 1:] = v0, v1
-    r = ends.argmin(axis=2)  # (2, n): the lowest at each end
-    rows = np.arange(n)
-    r0, r1 = ends[0][rows, r][..., None], ends[1][rows, r][..., None]  # (2, n, 1): its values at both ends
-    below = (r0 <= v0) & (r1 <= v1) & ((r0 < v0) | (r1 < v1) | (r[..., None] < np.arange(1, L + 1)))
-    return (np.isfinite(v0) | np.isfinite(v1)) & ~(below[0] | below[1])
+    # both ends at once: ends[e] (L + 1, n) is ``bound`` then the lines at end e (the stages along the
+    # last axis: the comparisons below run along it)
+    ends = np.empty((2, L + 1, n))
+    ends[0, 0], ends[1, 0] = bound0, bound1
+    ends[0, 1:], ends[1, 1:] = v0.T, v1.T
+    r = ends.argmin(axis=1)  # (2, n): the lowest at each end
+    cols = np.arange(n)
+    r0, r1 = ends[0][r, cols][:, None], ends[1][r, cols][:, None]  # (2, 1, n): its values at both ends
+    V0, V1 = ends[0, 1:], ends[1, 1:]  # (L, n): the lines at both ends
+    below = (r0 <= V0) & (r1 <= V1) & ((r0 < V0) | (r1 < V1) | (r[:, None] < np.arange(1, L + 1)[:, None]))
+    return ((np.isfinite(V0) | np.isfinite(V1)) & ~(below[0] | below[1])).T
 
 
 def _flat(mask, a, b) -> list:
