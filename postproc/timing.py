@@ -527,18 +527,26 @@ def _sample_ratios(arrays, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndar
     """
     _, q, qd, qdd, qddd = arrays
     n = len(q)
+    if diffs is None:
+        diffs = finite_differences(q, dt)
+    # the ratios |x| / limit of all six (three differences, three derivatives) in one array
+    # (quantity, joint, sample), each joint's row along the samples: one maximum over the joints for
+    # all (a row of it for each, as _rowmax gives it); the tails past each one's length are unused
+    m = len(diffs[0])  # n + 2 _PAD - 1, the longest
+    buf = np.zeros((6, 6, m))
+    for j, (x, l) in enumerate(zip((*diffs, qd, qdd, qddd), lim + lim)):
+        np.divide(np.abs(x).T, l[:, None], out=buf[j, :, :len(x)])
+    top = buf.max(axis=1)  # (6, m)
     # a difference of order m starting at padded index i involves padded samples i..i+m: sample k
     # (padded index k + _PAD) sees x_m[k + _PAD - o] for o = 0..m (all within x_m, as m <= _PAD)
-    x1, x2, x3 = (_rowmax(np.abs(d) / l) ** root
-                  for d, l, root in zip(finite_differences(q, dt) if diffs is None else diffs, lim, (1.0, 0.5, 1 / 3)))
+    x1, x2, x3 = (top[j, :len(d)] ** root for j, d, root in zip(range(3), diffs, (1.0, 0.5, 1 / 3)))
     end = n + _PAD  # padded indices 0 .. n + _PAD - 1: all that samples 0 .. n - 1 see
     x23 = np.maximum(x2[:end], x3[:end])  # orders 2 and 3 (o <= 2)
     x123 = np.maximum(x1[:end], x23)  # all three (o <= 1)
     P = _PAD
     rho = np.maximum(np.maximum(x123[P:P + n], x123[P - 1:P - 1 + n]),
                      np.maximum(x23[P - 2:P - 2 + n], x3[P - 3:P - 3 + n]))
-    analytic = np.maximum(np.maximum(_rowmax(np.abs(qd) / lim[0]), np.sqrt(_rowmax(np.abs(qdd) / lim[1]))),
-                          np.cbrt(_rowmax(np.abs(qddd) / lim[2])))
+    analytic = np.maximum(np.maximum(top[3, :n], np.sqrt(top[4, :n])), np.cbrt(top[5, :n]))
     return np.maximum(rho, analytic)
 
 
