@@ -64,7 +64,7 @@ import numpy as np
 from safety import EditMPError, InvalidInputError, Limits
 
 from .path import JointPath, import_toppra
-from .topp import ToppProblem, _rowmax, _rowmin
+from .topp import ToppProblem, _rowmin
 
 __all__ = [
     "CONTROLLER_PERIODS",
@@ -531,7 +531,7 @@ def _sample_ratios(arrays, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndar
         diffs = finite_differences(q, dt)
     # the ratios |x| / limit of all six (three differences, three derivatives) in one array
     # (quantity, joint, sample), each joint's row along the samples: one maximum over the joints for
-    # all (a row of it for each, as _rowmax gives it); the tails past each one's length are unused
+    # all (a row of it for each, as topp._rowmax would give it); the tails past each one's length are unused
     m = len(diffs[0])  # n + 2 _PAD - 1, the longest
     buf = np.zeros((6, 6, m))
     for j, (x, l) in enumerate(zip((*diffs, qd, qdd, qddd), lim + lim)):
