@@ -398,9 +398,10 @@ class _Profile:
         tc = np.minimum(self.T, np.maximum(0.0, t))  # np.clip(t, 0.0, T), the same values
         return tc, self._starts.searchsorted(tc, side="right") - 1
 
-    def _eval(self, t: np.ndarray, want_s: bool, want_a: bool, want_SS: bool) -> list:
+    def _eval(self, t: np.ndarray, want_s: bool, want_a: bool, want_SS: bool, rows=None) -> list:
         """[s, sd, sdd, S = int_0^t s, SS = int_0^t S] at times t (any real values), with None for
-        those not wanted (s and sdd, SS)."""
+        those not wanted (s and sdd, SS). ``rows``: None, or a (4, len(t)) array whose rows receive
+        SS, S, s and sd (in that order; with want_s and want_SS) in place of new arrays."""
         T = self.T
         tc, i = self._interval(t)
         a, v0, s0, S0, SS0, tau = self._rows.take(i, axis=1)
@@ -411,22 +412,23 @@ class _Profile:
         late = np.maximum(t - T, 0.0)
         # each value as np.where(before, 0, np.where(after, its value after T, its value inside)): the
         # value inside, then the other two written over it where they hold (np.copyto, the same values)
-        copyto = np.copyto
+        copyto, add = np.copyto, np.add
+        o = (None,) * 4 if rows is None else rows
         res = [None] * 5
         if want_s:
-            s = s0 + u * (v0 + ua / 2)
+            s = add(s0, u * (v0 + ua / 2), out=o[2])
             copyto(s, 1.0, where=after)
             copyto(s, 0.0, where=before)
             res[0] = s
-        v = v0 + a * u
+        v = add(v0, a * u, out=o[3])
         copyto(v, 0.0, where=out)
         res[1] = v
-        S = S0 + u * (s0 + u * (v0 / 2 + ua / 6))
+        S = add(S0, u * (s0 + u * (v0 / 2 + ua / 6)), out=o[1])
         copyto(S, self.S0[-1] + late, where=after)
         copyto(S, 0.0, where=before)
         res[3] = S
         if want_SS:
-            SS = SS0 + u * (S0 + u * (s0 / 2 + u * (v0 / 6 + ua / 24)))
+            SS = add(SS0, u * (S0 + u * (s0 / 2 + u * (v0 / 6 + ua / 24))), out=o[0])
             copyto(SS, self.SS0[-1] + self.S0[-1] * late + late**2 / 2, where=after)
             copyto(SS, 0.0, where=before)
             res[4] = SS
@@ -453,8 +455,9 @@ class _Profile:
         if w2 <= 0:
             s, v, a, S, _ = self._eval(np.concatenate([t, t - w]), True, True, False)
             return tuple((x[:n] - x[n:]) / w for x in (S, s, v, a))
-        s, v, _, S, SS = self._eval(np.concatenate([t, t - w, t - w2, t - (w + w2)]), True, False, True)
-        x = np.stack((SS, S, s, v)).reshape(4, 4, n)  # [quantity, shift, time]
+        x = np.empty((4, 4 * n))  # SS, S, s, sd at the four shifts
+        self._eval(np.concatenate([t, t - w, t - w2, t - (w + w2)]), True, False, True, x)
+        x = x.reshape(4, 4, n)  # [quantity, shift, time]
         return tuple((((x[:, 0] - x[:, 1]) - x[:, 2]) + x[:, 3]) / (w * w2))
 
 
