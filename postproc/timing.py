@@ -64,7 +64,7 @@ import numpy as np
 from safety import EditMPError, InvalidInputError, Limits
 
 from .path import JointPath, import_toppra
-from .topp import ToppProblem, _rowmax, _rowmin
+from .topp import ToppProblem, _rowmin
 
 __all__ = [
     "CONTROLLER_PERIODS",
@@ -398,9 +398,10 @@ class _Profile:
         tc = np.minimum(self.T, np.maximum(0.0, t))  # np.clip(t, 0.0, T), the same values
         return tc, self._starts.searchsorted(tc, side="right") - 1
 
-    def _eval(self, t: np.ndarray, want_s: bool, want_a: bool, want_SS: bool) -> list:
+    def _eval(self, t: np.ndarray, want_s: bool, want_a: bool, want_SS: bool, rows=None) -> list:
         """[s, sd, sdd, S = int_0^t s, SS = int_0^t S] at times t (any real values), with None for
-        those not wanted (s and sdd, SS)."""
+        those not wanted (s and sdd, SS). ``rows``: None, or a (4, len(t)) array whose rows receive
+        SS, S, s and sd (in that order; with want_s and want_SS) in place of new arrays."""
         T = self.T
         tc, i = self._interval(t)
         a, v0, s0, S0, SS0, tau = self._rows.take(i, axis=1)
@@ -409,16 +410,31 @@ class _Profile:
         before, after = t < 0, t > T
         out = before | after
         late = np.maximum(t - T, 0.0)
+        # each value as np.where(before, 0, np.where(after, its value after T, its value inside)): the
+        # value inside, then the other two written over it where they hold (np.copyto, the same values)
+        copyto, add = np.copyto, np.add
+        o = (None,) * 4 if rows is None else rows
         res = [None] * 5
         if want_s:
-            res[0] = np.where(before, 0.0, np.where(after, 1.0, s0 + u * (v0 + ua / 2)))
-        res[1] = np.where(out, 0.0, v0 + a * u)
-        if want_a:
-            res[2] = np.where(out, 0.0, a)
-        res[3] = np.where(before, 0.0, np.where(after, self.S0[-1] + late, S0 + u * (s0 + u * (v0 / 2 + ua / 6))))
+            s = add(s0, u * (v0 + ua / 2), out=o[2])
+            copyto(s, 1.0, where=after)
+            copyto(s, 0.0, where=before)
+            res[0] = s
+        v = add(v0, a * u, out=o[3])
+        copyto(v, 0.0, where=out)
+        res[1] = v
+        S = add(S0, u * (s0 + u * (v0 / 2 + ua / 6)), out=o[1])
+        copyto(S, self.S0[-1] + late, where=after)
+        copyto(S, 0.0, where=before)
+        res[3] = S
         if want_SS:
-            SS = SS0 + u * (S0 + u * (s0 / 2 + u * (v0 / 6 + ua / 24)))
-            res[4] = np.where(before, 0.0, np.where(after, self.SS0[-1] + self.S0[-1] * late + late**2 / 2, SS))
+            SS = add(SS0, u * (S0 + u * (s0 / 2 + u * (v0 / 6 + ua / 24))), out=o[0])
+            copyto(SS, self.SS0[-1] + self.S0[-1] * late + late**2 / 2, where=after)
+            copyto(SS, 0.0, where=before)
+            res[4] = SS
+        if want_a:  # a: a row of the gathered array, written over last (nothing above reads it after this)
+            copyto(a, 0.0, where=out)
+            res[2] = a
         return res
 
     def position(self, t: np.ndarray) -> np.ndarray:
@@ -439,8 +455,9 @@ class _Profile:
         if w2 <= 0:
             s, v, a, S, _ = self._eval(np.concatenate([t, t - w]), True, True, False)
             return tuple((x[:n] - x[n:]) / w for x in (S, s, v, a))
-        s, v, _, S, SS = self._eval(np.concatenate([t, t - w, t - w2, t - (w + w2)]), True, False, True)
-        x = np.stack((SS, S, s, v)).reshape(4, 4, n)  # [quantity, shift, time]
+        x = np.empty((4, 4 * n))  # SS, S, s, sd at the four shifts
+        self._eval(np.concatenate([t, t - w, t - w2, t - (w + w2)]), True, False, True, x)
+        x = x.reshape(4, 4, n)  # [quantity, shift, time]
         return tuple((((x[:, 0] - x[:, 1]) - x[:, 2]) + x[:, 3]) / (w * w2))
 
 
@@ -513,18 +530,26 @@ def _sample_ratios(arrays, dt: float, lim: tuple[np.ndarray, np.ndarray, np.ndar
     """
     _, q, qd, qdd, qddd = arrays
     n = len(q)
+    if diffs is None:
+        diffs = finite_differences(q, dt)
+    # the ratios |x| / limit of all six (three differences, three derivatives) in one array
+    # (quantity, joint, sample), each joint's row along the samples: one maximum over the joints for
+    # all (a row of it for each, as topp._rowmax would give it); the tails past each one's length are unused
+    m = len(diffs[0])  # n + 2 _PAD - 1, the longest
+    buf = np.zeros((6, 6, m))
+    for j, (x, l) in enumerate(zip((*diffs, qd, qdd, qddd), lim + lim)):
+        np.divide(np.abs(x).T, l[:, None], out=buf[j, :, :len(x)])
+    top = buf.max(axis=1)  # (6, m)
     # a difference of order m starting at padded index i involves padded samples i..i+m: sample k
     # (padded index k + _PAD) sees x_m[k + _PAD - o] for o = 0..m (all within x_m, as m <= _PAD)
-    x1, x2, x3 = (_rowmax(np.abs(d) / l) ** root
-                  for d, l, root in zip(finite_differences(q, dt) if diffs is None else diffs, lim, (1.0, 0.5, 1 / 3)))
+    x1, x2, x3 = (top[j, :len(d)] ** root for j, d, root in zip(range(3), diffs, (1.0, 0.5, 1 / 3)))
     end = n + _PAD  # padded indices 0 .. n + _PAD - 1: all that samples 0 .. n - 1 see
     x23 = np.maximum(x2[:end], x3[:end])  # orders 2 and 3 (o <= 2)
     x123 = np.maximum(x1[:end], x23)  # all three (o <= 1)
     P = _PAD
     rho = np.maximum(np.maximum(x123[P:P + n], x123[P - 1:P - 1 + n]),
                      np.maximum(x23[P - 2:P - 2 + n], x3[P - 3:P - 3 + n]))
-    analytic = np.maximum(np.maximum(_rowmax(np.abs(qd) / lim[0]), np.sqrt(_rowmax(np.abs(qdd) / lim[1]))),
-                          np.cbrt(_rowmax(np.abs(qddd) / lim[2])))
+    analytic = np.maximum(np.maximum(top[3, :n], np.sqrt(top[4, :n])), np.cbrt(top[5, :n]))
     return np.maximum(rho, analytic)
 
 
