@@ -41,6 +41,7 @@ import hashlib
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -380,15 +381,25 @@ class Engine:
                 manager = getattr(ex, "_executor_manager_thread", None)  # it ends once it sees the pool broken
                 if manager is not None:
                     manager.join(5)
-                # a worker the pool was still starting, or had already forgotten, when the interrupt came
-                late = [p for p in multiprocessing.active_children() if p not in before and p not in procs]
-                for p in late:
-                    p.terminate()
-                for p in procs + late:
+                for p in procs:
                     p.join(5)
                     if p.is_alive():
                         p.kill()
                         p.join(5)
+                # and a worker the pool was still starting, or had already forgotten, when the error or
+                # the interrupt came: until none of the processes this map started is left (10 s at most)
+                deadline = time.monotonic() + 10.0
+                while time.monotonic() < deadline:
+                    late = [p for p in multiprocessing.active_children() if p not in before]
+                    if not late:
+                        break
+                    for p in late:
+                        p.terminate()
+                    for p in late:
+                        p.join(0.5)
+                        if p.is_alive():
+                            p.kill()
+                            p.join(0.5)
 
     def _map_ray(self, fn, jobs, shared, w, bar) -> list:
         ray = self._ray()
