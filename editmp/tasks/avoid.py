@@ -279,10 +279,7 @@ def _band_mask_np(y: np.ndarray, yl: float, yh: float) -> np.ndarray:
         lost = True  # every row as _band_mask does it
     if lost is True or lost.any():
         yy = y if lost is True or m.ndim == 1 else y[lost]
-        dist = yl - yy
-        np.maximum(dist, yy - yh, out=dist)
-        np.maximum(dist, 0.0, out=dist)
-        mm = dist <= dist.min(-1, keepdims=True)
+        mm = AvoidTask._band_mask(yy, yl, yh, np)
         if yy is y:
             return mm
         m[lost] = mm
