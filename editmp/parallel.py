@@ -168,6 +168,15 @@ def _call(fn, shared, job):
 _LOCAL: dict = {}
 
 
+def _reap(procs, wait: float) -> None:
+    """Join each of the (terminated) processes, killing one still alive after ``wait`` seconds."""
+    for p in procs:
+        p.join(wait)
+        if p.is_alive():
+            p.kill()
+            p.join(wait)
+
+
 def _init_local(has_shared: bool, shared) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the pool; no traceback from here
     _one_thread_process()
@@ -381,11 +390,7 @@ class Engine:
                 manager = getattr(ex, "_executor_manager_thread", None)  # it ends once it sees the pool broken
                 if manager is not None:
                     manager.join(5)
-                for p in procs:
-                    p.join(5)
-                    if p.is_alive():
-                        p.kill()
-                        p.join(5)
+                _reap(procs, 5.0)
                 # and a worker the pool was still starting, or had already forgotten, when the error or
                 # the interrupt came: until none of the processes this map started is left (10 s at most)
                 deadline = time.monotonic() + 10.0
@@ -395,11 +400,7 @@ class Engine:
                         break
                     for p in late:
                         p.terminate()
-                    for p in late:
-                        p.join(0.5)
-                        if p.is_alive():
-                            p.kill()
-                            p.join(0.5)
+                    _reap(late, 0.5)
 
     def _map_ray(self, fn, jobs, shared, w, bar) -> list:
         ray = self._ray()
