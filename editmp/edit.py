@@ -308,7 +308,8 @@ def latent_bank(model: EditMPModel, n: int = 4096, seed: int = 0, *, build: bool
         else:
             z = np.random.default_rng(seed).standard_normal((n, model.latent)).astype(np.float32)
             feats, taus, sl = [], [], []
-            step = max(8, 1024 // model.latent) if slopes else 1024  # the forward mode: fastest near 32 codes for chair
+            # the forward mode carries latent tangents per code: about 1024 movements a batch either way
+            step = max(8, 1024 // model.latent) if slopes else 1024
             with _one_blas_thread():
                 for i in range(0, n, step):
                     if slopes:
